@@ -1,0 +1,130 @@
+"""The ``redpar`` command (click): one program, thin subcommands over library functions.
+
+Exit codes (:data:`redpar.errors.EXIT_CODES`): 0 success; 1 a verification check failed;
+2 bad command-line usage; 3 invalid input (parameters, poses, files); 4 bad artifact;
+5 board error; 6 safety trip; 7 simulation diverged or tuning failed; 70 internal error.
+Errors are printed as one line on stderr, never a traceback (set ``REDPAR_DEBUG=1`` for one).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from . import __version__
+from . import model_jax as mj
+from ._cli_common import emit_json, json_option, mode_option, params_option, robot_from_options
+from .errors import EXIT_CODES, RedparError, exit_code_for
+from .params import RobotParams
+
+#: Modules defining further subcommands; each exposes ``register(group: click.Group) -> None``.
+_COMMAND_MODULES: list[str] = []
+
+#: The paper's two targets (Section IV): PD to (0.3, 0.15), SMC to (0.3, 0.1) [m].
+PAPER_TARGETS: dict[str, tuple[float, float]] = {"pd": (0.3, 0.15), "smc": (0.3, 0.1)}
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="redpar")
+def app() -> None:
+    """redpar: verified control design for the redundantly actuated 3-RR planar parallel robot."""
+
+
+def model_table(robot: RobotParams, targets: dict[str, tuple[float, float]]) -> dict[str, dict]:
+    """The model at named poses: angles, margins, M̂ and its eigenvalues (for ``redpar info``)."""
+    rows: dict[str, dict] = {}
+    for name, xy in targets.items():
+        q = np.asarray(xy, dtype=float)
+        theta, alpha = mj.inverse_kinematics(robot, q)
+        mass = np.asarray(mj.mass_matrix_task(robot, q))
+        marg = mj.singularity_margins(robot, q)
+        rows[name] = {
+            "q_m": q.tolist(),
+            "theta_rad": np.asarray(theta).tolist(),
+            "alpha_rad": np.asarray(alpha).tolist(),
+            "mass_matrix_kg": mass.tolist(),
+            "mass_eigenvalues_kg": np.linalg.eigvalsh(mass).tolist(),
+            "sin_alpha_abs": np.asarray(marg.sin_alpha).tolist(),
+            "sigma_min_u": float(marg.sigma_min_u),
+            "sigma_min_j": float(marg.sigma_min_j),
+            "cond_j": float(marg.cond_j),
+        }
+    return rows
+
+
+@app.command()
+@params_option
+@mode_option
+@json_option
+def info(params: Path | None, mode: str | None, json_out: bool) -> None:
+    """The robot's parameters and the model at the centroid and the paper's two targets."""
+    robot = robot_from_options(params, mode)
+    centroid = tuple(np.asarray(robot.base_positions).mean(axis=0).tolist())
+    targets = {"centroid": centroid, "pd_target": PAPER_TARGETS["pd"], "smc_target": PAPER_TARGETS["smc"]}
+    table = model_table(robot, targets)
+    if json_out:
+        emit_json({"robot": robot.to_dict(), "model": table})
+        return
+    d = robot.to_dict()
+    echo = click.echo
+    echo(f"redpar {__version__} — 3-RR redundantly actuated planar parallel robot")
+    echo(f"  bases A1..A3 [m]    {[[round(c, 4) for c in b] for b in d['base_positions']]}")
+    echo(f"  link lengths [m]    l1 = {d['proximal_length']:.4g}, l2 = {d['distal_length']:.4g}")
+    echo(f"  proximal (Arm i1)   m = {d['proximal_mass'][0]:.5g} kg, lc = {d['proximal_com'][0]:.4g} m, "
+         f"I = {d['proximal_inertia'][0]:.4g} kg·m²")
+    echo(f"  distal   (Arm i2)   m = {d['distal_mass'][0]:.5g} kg, lc = {d['distal_com'][0]:.4g} m, "
+         f"I = {d['distal_inertia'][0]:.4g} kg·m²")
+    echo(f"  end-effector mass   {d['end_effector_mass']:.4g} kg;  gravity {d['gravity']} m/s²")
+    echo(f"  working mode        {tuple(int(s) for s in d['working_mode'])}")
+    echo("")
+    echo(f"  {'pose':<11}{'x [m]':>8}{'y [m]':>8}   {'θ1, θ2, θ3 [deg]':<22}{'eig M̂ [kg]':<18}"
+         f"{'min|sin α|':>10}{'σmin(U)':>9}{'cond J':>8}")
+    for name, r in table.items():
+        th = ", ".join(f"{np.degrees(t):.1f}" for t in r["theta_rad"])
+        ev = ", ".join(f"{e:.4f}" for e in r["mass_eigenvalues_kg"])
+        echo(f"  {name:<11}{r['q_m'][0]:>8.4f}{r['q_m'][1]:>8.4f}   {th:<22}{ev:<18}"
+             f"{min(r['sin_alpha_abs']):>10.4f}{r['sigma_min_u']:>9.4f}{r['cond_j']:>8.3f}")
+
+
+def _register_subcommands() -> None:
+    for name in _COMMAND_MODULES:
+        importlib.import_module(name).register(app)
+
+
+_register_subcommands()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``redpar`` console script; returns (and exits with) the exit code."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    try:
+        rv = app.main(args=args, prog_name="redpar", standalone_mode=False)
+        code = rv if isinstance(rv, int) else EXIT_CODES["ok"]
+    except click.exceptions.Exit as exc:
+        code = exc.exit_code
+    except click.ClickException as exc:
+        exc.show()
+        code = exc.exit_code
+    except click.exceptions.Abort:
+        click.echo("redpar: aborted", err=True)
+        code = 130
+    except RedparError as exc:
+        if os.environ.get("REDPAR_DEBUG"):
+            raise
+        click.echo(f"redpar: error: {exc}", err=True)
+        code = exit_code_for(exc)
+    except KeyboardInterrupt:
+        click.echo("redpar: interrupted", err=True)
+        code = 130
+    if argv is None:
+        sys.exit(code)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

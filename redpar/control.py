@@ -1,0 +1,132 @@
+"""The paper's controllers as pure functions, and optax-style controller factories.
+
+- PD, eqs. (16)–(18): F = K_p e + K_v ė with e = q_d − q (note the sign: PD's error is
+  target minus state), τ = J(JᵀJ)⁻¹F.
+- SMC, eqs. (19)–(26): e = q − q_d (state minus target, the opposite sign to PD),
+  s = Λe + ė, and the law (26) with sign(·) replaced by tanh(β·):
+  Jᵀτ = M̂ q̈_r + Ĉ q̇_r + N̂ − K tanh(βs),  q̇_r = q̇_d − Λe,  q̈_r = q̈_d − Λė.
+  For a fixed target (q̇_d = q̈_d = 0) this is exactly (26): Jᵀτ = −M̂Λq̇ − ĈΛe − K tanh(βs),
+  and V = ½sᵀM̂s has V̇ = −sᵀK tanh(βs) (27).  Departures from the paper, both vanishing for
+  its experiments: the tracking terms (q̇_d, q̈_d) and N̂ (zero for the horizontal robot).
+- :func:`smc_force_printed_eq28` is the law as *printed* in (28), whose Ĉ term has the wrong
+  sign (SPEC.md §7).  It exists only so that the verification can show the erratum caught.
+
+Gains are PyTrees (:class:`~redpar.params.PDGains`, :class:`~redpar.params.SMCGains`), so
+``jax.grad`` differentiates through every law.  :func:`pd_controller` and
+:func:`smc_controller` follow optax's pattern: a factory closes over parameters and gains and
+returns pure ``init``/``update`` functions that tuning differentiates, verification checks
+and deployment mirrors in NumPy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from . import model_jax as mj
+from ._types import Vec2, Vec3
+from .params import PDGains, RobotParams, SMCGains
+
+__all__ = [
+    "Controller",
+    "ControllerState",
+    "pd_controller",
+    "pd_force",
+    "sliding_variable",
+    "smc_controller",
+    "smc_force",
+    "smc_force_printed_eq28",
+]
+
+
+def pd_force(gains: PDGains, q: Vec2, qd: Vec2, q_des: Vec2, qd_des: Vec2 | None = None) -> Vec2:
+    """Task force of the PD law (16) [N]: K_p (q_d − q) + K_v (q̇_d − q̇)."""
+    qd_des = jnp.zeros(2) if qd_des is None else qd_des
+    return gains.kp * (q_des - q) + gains.kv * (qd_des - qd)
+
+
+def sliding_variable(gains: SMCGains, q: Vec2, qd: Vec2, q_des: Vec2,
+                     qd_des: Vec2 | None = None) -> Vec2:
+    """s = Λe + ė with e = q − q_d (eq. (19)) [m/s]."""
+    qd_des = jnp.zeros(2) if qd_des is None else qd_des
+    return gains.lam * (q - q_des) + (qd - qd_des)
+
+
+def smc_force(p: RobotParams, gains: SMCGains, q: Vec2, qd: Vec2, q_des: Vec2,
+              qd_des: Vec2 | None = None, qdd_des: Vec2 | None = None,
+              dyn: mj.TaskDynamics | None = None) -> Vec2:
+    """Task force Jᵀτ of the SMC law (26) with tanh(β·) [N].
+
+    Args:
+        p: the *model* the controller believes (the paper's, without friction).
+        dyn: precomputed :func:`~redpar.model_jax.task_dynamics` at (q, q̇), to share work.
+    """
+    qd_des = jnp.zeros(2) if qd_des is None else qd_des
+    qdd_des = jnp.zeros(2) if qdd_des is None else qdd_des
+    dyn = mj.task_dynamics(p, q, qd) if dyn is None else dyn
+    e = q - q_des
+    s = gains.lam * e + (qd - qd_des)
+    qd_r = qd_des - gains.lam * e
+    qdd_r = qdd_des - gains.lam * (qd - qd_des)
+    return dyn.mass @ qdd_r + dyn.coriolis @ qd_r + dyn.gravity - gains.k * jnp.tanh(gains.beta * s)
+
+
+def smc_force_printed_eq28(p: RobotParams, gains: SMCGains, q: Vec2, qd: Vec2, q_des: Vec2,
+                           dyn: mj.TaskDynamics | None = None) -> Vec2:
+    """ERRATUM — the law as printed in eq. (28): −K tanh(βs) − Λ(M̂q̇ − Ĉe).
+
+    Its Ĉ term has the opposite sign to (26), so V̇ = −sᵀK tanh(βs) no longer holds.  Kept
+    only to demonstrate that the Lyapunov check catches it (SPEC.md §7).  Do not deploy.
+    """
+    dyn = mj.task_dynamics(p, q, qd) if dyn is None else dyn
+    e = q - q_des
+    s = gains.lam * e + qd
+    return -gains.k * jnp.tanh(gains.beta * s) - gains.lam * (dyn.mass @ qd - dyn.coriolis @ e)
+
+
+# --------------------------------------------------------------------------- factories
+
+
+class ControllerState(NamedTuple):
+    """State carried between ticks (the paper's laws are static: only a tick counter)."""
+
+    tick: Any
+
+
+class Controller(NamedTuple):
+    """A pair of pure functions (optax style).
+
+    ``init() -> ControllerState``;
+    ``update(state, q, qd, q_des) -> (tau (3,), state)`` with q, q̇ the controller's estimate.
+    """
+
+    init: Callable[[], ControllerState]
+    update: Callable[[ControllerState, Vec2, Vec2, Vec2], tuple[Vec3, ControllerState]]
+
+
+def _init() -> ControllerState:
+    return ControllerState(tick=jnp.zeros((), jnp.int32))
+
+
+def pd_controller(p: RobotParams, gains: PDGains) -> Controller:
+    """PD (16) with minimum-norm distribution (17)–(18)."""
+
+    def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2) -> tuple[Vec3, ControllerState]:
+        jac = mj.jacobian_active(p, q)
+        tau = mj.min_norm_distribution(jac, pd_force(gains, q, qd, q_des))
+        return tau, ControllerState(state.tick + 1)
+
+    return Controller(_init, update)
+
+
+def smc_controller(p: RobotParams, gains: SMCGains) -> Controller:
+    """SMC (26) with tanh(β·) and minimum-norm distribution (the paper's implemented law)."""
+
+    def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2) -> tuple[Vec3, ControllerState]:
+        dyn = mj.task_dynamics(p, q, qd)
+        tau = mj.min_norm_distribution(dyn.jacobian, smc_force(p, gains, q, qd, q_des, dyn=dyn))
+        return tau, ControllerState(state.tick + 1)
+
+    return Controller(_init, update)

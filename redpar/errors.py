@@ -1,0 +1,100 @@
+"""The one exception hierarchy of redpar (after dm_control's ``PhysicsError``).
+
+Every error a user can provoke with bad input is a :class:`RedparError`; the CLI maps each
+class to a documented exit code (see :data:`EXIT_CODES`) and prints its message, never a
+traceback.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "EXIT_CODES",
+    "ArtifactError",
+    "BoardError",
+    "CheckFailed",
+    "InvalidInputError",
+    "ParameterError",
+    "RedparError",
+    "SafetyTrip",
+    "SimulationDiverged",
+    "SingularPoseError",
+    "TuningError",
+    "UnreachablePoseError",
+    "exit_code_for",
+]
+
+
+class RedparError(Exception):
+    """Base class of every error redpar raises on purpose."""
+
+
+class ParameterError(RedparError, ValueError):
+    """A parameter set (robot, drive, plant, gains, TOML file) is invalid."""
+
+
+class InvalidInputError(RedparError, ValueError):
+    """An argument has the wrong shape or dtype, or holds NaN/inf."""
+
+
+class UnreachablePoseError(RedparError, ValueError):
+    """A task-space pose lies outside the reach of at least one arm."""
+
+
+class SingularPoseError(RedparError, ValueError):
+    """A pose lies on (or numerically at) a serial or parallel singularity."""
+
+
+class SimulationDiverged(RedparError, RuntimeError):
+    """A simulation produced a non-finite or runaway state."""
+
+
+class TuningError(RedparError, RuntimeError):
+    """Tuning could not proceed (for example every step was rejected)."""
+
+
+class ArtifactError(RedparError, ValueError):
+    """A controller artifact is malformed, tampered with or incompatible."""
+
+
+class BoardError(RedparError, RuntimeError):
+    """The I/O board (real or simulated) failed or is unavailable."""
+
+
+class SafetyTrip(RedparError, RuntimeError):
+    """The deploy loop's safety layer stopped the robot."""
+
+
+class CheckFailed(RedparError, RuntimeError):
+    """A verification check did not pass."""
+
+
+#: Exit codes of the ``redpar`` command.  0 success; 2 bad command-line usage (click's own);
+#: the rest by error class.  Kept in one place so README and CLI agree.
+EXIT_CODES: dict[str, int] = {
+    "ok": 0,
+    "check_failed": 1,
+    "usage": 2,
+    "invalid_input": 3,
+    "artifact": 4,
+    "board": 5,
+    "safety": 6,
+    "simulation": 7,
+    "internal": 70,
+}
+
+
+def exit_code_for(err: BaseException) -> int:
+    """Map an exception to the CLI exit code documented in :data:`EXIT_CODES`."""
+    if isinstance(err, CheckFailed):
+        return EXIT_CODES["check_failed"]
+    if isinstance(err, ArtifactError):
+        return EXIT_CODES["artifact"]
+    if isinstance(err, BoardError):
+        return EXIT_CODES["board"]
+    if isinstance(err, SafetyTrip):
+        return EXIT_CODES["safety"]
+    if isinstance(err, SimulationDiverged | TuningError):
+        return EXIT_CODES["simulation"]
+    if isinstance(err, RedparError):
+        return EXIT_CODES["invalid_input"]
+    return EXIT_CODES["internal"]
