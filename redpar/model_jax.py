@@ -51,13 +51,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import is_concrete
-from ._types import Array, Mask, Mat2, Mat32, Mat62, Scalar, Vec2, Vec3
+from ._types import Array, Float, Mask, Mat2, Mat32, Mat62, Scalar, Vec2, Vec3
 from .errors import InvalidInputError, SingularPoseError, UnreachablePoseError
 from .params import RobotParams
 
 __all__ = [
     "SINGULAR_TOL",
     "ArmGeometry",
+    "ModelTerms",
     "SingularityMargins",
     "TaskDynamics",
     "closure_residuals",
@@ -74,6 +75,8 @@ __all__ = [
     "joint_mass_matrices",
     "kinetic_energy",
     "mass_matrix_task",
+    "model_terms",
+    "model_terms_batch",
     "min_norm_distribution",
     "null_space_vector",
     "pose_valid",
@@ -83,10 +86,11 @@ __all__ = [
 ]
 
 #: Eager calls raise :class:`SingularPoseError` when |sin α_i| or σ_min(U) falls below this.
-#: 1e-9 is far below any physically meaningful margin (the verification suites use ε of order
-#: 0.1) and far above float64 rounding of the quantities involved (~1e-16): it flags poses
-#: *on* a singularity, where J, W and the dynamics are not defined, and nothing else.
-SINGULAR_TOL: float = 1e-9
+#: At |sin α| = 1e-6, J's entries exceed 5e6 rad/m and M̂'s condition number 1e12, so float64
+#: results would carry almost no correct digits; yet 1e-6 is far below any margin that matters
+#: physically (the verification suites certify ε of order 0.1).  It flags poses *on* (or
+#: numerically at) a singularity, and nothing else.
+SINGULAR_TOL: float = 1e-6
 
 _TINY = 1e-300  # guard for divisions by quantities that are exactly zero only at invalid poses
 
@@ -96,20 +100,32 @@ FrictionFn = Callable[[Vec3], Vec3]
 # --------------------------------------------------------------------------- helpers
 
 
-def _perp(a: Array) -> Array:
-    """Rotate 2-vectors (last axis) by +90°: (x, y) → (−y, x)."""
-    return jnp.stack([-a[..., 1], a[..., 0]], axis=-1)
+def _sum_arms(x: Array) -> Array:
+    """Σ over the leading arm axis (size 3), as explicit adds.
 
-
-def _cross(a: Array, b: Array) -> Array:
-    """z-component of the planar cross product a × b (last axis)."""
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    Reductions over tiny axes are written out by hand throughout this module: XLA:CPU hands
+    reductions to a library kernel, which breaks the elementwise fusion and materialises
+    intermediates when the model is vmapped over many poses (``benchmarks/bench_model.py``).
+    """
+    return x[0] + x[1] + x[2]
 
 
 def _safe_div(num: Array, den: Array) -> Array:
     """num/den, with den replaced by 1 where it is 0 (double-where: finite gradients too)."""
     ok = den != 0
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def _reciprocal(x: Array) -> Array:
+    """1/x, 0 where x == 0 (double-where: finite values and gradients at invalid poses).
+
+    The model divides only through this (once per quantity) and multiplies by the result:
+    XLA treats a division as expensive and will not duplicate it into several fusions, so
+    fewer divisions means fewer kernels and less memory traffic when vmapped (see
+    ``benchmarks/bench_model.py``).
+    """
+    ok = x != 0
+    return jnp.where(ok, 1.0 / jnp.where(ok, x, 1.0), 0.0)
 
 
 def _safe_sqrt(x: Array) -> Array:
@@ -127,9 +143,10 @@ def _sym2_eigvals(a: Array, b: Array, c: Array) -> tuple[Array, Array]:
 def _solve2(m: Mat2, r: Vec2) -> Vec2:
     """Solve the 2×2 system m x = r by Cramer's rule (m non-singular where used)."""
     det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    inv_det = _reciprocal(det)
     x0 = m[1, 1] * r[0] - m[0, 1] * r[1]
     x1 = m[0, 0] * r[1] - m[1, 0] * r[0]
-    return jnp.stack([_safe_div(x0, det), _safe_div(x1, det)])
+    return jnp.stack([x0 * inv_det, x1 * inv_det])
 
 
 # --------------------------------------------------------------------------- input checks
@@ -164,11 +181,12 @@ def _check_pose(p: RobotParams, q: Array, *, nonsingular: bool) -> Array:
     hi = np.asarray(p.proximal_length) + np.asarray(p.distal_length)
     d = np.asarray(g.distance)
     qs = f"({float(q[0]):.6g}, {float(q[1]):.6g})"
-    for i in range(3):
-        if not (lo < d[i] < hi):
-            raise UnreachablePoseError(
-                f"pose {qs} m is unreachable for arm {i + 1}: distance to A{i + 1} is {d[i]:.6g} m, "
-                f"outside the open interval ({lo:.6g}, {hi:.6g}) m")
+    bad = [i for i in range(3) if not (lo < d[i] < hi)]
+    if bad:
+        detail = "; ".join(f"arm {i + 1}: distance to A{i + 1} is {d[i]:.6g} m" for i in bad)
+        raise UnreachablePoseError(
+            f"pose {qs} m is unreachable ({detail}; each must lie in the open interval "
+            f"({lo:.6g}, {hi:.6g}) m)")
     if nonsingular:
         sin_a = np.asarray(g.sin_alpha)
         for i in range(3):
@@ -176,7 +194,7 @@ def _check_pose(p: RobotParams, q: Array, *, nonsingular: bool) -> Array:
                 raise SingularPoseError(
                     f"pose {qs} m is a serial (type I) singularity of arm {i + 1}: "
                     f"|sin α{i + 1}| = {abs(sin_a[i]):.3g} < {SINGULAR_TOL:g} (arm stretched or folded)")
-        sig_u = float(_sigma_min_u(g.u))
+        sig_u = float(_sigma_min_u(g))
         if sig_u < SINGULAR_TOL:
             raise SingularPoseError(
                 f"pose {qs} m is a parallel (type II) singularity: the distal links of all arms are "
@@ -188,31 +206,67 @@ def _check_pose(p: RobotParams, q: Array, *, nonsingular: bool) -> Array:
 
 
 class ArmGeometry(NamedTuple):
-    """Per-arm kinematic quantities at one pose (each row is arm i)."""
+    """Per-arm kinematic quantities at one pose (entry i is arm i), in components.
+
+    Vectors are kept as separate x/y component arrays so that, vmapped over many poses, every
+    operation is elementwise on contiguous arrays and XLA fuses the model into few kernels.
+    """
 
     distance: Vec3  #: d_i = ‖C − A_i‖ [m]
-    v: Mat32  #: unit vector of the proximal link, (cos θ_i, sin θ_i)
-    u: Mat32  #: unit vector of the distal link, (cos ψ_i, sin ψ_i)
-    sin_alpha: Vec3  #: sin α_i
-    cos_alpha: Vec3  #: cos α_i
+    vx: Vec3  #: proximal link unit vector v_i = (cos θ_i, sin θ_i), x component
+    vy: Vec3
+    ux: Vec3  #: distal link unit vector u_i = (cos ψ_i, sin ψ_i), x component
+    uy: Vec3
+    sin_alpha: Vec3  #: sin α_i = v_i × u_i
+    cos_alpha: Vec3  #: cos α_i = v_i · u_i
     reachable: Mask  #: every arm reaches C
+
+    @property
+    def v(self) -> Mat32:
+        return jnp.stack([self.vx, self.vy], axis=-1)
+
+    @property
+    def u(self) -> Mat32:
+        return jnp.stack([self.ux, self.uy], axis=-1)
+
+
+class _Jac(NamedTuple):
+    """Columns of J (rows θ_i) and J_α (rows α_i) as per-arm component arrays (3,)."""
+
+    jx: Vec3
+    jy: Vec3
+    ax: Vec3
+    ay: Vec3
+
+    def active(self) -> Mat32:
+        return jnp.stack([self.jx, self.jy], axis=-1)
+
+    def all(self) -> Mat62:
+        return jnp.concatenate([jnp.stack([self.jx, self.jy], axis=-1),
+                                jnp.stack([self.ax, self.ay], axis=-1)], axis=0)
 
 
 def _arm_geometry(p: RobotParams, q: Vec2) -> ArmGeometry:
     """Algebraic inverse kinematics (eqs. (6)–(9)) without trigonometry; NaN-free."""
     l1 = p.proximal_length
     l2 = p.distal_length
-    r = q[None, :] - p.base_positions  # (3, 2) C − A_i
-    d2 = jnp.sum(r * r, axis=-1)
+    rx = q[0] - p.base_positions[:, 0]  # C − A_i
+    ry = q[1] - p.base_positions[:, 1]
+    d2 = rx * rx + ry * ry
     d = _safe_sqrt(d2)
-    cos_g = _safe_div(d2 + l1**2 - l2**2, 2.0 * l1 * d)
+    inv_d = _reciprocal(d)
+    cos_g = jnp.clip((d2 + l1**2 - l2**2) * inv_d * (0.5 / l1), -1.0, 1.0)
     ok = (d > jnp.abs(l1 - l2)) & (d < l1 + l2)
-    cos_g = jnp.clip(cos_g, -1.0, 1.0)
     sin_g = p.working_mode * _safe_sqrt(1.0 - cos_g**2)
-    e = jnp.where(d[:, None] > 0, r / jnp.where(d > 0, d, 1.0)[:, None], jnp.array([1.0, 0.0]))
-    v = cos_g[:, None] * e + sin_g[:, None] * _perp(e)
-    u = (r - l1 * v) / l2
-    return ArmGeometry(d, v, u, _cross(v, u), jnp.sum(v * u, axis=-1), jnp.all(ok))
+    pos = d > 0
+    ex = jnp.where(pos, rx * inv_d, 1.0)
+    ey = jnp.where(pos, ry * inv_d, 0.0)
+    vx = cos_g * ex - sin_g * ey  # v = cos γ e + s sin γ e⊥
+    vy = cos_g * ey + sin_g * ex
+    inv_l2 = 1.0 / l2
+    ux = (rx - l1 * vx) * inv_l2
+    uy = (ry - l1 * vy) * inv_l2
+    return ArmGeometry(d, vx, vy, ux, uy, vx * uy - vy * ux, vx * ux + vy * uy, ok[0] & ok[1] & ok[2])
 
 
 def inverse_kinematics(p: RobotParams, q: Vec2) -> tuple[Vec3, Vec3]:
@@ -281,40 +335,43 @@ def closure_residuals(p: RobotParams, theta: Vec3) -> Vec3:
     return jnp.sqrt(jnp.sum((c[None, :] - b) ** 2, axis=-1)) - p.distal_length
 
 
-def _jacobians(p: RobotParams, g: ArmGeometry) -> tuple[Mat32, Mat32]:
-    """(J, J_alpha): rows u_i/(l1 sin α_i) and −(v_i/l2 + u_i/l1)/sin α_i (eqs. (13)–(14))."""
-    s = g.sin_alpha[:, None]
-    jac = _safe_div(g.u, p.proximal_length * s)
-    jac_a = -_safe_div(g.v / p.distal_length + g.u / p.proximal_length, s)
-    return jac, jac_a
+def _jacobians(p: RobotParams, g: ArmGeometry) -> _Jac:
+    """J rows u_i/(l1 sin α_i) and J_α rows −(v_i/l2 + u_i/l1)/sin α_i (eqs. (13)–(14))."""
+    inv_l1 = 1.0 / p.proximal_length
+    inv_l2 = 1.0 / p.distal_length
+    inv_s = _reciprocal(g.sin_alpha)
+    k = inv_l1 * inv_s
+    return _Jac(g.ux * k, g.uy * k, -(g.vx * inv_l2 + g.ux * inv_l1) * inv_s,
+                -(g.vy * inv_l2 + g.uy * inv_l1) * inv_s)
 
 
-def _jacobian_dots(p: RobotParams, g: ArmGeometry, jac: Mat32, jac_a: Mat32,
-                   qd: Vec2) -> tuple[Mat32, Mat32, Vec3, Vec3]:
-    """(J̇, J̇_alpha, θ̇, α̇) along the task velocity ``qd`` (closed form)."""
-    th_d = jac @ qd
-    al_d = jac_a @ qd
+def _jacobian_dots(p: RobotParams, g: ArmGeometry, j: _Jac, qd: Vec2) -> tuple[_Jac, Vec3, Vec3]:
+    """(J̇ and J̇_α, θ̇, α̇) along the task velocity ``qd`` (closed form):
+    v̇ = θ̇ v⊥, u̇ = ψ̇ u⊥, (sin α)˙ = cos α · α̇, with v⊥ = (−v_y, v_x)."""
+    inv_l1 = 1.0 / p.proximal_length
+    inv_l2 = 1.0 / p.distal_length
+    th_d = j.jx * qd[0] + j.jy * qd[1]
+    al_d = j.ax * qd[0] + j.ay * qd[1]
     psi_d = th_d + al_d
-    s = g.sin_alpha[:, None]
-    rate = _safe_div(g.cos_alpha * al_d, g.sin_alpha)[:, None]  # (sin α)˙ / sin α
-    jac_dot = _safe_div(psi_d[:, None] * _perp(g.u), p.proximal_length * s) - jac * rate
-    jac_a_dot = (-_safe_div(th_d[:, None] * _perp(g.v) / p.distal_length
-                            + psi_d[:, None] * _perp(g.u) / p.proximal_length, s)
-                 - jac_a * rate)
-    return jac_dot, jac_a_dot, th_d, al_d
+    inv_s = _reciprocal(g.sin_alpha)
+    rate = g.cos_alpha * al_d * inv_s  # (sin α)˙ / sin α
+    w = psi_d * inv_s * inv_l1
+    t = th_d * inv_s * inv_l2
+    jd = _Jac(-w * g.uy - j.jx * rate, w * g.ux - j.jy * rate,
+              t * g.vy + w * g.uy - j.ax * rate, -t * g.vx - w * g.ux - j.ay * rate)
+    return jd, th_d, al_d
 
 
 def jacobian_active(p: RobotParams, q: Vec2) -> Mat32:
     """J = ∂(θ1, θ2, θ3)/∂(x, y), (3, 2) [rad/m], eq. (13): q̇_a = J q̇_in."""
     q = _check_pose(p, q, nonsingular=True)
-    return _jacobians(p, _arm_geometry(p, q))[0]
+    return _jacobians(p, _arm_geometry(p, q)).active()
 
 
 def jacobian_all(p: RobotParams, q: Vec2) -> Mat62:
     """W = ∂(θ1, θ2, θ3, α1, α2, α3)/∂(x, y), (6, 2) [rad/m], eq. (14)."""
     q = _check_pose(p, q, nonsingular=True)
-    jac, jac_a = _jacobians(p, _arm_geometry(p, q))
-    return jnp.concatenate([jac, jac_a], axis=0)
+    return _jacobians(p, _arm_geometry(p, q)).all()
 
 
 def jacobian_all_dot(p: RobotParams, q: Vec2, qd: Vec2) -> Mat62:
@@ -322,9 +379,7 @@ def jacobian_all_dot(p: RobotParams, q: Vec2, qd: Vec2) -> Mat62:
     q = _check_pose(p, q, nonsingular=True)
     qd = _check_shape("qd", qd, (2,))
     g = _arm_geometry(p, q)
-    jac, jac_a = _jacobians(p, g)
-    jd, jad, _, _ = _jacobian_dots(p, g, jac, jac_a, qd)
-    return jnp.concatenate([jd, jad], axis=0)
+    return _jacobian_dots(p, g, _jacobians(p, g), qd)[0].all()
 
 
 class SingularityMargins(NamedTuple):
@@ -336,22 +391,17 @@ class SingularityMargins(NamedTuple):
     cond_j: Scalar  #: σ_max(J)/σ_min(J) (1 = isotropic); +inf where J loses rank
 
 
-def _sigma_min_u(u: Mat32) -> Scalar:
-    a = jnp.sum(u[:, 0] ** 2)
-    b = jnp.sum(u[:, 0] * u[:, 1])
-    c = jnp.sum(u[:, 1] ** 2)
-    lo, _ = _sym2_eigvals(a, b, c)
+def _sigma_min_u(g: ArmGeometry) -> Scalar:
+    """σ_min(U), U = [u1 u2 u3]ᵀ, from the 2×2 Gram matrix UᵀU."""
+    lo, _ = _sym2_eigvals(_sum_arms(g.ux**2), _sum_arms(g.ux * g.uy), _sum_arms(g.uy**2))
     return _safe_sqrt(lo)
 
 
-def _margins(g: ArmGeometry, jac: Mat32) -> SingularityMargins:
-    a = jnp.sum(jac[:, 0] ** 2)
-    b = jnp.sum(jac[:, 0] * jac[:, 1])
-    c = jnp.sum(jac[:, 1] ** 2)
-    lo, hi = _sym2_eigvals(a, b, c)
-    s_lo, s_hi = _safe_sqrt(lo), _safe_sqrt(hi)
-    cond = jnp.where(s_lo > 0, s_hi / jnp.where(s_lo > 0, s_lo, 1.0), jnp.inf)
-    return SingularityMargins(jnp.abs(g.sin_alpha), _sigma_min_u(g.u), s_lo, cond)
+def _margins(g: ArmGeometry, j: _Jac) -> SingularityMargins:
+    lo, hi = _sym2_eigvals(_sum_arms(j.jx**2), _sum_arms(j.jx * j.jy), _sum_arms(j.jy**2))
+    s_lo = _safe_sqrt(lo)
+    cond = jnp.where(lo > 0, _safe_sqrt(hi * _reciprocal(lo)), jnp.inf)
+    return SingularityMargins(jnp.abs(g.sin_alpha), _sigma_min_u(g), s_lo, cond)
 
 
 def singularity_margins(p: RobotParams, q: Vec2) -> SingularityMargins:
@@ -361,7 +411,7 @@ def singularity_margins(p: RobotParams, q: Vec2) -> SingularityMargins:
     """
     q = _check_pose(p, q, nonsingular=False)
     g = _arm_geometry(p, q)
-    return _margins(g, _jacobians(p, g)[0])
+    return _margins(g, _jacobians(p, g))
 
 
 def reachable(p: RobotParams, q: Vec2, margin: float = 0.0) -> Mask:
@@ -380,7 +430,7 @@ def pose_valid(p: RobotParams, q: Vec2, eps_sin: float = SINGULAR_TOL,
     _check_params(p)
     q = _check_shape("q", q, (2,))
     g = _arm_geometry(p, q)
-    return g.reachable & jnp.all(jnp.abs(g.sin_alpha) >= eps_sin) & (_sigma_min_u(g.u) >= eps_u)
+    return g.reachable & jnp.all(jnp.abs(g.sin_alpha) >= eps_sin) & (_sigma_min_u(g) >= eps_u)
 
 
 # --------------------------------------------------------------------------- dynamics
@@ -402,11 +452,6 @@ def joint_mass_matrices(p: RobotParams, alpha_cos: Vec3) -> tuple[Vec3, Vec3, Ve
     return m11, m12, m22
 
 
-def _outer_sum(w1: Mat32, x: Mat32, w2: Mat32, y: Mat32) -> Mat2:
-    """Σ_i (w1_i x_iᵀ + w2_i y_iᵀ), (2, 2): Ŵ_iᵀ [x_i; y_i] summed over arms."""
-    return jnp.einsum("ik,il->kl", w1, x) + jnp.einsum("ik,il->kl", w2, y)
-
-
 class TaskDynamics(NamedTuple):
     """Everything the controllers need at one state, computed in one pass (shared terms)."""
 
@@ -416,34 +461,108 @@ class TaskDynamics(NamedTuple):
     gravity: Vec2  #: N̂ (2,) [N]
 
 
-def _gravity(p: RobotParams, g: ArmGeometry, jac: Mat32, jac_a: Mat32) -> Vec2:
+def _gravity(p: RobotParams, g: ArmGeometry, j: _Jac) -> Vec2:
     """N̂ = WᵀN − m_e g, with N = ∂V/∂(θ, α) of the open chain's potential (eq. (2))."""
-    grav = p.gravity
-    l1 = p.proximal_length
-    vperp_g = _perp(g.v) @ grav
-    uperp_g = _perp(g.u) @ grav
+    gx, gy = p.gravity[0], p.gravity[1]
+    vperp_g = -g.vy * gx + g.vx * gy  # v⊥ · g
+    uperp_g = -g.uy * gx + g.ux * gy
     n_a = -p.distal_mass * p.distal_com * uperp_g
-    n_t = -(p.proximal_mass * p.proximal_com + p.distal_mass * l1) * vperp_g + n_a
-    return jac.T @ n_t + jac_a.T @ n_a - p.end_effector_mass * grav
+    n_t = -(p.proximal_mass * p.proximal_com + p.distal_mass * p.proximal_length) * vperp_g + n_a
+    me = p.end_effector_mass
+    return jnp.stack([_sum_arms(j.jx * n_t + j.ax * n_a) - me * gx,
+                      _sum_arms(j.jy * n_t + j.ay * n_a) - me * gy])
+
+
+def _mat2(a: Scalar, b: Scalar, c: Scalar, d: Scalar) -> Mat2:
+    return jnp.stack([jnp.stack([a, b]), jnp.stack([c, d])])
+
+
+def _mass_coriolis(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3,
+                   al_d: Vec3) -> tuple[Mat2, Mat2]:
+    """M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i and Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2):
+    the block structure of W, M and C over the arms, written out entry by entry (eq. (2))."""
+    m11, m12, m22 = joint_mass_matrices(p, g.cos_alpha)
+    me = p.end_effector_mass
+    # rows of M_i Ŵ_i
+    r0x, r0y = m11 * j.jx + m12 * j.ax, m11 * j.jy + m12 * j.ay
+    r1x, r1y = m12 * j.jx + m22 * j.ax, m12 * j.jy + m22 * j.ay
+    m_xx = _sum_arms(j.jx * r0x + j.ax * r1x) + me
+    m_xy = _sum_arms(j.jx * r0y + j.ax * r1y)  # = the (y, x) entry: M̂ is symmetric
+    m_yy = _sum_arms(j.jy * r0y + j.ay * r1y) + me
+    # C_i = [[h α̇, h(θ̇+α̇)], [−h θ̇, 0]], h = −m2 l1 lc2 sin α (Christoffel form, SPEC.md §4)
+    h = -p.distal_mass * p.proximal_length * p.distal_com * g.sin_alpha
+    ha, hp, ht = h * al_d, h * (th_d + al_d), h * th_d
+    c0x = m11 * jd.jx + m12 * jd.ax + ha * j.jx + hp * j.ax
+    c0y = m11 * jd.jy + m12 * jd.ay + ha * j.jy + hp * j.ay
+    c1x = m12 * jd.jx + m22 * jd.ax - ht * j.jx
+    c1y = m12 * jd.jy + m22 * jd.ay - ht * j.jy
+    cor = _mat2(_sum_arms(j.jx * c0x + j.ax * c1x), _sum_arms(j.jx * c0y + j.ax * c1y),
+                _sum_arms(j.jy * c0x + j.ay * c1x), _sum_arms(j.jy * c0y + j.ay * c1y))
+    return _mat2(m_xx, m_xy, m_xy, m_yy), cor
 
 
 def _task_dynamics(p: RobotParams, q: Vec2, qd: Vec2) -> tuple[TaskDynamics, ArmGeometry]:
     g = _arm_geometry(p, q)
-    jac, jac_a = _jacobians(p, g)
-    jd, jad, th_d, al_d = _jacobian_dots(p, g, jac, jac_a, qd)
-    m11, m12, m22 = joint_mass_matrices(p, g.cos_alpha)
-    # M̂ = Σ Ŵ_iᵀ M_i Ŵ_i: rows of M_i Ŵ_i
-    r0 = m11[:, None] * jac + m12[:, None] * jac_a
-    r1 = m12[:, None] * jac + m22[:, None] * jac_a
-    mass = _outer_sum(jac, r0, jac_a, r1) + p.end_effector_mass * jnp.eye(2)
-    # Ĉ = Σ Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), C_i = [[h α̇, h(θ̇+α̇)], [−h θ̇, 0]], h = −m2 l1 lc2 sin α
-    h = -p.distal_mass * p.proximal_length * p.distal_com * g.sin_alpha
-    c0 = (m11[:, None] * jd + m12[:, None] * jad
-          + (h * al_d)[:, None] * jac + (h * (th_d + al_d))[:, None] * jac_a)
-    c1 = m12[:, None] * jd + m22[:, None] * jad - (h * th_d)[:, None] * jac
-    cor = _outer_sum(jac, c0, jac_a, c1)
-    mass = 0.5 * (mass + mass.T)  # exact in exact arithmetic; removes rounding asymmetry
-    return TaskDynamics(jac, mass, cor, _gravity(p, g, jac, jac_a)), g
+    j = _jacobians(p, g)
+    jd, th_d, al_d = _jacobian_dots(p, g, j, qd)
+    mass, cor = _mass_coriolis(p, g, j, jd, th_d, al_d)
+    return TaskDynamics(j.active(), mass, cor, _gravity(p, g, j)), g
+
+
+class ModelTerms(NamedTuple):
+    """The whole model at one state (see :func:`model_terms`)."""
+
+    theta: Vec3  #: actuated angles [rad]
+    alpha: Vec3  #: passive elbow angles [rad]
+    jacobian_all: Mat62  #: W (its first three rows are J) [rad/m]
+    jacobian_all_dot: Mat62  #: Ẇ along q̇ [rad/(m·s)]
+    mass: Mat2  #: M̂ [kg]
+    coriolis: Mat2  #: Ĉ [kg/s]
+    gravity: Vec2  #: N̂ [N]
+    margins: SingularityMargins
+    valid: Mask  #: :func:`pose_valid` with the default tolerances
+
+
+def _model_terms(p: RobotParams, q: Vec2, qd: Vec2, barrier: bool) -> ModelTerms:
+    g = _arm_geometry(p, q)
+    if barrier:
+        g = jax.lax.optimization_barrier(g)
+    j = _jacobians(p, g)
+    if barrier:
+        j = jax.lax.optimization_barrier(j)
+    jd, th_d, al_d = _jacobian_dots(p, g, j, qd)
+    if barrier:
+        jd, th_d, al_d = jax.lax.optimization_barrier((jd, th_d, al_d))
+    mass, cor = _mass_coriolis(p, g, j, jd, th_d, al_d)
+    mg = _margins(g, j)
+    valid = g.reachable & jnp.all(mg.sin_alpha >= SINGULAR_TOL) & (mg.sigma_min_u >= SINGULAR_TOL)
+    return ModelTerms(jnp.arctan2(g.vy, g.vx), jnp.arctan2(g.sin_alpha, g.cos_alpha), j.all(), jd.all(),
+                      mass, cor, _gravity(p, g, j), mg, valid)
+
+
+def model_terms(p: RobotParams, q: Vec2, qd: Vec2) -> ModelTerms:
+    """IK angles, W, Ẇ, M̂, Ĉ, N̂, the singularity margins and the validity mask at (q, q̇),
+    computed in one pass with shared intermediates.  For many poses use
+    :func:`model_terms_batch`."""
+    q = _check_pose(p, q, nonsingular=False)
+    qd = _check_shape("qd", qd, (2,))
+    return _model_terms(p, q, qd, barrier=False)
+
+
+def model_terms_batch(p: RobotParams, q: Float[Array, "n 2"], qd: Float[Array, "n 2"]) -> ModelTerms:
+    """:func:`model_terms` over a batch of states (leading axis n), for workspace sweeps.
+
+    The same closed forms as the single-pose functions, vmapped, with
+    ``lax.optimization_barrier`` after the geometry, the Jacobians and their derivatives: that
+    makes XLA materialise these shared intermediates once instead of recomputing them inside
+    each of the many output kernels, several times faster over 10⁶ poses.  No validation of
+    individual poses (use ``valid``); jit it (``jax.jit(model_terms_batch)``) for repeated use.
+    """
+    _check_params(p)
+    q, qd = jnp.asarray(q, jnp.float64), jnp.asarray(qd, jnp.float64)
+    if q.ndim != 2 or q.shape[-1] != 2 or qd.shape != q.shape:
+        raise InvalidInputError(f"q and qd: expected matching shapes (n, 2), got {q.shape} and {qd.shape}")
+    return jax.vmap(lambda a, b: _model_terms(p, a, b, barrier=True))(q, qd)
 
 
 def task_dynamics(p: RobotParams, q: Vec2, qd: Vec2) -> TaskDynamics:
@@ -471,8 +590,7 @@ def gravity_task(p: RobotParams, q: Vec2) -> Vec2:
     """N̂ = WᵀN (+ end-effector weight), (2,) [N], eq. (2); 0 for the horizontal paper robot."""
     q = _check_pose(p, q, nonsingular=True)
     g = _arm_geometry(p, q)
-    jac, jac_a = _jacobians(p, g)
-    return _gravity(p, g, jac, jac_a)
+    return _gravity(p, g, _jacobians(p, g))
 
 
 def kinetic_energy(p: RobotParams, q: Vec2, qd: Vec2) -> Scalar:

@@ -1,0 +1,1 @@
+"""redpar benchmarks: ``python -m benchmarks [NAME ...]`` (``make bench`` runs them all)."""

@@ -1,0 +1,79 @@
+"""Throughput of the full model over 10⁶ workspace points: JAX (jit + vmap, float64) vs NumPy.
+
+The JAX side is :func:`redpar.model_jax.model_terms_batch` (vmap of the single-pose closed forms).
+
+``python -m benchmarks model [-- --points N --repeats R]``.  The full model is IK (θ, α), J, W,
+Ẇ, M̂, Ĉ, N̂ and the singularity margins at each (q, q̇).  Both implementations are run side by side
+in one process on the same points; the medians of R repeats are reported, with the ratio.
+Targets (issue 2): ≥ 5e6 points/s and ≥ 4× NumPy on a 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import redpar  # noqa: F401  (float64)
+from benchmarks.numpy_model import full_model_numpy
+from redpar import RobotParams
+from redpar import model_jax as mj
+
+
+def workspace_points(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """n reachable poses with margin (rejection sampling in the base triangle) and velocities."""
+    p = RobotParams.paper()
+    rng = np.random.default_rng(seed)
+    out = np.empty((0, 2))
+    while len(out) < n:
+        cand = rng.uniform([0.0, 0.0], [0.41, 0.36], size=(2 * n, 2))
+        d = np.linalg.norm(cand[:, None, :] - np.asarray(p.base_positions)[None], axis=-1)
+        out = np.concatenate([out, cand[np.all((d > 0.02) & (d < 0.39), axis=1)]])
+    return out[:n], rng.uniform(-0.5, 0.5, size=(n, 2))
+
+
+def _median_time(fn, repeats: int) -> float:
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks model")
+    ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--repeats", type=int, default=5)
+    args, _ = ap.parse_known_args(argv or [])
+    p = RobotParams.paper()
+    q, qd = workspace_points(args.points)
+    qj, qdj = jnp.asarray(q), jnp.asarray(qd)
+    fn = jax.jit(mj.model_terms_batch)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(p, qj, qdj))
+    compile_s = time.perf_counter() - t0
+    t_jax = _median_time(lambda: jax.block_until_ready(fn(p, qj, qdj)), args.repeats)
+    ref = full_model_numpy(p, q, qd)
+    t_np = _median_time(lambda: full_model_numpy(p, q, qd), max(1, args.repeats // 2))
+    got = {"theta": out.theta, "alpha": out.alpha, "W": out.jacobian_all, "Wdot": out.jacobian_all_dot,
+           "M": out.mass, "C": out.coriolis, **out.margins._asdict()}
+    worst = max(float(np.max(np.abs(np.asarray(got[k]) - ref[k]) / (1 + np.abs(ref[k])))) for k in ref)
+    n = args.points
+    print(f"points: {n:,}  devices: {jax.device_count()} x {jax.devices()[0].platform}  float64")
+    print(f"jax   (jit+vmap): {n / t_jax:14,.0f} points/s   median {t_jax * 1e3:8.1f} ms  "
+          f"(compile+first {compile_s:.2f} s)")
+    print(f"numpy (vectorised): {n / t_np:12,.0f} points/s   median {t_np * 1e3:8.1f} ms")
+    print(f"ratio jax/numpy: {t_np / t_jax:.1f}x   max relative difference: {worst:.2e}")
+    ok = worst < 1e-9
+    if not ok:
+        print("ERROR: JAX and NumPy disagree")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(__import__("sys").argv[1:]))

@@ -1,0 +1,339 @@
+"""The JAX model: analytic cases, identities, autodiff vs closed form vs finite differences,
+an independent energy-based derivation, jit/vmap, gradients in the parameters, bad inputs."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from redpar import (
+    InvalidInputError,
+    RobotParams,
+    SingularPoseError,
+    UnreachablePoseError,
+)
+from redpar import model_jax as mj
+from tests import reference_model as ref
+from tests.strategies_model import MODES, PAPER, poses, velocities
+
+P = RobotParams.paper()
+CENTROID = np.asarray(P.base_positions).mean(axis=0)
+
+# Shared compiled functions (compile once per session).
+ik = jax.jit(mj.inverse_kinematics)
+fk = jax.jit(mj.forward_kinematics)
+closure = jax.jit(mj.closure_residuals)
+jac_j = jax.jit(mj.jacobian_active)
+jac_w = jax.jit(mj.jacobian_all)
+jac_wd = jax.jit(mj.jacobian_all_dot)
+mass = jax.jit(mj.mass_matrix_task)
+cor = jax.jit(mj.coriolis_task)
+grav = jax.jit(mj.gravity_task)
+fdyn = jax.jit(mj.forward_dynamics)
+idyn = jax.jit(mj.inverse_dynamics)
+ik_ad = jax.jit(jax.jacfwd(lambda p, q: jnp.concatenate(mj.inverse_kinematics(p, q)), argnums=1))
+ref_mass = jax.jit(ref.mass_matrix_energy)
+ref_vel = jax.jit(ref.velocity_terms_lagrange)
+ref_ik = jax.jit(ref.ik_spec)
+ref_grav = jax.jit(jax.grad(ref.potential_energy_direct, argnums=1))
+
+
+def wrap(a):
+    """Angles to (−π, π]."""
+    return np.angle(np.exp(1j * np.asarray(a)))
+
+
+# ----------------------------------------------------------------- analytic cases
+
+
+def test_centroid_is_isotropic_in_default_mode():
+    sv = np.linalg.svd(np.asarray(mj.jacobian_active(P, CENTROID)), compute_uv=False)
+    ev = np.linalg.eigvalsh(np.asarray(mj.mass_matrix_task(P, CENTROID)))
+    assert sv[0] == pytest.approx(sv[1], rel=1e-12)
+    assert ev[0] == pytest.approx(ev[1], rel=1e-12)
+    # SPEC.md §6 quotes m̂ ≈ 0.31 kg there.
+    assert ev[0] == pytest.approx(0.3074, abs=5e-4)
+
+
+def test_centroid_analytic_angles():
+    # At the centroid d = 0.41/√3 for every arm; γ = acos(d / 2L); α = −2γ in mode (+,+,+).
+    d = 0.41 / np.sqrt(3)
+    gamma = np.arccos(d / 0.4)
+    _, alpha = mj.inverse_kinematics(P, CENTROID)
+    np.testing.assert_allclose(alpha, -2 * gamma, atol=1e-14)
+    mg = mj.singularity_margins(P, CENTROID)
+    np.testing.assert_allclose(mg.sin_alpha, np.sin(2 * gamma), atol=1e-14)
+    assert float(mg.cond_j) == pytest.approx(1.0, abs=1e-12)
+    # U = [u_i] for three directions 120° apart: UᵀU = 3/2 I.
+    assert float(mg.sigma_min_u) == pytest.approx(np.sqrt(1.5), abs=1e-12)
+
+
+def test_mirror_mode_mirrors_the_default():
+    mg_p = mj.singularity_margins(P, CENTROID)
+    mg_m = mj.singularity_margins(PAPER[(-1, -1, -1)], CENTROID)
+    assert float(mg_m.cond_j) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(mg_m.sin_alpha, mg_p.sin_alpha, atol=1e-14)
+
+
+def test_end_effector_mass_adds_identity():
+    q = np.array([0.3, 0.1])
+    heavy = P.replace(end_effector_mass=0.25)
+    np.testing.assert_allclose(mass(heavy, q) - mass(P, q), 0.25 * np.eye(2), atol=1e-14)
+
+
+def test_horizontal_robot_has_no_gravity_term():
+    np.testing.assert_array_equal(mj.gravity_task(P, np.array([0.3, 0.1])), np.zeros(2))
+
+
+# ----------------------------------------------------------------- identities
+
+
+@given(poses())
+def test_fk_of_ik_is_identity(pq):
+    p, q = pq
+    theta, _ = ik(p, q)
+    np.testing.assert_allclose(fk(p, theta), q, atol=1e-12)
+    np.testing.assert_allclose(closure(p, theta), 0.0, atol=1e-12)
+
+
+@given(poses())
+def test_ik_of_fk_is_identity(pq):
+    p, q = pq
+    theta, alpha = ik(p, q)
+    q2 = fk(p, theta)
+    theta2, alpha2 = ik(p, q2)
+    np.testing.assert_allclose(wrap(theta2 - theta), 0.0, atol=1e-11)
+    np.testing.assert_allclose(wrap(alpha2 - alpha), 0.0, atol=1e-11)
+
+
+@given(poses())
+def test_ik_matches_spec_trigonometric_form(pq):
+    p, q = pq
+    theta, alpha = ik(p, q)
+    th_ref, al_ref = ref_ik(p, q)
+    np.testing.assert_allclose(wrap(theta - th_ref), 0.0, atol=1e-12)
+    np.testing.assert_allclose(wrap(alpha - al_ref), 0.0, atol=1e-12)
+
+
+def test_all_eight_modes_give_distinct_solutions_at_one_pose():
+    q = CENTROID + np.array([0.01, -0.005])
+    sols = {m: np.asarray(ik(PAPER[m], q)[0]) for m in MODES}
+    for m, th in sols.items():
+        np.testing.assert_allclose(fk(PAPER[m], th), q, atol=1e-12)
+    keys = list(sols)
+    for i in range(len(keys)):
+        for j in range(i + 1, len(keys)):
+            assert np.max(np.abs(wrap(sols[keys[i]] - sols[keys[j]]))) > 0.1
+
+
+def test_closure_residual_detects_an_encoder_slip():
+    q = np.array([0.3, 0.1])
+    theta, _ = ik(P, q)
+    bad = np.asarray(theta) + np.array([0.0, 0.01, 0.0])
+    assert np.max(np.abs(closure(P, bad))) > 1e-4
+
+
+# ----------------------------------------------------------------- Jacobians
+
+
+@given(poses())
+def test_closed_form_jacobians_equal_autodiff_of_ik(pq):
+    p, q = pq
+    w = np.asarray(jac_w(p, q))
+    np.testing.assert_allclose(w, ik_ad(p, q), atol=1e-10 * max(1.0, np.abs(w).max()))
+    np.testing.assert_allclose(jac_j(p, q), w[:3], atol=0)
+
+
+@given(poses())
+def test_jacobians_equal_central_differences(pq):
+    p, q = pq
+    h = 1e-6
+    f = lambda x: np.concatenate([np.asarray(a) for a in ik(p, x)])
+    fd = np.stack([(f(q + h * e) - f(q - h * e)) / (2 * h) for e in np.eye(2)], axis=1)
+    w = np.asarray(jac_w(p, q))
+    np.testing.assert_allclose(w, fd, atol=1e-6 * max(1.0, np.abs(w).max()))
+
+
+@given(poses(), velocities)
+def test_jacobian_dot_equals_jvp(pq, qd):
+    p, q = pq
+    wd_ad = jax.jvp(lambda x: mj.jacobian_all(p, x), (q,), (qd,))[1]
+    wd = np.asarray(jac_wd(p, q, qd))
+    np.testing.assert_allclose(wd, wd_ad, atol=1e-10 * max(1.0, np.abs(wd).max()))
+
+
+# ----------------------------------------------------------------- dynamics vs the energy
+
+
+def _perturbed(p, draw_scale):
+    return p.replace(proximal_mass=p.proximal_mass * draw_scale[0], distal_mass=p.distal_mass * draw_scale[1],
+                     proximal_inertia=p.proximal_inertia * draw_scale[2],
+                     distal_inertia=p.distal_inertia * draw_scale[3],
+                     end_effector_mass=0.2 * draw_scale[4], actuator_inertia=2.5e-3 * draw_scale[5])
+
+
+scales = st.lists(st.floats(0.5, 1.5), min_size=6, max_size=6).map(np.array)
+
+
+@given(poses(), scales)
+def test_mass_matrix_equals_hessian_of_link_kinetic_energy(pq, sc):
+    p, q = pq
+    p = _perturbed(p, sc)
+    m = np.asarray(mass(p, q))
+    np.testing.assert_allclose(m, ref_mass(p, q), rtol=0, atol=1e-10 * np.abs(m).max())
+    assert np.all(np.linalg.eigvalsh(m) > 0)
+
+
+@given(poses(), velocities, scales)
+def test_coriolis_equals_lagrange_velocity_terms(pq, qd, sc):
+    p, q = pq
+    p = _perturbed(p, sc)
+    cq = np.asarray(cor(p, q, qd) @ qd)
+    ref_cq = np.asarray(ref_vel(p, q, qd))
+    np.testing.assert_allclose(cq, ref_cq, atol=1e-10 * max(1e-3, np.abs(ref_cq).max()))
+
+
+@given(poses(), velocities)
+def test_mdot_minus_2c_is_skew(pq, qd):
+    p, q = pq
+    mdot = jax.jvp(lambda x: mj.mass_matrix_task(p, x), (q,), (qd,))[1]
+    s = np.asarray(mdot - 2 * cor(p, q, qd))
+    np.testing.assert_allclose(s + s.T, 0.0, atol=1e-10 * max(1.0, np.abs(s).max()))
+
+
+@given(poses())
+def test_gravity_is_gradient_of_potential(pq):
+    p, q = pq
+    p = p.replace(gravity=(0.0, -9.81), end_effector_mass=0.1)
+    np.testing.assert_allclose(grav(p, q), ref_grav(p, q), atol=1e-12)
+
+
+@given(poses(), velocities, st.lists(st.floats(-1, 1), min_size=3, max_size=3).map(np.array))
+def test_forward_and_inverse_dynamics_are_consistent(pq, qd, tau):
+    p, q = pq
+    qdd = fdyn(p, q, qd, tau)
+    tau_mn = idyn(p, q, qd, qdd)
+    jt = np.asarray(jac_j(p, q)).T
+    np.testing.assert_allclose(jt @ np.asarray(tau_mn), jt @ tau, atol=1e-10)
+    # the min-norm torque has no component along the null space of Jᵀ
+    n = mj.null_space_vector(jac_j(p, q))
+    assert abs(float(n @ tau_mn)) < 1e-10
+
+
+def test_friction_enters_through_jacobian_transpose():
+    q, qd = np.array([0.3, 0.1]), np.array([0.05, -0.02])
+    b = 0.02
+    qdd_f = mj.forward_dynamics(P, q, qd, np.zeros(3), friction=lambda w: b * w)
+    jac = np.asarray(mj.jacobian_active(P, q))
+    qdd_ref = mj.forward_dynamics(P, q, qd, -b * jac @ qd)
+    np.testing.assert_allclose(qdd_f, qdd_ref, atol=1e-12)
+
+
+def test_kinetic_energy_is_half_qd_m_qd():
+    q, qd = np.array([0.25, 0.12]), np.array([0.3, -0.1])
+    assert float(mj.kinetic_energy(P, q, qd)) == pytest.approx(
+        float(ref.kinetic_energy_direct(P, q, qd)), rel=1e-12)
+
+
+# ----------------------------------------------------------------- transformations
+
+
+def test_jit_and_vmap_equal_eager_calls():
+    rng = np.random.default_rng(0)
+    qs = CENTROID + rng.uniform(-0.03, 0.03, size=(16, 2))
+    qds = rng.uniform(-0.5, 0.5, size=(16, 2))
+    batched = jax.jit(jax.vmap(lambda q, qd: mj.task_dynamics(P, q, qd)))(qs, qds)
+    for i in range(0, 16, 5):
+        eager = mj.task_dynamics(P, qs[i], qds[i])
+        for a, b in zip(eager, batched, strict=True):
+            np.testing.assert_allclose(a, b[i], rtol=1e-13, atol=1e-15)
+
+
+def test_vmap_over_working_modes():
+    ps = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[PAPER[m] for m in MODES])
+    conds = jax.vmap(lambda p: mj.singularity_margins(p, CENTROID).cond_j)(ps)
+    assert conds.shape == (8,)
+    assert float(conds[0]) == pytest.approx(1.0, abs=1e-12)
+    assert np.all(np.asarray(conds) >= 1.0 - 1e-12)
+
+
+def test_gradient_wrt_mass_parameter_matches_finite_differences():
+    q, qd, tau = np.array([0.3, 0.1]), np.array([0.1, 0.05]), np.array([0.1, -0.05, 0.02])
+
+    def f(m2):
+        return jnp.sum(mj.forward_dynamics(P.replace(distal_mass=m2), q, qd, tau) ** 2)
+
+    m0 = P.distal_mass
+    g = np.asarray(jax.grad(f)(jnp.asarray(m0)))
+    h = 1e-6
+    fd = np.array([(float(f(m0 + h * e)) - float(f(m0 - h * e))) / (2 * h) for e in np.eye(3)])
+    np.testing.assert_allclose(g, fd, rtol=1e-6)
+
+
+def test_grad_through_params_pytree():
+    q = np.array([0.3, 0.1])
+    g = jax.grad(lambda p: mj.mass_matrix_task(p, q)[0, 0])(P)
+    assert isinstance(g, RobotParams)
+    # M̂ = WᵀMW + m_e I: d M̂[0,0] / d m_e = 1 exactly
+    assert float(g.end_effector_mass) == pytest.approx(1.0, abs=1e-12)
+
+
+# ----------------------------------------------------------------- bad inputs
+
+
+def test_unreachable_pose_raises_naming_the_arm():
+    # (0.205, −0.06) is 0.415 m from A3 (reach 0.4 m) but within reach of arms 1 and 2.
+    with pytest.raises(UnreachablePoseError, match=r"arm 3: distance to A3 is 0.415") as exc:
+        mj.inverse_kinematics(P, np.array([0.205, -0.06]))
+    assert "arm 1" not in str(exc.value) and "arm 2" not in str(exc.value)
+
+
+def test_pose_on_serial_singularity_raises():
+    # Arm 1 stretched to within 1e-13 of its full reach 2L: |sin α1| ≈ 1e-6.
+    q = 0.4 * (1 - 1e-13) * np.array([np.cos(0.6), np.sin(0.6)])
+    assert bool(mj.reachable(P, q))
+    with pytest.raises(SingularPoseError, match="arm 1"):
+        mj.jacobian_active(P, q)
+    # margins are still defined there (that is what they measure)
+    assert float(mj.singularity_margins(P, q).sin_alpha[0]) < 1e-5
+
+
+@pytest.mark.parametrize("bad", [np.array([np.nan, 0.1]), np.array([0.3, np.inf])])
+def test_non_finite_pose_raises(bad):
+    with pytest.raises(InvalidInputError, match="finite"):
+        mj.mass_matrix_task(P, bad)
+
+
+@pytest.mark.parametrize("shape", [(3,), (2, 2), ()])
+def test_wrong_shape_raises(shape):
+    with pytest.raises(InvalidInputError, match="shape"):
+        mj.jacobian_active(P, np.zeros(shape))
+
+
+def test_wrong_params_type_raises():
+    with pytest.raises(InvalidInputError, match="RobotParams"):
+        mj.jacobian_active({"L": 0.2}, np.array([0.3, 0.1]))
+
+
+def test_collinear_elbows_raise_in_fk():
+    # All three elbows on the x-axis: θ = (0, π, ·) with B3 forced onto the line.
+    # A variant whose third base is 0.2 m above the axis: θ3 = −π/2 puts B3 on it too.
+    p2 = P.replace(base_positions=np.array([[0.0, 0.0], [0.41, 0.0], [0.205, 0.2]]))
+    theta2 = np.array([0.0, np.pi, -np.pi / 2])
+    with pytest.raises(SingularPoseError, match="collinear"):
+        mj.forward_kinematics(p2, theta2)
+
+
+def test_invalid_pose_inside_jit_gives_mask_not_nan():
+    q = np.array([1.0, 1.0])
+    out = jax.jit(mj.task_dynamics)(P, q, np.array([0.1, 0.1]))
+    for leaf in jax.tree_util.tree_leaves(out):
+        assert np.all(np.isfinite(leaf))
+    assert not bool(jax.jit(mj.pose_valid)(P, q))
+    assert bool(jax.jit(mj.pose_valid)(P, np.array([0.3, 0.1])))
+    th, al = ik(P, q)
+    assert np.all(np.isfinite(th)) and np.all(np.isfinite(al))
