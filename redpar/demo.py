@@ -1,0 +1,240 @@
+"""``redpar demo``: the whole pipeline on defaults — verify → reproduce → tune → export → deploy.
+
+Each stage is the corresponding ``redpar`` subcommand, run in this process (so JAX compiles
+once per function), writing into its own folder under ``--out``.  The demo then reads the
+stages' JSON outputs (only their documented keys) and writes a one-screen summary and
+``OUT/report.md``, which embeds every figure the stages produced.  The exit status is 0 when
+every stage succeeded, else the first failing stage's exit code.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ._cli_common import out_option, seed_option, write_json
+
+__all__ = ["Stage", "register", "run_demo"]
+
+
+@dataclass
+class Stage:
+    """One step of the pipeline: a name, its subcommand arguments, and what it produced."""
+
+    name: str
+    args: list[str]
+    folder: Path
+    exit_code: int | None = None
+    seconds: float = 0.0
+    outputs: dict[str, Any] = field(default_factory=dict)
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def _get(d: dict[str, Any], dotted: str, default: Any = None) -> Any:
+    cur: Any = d
+    for part in dotted.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            return default
+        cur = cur[part]
+    return cur
+
+
+def _fmt(x: Any, spec: str = ".3g", scale: float = 1.0, unit: str = "") -> str:
+    if isinstance(x, int | float) and not isinstance(x, bool):
+        return f"{x * scale:{spec}}{unit}"
+    return "n/a"
+
+
+def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> list[Stage]:
+    """The pipeline's stages with their command lines (paths inside ``out``)."""
+    tune = ["tune", "--out", str(out / "tune"), "--seed", str(seed)]
+    if budget is not None:
+        tune += ["--budget", str(budget)]
+    return [
+        Stage("verify", ["verify", "--out", str(out / "verify")], out / "verify"),
+        Stage("reproduce", ["reproduce", "--out", str(out / "reproduce")], out / "reproduce"),
+        Stage("tune", tune, out / "tune"),
+        Stage("export", ["export", "--gains", str(out / "tune" / "tuned.json"),
+                         "--out", str(out / "controller.json")], out),
+        Stage("deploy", ["deploy", "--artifact", str(out / "controller.json"), "--board", "sim",
+                         "--duration", f"{duration:g}", "--out", str(out / "deploy")], out / "deploy"),
+    ]
+
+
+def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: float = 10.0,
+             runner: Callable[[list[str]], int] | None = None,
+             echo: Callable[[str], None] = click.echo) -> tuple[int, dict[str, Any]]:
+    """Run the pipeline; return (exit code, summary dict).  ``runner`` runs one command line
+    (default: :func:`redpar.cli.main`)."""
+    if runner is None:
+        from .cli import main as runner  # late import: cli imports this module
+    out.mkdir(parents=True, exist_ok=True)
+    stages = build_stages(out, seed, budget, duration)
+    first_failure = 0
+    t_all = time.perf_counter()
+    for st in stages:
+        if st.name == "export" and not (out / "tune" / "tuned.json").exists():
+            st.args = [a for a in st.args if a not in ("--gains", str(out / "tune" / "tuned.json"))]
+            echo("demo: no tuned.json — exporting the paper's gains instead")
+        if st.name == "deploy" and not (out / "controller.json").exists():
+            st.exit_code = first_failure or 3
+            echo("demo: no controller.json — skipping deploy")
+            continue
+        echo(f"\n── {st.name}: redpar {' '.join(st.args)}")
+        t0 = time.perf_counter()
+        st.exit_code = int(runner(st.args))
+        st.seconds = time.perf_counter() - t0
+        echo(f"── {st.name}: exit {st.exit_code} in {st.seconds:.1f} s")
+        if st.exit_code != 0 and first_failure == 0:
+            first_failure = st.exit_code
+    total = time.perf_counter() - t_all
+    summary = _summarise(out, stages, total)
+    write_json(out / "demo.json", summary)
+    (out / "report.md").write_text(_report_md(out, stages, summary), encoding="utf-8")
+    for line in _summary_lines(summary):
+        echo(line)
+    echo(f"\nreport: {out / 'report.md'}")
+    return first_failure, summary
+
+
+def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
+    ver = _read_json(out / "verify" / "report.json")
+    rep = _read_json(out / "reproduce" / "reproduce.json")
+    tun = _read_json(out / "tune" / "tuned.json")
+    dep = _read_json(out / "deploy" / "summary.json")
+    checks = ver.get("checks", []) if isinstance(ver.get("checks"), list) else []
+    return {
+        "stages": {s.name: {"exit_code": s.exit_code, "seconds": round(s.seconds, 2)} for s in stages},
+        "total_seconds": round(total, 2),
+        "verify": {
+            "checks_passed": sum(1 for c in checks if c.get("passed")),
+            "checks_total": len(checks),
+            "failed": [c.get("name") for c in checks if not c.get("passed")],
+            "certified_area_m2": _get(ver, "certified_region.area_m2"),
+            "certified_description": _get(ver, "certified_region.description"),
+            "erratum_28_detected": ver.get("erratum_28_detected"),
+            "beta_max": ver.get("beta_max"),
+        },
+        "reproduce": {
+            "pd_steady_state_error_m": _get(rep, "pd.steady_state_error_m"),
+            "smc_steady_state_error_m": _get(rep, "smc.steady_state_error_m"),
+            "pd_rms_torque_Nm": _get(rep, "pd.rms_torque_Nm"),
+            "smc_rms_torque_Nm": _get(rep, "smc.rms_torque_Nm"),
+            "smc_chattering": _get(rep, "smc.chattering"),
+        },
+        "tune": {
+            "gains": tun.get("gains"),
+            "paper_loss": _get(tun, "heldout.paper.loss"),
+            "tuned_loss": _get(tun, "heldout.tuned.loss"),
+            "paper_sse_m": _get(tun, "heldout.paper.steady_state_error_m"),
+            "tuned_sse_m": _get(tun, "heldout.tuned.steady_state_error_m"),
+        },
+        "deploy": {
+            "ticks": dep.get("ticks"),
+            "overruns": dep.get("overruns"),
+            "lateness_us": dep.get("lateness_us"),
+            "compute_us": dep.get("compute_us"),
+            "final_error_m": dep.get("final_error_m"),
+            "safety_events": dep.get("safety_events"),
+        },
+    }
+
+
+def _summary_lines(s: dict[str, Any]) -> list[str]:
+    v, r, t, d = s["verify"], s["reproduce"], s["tune"], s["deploy"]
+    gains = t.get("gains") or {}
+    lat, comp = d.get("lateness_us") or {}, d.get("compute_us") or {}
+    stages = ", ".join(f"{k} {'ok' if x['exit_code'] == 0 else 'FAILED(' + str(x['exit_code']) + ')'}"
+                       f" {x['seconds']:.0f}s" for k, x in s["stages"].items())
+    return [
+        "",
+        "════════════════════════════ redpar demo summary ════════════════════════════",
+        f" stages       {stages}  (total {s['total_seconds']:.0f} s)",
+        f" verify       {v['checks_passed']}/{v['checks_total']} checks passed"
+        + (f"; failed: {', '.join(map(str, v['failed']))}" if v["failed"] else "")
+        + f"; erratum (28) detected: {v['erratum_28_detected']}; β_max = {_fmt(v['beta_max'], '.1f')}",
+        f" region       certified singularity-free area {_fmt(v['certified_area_m2'], '.3g', 1e4, ' cm²')}",
+        f" reproduce    steady-state error PD {_fmt(r['pd_steady_state_error_m'], '.3g', 1e3, ' mm')}"
+        f" vs SMC {_fmt(r['smc_steady_state_error_m'], '.3g', 1e3, ' mm')};"
+        f" rms torque PD {_fmt(r['pd_rms_torque_Nm'], '.3g')} / SMC {_fmt(r['smc_rms_torque_Nm'], '.3g')} N·m",
+        f" tune         Λ = {gains.get('lam', 'n/a')}, K = {gains.get('k', 'n/a')}, β = {gains.get('beta', 'n/a')}"
+        f"  (paper Λ = 7.5, K = 8)",
+        f"              held-out loss {_fmt(t['paper_loss'])} → {_fmt(t['tuned_loss'])}; steady-state error"
+        f" {_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → {_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}",
+        f" deploy       {d.get('ticks', 'n/a')} ticks, {d.get('overruns', 'n/a')} overruns; lateness p50/p99"
+        f" {_fmt(lat.get('p50'), '.0f')}/{_fmt(lat.get('p99'), '.0f')} µs; compute p50/p99"
+        f" {_fmt(comp.get('p50'), '.1f')}/{_fmt(comp.get('p99'), '.1f')} µs;"
+        f" final error {_fmt(d.get('final_error_m'), '.3g', 1e3, ' mm')}",
+        "═════════════════════════════════════════════════════════════════════════════",
+    ]
+
+
+def _figures(folder: Path, root: Path) -> list[str]:
+    if not folder.is_dir():
+        return []
+    return [f"![{p.stem}]({p.relative_to(root).as_posix()})" for p in sorted(folder.glob("*.png"))]
+
+
+def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
+    v, r, t, d = s["verify"], s["reproduce"], s["tune"], s["deploy"]
+    lines = ["# redpar demo report", "",
+             "The whole pipeline on defaults: verification of the model and the paper's claims, the",
+             "reproduction of the paper's two experiments, gradient tuning of the SMC, export of the tuned",
+             "controller and a 10 s run of the 1 kHz deploy loop on the simulated board.", "",
+             "```", *_summary_lines(s)[2:-1], "```", "",
+             "| stage | command | exit | seconds |", "|---|---|---|---|"]
+    for st in stages:
+        lines.append(f"| {st.name} | `redpar {' '.join(st.args)}` | {st.exit_code} | {st.seconds:.1f} |")
+    lines += ["", "## 1. Verification", "",
+              f"{v['checks_passed']} of {v['checks_total']} checks passed. The erratum in eq. (28) was "
+              f"{'detected' if v['erratum_28_detected'] else 'NOT detected'}. "
+              f"Largest stable tanh slope at 1 kHz: β_max = {_fmt(v['beta_max'], '.1f')} s/m. "
+              f"Certified region: {v['certified_description'] or 'n/a'} "
+              f"(area {_fmt(v['certified_area_m2'], '.4g', 1e4, ' cm²')}). "
+              "Full report: [verify/report.md](verify/report.md).", "",
+              *_figures(out / "verify", out), "",
+              "## 2. The paper's experiments", "",
+              f"PD (K_p = 110, K_v = 5) to (0.3, 0.15): mean steady-state error "
+              f"{_fmt(r['pd_steady_state_error_m'], '.3g', 1e3, ' mm')}; SMC (Λ = 7.5, K = 8) to (0.3, 0.1): "
+              f"{_fmt(r['smc_steady_state_error_m'], '.3g', 1e3, ' mm')}. Chattering (total variation of τ "
+              f"per second) {_fmt(r['smc_chattering'])} N·m/s. Details: "
+              "[reproduce/reproduce.json](reproduce/reproduce.json).", "",
+              *_figures(out / "reproduce", out), "",
+              "## 3. Tuning", "",
+              f"Tuned gains: `{json.dumps(t.get('gains'))}`. Held-out objective {_fmt(t['paper_loss'])} "
+              f"(paper's gains) → {_fmt(t['tuned_loss'])} (tuned); steady-state error "
+              f"{_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → {_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}.", "",
+              *_figures(out / "tune", out), "",
+              "## 4. Deploy (simulated board, real time)", "",
+              f"{d.get('ticks')} ticks, {d.get('overruns')} overruns, safety events {d.get('safety_events')}; "
+              f"lateness {d.get('lateness_us')} µs; compute {d.get('compute_us')} µs; final error "
+              f"{_fmt(d.get('final_error_m'), '.3g', 1e3, ' mm')}. Summary: "
+              "[deploy/summary.json](deploy/summary.json).", "",
+              *_figures(out / "deploy", out), ""]
+    return "\n".join(lines)
+
+
+def register(group: click.Group) -> None:
+    @group.command("demo")
+    @out_option("out")
+    @seed_option
+    @click.option("--budget", type=click.IntRange(min=1), default=None,
+                  help="Tuning budget (optimiser steps); default: tune's own default.")
+    @click.option("--duration", type=click.FloatRange(min=0.1, max=3600), default=10.0, show_default=True,
+                  help="Seconds of the real-time deploy run on the simulated board.")
+    def demo(out: Path, seed: int, budget: int | None, duration: float) -> int:
+        """Run the whole pipeline (verify → reproduce → tune → export → deploy) and write OUT/report.md."""
+        code, _ = run_demo(out, seed=seed, budget=budget, duration=duration)
+        return code

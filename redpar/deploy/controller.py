@@ -1,0 +1,206 @@
+"""The per-tick controller of the deploy loop: no JAX, no per-tick arrays.
+
+One call of :meth:`TickController.step` does the whole tick:
+
+1. encoder counts (raw 24-bit) → unwrapped counts → joint angles θ
+   (:class:`~redpar.deploy.estimator.EncoderDecoder`);
+2. θ → end point q by FK and the closure residual
+   (:meth:`~redpar.deploy.model_np.ScalarModel.forward_kinematics`);
+3. q → velocity estimate q̇ by the filtered difference (:class:`~redpar.deploy.estimator.VelocityFilter`);
+4. guards: region (workspace / certified region), ‖q̇‖, closure residual, singularity margin, finiteness;
+5. SMC law (26) with tanh(β·) and minimum-norm distribution (17)–(18)
+   (:meth:`~redpar.deploy.model_np.ScalarModel.smc_torque`, checked against :func:`redpar.control.smc_force`
+   and
+   :func:`redpar.model_jax.min_norm_distribution` to 1e-9);
+6. torque limits (clip, counted) and the 14-bit ±10 V DAC codes: V = τ / torque_per_volt,
+   code = 2^(b−1) + round(V / V_range · 2^(b−1)) clipped to [0, 2^b − 1] (the s626 convention: 8192 is 0 V).
+
+If a guard trips, the tick's output is the zero-torque code and the trip flag is returned; the loop then
+stops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .artifact import ControllerArtifact
+from .estimator import EncoderDecoder, VelocityFilter
+from .model_np import ScalarModel
+from .safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRIP_MASK, VELOCITY, WORKSPACE
+
+__all__ = ["DacCodec", "TickController"]
+
+
+class DacCodec:
+    """Joint torque ↔ DAC code for the three analog outputs (amplifier calibration of the artifact).
+
+    ``zero_code`` = 2^(bits−1) is 0 V; one code is V_range / 2^(bits−1) volts.
+    """
+
+    def __init__(
+        self, torque_per_volt: tuple[float, float, float], dac_range_v: float, dac_bits: int
+    ) -> None:
+        self.half = 1 << (int(dac_bits) - 1)
+        self.max_code = (1 << int(dac_bits)) - 1
+        self.zero_code = self.half
+        self.tpv = tuple(float(v) for v in torque_per_volt)
+        self.range_v = float(dac_range_v)
+        #: codes per N·m, per joint
+        self.k = tuple(self.half / (self.range_v * t) for t in self.tpv)
+        #: N·m per code, per joint
+        self.kinv = tuple(self.range_v * t / self.half for t in self.tpv)
+
+    def code(self, i: int, tau: float) -> int:
+        c = self.half + round(tau * self.k[i])
+        return 0 if c < 0 else (self.max_code if c > self.max_code else c)
+
+    def torque(self, i: int, code: int) -> float:
+        """The torque the amplifier produces for ``code`` (quantised) [N·m]."""
+        return (code - self.half) * self.kinv[i]
+
+    def volts(self, code: int) -> float:
+        return (code - self.half) * self.range_v / self.half
+
+
+class TickController:
+    """Estimation and SMC for one artifact; mutable state lives here (the filter, the counter history).
+
+    After :meth:`step`, the attributes hold the tick's values for logging: ``theta1..3`` [rad], ``x, y`` [m],
+    ``vx, vy`` [m/s], ``residual`` [m], ``s1, s2`` [m/s], ``tau_cmd1..3`` (before limits) and ``tau1..3``
+    (the quantised torque the codes stand for) [N·m], ``codes`` (list of 3 ints), ``min_sin`` and ``flags``.
+    """
+
+    def __init__(self, art: ControllerArtifact) -> None:
+        self.art = art
+        self.model = ScalarModel(art.robot)
+        self.decoder = EncoderDecoder(art.drive, bits=art.counter_bits)
+        self.filter = VelocityFilter(art.velocity_cutoff_hz)
+        d = art.drive
+        self.dac = DacCodec(
+            tuple(np.asarray(d.torque_per_volt, float).tolist()), float(d.dac_range_v), int(d.dac_bits)
+        )
+        full_scale = [self.dac.range_v * t for t in self.dac.tpv]
+        self.tau_max = tuple(min(float(a), b) for a, b in zip(art.limits.torque_nm, full_scale, strict=True))
+        g = art.gains
+        lam = np.asarray(g.lam, float)
+        k = np.asarray(g.k, float)
+        beta = np.asarray(g.beta, float)
+        self.gains = (float(lam[0]), float(lam[1]), float(k[0]), float(k[1]), float(beta[0]), float(beta[1]))
+        self.target = (float(art.target[0]), float(art.target[1]))
+        lim = art.limits
+        self.v2_max = lim.task_speed_m_s**2
+        self.res_max = lim.closure_residual_m
+        self.sin_min = lim.min_sin_alpha
+        self.region = art.region
+        self.zero_codes = [self.dac.zero_code] * 3
+        self.saturation_count = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history (counters, filter); outputs zero."""
+        self.decoder.reset()
+        self.filter.reset()
+        self.codes = list(self.zero_codes)
+        self.theta1 = self.theta2 = self.theta3 = 0.0
+        self.x = self.y = self.vx = self.vy = 0.0
+        self.residual = self.s1 = self.s2 = 0.0
+        self.tau_cmd1 = self.tau_cmd2 = self.tau_cmd3 = 0.0
+        self.tau1 = self.tau2 = self.tau3 = 0.0
+        self.min_sin = 1.0
+        self.flags = 0
+
+    def step(self, r1: int, r2: int, r3: int, dt: float) -> int:
+        """One tick from raw counter readings; ``dt`` [s] is the time since the previous sample.
+
+        Returns the tick's safety flags (see :mod:`redpar.deploy.safety`); ``self.codes`` holds the DAC codes
+        to
+        write (the zero code when a trip flag is set)."""
+        t1, t2, t3 = self.decoder.update(r1, r2, r3)
+        self.theta1 = t1
+        self.theta2 = t2
+        self.theta3 = t3
+        x, y, den, res = self.model.forward_kinematics(t1, t2, t3)
+        self.x = x
+        self.y = y
+        self.residual = res
+        vx, vy = self.filter.update(x, y, dt)
+        self.vx = vx
+        self.vy = vy
+        flags = 0
+        if not (res <= self.res_max):  # also catches NaN / collinear elbows (res = inf)
+            flags |= CLOSURE
+        if not self.region.contains(x, y):
+            flags |= WORKSPACE
+        if vx * vx + vy * vy > self.v2_max:
+            flags |= VELOCITY
+        codes = self.codes
+        if flags:
+            self.flags = flags
+            self._zero()
+            return flags
+        lam1, lam2, k1, k2, b1, b2 = self.gains
+        xd, yd = self.target
+        tc1, tc2, tc3, _, _, s1, s2, msin = self.model.smc_torque(
+            x, y, vx, vy, xd, yd, lam1, lam2, k1, k2, b1, b2
+        )
+        self.s1 = s1
+        self.s2 = s2
+        self.min_sin = msin
+        self.tau_cmd1 = tc1
+        self.tau_cmd2 = tc2
+        self.tau_cmd3 = tc3
+        if not (msin >= self.sin_min):
+            flags |= SINGULAR
+        if not (math.isfinite(tc1) and math.isfinite(tc2) and math.isfinite(tc3)):
+            flags |= FAULT
+        if flags & TRIP_MASK:
+            self.flags = flags
+            self._zero()
+            return flags
+        m1, m2, m3 = self.tau_max
+        if tc1 > m1:
+            tc1 = m1
+            flags |= SATURATED
+        elif tc1 < -m1:
+            tc1 = -m1
+            flags |= SATURATED
+        if tc2 > m2:
+            tc2 = m2
+            flags |= SATURATED
+        elif tc2 < -m2:
+            tc2 = -m2
+            flags |= SATURATED
+        if tc3 > m3:
+            tc3 = m3
+            flags |= SATURATED
+        elif tc3 < -m3:
+            tc3 = -m3
+            flags |= SATURATED
+        if flags:
+            self.saturation_count += 1
+        dac = self.dac
+        half, top, k, kinv = dac.half, dac.max_code, dac.k, dac.kinv
+        c1 = half + round(tc1 * k[0])
+        c2 = half + round(tc2 * k[1])
+        c3 = half + round(tc3 * k[2])
+        c1 = 0 if c1 < 0 else (top if c1 > top else c1)
+        c2 = 0 if c2 < 0 else (top if c2 > top else c2)
+        c3 = 0 if c3 < 0 else (top if c3 > top else c3)
+        codes[0] = c1
+        codes[1] = c2
+        codes[2] = c3
+        self.tau1 = (c1 - half) * kinv[0]
+        self.tau2 = (c2 - half) * kinv[1]
+        self.tau3 = (c3 - half) * kinv[2]
+        self.flags = flags
+        return flags
+
+    def _zero(self) -> None:
+        z = self.dac.zero_code
+        codes = self.codes
+        codes[0] = z
+        codes[1] = z
+        codes[2] = z
+        self.tau1 = self.tau2 = self.tau3 = 0.0

@@ -1,0 +1,220 @@
+"""The simulated board: the plant of :mod:`redpar.sim` advanced by the clock between calls.
+
+Between two calls the plant integrates :func:`redpar.sim.plant_step` (RK4 substeps, stick–slip friction by
+default) over the time that really passed on the board's clock, holding the torque last written (ZOH), so
+timing
+faults have physical consequences: a late tick holds the old torque longer, a stall lets the robot coast.  The
+plant step is compiled once in :meth:`SimBoard.configure` (``jax.jit``, a warm-up call included); the loop
+only
+calls the compiled function, never JAX tracing or compilation.
+
+Sensing and actuation go through the same conversions as the hardware: the joint angles of the true pose
+(inverse
+kinematics in the working mode) are quantised to encoder counts (the sim's mid-count rounding), wrapped to the
+counters' 24 bits; the DAC codes become volts (14 bit, ±10 V) and torques by the amplifier calibration,
+clipped
+at the drive's torque limit (:func:`redpar.sim.saturate_torque`'s rule).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from ..errors import BoardError
+from ..params import FrictionParams, PlantParams, RobotParams
+from .artifact import ControllerArtifact
+from .clock import Clock, RealClock
+from .controller import DacCodec
+from .estimator import EncoderDecoder
+from .model_np import ScalarModel
+
+__all__ = ["SimBoard"]
+
+
+class SimBoard:
+    """A simulated robot behind the :class:`~redpar.deploy.board.Board` protocol.
+
+    Args:
+        q0, qd0: the true initial end point [m] (default: the base centroid) and velocity [m/s].
+        robot: the true robot (default: the artifact's model robot); the plant adds the rotor inertia.
+        friction: joint friction of the plant (default :class:`~redpar.params.FrictionParams` defaults).
+        friction_mode: ``"stick_slip"`` (default), ``"smooth"`` or ``"none"`` (see :mod:`redpar.sim`).
+        substeps: RK4 substeps per plant step (2: h ≤ 0.5 ms; the closed-loop simulation uses 4 — the board's
+            plant step runs on the loop's thread every tick, and on a 2-core machine its cost, about 60 µs for
+            2
+            substeps against 100 µs for 4, matters more than the last digits of the integration);
+            max_step_s: the longest interval integrated in one step [s].
+        hold_s: a write later than this after the last read first integrates the plant with the old torque up
+        to
+            the write (a stall between read and write has its physical effect); a prompt write (the compute
+            time,
+            tens of µs) switches the torque without a plant step, which halves the board's cost per tick.
+        clock: the time source (a :class:`~redpar.deploy.clock.VirtualClock` makes the run faster than real
+        time).
+    """
+
+    def __init__(
+        self,
+        q0: Sequence[float] | None = None,
+        qd0: Sequence[float] = (0.0, 0.0),
+        robot: RobotParams | None = None,
+        friction: FrictionParams | None = None,
+        friction_mode: str = "stick_slip",
+        substeps: int = 2,
+        max_step_s: float = 1e-3,
+        hold_s: float = 2e-4,
+        clock: Clock | None = None,
+    ) -> None:
+        self.name = "sim"
+        self.q0 = None if q0 is None else (float(q0[0]), float(q0[1]))
+        self.qd0 = (float(qd0[0]), float(qd0[1]))
+        self._robot = robot
+        self.friction = FrictionParams() if friction is None else friction
+        self.friction_mode = friction_mode
+        self.substeps = int(substeps)
+        self.max_step_s = float(max_step_s)
+        self.hold_s = float(hold_s)
+        self.clock: Clock = RealClock() if clock is None else clock
+        self.counts = [0, 0, 0]
+        self._lock = threading.Lock()
+        self.active = False
+        self.latched = True
+        self.configured = False
+        #: (time, τ (3,)) of every change of the applied torque, and the times outputs were zeroed.
+        self.torque_events: list[tuple[float, tuple[float, float, float]]] = []
+        self.zero_times: list[float] = []
+        self.steps = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    def configure(self, art: ControllerArtifact) -> None:
+        import jax
+        import jax.numpy as jnp
+
+        from .. import sim
+
+        robot = art.robot if self._robot is None else self._robot
+        self.robot = robot
+        self.plant = PlantParams(drive=art.drive, friction=self.friction)
+        mode, nsub = self.friction_mode, self.substeps
+
+        def step(q: Any, qd: Any, tau: Any, dt: Any) -> Any:
+            new = sim.plant_step(
+                robot, self.plant, sim.PlantState(q, qd), tau, dt, friction_mode=mode, substeps=nsub
+            )
+            return jnp.concatenate([new.q, new.qd])
+
+        self._step = jax.jit(step)
+        self.model = ScalarModel(robot)
+        self.decoder = EncoderDecoder(art.drive, bits=art.counter_bits)
+        d = art.drive
+        self.dac = DacCodec(
+            tuple(np.asarray(d.torque_per_volt, float).tolist()), float(d.dac_range_v), int(d.dac_bits)
+        )
+        self.tau_limit = tuple(float(v) for v in np.asarray(d.torque_limit, float))
+        q0 = self.q0 if self.q0 is not None else tuple(np.asarray(robot.base_positions).mean(axis=0).tolist())
+        if not self.model.reachable(q0[0], q0[1]):
+            raise BoardError(f"sim: start pose {list(q0)} m is out of reach")
+        self.state = np.array([q0[0], q0[1], self.qd0[0], self.qd0[1]], dtype=np.float64)
+        self.tau = np.zeros(3)
+        # compile (and check) once, off the loop's path
+        out = np.asarray(self._step(self.state[:2], self.state[2:], self.tau, np.float64(1e-3)))
+        if not np.all(np.isfinite(out)):
+            raise BoardError("sim: the plant step is not finite at the start pose")
+        self._sense()
+        self.configured = True
+
+    def activate(self) -> None:
+        if not self.configured:
+            raise BoardError("sim: activate() before configure()")
+        with self._lock:
+            self.t_last = self.clock.now()
+            self.tau = np.zeros(3)
+            self.latched = False
+            self.active = True
+            self.torque_events.append((self.t_last, (0.0, 0.0, 0.0)))
+
+    def _advance(self, t: float) -> None:
+        dt = t - self.t_last
+        st = self.state
+        while dt > 1e-9:
+            h = dt if dt <= self.max_step_s else self.max_step_s
+            st = np.asarray(self._step(st[:2], st[2:], self.tau, np.float64(h)))
+            dt -= h
+            self.steps += 1
+        if not (
+            math.isfinite(st[0]) and math.isfinite(st[1]) and math.isfinite(st[2]) and math.isfinite(st[3])
+        ):
+            raise BoardError(f"sim: the plant diverged (state {st.tolist()})")
+        self.state = st
+        if t > self.t_last:
+            self.t_last = t
+
+    def _sense(self) -> None:
+        x, y = float(self.state[0]), float(self.state[1])
+        if not self.model.reachable(x, y):
+            raise BoardError(f"sim: the end point ({x:.4f}, {y:.4f}) m left the reachable workspace")
+        r = self.decoder.counts_for_angles(self.model.inverse_kinematics(x, y))
+        c = self.counts
+        c[0], c[1], c[2] = r
+
+    def read(self, now: float) -> float:
+        with self._lock:
+            t = self.clock.now()
+            self._advance(t)
+            self._sense()
+        return t
+
+    def write(self, codes: list[int]) -> None:
+        if not self.active:
+            raise BoardError("sim: write() while not active")
+        with self._lock:
+            t = self.clock.now()
+            if t - self.t_last > self.hold_s:  # a slow tick: the old torque was held meanwhile
+                self._advance(t)
+            if self.latched:
+                return
+            tau = np.empty(3)
+            for i in range(3):
+                v = self.dac.torque(i, int(codes[i]))
+                lim = self.tau_limit[i]
+                tau[i] = lim if v > lim else (-lim if v < -lim else v)
+            if not np.array_equal(tau, self.tau):
+                self.torque_events.append((t, (float(tau[0]), float(tau[1]), float(tau[2]))))
+            self.tau = tau
+
+    def zero_outputs(self) -> None:
+        if not self.configured:
+            return
+        with self._lock:
+            t = self.clock.now()
+            if self.active:
+                try:
+                    self._advance(t)
+                except BoardError:
+                    pass  # zeroing must not fail; the divergence shows on the next read
+            self.tau = np.zeros(3)
+            self.latched = True
+            self.zero_times.append(t)
+            self.torque_events.append((t, (0.0, 0.0, 0.0)))
+
+    def deactivate(self) -> None:
+        if not self.configured:
+            return
+        self.zero_outputs()
+        self.active = False
+
+    # ------------------------------------------------------------------ inspection
+    @property
+    def q(self) -> tuple[float, float]:
+        """The true end point [m]."""
+        return float(self.state[0]), float(self.state[1])
+
+    @property
+    def applied_torque(self) -> tuple[float, float, float]:
+        """The torque the plant feels now [N·m]."""
+        return float(self.tau[0]), float(self.tau[1]), float(self.tau[2])

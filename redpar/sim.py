@@ -1,0 +1,671 @@
+"""The simulated plant and the closed loop at 1 kHz (SPEC.md §5; paper Section IV).
+
+The plant is the paper's reduced model (eq. (15), :mod:`redpar.model_jax`, the single source of
+truth) plus what the paper does not model: viscous + Coulomb friction at the actuated joints
+(eq. (29)–(31)), rotor inertia N²J_m, encoder quantisation, torque saturation, a zero-order hold
+at the control period with an optional sample of computation delay, and integrator substeps.
+The closed loop is a ``jax.lax.scan`` over control ticks, ``vmap``-ed over scenarios and
+differentiable in the gains (``friction="smooth"``).
+
+Public API (a contract the tuning and deploy packages code against)
+--------------------------------------------------------------------
+- :class:`Scenario` (PyTree, every leaf an array, so a batch is a Scenario with a leading axis on
+  every leaf): ``target`` (2,) m, ``q0`` (2,) m, ``qd0`` (2,) m/s, ``robot`` (the TRUE robot,
+  without rotor inertia: the plant adds N²J_m itself via :meth:`PlantParams.robot`), ``plant``
+  (:class:`~redpar.params.PlantParams`), ``velocity_cutoff_hz`` () Hz (the estimator's bandwidth,
+  a leaf so that tuning can differentiate it).  Build one with :meth:`Scenario.make`; stack
+  several with :func:`stack_scenarios`.
+- :class:`SimConfig` (frozen, hashable: shapes and branches): ``duration`` s, ``dt`` s (control
+  period), ``substeps`` (RK4 steps per tick), ``delay_steps`` ∈ {0, 1}, ``friction`` ∈
+  {"smooth", "stick_slip", "none"}, ``quantize``, ``saturate``, ``max_speed`` m/s.
+- :class:`Trajectory` (NamedTuple; with a leading batch axis from :func:`simulate_batch`):
+  ``t`` (T,), ``q``/``qd`` (T, 2) true state at t_k, ``q_est``/``qd_est`` (T, 2) what the
+  controller saw at t_k, ``tau_cmd`` (T, 3) the controller's output at t_k, ``tau`` (T, 3) the
+  torque applied on [t_k, t_k+1) (delayed and saturated), ``saturated`` (T,) bool (the applied
+  torque was clipped), ``stuck`` (T,) bool (stick–slip: the plant ended the tick stuck),
+  ``q_final``/``qd_final`` (2,) state at t_T, ``diverged`` () bool, ``diverged_tick`` () int
+  (−1 if not), ``saturation_count`` () int.
+- :func:`simulate` (one scenario), :func:`simulate_batch` (a batch): traceable (use them inside
+  ``jax.grad``/``jit``); called eagerly they compile, run, and raise
+  :class:`~redpar.errors.SimulationDiverged` if any scenario diverged (``check=False`` returns
+  the flags instead).  :func:`make_batch_simulator` returns one cached, jitted
+  ``run(model_robot, gains, scenarios) -> Trajectory`` per (controller factory, config), so that
+  sweeps over gains (β, friction, start poses) reuse one compilation.
+- :func:`plant_step` (one ZOH interval: ``substeps`` RK4 steps), :func:`plant_derivative`,
+  :func:`saturate_torque`, :func:`encoder_counts`, :func:`angles_from_counts`,
+  :func:`measure_position`, :func:`velocity_filter_coefficient`, :func:`estimator_init`,
+  :func:`estimator_update` — the pieces of the loop, exposed for the simulated board and deploy.
+- Metrics: :func:`steady_state_error`, :func:`total_variation`, :func:`rms_torque`.
+
+The loop, tick k (t_k = k·dt)
+-----------------------------
+1. Measure: θ = IK(q(t_k)) in the working mode; with ``quantize`` the encoder reading is
+   θ̂ = h + Δ·round((θ − h)/Δ), Δ = ``DriveParams.rad_per_count`` = 2π/(cpr·N), h =
+   ``home_offset`` (the mid-count convention: a counter value n read as h + n·Δ is within ±Δ/2
+   of the truth when the counter is zeroed half a count from the edge — deploy must use the same
+   reading).  The rounding is a straight-through estimator (value quantised, derivative 1) so
+   gradients still flow through the feedback.  q̂_k = FK(θ̂) (eqs. (3)–(5)).
+2. Estimate the velocity, exactly as deploy does: a first-order low-pass filtered backward
+   difference of the measured positions,
+       v̂_k = a·v̂_{k−1} + (1 − a)·(q̂_k − q̂_{k−1})/dt,   a = exp(−2π f_c dt),
+   started with q̂_{−1} = q̂_0, v̂_{−1} = 0 (the estimator does not know q̇0).  f_c → ∞ gives
+   the raw difference (a = 0).
+3. Control: τ_cmd,k = controller.update(state, q̂_k, v̂_k, target).
+4. Apply: τ_k = τ_cmd,k (``delay_steps=0``) or τ_cmd,k−1 (``delay_steps=1``, τ_cmd,−1 = 0), then
+   with ``saturate`` each component is clipped to ±``torque_limit`` (the amplifier; counted in
+   ``saturated``).  τ_k is held on [t_k, t_k+1) (ZOH).
+5. Integrate the plant over dt with ``substeps`` classical RK4 steps (h = dt/substeps).
+6. Divergence: a non-finite state, a pose that is unreachable or singular
+   (:func:`~redpar.model_jax.pose_valid` with ε = 1e-6), or ‖q̇‖ > ``max_speed`` sets the flag;
+   from that tick on the state is frozen (never NaN), and the eager wrappers raise.
+
+The plant, M̂ q̈ + Ĉ q̇ + N̂ + Jᵀ f = Jᵀ τ (eq. (31))
+-----------------------------------------------------
+M̂, Ĉ, N̂, J from :func:`redpar.model_jax.task_dynamics` of ``plant.robot(robot)`` (rotor inertia
+N²J_m added at each actuated joint).  Friction at the actuated joints, ω = q̇_a = J q̇:
+
+- ``"none"``: f = 0 (the paper's design model).
+- ``"smooth"``: f = b ω + τ_c tanh(ω/ω₀), ω₀ = ``FrictionParams.smoothing_velocity`` (for
+  gradients).
+- ``"stick_slip"``: Coulomb friction that really sticks, by a task-space Karnopp / time-stepping
+  rule.  The joints' Coulomb torques |f_i| ≤ τ_c,i act on the end point through Jᵀ, so the
+  task-space forces static friction can supply form the zonotope Z = {Jᵀf : |f_i| ≤ τ_c,i} (a
+  hexagon whose edges are parallel to the rows of J).  At the start of each substep let
+  F_a = Jᵀ(τ − bω) − Ĉq̇ − N̂ be the applied (non-Coulomb) task force and F* = F_a + M̂q̇/h the
+  force friction would have to cancel to bring the end point to rest within the substep (the
+  implicit-Euler stick condition).  If F* ∈ Z the plant **sticks**: q̇ ← 0 and q stays (exactly).
+  Otherwise it slips: RK4 with f = bω + τ_c sgn(ω), the sign taken from ω = Jq̇ at each stage
+  (from J M̂⁻¹F_a, the direction of the impending motion, where q̇ = 0 exactly).  Membership of the
+  zonotope is a closed form: F ∈ Z iff |n_kᵀF| ≤ Σ_i τ_c,i |n_kᵀJ_i| for the normals n_k ⟂ J_k
+  (k = 1, 2, 3).  Limitation: a motion that keeps one joint at rest while the others slide (q̇ ⟂
+  J_k) is not given a separate static state; that joint's friction chatters within the substep
+  there, which has measure zero in the experiments.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import model_jax as mj
+from ._pytree import is_concrete, pytree_dataclass
+from ._types import Array, Mask, Mat2, Mat32, Scalar, Vec2, Vec3
+from .control import Controller, ControllerState
+from .errors import InvalidInputError, ParameterError, SimulationDiverged
+from .params import DriveParams, FrictionParams, PlantParams, RobotParams
+
+__all__ = [
+    "DEFAULT_VELOCITY_CUTOFF_HZ",
+    "FRICTION_MODES",
+    "EstimatorState",
+    "PlantState",
+    "Scenario",
+    "SimConfig",
+    "Trajectory",
+    "angles_from_counts",
+    "encoder_counts",
+    "estimator_init",
+    "estimator_update",
+    "friction_capacity_contains",
+    "make_batch_simulator",
+    "measure_position",
+    "plant_derivative",
+    "plant_energy",
+    "plant_step",
+    "rms_torque",
+    "saturate_torque",
+    "simulate",
+    "simulate_batch",
+    "stack_scenarios",
+    "steady_state_error",
+    "total_variation",
+    "velocity_filter_coefficient",
+]
+
+#: Friction models of the plant (see the module docstring).
+FRICTION_MODES: tuple[str, ...] = ("smooth", "stick_slip", "none")
+
+#: Default bandwidth of the velocity estimator [Hz].  The raw 1 kHz difference of 1×-quadrature
+#: encoder positions is noisy (one count, ≈ 36 µm at C, per ms is 36 mm/s); 100 Hz removes most
+#: of that while adding only ≈ 1.6 ms of lag (a = exp(−2π·100·1e-3) ≈ 0.53), which keeps the
+#: paper's PD and the SMC inside their sampled-loop stability margins.
+DEFAULT_VELOCITY_CUTOFF_HZ: float = 100.0
+
+#: Divergence test: |sin α_i| and σ_min(U) must stay above this (SPEC.md §3 margins).
+_DIVERGENCE_EPS = 1e-6
+
+
+# --------------------------------------------------------------------------- data
+
+
+@pytree_dataclass
+class Scenario:
+    """One closed-loop experiment.  Every leaf is an array, so a batch of scenarios is one
+    Scenario whose leaves carry a leading batch axis (see :func:`stack_scenarios`).
+
+    - ``target`` (2,) m: the set point q_d (world frame).
+    - ``q0`` (2,) m, ``qd0`` (2,) m/s: the true initial state.
+    - ``robot``: the TRUE robot (masses may differ from the controller's model; optional
+      end-effector mass).  Rotor inertia is added by the plant (``plant.robot(robot)``).
+    - ``plant``: drives (limits, encoder) and friction.
+    - ``velocity_cutoff_hz`` () Hz: bandwidth f_c of the velocity estimator.
+    """
+
+    target: Any
+    q0: Any
+    qd0: Any
+    robot: RobotParams
+    plant: PlantParams
+    velocity_cutoff_hz: Any
+
+    @classmethod
+    def make(cls, target: Sequence[float] | Array, q0: Sequence[float] | Array,
+             qd0: Sequence[float] | Array = (0.0, 0.0), robot: RobotParams | None = None,
+             plant: PlantParams | None = None,
+             velocity_cutoff_hz: float = DEFAULT_VELOCITY_CUTOFF_HZ) -> Scenario:
+        """A validated scenario (the paper's robot and the default plant unless given).
+
+        Raises :class:`InvalidInputError` for wrong shapes or non-finite values, and
+        :class:`~redpar.errors.UnreachablePoseError` if ``q0`` or ``target`` is out of reach.
+        """
+        robot = RobotParams.paper() if robot is None else robot
+        plant = PlantParams.default() if plant is None else plant
+        if not isinstance(robot, RobotParams):
+            raise InvalidInputError(f"Scenario.robot must be RobotParams, got {type(robot).__name__}")
+        if not isinstance(plant, PlantParams):
+            raise InvalidInputError(f"Scenario.plant must be PlantParams, got {type(plant).__name__}")
+        vals = {}
+        for name, v in (("target", target), ("q0", q0), ("qd0", qd0)):
+            arr = np.asarray(v, dtype=np.float64)
+            if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+                raise InvalidInputError(f"Scenario.{name}: expected 2 finite numbers, got {v!r}")
+            vals[name] = jnp.asarray(arr)
+        fc = float(velocity_cutoff_hz)
+        if not (np.isfinite(fc) and fc > 0):
+            raise InvalidInputError(f"Scenario.velocity_cutoff_hz must be > 0, got {velocity_cutoff_hz!r}")
+        for name in ("target", "q0"):
+            mj.inverse_kinematics(robot, vals[name])  # raises UnreachablePoseError eagerly
+        return cls(target=vals["target"], q0=vals["q0"], qd0=vals["qd0"], robot=robot, plant=plant,
+                   velocity_cutoff_hz=jnp.asarray(fc))
+
+
+def stack_scenarios(scenarios: Sequence[Scenario]) -> Scenario:
+    """Stack scenarios into one batched Scenario (leading axis on every leaf)."""
+    if len(scenarios) == 0:
+        raise InvalidInputError("stack_scenarios: need at least one scenario")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *scenarios)
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static settings of a simulation (hashable: changing one recompiles).
+
+    - ``duration`` s (default 3.0) and ``dt`` s, the control period (1e-3, the paper's 1 kHz);
+      T = round(duration/dt) ticks.
+    - ``substeps``: RK4 steps of the plant per tick (4: h = 0.25 ms).
+    - ``delay_steps``: 0 or 1 sample of computation delay.
+    - ``friction``: "smooth" (differentiable; the default, for tuning), "stick_slip" (for
+      evaluation) or "none".
+    - ``quantize``: encoder quantisation; ``saturate``: clip torques at ``torque_limit``.
+    - ``max_speed`` m/s: a task speed above this counts as divergence.
+    """
+
+    duration: float = 3.0
+    dt: float = 1e-3
+    substeps: int = 4
+    delay_steps: int = 1
+    friction: str = "smooth"
+    quantize: bool = True
+    saturate: bool = True
+    max_speed: float = 20.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.dt, int | float) and self.dt > 0 and np.isfinite(self.dt)):
+            raise ParameterError(f"SimConfig.dt must be a positive number of seconds, got {self.dt!r}")
+        if not (isinstance(self.duration, int | float) and np.isfinite(self.duration)
+                and self.duration >= self.dt):
+            raise ParameterError(f"SimConfig.duration must be >= dt = {self.dt}, got {self.duration!r}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ParameterError(f"SimConfig.substeps must be an integer >= 1, got {self.substeps!r}")
+        if self.delay_steps not in (0, 1):
+            raise ParameterError(f"SimConfig.delay_steps must be 0 or 1, got {self.delay_steps!r}")
+        if self.friction not in FRICTION_MODES:
+            raise ParameterError(f"SimConfig.friction must be one of {FRICTION_MODES}, got {self.friction!r}")
+        if not (isinstance(self.max_speed, int | float) and self.max_speed > 0):
+            raise ParameterError(f"SimConfig.max_speed must be > 0, got {self.max_speed!r}")
+
+    @property
+    def steps(self) -> int:
+        """Number of control ticks T."""
+        return max(1, int(round(self.duration / self.dt)))
+
+
+class PlantState(NamedTuple):
+    """The plant's state: end point q (2,) m and its velocity q̇ (2,) m/s (world frame)."""
+
+    q: Vec2
+    qd: Vec2
+
+
+class EstimatorState(NamedTuple):
+    """The velocity estimator's memory: last measured position (2,) m and estimate (2,) m/s."""
+
+    q_prev: Vec2
+    v: Vec2
+
+
+class Trajectory(NamedTuple):
+    """One closed-loop run (a leading batch axis on every field from :func:`simulate_batch`)."""
+
+    t: Array  #: (T,) s, t_k = k·dt
+    q: Array  #: (T, 2) m, true end point at t_k
+    qd: Array  #: (T, 2) m/s, true velocity at t_k
+    q_est: Array  #: (T, 2) m, the controller's position (FK of the encoder reading)
+    qd_est: Array  #: (T, 2) m/s, the controller's velocity estimate
+    tau_cmd: Array  #: (T, 3) N·m, controller output at t_k
+    tau: Array  #: (T, 3) N·m, torque applied on [t_k, t_{k+1}) (delayed, saturated)
+    saturated: Array  #: (T,) bool, the applied torque was clipped at tick k
+    stuck: Array  #: (T,) bool, stick–slip plant at rest (stuck) at the end of tick k
+    q_final: Array  #: (2,) m, state at t_T
+    qd_final: Array  #: (2,) m/s
+    diverged: Array  #: () bool
+    diverged_tick: Array  #: () int, first tick whose result was invalid, −1 if none
+    saturation_count: Array  #: () int, number of ticks with saturation
+
+
+# --------------------------------------------------------------------------- small helpers
+
+
+def _solve2(m: Mat2, r: Vec2) -> Vec2:
+    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    det = jnp.where(det == 0, 1.0, det)
+    return jnp.stack([m[1, 1] * r[0] - m[0, 1] * r[1], m[0, 0] * r[1] - m[1, 0] * r[0]]) / det
+
+
+def _perp(a: Array) -> Array:
+    return jnp.stack([-a[..., 1], a[..., 0]], axis=-1)
+
+
+def friction_capacity_contains(jac: Mat32, coulomb: Vec3, force: Vec2) -> Mask:
+    """True when the task force ``force`` (2,) N lies in Z = {Jᵀf : |f_i| ≤ τ_c,i}, the set of
+    forces the joints' static friction can hold (closed form, see the module docstring).
+
+    Args:
+        jac: J (3, 2) [rad/m]; coulomb: τ_c (3,) [N·m]; force: (2,) [N].
+    """
+    normals = _perp(jac)  # (3, 2): n_k ⟂ J_k (row k of J)
+    proj = normals @ jac.T  # (3, 3): n_kᵀ J_i
+    support = jnp.abs(proj) @ coulomb  # h_Z(n_k) = Σ_i τ_c,i |n_kᵀJ_i|
+    return jnp.all(jnp.abs(normals @ force) <= support * (1.0 + 1e-12))
+
+
+# --------------------------------------------------------------------------- measurement
+
+
+def saturate_torque(drive: DriveParams, tau: Vec3) -> tuple[Vec3, Mask]:
+    """Clip each joint torque to ±``torque_limit`` (the amplifier).  Returns (τ, clipped?)."""
+    lim = drive.torque_limit
+    return jnp.clip(tau, -lim, lim), jnp.any(jnp.abs(tau) > lim)
+
+
+def encoder_counts(drive: DriveParams, theta: Vec3) -> Vec3:
+    """Counter values for joint angles θ (3,) rad: sign·round((θ − home)/Δ) (float, integral)."""
+    return drive.encoder_sign * jnp.round((theta - drive.home_offset) / drive.rad_per_count)
+
+
+def angles_from_counts(drive: DriveParams, counts: Vec3) -> Vec3:
+    """Joint angles read from counter values: home + Δ·sign·n (3,) rad (mid-count convention)."""
+    return drive.home_offset + drive.rad_per_count * drive.encoder_sign * counts
+
+
+def _quantize_ste(drive: DriveParams, theta: Vec3) -> Vec3:
+    """θ̂ = home + Δ·round((θ − home)/Δ) with derivative 1 (straight-through)."""
+    delta = drive.rad_per_count
+    q = drive.home_offset + delta * jnp.round((theta - drive.home_offset) / delta)
+    return theta + jax.lax.stop_gradient(q - theta)
+
+
+def measure_position(robot: RobotParams, drive: DriveParams, q: Vec2, quantize: bool = True) -> Vec2:
+    """What the controller sees of the end point: FK of the (quantised) encoder angles (2,) m."""
+    theta, _ = mj.inverse_kinematics(robot, q)
+    if quantize:
+        theta = _quantize_ste(drive, theta)
+    return mj.forward_kinematics(robot, theta)
+
+
+def velocity_filter_coefficient(cutoff_hz: Scalar | float, dt: float) -> Scalar:
+    """a = exp(−2π f_c dt), the pole of the estimator's first-order low-pass."""
+    return jnp.exp(-2.0 * jnp.pi * cutoff_hz * dt)
+
+
+def estimator_init(q_meas: Vec2) -> EstimatorState:
+    """Estimator memory at the first tick: q̂_{−1} = q̂_0, v̂_{−1} = 0."""
+    return EstimatorState(q_prev=q_meas, v=jnp.zeros_like(q_meas))
+
+
+def estimator_update(state: EstimatorState, q_meas: Vec2, cutoff_hz: Scalar | float,
+                     dt: float) -> tuple[Vec2, EstimatorState]:
+    """v̂_k = a v̂_{k−1} + (1 − a)(q̂_k − q̂_{k−1})/dt, a = exp(−2π f_c dt).  Returns (v̂_k, state)."""
+    a = velocity_filter_coefficient(cutoff_hz, dt)
+    v = a * state.v + (1.0 - a) * (q_meas - state.q_prev) / dt
+    return v, EstimatorState(q_prev=q_meas, v=v)
+
+
+# --------------------------------------------------------------------------- plant
+
+
+def _accel_td(td: mj.TaskDynamics, fr: FrictionParams, qd: Vec2, tau: Vec3, mode: str,
+              at_start: bool = False) -> tuple[Vec2, Vec2]:
+    """(q̈, F_a) from precomputed task dynamics: M̂q̈ = Jᵀ(τ − f(Jq̇)) − Ĉq̇ − N̂.
+
+    F_a = Jᵀ(τ − bω) − Ĉq̇ − N̂ is the applied non-Coulomb task force.  In "stick_slip" at the start
+    of a substep (the only place q̇ can be exactly 0, after sticking) the Coulomb sign at rest is
+    that of the impending motion J M̂⁻¹F_a."""
+    omega = td.jacobian @ qd
+    base = -td.coriolis @ qd - td.gravity
+    if mode == "none":
+        return _solve2(td.mass, td.jacobian.T @ tau + base), jnp.zeros(2)
+    visc = fr.viscous * omega
+    f_a = td.jacobian.T @ (tau - visc) + base
+    if mode == "smooth":
+        coul = fr.coulomb * jnp.tanh(omega / fr.smoothing_velocity)
+    else:
+        direction = omega
+        if at_start:
+            impending = td.jacobian @ _solve2(td.mass, f_a)
+            direction = jnp.where(jnp.all(qd == 0.0), impending, omega)
+        coul = fr.coulomb * jnp.sign(direction)
+    return _solve2(td.mass, f_a - td.jacobian.T @ coul), f_a
+
+
+def _accel(rob: RobotParams, fr: FrictionParams, q: Vec2, qd: Vec2, tau: Vec3, mode: str) -> Vec2:
+    """q̈ of M̂q̈ + Ĉq̇ + N̂ + Jᵀf(Jq̇) = Jᵀτ for the rotor-loaded robot ``rob``."""
+    return _accel_td(mj.task_dynamics(rob, q, qd), fr, qd, tau, mode, at_start=True)[0]
+
+
+def plant_derivative(robot: RobotParams, plant: PlantParams, state: PlantState, tau: Vec3,
+                     friction_mode: str = "smooth") -> PlantState:
+    """(q̇, q̈) of the plant (eq. (31) with rotor inertia), for a constant torque τ (3,) N·m.
+
+    ``friction_mode`` "stick_slip" gives the slipping dynamics (f = bω + τ_c sgn ω); the
+    sticking logic lives in :func:`plant_step`.
+    """
+    _check_mode(friction_mode)
+    rob = plant.robot(robot)
+    return PlantState(state.qd, _accel(rob, plant.friction, state.q, state.qd, tau, friction_mode))
+
+
+def _substep(rob: RobotParams, fr: FrictionParams, q: Vec2, qd: Vec2, tau: Vec3, h: float,
+             mode: str) -> tuple[Vec2, Vec2, Mask]:
+    """One classical RK4 step of length h, with the stick test of "stick_slip" (4 model
+    evaluations: the first stage's task dynamics also serve the stick test)."""
+    td0 = mj.task_dynamics(rob, q, qd)
+    k1v, f_a = _accel_td(td0, fr, qd, tau, mode, at_start=True)
+    k1q = qd
+
+    def acc(qq: Vec2, vv: Vec2) -> Vec2:
+        return _accel_td(mj.task_dynamics(rob, qq, vv), fr, vv, tau, mode)[0]
+
+    q2, v2 = q + 0.5 * h * k1q, qd + 0.5 * h * k1v
+    k2q, k2v = v2, acc(q2, v2)
+    q3, v3 = q + 0.5 * h * k2q, qd + 0.5 * h * k2v
+    k3q, k3v = v3, acc(q3, v3)
+    q4, v4 = q + h * k3q, qd + h * k3v
+    k4q, k4v = v4, acc(q4, v4)
+    q1 = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
+    v1 = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+    if mode != "stick_slip":
+        return q1, v1, jnp.zeros((), bool)
+    # stick when static friction can cancel F_a and bring q̇ to 0 within h (implicit Euler)
+    stick = friction_capacity_contains(td0.jacobian, fr.coulomb, f_a + td0.mass @ qd / h)
+    return jnp.where(stick, q, q1), jnp.where(stick, 0.0, v1), stick
+
+
+def _check_mode(mode: str) -> None:
+    if mode not in FRICTION_MODES:
+        raise InvalidInputError(f"friction_mode must be one of {FRICTION_MODES}, got {mode!r}")
+
+
+def _plant_step(rob: RobotParams, fr: FrictionParams, state: PlantState, tau: Vec3, dt: float,
+                mode: str, substeps: int) -> tuple[PlantState, Mask]:
+    h = dt / substeps
+
+    def body(_: Array, c: tuple[Vec2, Vec2, Mask]) -> tuple[Vec2, Vec2, Mask]:
+        return _substep(rob, fr, c[0], c[1], tau, h, mode)
+
+    # a rolled loop: one copy of the RK4 body in the compiled program (compile time)
+    q, qd, stuck = jax.lax.fori_loop(0, substeps, body, (state.q, state.qd, jnp.zeros((), bool)))
+    return PlantState(q, qd), stuck
+
+
+def plant_step(robot: RobotParams, plant: PlantParams, state: PlantState, tau: Vec3, dt: float,
+               friction_mode: str = "stick_slip", substeps: int = 4) -> PlantState:
+    """Advance the plant over one zero-order-hold interval of length ``dt`` [s] with the torque
+    τ (3,) N·m held constant: ``substeps`` RK4 steps (stick–slip logic per substep).
+
+    ``robot`` is the true robot without rotor inertia (added here).  Used by the closed loop and
+    by the deploy package's simulated board.  Pure and jit-able; no saturation (see
+    :func:`saturate_torque`).
+    """
+    _check_mode(friction_mode)
+    if not (isinstance(substeps, int) and substeps >= 1):
+        raise InvalidInputError(f"substeps must be an integer >= 1, got {substeps!r}")
+    state = PlantState(jnp.asarray(state[0], jnp.float64), jnp.asarray(state[1], jnp.float64))
+    new, _ = _plant_step(plant.robot(robot), plant.friction, state, jnp.asarray(tau, jnp.float64),
+                         dt, friction_mode, substeps)
+    return new
+
+
+def plant_energy(robot: RobotParams, plant: PlantParams, state: PlantState) -> Scalar:
+    """Kinetic energy ½q̇ᵀM̂q̇ of the rotor-loaded plant [J] (no potential: horizontal robot)."""
+    rob = plant.robot(robot)
+    m = mj.task_dynamics(rob, state.q, state.qd).mass
+    return 0.5 * state.qd @ m @ state.qd
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+class _Carry(NamedTuple):
+    plant: PlantState
+    est: EstimatorState
+    ctrl: ControllerState
+    tau_prev: Vec3
+    diverged: Mask
+    diverged_tick: Array
+
+
+def _valid_state(robot: RobotParams, state: PlantState, max_speed: float) -> Mask:
+    finite = jnp.all(jnp.isfinite(state.q)) & jnp.all(jnp.isfinite(state.qd))
+    q = jnp.where(finite, state.q, 0.0)
+    qd = jnp.where(finite, state.qd, 0.0)
+    ok = mj.pose_valid(robot, q, _DIVERGENCE_EPS, _DIVERGENCE_EPS)
+    return finite & ok & (jnp.sum(qd * qd) < max_speed**2)
+
+
+def _simulate_core(controller: Controller, sc: Scenario, config: SimConfig) -> Trajectory:
+    dt = config.dt
+    mode = config.friction
+    drive = sc.plant.drive
+    fr = sc.plant.friction
+    rob_plant = sc.plant.robot(sc.robot)
+    q0 = jnp.asarray(sc.q0, jnp.float64)
+    qd0 = jnp.asarray(sc.qd0, jnp.float64)
+    target = jnp.asarray(sc.target, jnp.float64)
+
+    def measure(q: Vec2) -> Vec2:
+        return measure_position(sc.robot, drive, q, config.quantize)
+
+    init = _Carry(
+        plant=PlantState(q0, qd0),
+        est=estimator_init(measure(q0)),
+        ctrl=controller.init(),
+        tau_prev=jnp.zeros(3),
+        diverged=~_valid_state(sc.robot, PlantState(q0, qd0), config.max_speed),
+        diverged_tick=jnp.where(_valid_state(sc.robot, PlantState(q0, qd0), config.max_speed), -1, 0),
+    )
+
+    def tick(carry: _Carry, k: Array) -> tuple[_Carry, tuple[Array, ...]]:
+        st = carry.plant
+        q_hat = measure(st.q)
+        v_hat, est = estimator_update(carry.est, q_hat, sc.velocity_cutoff_hz, dt)
+        tau_cmd, ctrl = controller.update(carry.ctrl, q_hat, v_hat, target)
+        tau_ctrl_ok = jnp.all(jnp.isfinite(tau_cmd))
+        tau_cmd = jnp.where(tau_ctrl_ok, tau_cmd, 0.0)
+        tau_in = tau_cmd if config.delay_steps == 0 else carry.tau_prev
+        if config.saturate:
+            tau_app, sat = saturate_torque(drive, tau_in)
+        else:
+            tau_app, sat = tau_in, jnp.zeros((), bool)
+        new, stuck = _plant_step(rob_plant, fr, st, tau_app, dt, mode, config.substeps)
+        ok = _valid_state(sc.robot, new, config.max_speed) & tau_ctrl_ok
+        newly = (~carry.diverged) & (~ok)
+        diverged = carry.diverged | ~ok
+        new = PlantState(jnp.where(diverged, st.q, new.q), jnp.where(diverged, st.qd, new.qd))
+        carry = _Carry(new, est, ctrl, tau_cmd, diverged, jnp.where(newly, k, carry.diverged_tick))
+        return carry, (st.q, st.qd, q_hat, v_hat, tau_cmd, tau_app, sat, stuck)
+
+    ks = jnp.arange(config.steps)
+    final, (q, qd, q_est, qd_est, tau_cmd, tau, sat, stuck) = jax.lax.scan(tick, init, ks)
+    return Trajectory(
+        t=ks * dt, q=q, qd=qd, q_est=q_est, qd_est=qd_est, tau_cmd=tau_cmd, tau=tau, saturated=sat,
+        stuck=stuck, q_final=final.plant.q, qd_final=final.plant.qd, diverged=final.diverged,
+        diverged_tick=final.diverged_tick, saturation_count=jnp.sum(sat.astype(jnp.int32)))
+
+
+def _check_inputs(controller: Controller, sc: Scenario, config: SimConfig, batched: bool) -> None:
+    if not isinstance(config, SimConfig):
+        raise InvalidInputError(f"config must be a SimConfig, got {type(config).__name__}")
+    if not isinstance(sc, Scenario):
+        raise InvalidInputError(f"scenario must be a Scenario, got {type(sc).__name__}")
+    if not (isinstance(controller, Controller) or (hasattr(controller, "init")
+                                                   and hasattr(controller, "update"))):
+        raise InvalidInputError(f"controller must be a redpar.control.Controller, got {type(controller)}")
+    lead = 1 if batched else 0
+    for name, shape in (("target", (2,)), ("q0", (2,)), ("qd0", (2,)), ("velocity_cutoff_hz", ())):
+        s = jnp.shape(getattr(sc, name))
+        if len(s) != lead + len(shape) or tuple(s[lead:]) != shape:
+            raise InvalidInputError(f"Scenario.{name}: expected shape {('B',) * lead + shape}, got {s}"
+                                    + (" (use simulate_batch for batches)" if not batched else ""))
+    if is_concrete(sc.plant.drive.sample_period):
+        sp = np.asarray(sc.plant.drive.sample_period)
+        if not np.allclose(sp, config.dt, rtol=1e-9, atol=0):
+            raise ParameterError(f"DriveParams.sample_period {np.unique(sp).tolist()} s differs from "
+                                 f"SimConfig.dt = {config.dt} s")
+
+
+def _raise_if_diverged(traj: Trajectory, config: SimConfig) -> None:
+    div = np.atleast_1d(np.asarray(traj.diverged))
+    if div.any():
+        idx = np.flatnonzero(div)
+        ticks = np.atleast_1d(np.asarray(traj.diverged_tick))[idx]
+        raise SimulationDiverged(
+            f"{idx.size} scenario(s) diverged (non-finite, unreachable/singular state or speed > "
+            f"{config.max_speed} m/s): scenario index {idx[:8].tolist()} at t = "
+            f"{(ticks[:8] * config.dt).round(6).tolist()} s")
+
+
+def simulate(controller: Controller, scenario: Scenario, config: SimConfig = SimConfig(),
+             check: bool = True) -> Trajectory:
+    """Run one closed-loop scenario (see the module docstring for the loop).
+
+    Traceable: inside ``jit``/``grad`` it returns the trajectory with its ``diverged`` flag.
+    Called eagerly it compiles the loop for this controller and, with ``check``, raises
+    :class:`SimulationDiverged` if the run diverged.
+    """
+    _check_inputs(controller, scenario, config, batched=False)
+    if not is_concrete(scenario):
+        return _simulate_core(controller, scenario, config)
+    traj = jax.jit(lambda s: _simulate_core(controller, s, config))(scenario)
+    if check and is_concrete(traj.diverged):  # not when the controller closes over tracers
+        _raise_if_diverged(traj, config)
+    return traj
+
+
+def simulate_batch(controller: Controller, scenarios: Scenario, config: SimConfig = SimConfig(),
+                   check: bool = True) -> Trajectory:
+    """Run a batch of scenarios (a leading axis on every leaf) with ``vmap``.
+
+    Returns a batched :class:`Trajectory`; eager calls with ``check`` raise
+    :class:`SimulationDiverged` naming the scenarios that diverged.
+    """
+    _check_inputs(controller, scenarios, config, batched=True)
+    run = jax.vmap(lambda s: _simulate_core(controller, s, config))
+    if not is_concrete(scenarios):
+        return run(scenarios)
+    traj = jax.jit(run)(scenarios)
+    if check and is_concrete(traj.diverged):
+        _raise_if_diverged(traj, config)
+    return traj
+
+
+ControllerFactory = Callable[[RobotParams, Any], Controller]
+
+
+@functools.lru_cache(maxsize=32)
+def _batch_runner(factory: ControllerFactory, config: SimConfig) -> Callable[..., Trajectory]:
+    def run(model: RobotParams, gains: Any, scenarios: Scenario) -> Trajectory:
+        ctrl = factory(model, gains)
+        return jax.vmap(lambda s: _simulate_core(ctrl, s, config))(scenarios)
+
+    return jax.jit(run)
+
+
+def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConfig(),
+                         check: bool = True) -> Callable[[RobotParams, Any, Scenario], Trajectory]:
+    """A compiled batch simulator ``run(model_robot, gains, scenarios) -> Trajectory``.
+
+    ``factory`` is e.g. :func:`redpar.control.smc_controller`: the controller is built inside
+    the compiled function from the model robot and gains (PyTrees, traced), so one compilation
+    serves every gain value and scenario batch of the same shape.  Cached per
+    (factory, config).  With ``check``, a diverged scenario raises :class:`SimulationDiverged`.
+    """
+    if not isinstance(config, SimConfig):
+        raise InvalidInputError(f"config must be a SimConfig, got {type(config).__name__}")
+    runner = _batch_runner(factory, config)
+
+    def run(model: RobotParams, gains: Any, scenarios: Scenario) -> Trajectory:
+        if not isinstance(scenarios, Scenario):
+            raise InvalidInputError(f"scenarios must be a Scenario, got {type(scenarios).__name__}")
+        traj = runner(model, gains, scenarios)
+        if check and is_concrete(traj.diverged):
+            _raise_if_diverged(traj, config)
+        return traj
+
+    return run
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def steady_state_error(traj: Trajectory, target: Array, window_s: float = 0.5, dt: float = 1e-3) -> Array:
+    """Mean distance ‖q − q_d‖ [m] over the last ``window_s`` seconds of the true trajectory.
+
+    Works on single (→ ()) and batched (→ (B,)) trajectories; ``target`` (2,) or (B, 2).
+    """
+    n = max(1, int(round(window_s / dt)))
+    q = traj.q[..., -n:, :]
+    tgt = jnp.asarray(target)[..., None, :]
+    return jnp.mean(jnp.sqrt(jnp.sum((q - tgt) ** 2, axis=-1)), axis=-1)
+
+
+def total_variation(tau: Array, dt: float = 1e-3, window_s: float | None = None) -> Array:
+    """Total variation of the torque per second [N·m/s]: Σ_k Σ_i |τ_i,k+1 − τ_i,k| / duration,
+    over the whole record or its last ``window_s`` seconds.  ``tau`` (..., T, 3) → (...)."""
+    if window_s is not None:
+        tau = tau[..., -max(2, int(round(window_s / dt))):, :]
+    steps = tau.shape[-2] - 1
+    if steps < 1:
+        raise InvalidInputError("total_variation: need at least two samples")
+    return jnp.sum(jnp.abs(jnp.diff(tau, axis=-2)), axis=(-2, -1)) / (steps * dt)
+
+
+def rms_torque(tau: Array) -> Array:
+    """Root-mean-square torque over time and the three joints [N·m]: (..., T, 3) → (...)."""
+    return jnp.sqrt(jnp.mean(tau**2, axis=(-2, -1)))
