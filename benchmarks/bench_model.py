@@ -61,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     ref = full_model_numpy(p, q, qd)
     t_np = _median_time(lambda: full_model_numpy(p, q, qd), max(1, args.repeats // 2))
     got = {"theta": out.theta, "alpha": out.alpha, "W": out.jacobian_all, "Wdot": out.jacobian_all_dot,
-           "M": out.mass, "C": out.coriolis, **out.margins._asdict()}
+           "M": out.mass, "C": out.coriolis, "sin_alpha": out.sin_alpha, "sigma_min_u": out.sigma_min_u,
+           "sigma_min_j": out.sigma_min_j, "cond_j": out.cond_j}
     worst = max(float(np.max(np.abs(np.asarray(got[k]) - ref[k]) / (1 + np.abs(ref[k])))) for k in ref)
     n = args.points
     print(f"points: {n:,}  devices: {jax.device_count()} x {jax.devices()[0].platform}  float64")

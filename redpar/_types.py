@@ -14,4 +14,4 @@ Mat32: TypeAlias = Float[Array, "3 2"]
 Mat62: TypeAlias = Float[Array, "6 2"]
 Mask: TypeAlias = Bool[Array, ""]
 
-__all__ = ["Array", "Float", "Mask", "Mat2", "Mat32", "Mat62", "Scalar", "Vec2", "Vec3"]
+__all__ = ["Array", "Bool", "Float", "Mask", "Mat2", "Mat32", "Mat62", "Scalar", "Vec2", "Vec3"]

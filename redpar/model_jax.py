@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import is_concrete
-from ._types import Array, Float, Mask, Mat2, Mat32, Mat62, Scalar, Vec2, Vec3
+from ._types import Array, Bool, Float, Mask, Mat2, Mat32, Mat62, Scalar, Vec2, Vec3
 from .errors import InvalidInputError, SingularPoseError, UnreachablePoseError
 from .params import RobotParams
 
@@ -61,6 +61,7 @@ __all__ = [
     "ModelTerms",
     "SingularityMargins",
     "TaskDynamics",
+    "WorkspaceTerms",
     "closure_residuals",
     "coriolis_task",
     "elbow_positions",
@@ -523,16 +524,10 @@ class ModelTerms(NamedTuple):
     valid: Mask  #: :func:`pose_valid` with the default tolerances
 
 
-def _model_terms(p: RobotParams, q: Vec2, qd: Vec2, barrier: bool) -> ModelTerms:
+def _model_terms(p: RobotParams, q: Vec2, qd: Vec2) -> ModelTerms:
     g = _arm_geometry(p, q)
-    if barrier:
-        g = jax.lax.optimization_barrier(g)
     j = _jacobians(p, g)
-    if barrier:
-        j = jax.lax.optimization_barrier(j)
     jd, th_d, al_d = _jacobian_dots(p, g, j, qd)
-    if barrier:
-        jd, th_d, al_d = jax.lax.optimization_barrier((jd, th_d, al_d))
     mass, cor = _mass_coriolis(p, g, j, jd, th_d, al_d)
     mg = _margins(g, j)
     valid = g.reachable & jnp.all(mg.sin_alpha >= SINGULAR_TOL) & (mg.sigma_min_u >= SINGULAR_TOL)
@@ -546,23 +541,96 @@ def model_terms(p: RobotParams, q: Vec2, qd: Vec2) -> ModelTerms:
     :func:`model_terms_batch`."""
     q = _check_pose(p, q, nonsingular=False)
     qd = _check_shape("qd", qd, (2,))
-    return _model_terms(p, q, qd, barrier=False)
+    return _model_terms(p, q, qd)
 
 
-def model_terms_batch(p: RobotParams, q: Float[Array, "n 2"], qd: Float[Array, "n 2"]) -> ModelTerms:
-    """:func:`model_terms` over a batch of states (leading axis n), for workspace sweeps.
+class WorkspaceTerms(NamedTuple):
+    """The whole model over n states, as a structure of arrays (from :func:`model_terms_batch`).
 
-    The same closed forms as the single-pose functions, vmapped, with
-    ``lax.optimization_barrier`` after the geometry, the Jacobians and their derivatives: that
-    makes XLA materialise these shared intermediates once instead of recomputing them inside
-    each of the many output kernels, several times faster over 10⁶ poses.  No validation of
-    individual poses (use ``valid``); jit it (``jax.jit(model_terms_batch)``) for repeated use.
+    Every field has the batch axis first: per-arm fields are (n, 3) (column i is arm i), the
+    rest (n,).  The properties assemble the familiar matrices, (n, 3, 2), (n, 6, 2), (n, 2, 2),
+    when asked for.  Keeping the columns apart is what makes the batch evaluation fast: XLA
+    would otherwise recompute the model inside the kernels that interleave the outputs.
+    """
+
+    theta: Float[Array, "n 3"]  #: actuated angles [rad]
+    alpha: Float[Array, "n 3"]  #: passive elbow angles [rad]
+    j_x: Float[Array, "n 3"]  #: ∂θ_i/∂x, column 0 of J [rad/m]
+    j_y: Float[Array, "n 3"]  #: ∂θ_i/∂y
+    j_alpha_x: Float[Array, "n 3"]  #: ∂α_i/∂x, column 0 of W's rows 4–6
+    j_alpha_y: Float[Array, "n 3"]
+    jd_x: Float[Array, "n 3"]  #: d/dt of j_x along q̇ [rad/(m·s)]
+    jd_y: Float[Array, "n 3"]
+    jd_alpha_x: Float[Array, "n 3"]
+    jd_alpha_y: Float[Array, "n 3"]
+    mass_xx: Float[Array, " n"]  #: M̂ entries [kg] (M̂ is symmetric: xy = yx)
+    mass_xy: Float[Array, " n"]
+    mass_yy: Float[Array, " n"]
+    coriolis_xx: Float[Array, " n"]  #: Ĉ entries [kg/s]
+    coriolis_xy: Float[Array, " n"]
+    coriolis_yx: Float[Array, " n"]
+    coriolis_yy: Float[Array, " n"]
+    sin_alpha: Float[Array, "n 3"]  #: |sin α_i|
+    sigma_min_u: Float[Array, " n"]  #: σ_min(U)
+    sigma_min_j: Float[Array, " n"]  #: σ_min(J) [rad/m]
+    cond_j: Float[Array, " n"]  #: cond(J)
+    valid: Bool[Array, " n"]  #: :func:`pose_valid` with the default tolerances
+
+    @property
+    def jacobian_active(self) -> Float[Array, "n 3 2"]:
+        return jnp.stack([self.j_x, self.j_y], axis=-1)
+
+    @property
+    def jacobian_all(self) -> Float[Array, "n 6 2"]:
+        return jnp.stack([jnp.concatenate([self.j_x, self.j_alpha_x], -1),
+                          jnp.concatenate([self.j_y, self.j_alpha_y], -1)], axis=-1)
+
+    @property
+    def jacobian_all_dot(self) -> Float[Array, "n 6 2"]:
+        return jnp.stack([jnp.concatenate([self.jd_x, self.jd_alpha_x], -1),
+                          jnp.concatenate([self.jd_y, self.jd_alpha_y], -1)], axis=-1)
+
+    @property
+    def mass(self) -> Float[Array, "n 2 2"]:
+        return jnp.stack([jnp.stack([self.mass_xx, self.mass_xy], -1),
+                          jnp.stack([self.mass_xy, self.mass_yy], -1)], axis=-2)
+
+    @property
+    def coriolis(self) -> Float[Array, "n 2 2"]:
+        return jnp.stack([jnp.stack([self.coriolis_xx, self.coriolis_xy], -1),
+                          jnp.stack([self.coriolis_yx, self.coriolis_yy], -1)], axis=-2)
+
+
+def _workspace_terms(p: RobotParams, q: Vec2, qd: Vec2) -> WorkspaceTerms:
+    g = jax.lax.optimization_barrier(_arm_geometry(p, q))
+    j = jax.lax.optimization_barrier(_jacobians(p, g))
+    jd, th_d, al_d = jax.lax.optimization_barrier(_jacobian_dots(p, g, j, qd))
+    mass, cor = _mass_coriolis(p, g, j, jd, th_d, al_d)
+    mg = _margins(g, j)
+    ok_sin = mg.sin_alpha >= SINGULAR_TOL
+    valid = g.reachable & ok_sin[0] & ok_sin[1] & ok_sin[2] & (mg.sigma_min_u >= SINGULAR_TOL)
+    return WorkspaceTerms(
+        jnp.arctan2(g.vy, g.vx), jnp.arctan2(g.sin_alpha, g.cos_alpha), j.jx, j.jy, j.ax, j.ay,
+        jd.jx, jd.jy, jd.ax, jd.ay, mass[0, 0], mass[0, 1], mass[1, 1],
+        cor[0, 0], cor[0, 1], cor[1, 0], cor[1, 1], mg.sin_alpha, mg.sigma_min_u, mg.sigma_min_j,
+        mg.cond_j, valid)
+
+
+def model_terms_batch(p: RobotParams, q: Float[Array, "n 2"], qd: Float[Array, "n 2"]) -> WorkspaceTerms:
+    """The whole model over a batch of states (leading axis n), for workspace sweeps.
+
+    The same closed forms as the single-pose functions, vmapped, with two performance
+    measures (see ``benchmarks/bench_model.py``): ``lax.optimization_barrier`` after the
+    geometry, the Jacobians and their derivatives makes XLA materialise these shared
+    intermediates once instead of recomputing them inside every output kernel; and the result
+    is a structure of arrays (:class:`WorkspaceTerms`) rather than stacked matrices.  No
+    per-pose validation (use ``valid``); wrap in ``jax.jit`` for repeated use.
     """
     _check_params(p)
     q, qd = jnp.asarray(q, jnp.float64), jnp.asarray(qd, jnp.float64)
     if q.ndim != 2 or q.shape[-1] != 2 or qd.shape != q.shape:
         raise InvalidInputError(f"q and qd: expected matching shapes (n, 2), got {q.shape} and {qd.shape}")
-    return jax.vmap(lambda a, b: _model_terms(p, a, b, barrier=True))(q, qd)
+    return jax.vmap(lambda a, b: _workspace_terms(p, a, b))(q, qd)
 
 
 def task_dynamics(p: RobotParams, q: Vec2, qd: Vec2) -> TaskDynamics:

@@ -29,12 +29,12 @@ def test_batch_equals_single_pose_functions_and_numpy():
         np.testing.assert_allclose(out.theta[i], th, atol=1e-14)
         np.testing.assert_allclose(out.alpha[i], al, atol=1e-14)
         mg = mj.singularity_margins(P, q[i])
-        np.testing.assert_allclose(out.margins.cond_j[i], mg.cond_j, rtol=1e-12)
+        np.testing.assert_allclose(out.cond_j[i], mg.cond_j, rtol=1e-12)
     ref = full_model_numpy(P, q, qd)
     np.testing.assert_allclose(out.mass, ref["M"], rtol=1e-11)
     np.testing.assert_allclose(out.coriolis, ref["C"], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(out.jacobian_all_dot, ref["Wdot"], rtol=1e-10, atol=1e-10)
-    np.testing.assert_allclose(out.margins.sigma_min_u, ref["sigma_min_u"], rtol=1e-11)
+    np.testing.assert_allclose(out.sigma_min_u, ref["sigma_min_u"], rtol=1e-11)
 
 
 def test_batch_marks_invalid_poses_without_nan():

@@ -1,0 +1,141 @@
+"""Deploy timing benchmark (issue 6): the controller tick, the real-time loop, and the OS floor.
+
+1. ``tick``: ≥ 100,000 calls of :meth:`redpar.deploy.TickController.step` (counts → angles → FK → velocity → SMC →
+   min-norm → limits → DAC codes) on encoder readings of a moving pose, each timed with ``perf_counter``:
+   p50 / p99 / p99.9 / max [µs].  Targets: p50 ≤ 10 µs, p99 ≤ 25 µs.
+2. ``loop``: a real-time run of ``--duration`` seconds (default 60) of the deploy loop on the simulated board:
+   lateness (wake − deadline), compute (the tick) and cycle (wake → write done) percentiles, overruns.
+3. ``floor``: in the same run, a minimal loop with the *same* sleep strategy (the RealClock's sleep-then-spin on
+   absolute deadlines, nothing else per tick) for the same duration: the operating system's floor.  The loop's
+   own overhead is reported as the ratio of lateness percentiles loop / floor.
+
+Run: ``python -m benchmarks.bench_deploy [--duration S] [--ticks N] [--realtime] [--out FILE.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _pct(x: np.ndarray) -> dict[str, float]:
+    p = np.percentile(x, [50, 99, 99.9])
+    return {"p50": float(p[0]), "p99": float(p[1]), "p999": float(p[2]), "max": float(np.max(x))}
+
+
+def _artifact():
+    from redpar.deploy import Region, build_artifact
+    from redpar.params import RobotParams
+
+    c = np.asarray(RobotParams.paper().base_positions).mean(axis=0)
+    region = Region(shape="disc", params={"centre_m": c.tolist(), "radius_m": 0.15},
+                    margins={"min_sin_alpha": 0.3}, description="benchmark disc", source="bench_deploy")
+    return build_artifact(region=region)
+
+
+def bench_tick(art, n_ticks: int) -> dict[str, float]:
+    """Per-tick compute of the controller over ``n_ticks`` ticks on a circle around the target."""
+    from redpar.deploy import TickController
+
+    ctrl = TickController(art)
+    period = 2000
+    raws = []
+    for i in range(period):  # a 1.5 cm circle at 0.5 Hz about (0.28, 0.11): the controller works every tick
+        a = 2 * math.pi * i / period
+        raws.append(ctrl.decoder.counts_for_angles(
+            ctrl.model.inverse_kinematics(0.28 + 0.015 * math.cos(a), 0.11 + 0.015 * math.sin(a))))
+    ctrl.reset()
+    ts = np.empty(n_ticks)
+    step = ctrl.step
+    pc = time.perf_counter
+    flags = 0
+    gc.collect()
+    gc.disable()
+    try:
+        for k in range(n_ticks):
+            r = raws[k % period]
+            t0 = pc()
+            flags |= step(r[0], r[1], r[2], 1e-3)
+            ts[k] = pc() - t0
+    finally:
+        gc.enable()
+    out = _pct(ts * 1e6)
+    out["ticks"] = n_ticks
+    out["trip_flags_seen"] = int(flags & ~1)  # only saturation (bit 1) is expected on this path
+    return out
+
+
+def floor_loop(duration_s: float, period: float = 1e-3, spin_s: float = 2e-4) -> dict[str, float]:
+    """The same absolute-deadline sleep-then-spin wait with nothing else per tick: the OS floor."""
+    from redpar.deploy import RealClock
+
+    clock = RealClock(spin_s)
+    n = int(round(duration_s / period))
+    lat = np.empty(n)
+    now = clock.now
+    gc.collect()
+    gc.disable()
+    try:
+        t0 = now() + period
+        for k in range(n):
+            d = t0 + k * period
+            clock.sleep_until(d)
+            lat[k] = now() - d
+    finally:
+        gc.enable()
+    out = _pct(lat * 1e6)
+    out["ticks"] = n
+    return out
+
+
+def bench_loop(art, duration_s: float, realtime: bool) -> dict:
+    from redpar.deploy import LoopConfig, SimBoard, run_loop
+    from redpar.deploy.loop import percentiles
+
+    board = SimBoard()
+    res = run_loop(art, board, LoopConfig(duration_s=duration_s, realtime=realtime, handle_signals=False))
+    c = board.q
+    return {"ticks": res.ticks, "overruns": res.overruns, "missed_deadlines": res.missed,
+            "stop_reason": res.stop_reason, "lateness_us": percentiles(res.lateness_us),
+            "compute_us": percentiles(res.compute_us), "cycle_us": percentiles(res.cycle_us),
+            "final_error_m": math.hypot(c[0] - art.target[0], c[1] - art.target[1]),
+            "realtime": res.realtime_messages}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Run the three parts and print a JSON report (also written to ``--out``)."""
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_deploy", description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="real-time loop and floor duration [s]")
+    ap.add_argument("--ticks", type=int, default=200_000, help="controller ticks timed (>= 100000)")
+    ap.add_argument("--realtime", action="store_true", help="try SCHED_FIFO / mlockall / affinity for the loop")
+    ap.add_argument("--out", type=Path, default=None, help="also write the JSON report here")
+    args = ap.parse_args(argv)
+    import redpar  # noqa: F401  (x64)
+
+    art = _artifact()
+    report: dict = {"machine": {"cpus": __import__("os").cpu_count(), "python": sys.version.split()[0]}}
+    report["tick"] = bench_tick(art, max(args.ticks, 1))
+    report["tick"]["targets"] = {"p50": 10.0, "p99": 25.0,
+                                 "met": bool(report["tick"]["p50"] <= 10.0 and report["tick"]["p99"] <= 25.0)}
+    report["floor"] = floor_loop(args.duration)
+    report["loop"] = bench_loop(art, args.duration, args.realtime)
+    lf, ll = report["floor"], report["loop"]["lateness_us"]
+    report["lateness_ratio_loop_over_floor"] = {
+        k: (ll[k] / lf[k] if lf[k] > 0 else None) for k in ("p50", "p99", "p999", "max")}
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text + "\n")
+    return report
+
+
+if __name__ == "__main__":
+    main()
