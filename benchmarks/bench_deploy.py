@@ -1,13 +1,17 @@
 """Deploy timing benchmark (issue 6): the controller tick, the real-time loop, and the OS floor.
 
-1. ``tick``: ≥ 100,000 calls of :meth:`redpar.deploy.TickController.step` (counts → angles → FK → velocity → SMC →
-   min-norm → limits → DAC codes) on encoder readings of a moving pose, each timed with ``perf_counter``:
-   p50 / p99 / p99.9 / max [µs].  Targets: p50 ≤ 10 µs, p99 ≤ 25 µs.
-2. ``loop``: a real-time run of ``--duration`` seconds (default 60) of the deploy loop on the simulated board:
-   lateness (wake − deadline), compute (the tick) and cycle (wake → write done) percentiles, overruns.
-3. ``floor``: in the same run, a minimal loop with the *same* sleep strategy (the RealClock's sleep-then-spin on
-   absolute deadlines, nothing else per tick) for the same duration: the operating system's floor.  The loop's
-   own overhead is reported as the ratio of lateness percentiles loop / floor.
+1. ``tick``: ≥ 100,000 calls of :meth:`redpar.deploy.TickController.step` (counts → angles → FK → velocity
+   → SMC → min-norm → limits → DAC codes) on encoder readings of a moving pose, each timed with
+   ``perf_counter``: p50 / p99 / p99.9 / max [µs].  Targets: p50 ≤ 10 µs, p99 ≤ 25 µs.
+2. ``loop``: a real-time run of ``--duration`` seconds (default 60) of the deploy loop on the simulated
+   board: lateness (wake − deadline), compute (the tick) and cycle (wake → write done) percentiles,
+   overruns.
+3. ``loop_replay``: the same loop for ``--replay-duration`` s on a plant-free board replaying encoder readings
+   (what the loop costs with the lab PC's board, where no JAX plant step runs between ticks).
+4. ``floor``: in the same run, a minimal loop with the *same* sleep strategy (the RealClock's
+   sleep-then-spin on absolute deadlines, the same overrun policy, nothing else per tick) for the same
+   duration: the operating system's floor.  The loop's own overhead is reported as the ratio of lateness
+   percentiles loop / floor.
 
 Run: ``python -m benchmarks.bench_deploy [--duration S] [--ticks N] [--realtime] [--out FILE.json]``.
 """
@@ -35,8 +39,13 @@ def _artifact():
     from redpar.params import RobotParams
 
     c = np.asarray(RobotParams.paper().base_positions).mean(axis=0)
-    region = Region(shape="disc", params={"centre_m": c.tolist(), "radius_m": 0.15},
-                    margins={"min_sin_alpha": 0.3}, description="benchmark disc", source="bench_deploy")
+    region = Region(
+        shape="disc",
+        params={"centre_m": c.tolist(), "radius_m": 0.15},
+        margins={"min_sin_alpha": 0.3},
+        description="benchmark disc",
+        source="bench_deploy",
+    )
     return build_artifact(region=region)
 
 
@@ -49,8 +58,11 @@ def bench_tick(art, n_ticks: int) -> dict[str, float]:
     raws = []
     for i in range(period):  # a 1.5 cm circle at 0.5 Hz about (0.28, 0.11): the controller works every tick
         a = 2 * math.pi * i / period
-        raws.append(ctrl.decoder.counts_for_angles(
-            ctrl.model.inverse_kinematics(0.28 + 0.015 * math.cos(a), 0.11 + 0.015 * math.sin(a))))
+        raws.append(
+            ctrl.decoder.counts_for_angles(
+                ctrl.model.inverse_kinematics(0.28 + 0.015 * math.cos(a), 0.11 + 0.015 * math.sin(a))
+            )
+        )
     ctrl.reset()
     ts = np.empty(n_ticks)
     step = ctrl.step
@@ -73,26 +85,102 @@ def bench_tick(art, n_ticks: int) -> dict[str, float]:
 
 
 def floor_loop(duration_s: float, period: float = 1e-3, spin_s: float = 2e-4) -> dict[str, float]:
-    """The same absolute-deadline sleep-then-spin wait with nothing else per tick: the OS floor."""
+    """The loop's timing skeleton with nothing else per tick: the same absolute deadlines, the same
+    sleep-then-spin wait and the same overrun policy (resume on the next future grid point), so its
+    lateness is the operating system's floor for the deploy loop's."""
     from redpar.deploy import RealClock
 
     clock = RealClock(spin_s)
     n = int(round(duration_s / period))
     lat = np.empty(n)
     now = clock.now
+    overruns = 0
+    m = 0
     gc.collect()
     gc.disable()
     try:
         t0 = now() + period
-        for k in range(n):
+        k = 0
+        while k < n:
             d = t0 + k * period
             clock.sleep_until(d)
-            lat[k] = now() - d
+            lat[m] = now() - d
+            m += 1
+            k += 1
+            end = now()
+            if end > t0 + k * period:
+                overruns += 1
+                k = int(math.floor((end - t0) / period)) + 1
     finally:
         gc.enable()
-    out = _pct(lat * 1e6)
-    out["ticks"] = n
+    out = _pct(lat[:m] * 1e6)
+    out["ticks"] = m
+    out["overruns"] = overruns
     return out
+
+
+class ReplayBoard:
+    """A board without a plant: the encoder readings of a 1.5 cm circle about (0.28, 0.11) m at 0.5 Hz as a
+    function of the wall clock, writes discarded.  It shows the loop's own cost as on the lab PC's board (no
+    JAX plant step between ticks)."""
+
+    name = "replay"
+
+    def __init__(self, art) -> None:
+        from redpar.deploy import TickController
+
+        c = TickController(art)
+        self._raws = [
+            c.decoder.counts_for_angles(
+                c.model.inverse_kinematics(
+                    0.28 + 0.015 * math.cos(2 * math.pi * i / 2000),
+                    0.11 + 0.015 * math.sin(2 * math.pi * i / 2000),
+                )
+            )
+            for i in range(2000)
+        ]
+        self.counts = [0, 0, 0]
+        self.configured = False
+        self.writes = 0
+
+    def configure(self, art) -> None:
+        self.configured = True
+
+    def activate(self) -> None:
+        self.t0 = time.perf_counter()
+
+    def read(self, now: float) -> float:
+        t = time.perf_counter()
+        self.counts[:] = self._raws[int((t - self.t0) * 1000.0) % 2000]
+        return t
+
+    def write(self, codes) -> None:
+        self.writes += 1
+
+    def zero_outputs(self) -> None:
+        self.writes += 1
+
+    def deactivate(self) -> None:
+        pass
+
+
+def bench_loop_replay(art, duration_s: float, realtime: bool) -> dict:
+    from redpar.deploy import LoopConfig, run_loop
+    from redpar.deploy.loop import percentiles
+
+    res = run_loop(
+        art, ReplayBoard(art), LoopConfig(duration_s=duration_s, realtime=realtime, handle_signals=False)
+    )
+    return {
+        "ticks": res.ticks,
+        "overruns": res.overruns,
+        "missed_deadlines": res.missed,
+        "stop_reason": res.stop_reason,
+        "lateness_us": percentiles(res.lateness_us),
+        "compute_us": percentiles(res.compute_us),
+        "cycle_us": percentiles(res.cycle_us),
+        "realtime": res.realtime_messages,
+    }
 
 
 def bench_loop(art, duration_s: float, realtime: bool) -> dict:
@@ -102,19 +190,35 @@ def bench_loop(art, duration_s: float, realtime: bool) -> dict:
     board = SimBoard()
     res = run_loop(art, board, LoopConfig(duration_s=duration_s, realtime=realtime, handle_signals=False))
     c = board.q
-    return {"ticks": res.ticks, "overruns": res.overruns, "missed_deadlines": res.missed,
-            "stop_reason": res.stop_reason, "lateness_us": percentiles(res.lateness_us),
-            "compute_us": percentiles(res.compute_us), "cycle_us": percentiles(res.cycle_us),
-            "final_error_m": math.hypot(c[0] - art.target[0], c[1] - art.target[1]),
-            "realtime": res.realtime_messages}
+    return {
+        "ticks": res.ticks,
+        "overruns": res.overruns,
+        "missed_deadlines": res.missed,
+        "stop_reason": res.stop_reason,
+        "lateness_us": percentiles(res.lateness_us),
+        "compute_us": percentiles(res.compute_us),
+        "cycle_us": percentiles(res.cycle_us),
+        "final_error_m": math.hypot(c[0] - art.target[0], c[1] - art.target[1]),
+        "realtime": res.realtime_messages,
+    }
 
 
-def main(argv: list[str] | None = None) -> dict:
-    """Run the three parts and print a JSON report (also written to ``--out``)."""
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_deploy", description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    """Run the four parts and print a JSON report (also written to ``--out``); returns 0 (the exit code)."""
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.bench_deploy", description=__doc__.splitlines()[0]
+    )
     ap.add_argument("--duration", type=float, default=60.0, help="real-time loop and floor duration [s]")
+    ap.add_argument(
+        "--replay-duration",
+        type=float,
+        default=20.0,
+        help="duration of the loop on the plant-free replay board [s]",
+    )
     ap.add_argument("--ticks", type=int, default=200_000, help="controller ticks timed (>= 100000)")
-    ap.add_argument("--realtime", action="store_true", help="try SCHED_FIFO / mlockall / affinity for the loop")
+    ap.add_argument(
+        "--realtime", action="store_true", help="try SCHED_FIFO / mlockall / affinity for the loop"
+    )
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON report here")
     args = ap.parse_args(argv)
     import redpar  # noqa: F401  (x64)
@@ -122,20 +226,27 @@ def main(argv: list[str] | None = None) -> dict:
     art = _artifact()
     report: dict = {"machine": {"cpus": __import__("os").cpu_count(), "python": sys.version.split()[0]}}
     report["tick"] = bench_tick(art, max(args.ticks, 1))
-    report["tick"]["targets"] = {"p50": 10.0, "p99": 25.0,
-                                 "met": bool(report["tick"]["p50"] <= 10.0 and report["tick"]["p99"] <= 25.0)}
+    report["tick"]["targets"] = {
+        "p50": 10.0,
+        "p99": 25.0,
+        "met": bool(report["tick"]["p50"] <= 10.0 and report["tick"]["p99"] <= 25.0),
+    }
     report["floor"] = floor_loop(args.duration)
     report["loop"] = bench_loop(art, args.duration, args.realtime)
-    lf, ll = report["floor"], report["loop"]["lateness_us"]
-    report["lateness_ratio_loop_over_floor"] = {
-        k: (ll[k] / lf[k] if lf[k] > 0 else None) for k in ("p50", "p99", "p999", "max")}
+    report["loop_replay"] = bench_loop_replay(art, args.replay_duration, args.realtime)
+    lf = report["floor"]
+    for name in ("loop", "loop_replay"):
+        ll = report[name]["lateness_us"]
+        report[f"lateness_ratio_{name}_over_floor"] = {
+            k: (ll[k] / lf[k] if lf[k] > 0 else None) for k in ("p50", "p99", "p999", "max")
+        }
     text = json.dumps(report, indent=2)
     print(text)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text + "\n")
-    return report
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

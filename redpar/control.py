@@ -16,6 +16,13 @@ Gains are PyTrees (:class:`~redpar.params.PDGains`, :class:`~redpar.params.SMCGa
 :func:`smc_controller` follow optax's pattern: a factory closes over parameters and gains and
 returns pure ``init``/``update`` functions that tuning differentiates, verification checks
 and deployment mirrors in NumPy.
+
+Torque distribution (:mod:`redpar.distribution`): by default the paper's minimum-norm
+τ = J(JᵀJ)⁻¹F (17)–(18).  The factories also take ``distribution`` ("min_norm", "minimax",
+"preload"), ``torque_limit`` (N·m; then limits are met in the null space first and, where that
+is impossible, by scaling the task force along its direction) and ``preload`` (N·m).  Every
+tick on which the task force had to be scaled increments ``ControllerState.saturations``.
+:func:`smc_printed_eq28_controller` runs the erratum (28) — for demonstrations only.
 """
 
 from __future__ import annotations
@@ -25,8 +32,10 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from . import distribution as dist
 from . import model_jax as mj
-from ._types import Vec2, Vec3
+from ._types import Mat32, Vec2, Vec3
+from .errors import InvalidInputError
 from .params import PDGains, RobotParams, SMCGains
 
 __all__ = [
@@ -38,6 +47,7 @@ __all__ = [
     "smc_controller",
     "smc_force",
     "smc_force_printed_eq28",
+    "smc_printed_eq28_controller",
 ]
 
 
@@ -90,9 +100,11 @@ def smc_force_printed_eq28(p: RobotParams, gains: SMCGains, q: Vec2, qd: Vec2, q
 
 
 class ControllerState(NamedTuple):
-    """State carried between ticks (the paper's laws are static: only a tick counter)."""
+    """State carried between ticks (the paper's laws are static): a tick counter and the
+    number of ticks on which the torque limits forced the task force to be scaled down."""
 
     tick: Any
+    saturations: Any = 0
 
 
 class Controller(NamedTuple):
@@ -107,26 +119,60 @@ class Controller(NamedTuple):
 
 
 def _init() -> ControllerState:
-    return ControllerState(tick=jnp.zeros((), jnp.int32))
+    return ControllerState(tick=jnp.zeros((), jnp.int32), saturations=jnp.zeros((), jnp.int32))
 
 
-def pd_controller(p: RobotParams, gains: PDGains) -> Controller:
-    """PD (16) with minimum-norm distribution (17)–(18)."""
+_DISTRIBUTIONS = ("min_norm", "minimax", "preload")
+Distributor = Callable[[Mat32, Vec2], tuple[Vec3, Any]]
+
+
+def _distributor(distribution: str, torque_limit: Any, preload: Any) -> Distributor:
+    """τ from (J, F) and a 0/1 saturation increment, by the chosen distribution."""
+    if distribution not in _DISTRIBUTIONS:
+        raise InvalidInputError(f"distribution must be one of {_DISTRIBUTIONS}, got {distribution!r}")
+    if distribution == "min_norm" and torque_limit is None:
+        return lambda jac, force: (mj.min_norm_distribution(jac, force), jnp.zeros((), jnp.int32))
+
+    def run(jac: Mat32, force: Vec2) -> tuple[Vec3, Any]:
+        out = dist.distribute(jac, force, mode=distribution, limit=torque_limit, preload=preload)
+        return out.tau, out.saturated.astype(jnp.int32)
+
+    return run
+
+
+def pd_controller(p: RobotParams, gains: PDGains, *, distribution: str = "min_norm",
+                  torque_limit: Any = None, preload: Any = 0.0) -> Controller:
+    """PD (16) with minimum-norm distribution (17)–(18) (or another, see the module docstring)."""
+    distribute = _distributor(distribution, torque_limit, preload)
 
     def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2) -> tuple[Vec3, ControllerState]:
         jac = mj.jacobian_active(p, q)
-        tau = mj.min_norm_distribution(jac, pd_force(gains, q, qd, q_des))
-        return tau, ControllerState(state.tick + 1)
+        tau, sat = distribute(jac, pd_force(gains, q, qd, q_des))
+        return tau, ControllerState(state.tick + 1, state.saturations + sat)
 
     return Controller(_init, update)
 
 
-def smc_controller(p: RobotParams, gains: SMCGains) -> Controller:
+def smc_controller(p: RobotParams, gains: SMCGains, *, distribution: str = "min_norm",
+                   torque_limit: Any = None, preload: Any = 0.0) -> Controller:
     """SMC (26) with tanh(β·) and minimum-norm distribution (the paper's implemented law)."""
+    distribute = _distributor(distribution, torque_limit, preload)
 
     def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2) -> tuple[Vec3, ControllerState]:
         dyn = mj.task_dynamics(p, q, qd)
-        tau = mj.min_norm_distribution(dyn.jacobian, smc_force(p, gains, q, qd, q_des, dyn=dyn))
-        return tau, ControllerState(state.tick + 1)
+        tau, sat = distribute(dyn.jacobian, smc_force(p, gains, q, qd, q_des, dyn=dyn))
+        return tau, ControllerState(state.tick + 1, state.saturations + sat)
+
+    return Controller(_init, update)
+
+
+def smc_printed_eq28_controller(p: RobotParams, gains: SMCGains) -> Controller:
+    """ERRATUM — the SMC law as printed in (28), minimum-norm distributed.  Only to show the
+    verification (and simulation) catching the wrong-signed Ĉ term; never deploy it."""
+
+    def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2) -> tuple[Vec3, ControllerState]:
+        dyn = mj.task_dynamics(p, q, qd)
+        tau = mj.min_norm_distribution(dyn.jacobian, smc_force_printed_eq28(p, gains, q, qd, q_des, dyn=dyn))
+        return tau, ControllerState(state.tick + 1, state.saturations)
 
     return Controller(_init, update)

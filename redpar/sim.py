@@ -30,7 +30,8 @@ Public API (a contract the tuning and deploy packages code against)
   :class:`~redpar.errors.SimulationDiverged` if any scenario diverged (``check=False`` returns
   the flags instead).  :func:`make_batch_simulator` returns one cached, jitted
   ``run(model_robot, gains, scenarios) -> Trajectory`` per (controller factory, config), so that
-  sweeps over gains (β, friction, start poses) reuse one compilation.
+  sweeps over gains (β, friction, start poses) reuse one compilation (``gains_batched=True``:
+  one gain set per scenario).
 - :func:`plant_step` (one ZOH interval: ``substeps`` RK4 steps), :func:`plant_derivative`,
   :func:`saturate_torque`, :func:`encoder_counts`, :func:`angles_from_counts`,
   :func:`measure_position`, :func:`velocity_filter_coefficient`, :func:`estimator_init`,
@@ -609,26 +610,29 @@ ControllerFactory = Callable[[RobotParams, Any], Controller]
 
 
 @functools.lru_cache(maxsize=32)
-def _batch_runner(factory: ControllerFactory, config: SimConfig) -> Callable[..., Trajectory]:
-    def run(model: RobotParams, gains: Any, scenarios: Scenario) -> Trajectory:
-        ctrl = factory(model, gains)
-        return jax.vmap(lambda s: _simulate_core(ctrl, s, config))(scenarios)
+def _batch_runner(factory: ControllerFactory, config: SimConfig,
+                  gains_batched: bool) -> Callable[..., Trajectory]:
+    def one(model: RobotParams, gains: Any, sc: Scenario) -> Trajectory:
+        return _simulate_core(factory(model, gains), sc, config)
 
-    return jax.jit(run)
+    return jax.jit(jax.vmap(one, in_axes=(None, 0 if gains_batched else None, 0)))
 
 
 def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConfig(),
-                         check: bool = True) -> Callable[[RobotParams, Any, Scenario], Trajectory]:
+                         check: bool = True,
+                         gains_batched: bool = False) -> Callable[[RobotParams, Any, Scenario], Trajectory]:
     """A compiled batch simulator ``run(model_robot, gains, scenarios) -> Trajectory``.
 
     ``factory`` is e.g. :func:`redpar.control.smc_controller`: the controller is built inside
     the compiled function from the model robot and gains (PyTrees, traced), so one compilation
-    serves every gain value and scenario batch of the same shape.  Cached per
-    (factory, config).  With ``check``, a diverged scenario raises :class:`SimulationDiverged`.
+    serves every gain value and scenario batch of the same shape.  With ``gains_batched`` the
+    gains carry the scenarios' leading axis too (one gain set per scenario: sweeps in one call).
+    Cached per (factory, config, gains_batched).  With ``check``, a diverged scenario raises
+    :class:`SimulationDiverged`.
     """
     if not isinstance(config, SimConfig):
         raise InvalidInputError(f"config must be a SimConfig, got {type(config).__name__}")
-    runner = _batch_runner(factory, config)
+    runner = _batch_runner(factory, config, bool(gains_batched))
 
     def run(model: RobotParams, gains: Any, scenarios: Scenario) -> Trajectory:
         if not isinstance(scenarios, Scenario):
@@ -652,6 +656,7 @@ def steady_state_error(traj: Trajectory, target: Array, window_s: float = 0.5, d
     n = max(1, int(round(window_s / dt)))
     q = traj.q[..., -n:, :]
     tgt = jnp.asarray(target)[..., None, :]
+    tgt = tgt.reshape((1,) * (q.ndim - tgt.ndim) + tgt.shape)  # explicit (no rank promotion)
     return jnp.mean(jnp.sqrt(jnp.sum((q - tgt) ** 2, axis=-1)), axis=-1)
 
 

@@ -12,9 +12,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import redpar  # noqa: F401  (x64)
-from redpar import control
+from redpar import control, sim
 from redpar import model_jax as mj
-from redpar import sim
 from redpar.deploy import (
     DacCodec,
     EncoderDecoder,

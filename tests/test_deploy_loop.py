@@ -1,7 +1,8 @@
 """The deploy loop's logic on the virtual clock: deadlines, overruns, stale reads, trips, faults, logging.
 
-The board here is a kinematic fake (the encoders of a pose that moves as the test says) so that each test controls
-exactly what the loop sees; the closed loop with the real simulated plant is in test_deploy_realtime.py.
+The board here is a kinematic fake (the encoders of a pose that moves as the test says) so that each test
+controls exactly what the loop sees; the closed loop with the real simulated plant is in
+test_deploy_realtime.py.
 """
 
 from __future__ import annotations
@@ -42,7 +43,8 @@ def art():
 
 
 class FakeBoard:
-    """Encoders of the pose ``pose(t)``; records every write; optional read cost, glitch, exception, staleness."""
+    """Encoders of the pose ``pose(t)``; records every write; optional read cost, glitch, exception,
+    staleness."""
 
     def __init__(self, art, clock, pose=lambda t: (0.25, 0.12), read_cost=2e-4, slow=None, glitch_at=None,
                  raise_at=None, stale_from=None):
@@ -179,7 +181,8 @@ def test_dry_run_writes_zero_but_logs_the_command(art, tmp_path):
 
 
 def test_closed_loop_on_simboard_virtual_clock(art, tmp_path):
-    """SimBoard on the virtual clock: 2 s of closed loop, faster than real time; the SMC reaches the target."""
+    """SimBoard on the virtual clock: 2 s of closed loop, faster than real time; the SMC reaches the
+    target."""
     clock = VirtualClock()
     board = SimBoard(clock=clock)
     log = TickLog(tmp_path, capacity=2100)

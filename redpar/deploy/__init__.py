@@ -2,13 +2,13 @@
 
 - :mod:`~redpar.deploy.artifact`: versioned, schema-validated, hashed JSON artifact (``redpar export``).
 - :mod:`~redpar.deploy.model_np`, :mod:`~redpar.deploy.estimator`, :mod:`~redpar.deploy.controller`: the
-  per-tick
-  estimation and SMC in plain Python floats (no JAX on the hot path), checked against :mod:`redpar.model_jax`.
+  per-tick estimation and SMC in plain Python floats (no JAX on the hot path), checked against
+  :mod:`redpar.model_jax`.
 - :mod:`~redpar.deploy.board`: the ``Board`` protocol; :mod:`~redpar.deploy.sim_board` (``SimBoard``) and
   :mod:`~redpar.deploy.comedi_board` (``ComediBoard``, Sensoray 626 via Comedi).
-- :mod:`~redpar.deploy.loop`: the real-time loop with safety, watchdog and logging; :mod:`~redpar.deploy.log`
-  the memory-mapped per-tick log; :mod:`~redpar.deploy.runner` one run with ``summary.json`` and plots
-  (``redpar deploy``).
+- :mod:`~redpar.deploy.loop`: the real-time loop with safety, watchdog and logging;
+  :mod:`~redpar.deploy.log` the memory-mapped per-tick log; :mod:`~redpar.deploy.runner` one run with
+  ``summary.json`` and plots (``redpar deploy``).
 """
 
 from __future__ import annotations

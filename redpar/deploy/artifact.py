@@ -3,33 +3,29 @@
 Layout (``schema_version`` 1; :data:`ARTIFACT_SCHEMA` is the JSON Schema, validated with ``jsonschema``):
 
 - ``schema_version`` (int), ``artifact`` (``"redpar.controller"``), ``redpar_version``, ``created_utc``.
-- ``controller``: ``law`` (``"smc_tanh_eq26"``: law (26) with tanh(β·), minimum-norm distribution (17)–(18)),
-  ``gains`` {``lam``, ``k``, ``beta``: per-axis lists of 2}, ``gains_source``, ``target_m`` (2,).
-- ``robot``: :class:`~redpar.params.RobotParams` as a table (geometry, Table I, ``working_mode``) — the model
-  the
-  controller believes.
+- ``controller``: ``law`` (``"smc_tanh_eq26"``: law (26) with tanh(β·), minimum-norm distribution
+  (17)–(18)), ``gains`` {``lam``, ``k``, ``beta``: per-axis lists of 2}, ``gains_source``, ``target_m``
+  (2,).
+- ``robot``: :class:`~redpar.params.RobotParams` as a table (geometry, Table I, ``working_mode``) — the
+  model the controller believes.
 - ``sample_period_s``.
 - ``calibration``: ``encoder`` {``gear_ratio``, ``encoder_cpr``, ``home_offset`` (3,) rad, ``encoder_sign``
-  (3,),
-  ``counter_bits``}, ``amplifier`` {``torque_per_volt`` (3,) N·m/V, ``dac_range_v``, ``dac_bits``}, ``motor``
-  {``rotor_inertia``} — with ``limits.torque_nm`` and ``sample_period_s`` the
+  (3,), ``counter_bits``}, ``amplifier`` {``torque_per_volt`` (3,) N·m/V, ``dac_range_v``, ``dac_bits``},
+  ``motor`` {``rotor_inertia``} — with ``limits.torque_nm`` and ``sample_period_s`` the
   :class:`~redpar.params.DriveParams`.
 - ``estimator``: ``velocity`` (``"filtered_difference"``), ``cutoff_hz``.
-- ``limits``: :class:`~redpar.deploy.safety.SafetyLimits` (torque, task speed, closure residual, singularity
-  margin,
-  staleness, watchdog).
+- ``limits``: :class:`~redpar.deploy.safety.SafetyLimits` (torque, task speed, closure residual,
+  singularity margin, staleness, watchdog).
 - ``region``: the certified region / workspace guard, general form {``shape``, ``description``, ``params``,
   ``margins``, ``source``} (:class:`~redpar.deploy.region.Region`).
 - ``content_hash``: {``algorithm``: ``"sha256"``, ``value``}: the SHA-256 of the canonical serialisation of
-  every
-  other field (``json.dumps(sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)``;
-  Python's float repr round-trips exactly, so the hash survives a load/save cycle).
+  every other field (``json.dumps(sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+  allow_nan=False)``; Python's float repr round-trips exactly, so the hash survives a load/save cycle).
 
-:func:`load_artifact` refuses — with :class:`~redpar.errors.ArtifactError` (CLI exit 4) — a file that is not
-JSON,
-fails the schema, has another ``schema_version``, whose hash does not match (tampered), whose parameters are
-invalid, whose target lies outside its region, or whose geometry/calibration differs from the hardware
-profile.
+:func:`load_artifact` refuses — with :class:`~redpar.errors.ArtifactError` (CLI exit 4) — a file that is
+not JSON, fails the schema, has another ``schema_version``, whose hash does not match (tampered), whose
+parameters are invalid, whose target lies outside its region, or whose geometry/calibration differs from
+the hardware profile.
 """
 
 from __future__ import annotations
@@ -256,8 +252,8 @@ def _as_gains(obj: Any, where: str) -> SMCGains:
 
 def gains_from_file(path: str | Path) -> SMCGains:
     """Read tuned SMC gains from the tuning output: a JSON object with ``gains`` {``lam``, ``k``, ``beta``},
-    each a
-    per-axis list of 2 (a bare {``lam``, ``k``, ``beta``} object is accepted too).  Raises ArtifactError."""
+    each a per-axis list of 2 (a bare {``lam``, ``k``, ``beta``} object is accepted too).  Raises
+    ArtifactError."""
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -284,10 +280,9 @@ def build_artifact(
     """Assemble, hash and validate an artifact (the paper's robot, default drives and paper gains by default).
 
     ``region`` defaults to :func:`default_region` (the verification package's certified region when it
-    provides
-    one, else :func:`~redpar.deploy.region.conservative_disc`); ``limits`` defaults to the drive's torque
-    limits
-    and :class:`SafetyLimits`' defaults with ``min_sin_alpha`` two thirds of the region's margin.
+    provides one, else :func:`~redpar.deploy.region.conservative_disc`); ``limits`` defaults to the drive's
+    torque limits and :class:`SafetyLimits`' defaults with ``min_sin_alpha`` two thirds of the region's
+    margin.
     """
     robot = RobotParams.paper() if robot is None else robot
     drive = DriveParams() if drive is None else drive
@@ -447,7 +442,7 @@ def check_hardware(art: ControllerArtifact, hw: HardwareProfile, source: str = "
 
 
 def save_artifact(art: ControllerArtifact, path: str | Path) -> Path:
-    """Write the artifact's JSON (indented; the hash is over the canonical form, so layout does not
+    """Write the artifact's JSON (indented; the hash is over the canonical form, so the layout does not
     matter)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

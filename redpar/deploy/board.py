@@ -2,8 +2,8 @@
 
 Lifecycle: ``configure(art)`` (open the device, check it, set up counters — may be slow) → ``activate()``
 (outputs live, at zero) → ``read(now)`` / ``write(codes)`` once per tick → ``deactivate()`` (zero outputs,
-release).
-``zero_outputs()`` may be called from another thread (the watchdog) at any time and must be safe there.
+release). ``zero_outputs()`` may be called from another thread (the watchdog) at any time and must be safe
+there.
 
 - :class:`~redpar.deploy.sim_board.SimBoard`: the simulated plant of :mod:`redpar.sim` advanced by the wall
   clock.

@@ -216,6 +216,7 @@ def deploy_cmd(
         + (" — DRY RUN, outputs disabled" if dry_run else ""),
         err=True,
     )
+    b.configure(art)  # a missing library or device fails here, before anything is written or logged
     summary = deploy(art, b, cfg, out_dir=out, plots=not no_plots, raise_on_stop=False)
     if json_out:
         emit_json(summary)

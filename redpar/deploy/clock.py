@@ -1,12 +1,11 @@
 """Time sources for the loop: the real monotonic clock with a sleep-then-spin wait, and a virtual clock.
 
-:class:`RealClock` waits for an absolute deadline by sleeping until ``spin_s`` before it (``time.sleep``, i.e.
-``clock_nanosleep``) and spinning on ``time.perf_counter`` for the rest: the sleep gives the CPU back, the
-spin
-removes the scheduler's wake-up latency from most ticks.  ``spin_s = 0`` is a pure sleep.
+:class:`RealClock` waits for an absolute deadline by sleeping until ``spin_s`` before it (``time.sleep``,
+i.e. ``clock_nanosleep``) and spinning on ``time.perf_counter`` for the rest: the sleep gives the CPU back,
+the spin removes the scheduler's wake-up latency from most ticks.  ``spin_s = 0`` is a pure sleep.
 
-:class:`VirtualClock` is a faster-than-real-time clock for tests: ``sleep_until`` jumps to the deadline, and a
-board or a test can :meth:`~VirtualClock.advance` it to model time spent (a slow read, a stall).
+:class:`VirtualClock` is a faster-than-real-time clock for tests: ``sleep_until`` jumps to the deadline,
+and a board or a test can :meth:`~VirtualClock.advance` it to model time spent (a slow read, a stall).
 """
 
 from __future__ import annotations

@@ -1,27 +1,23 @@
 """The Sensoray 626 through Comedi's ``s626`` driver and the comedilib Python bindings
 (``python3-comedilib``).
 
-Subdevices (SPEC.md §9; configurable): analog outputs on subdevice 1 (4 channels, 14 bit, ±10 V; code 8192 is
-0 V), encoder counters on subdevice 5 (6 channels, 24 bit, counting 1×).  The sequence:
+Subdevices (SPEC.md §9; configurable): analog outputs on subdevice 1 (4 channels, 14 bit, ±10 V; code 8192
+is 0 V), encoder counters on subdevice 5 (6 channels, 24 bit, counting 1×).  The sequence:
 
 - ``configure``: ``comedi.open(device)``; check the subdevices' types, channel counts and maxdata (16383 on
-  the AO,
-  2²⁴ − 1 on the counters); write 0 V on the three AO channels; configure each counter with one
-  ``INSN_CONFIG``
-  instruction (``n = 1``, ``data[0]`` the preload value, chanspec ``cr_pack(chan, 0, AREF_OTHER)``, as the
-  s626
-  driver documents — *every channel must be configured before reading*), all in one ``do_insnlist``; and build
-  the
-  read list (one ``INSN_READ`` per counter) once.
+  the AO, 2²⁴ − 1 on the counters); write 0 V on the three AO channels; configure each counter with one
+  ``INSN_CONFIG`` instruction (``n = 1``, ``data[0]`` the preload value, chanspec
+  ``cr_pack(chan, 0, AREF_OTHER)``, as the s626 driver documents — *every channel must be configured before
+  reading*), all in one ``do_insnlist``; and build the read list (one ``INSN_READ`` per counter) once.
 - ``read``: one ``do_insnlist`` (one ioctl for the three counters); the values are masked to 24 bits — the
   wrap-around is unwrapped by :class:`~redpar.deploy.estimator.EncoderDecoder`.
 - ``write``: ``comedi.data_write(dev, ao_subdevice, chan, range, AREF_GROUND, code)`` per channel; with
   ``dry_run`` the zero code is written instead of the command (outputs disabled, everything else live).
-- ``zero_outputs`` (watchdog thread, exit paths) and ``deactivate``: 0 V on every AO channel; then ``close``.
+- ``zero_outputs`` (watchdog thread, exit paths) and ``deactivate``: 0 V on every AO channel; then
+  ``close``.
 
 Both naming styles of the bindings are accepted (``comedi.open`` and the older ``comedi.comedi_open``).  A
-missing
-library or device gives :class:`~redpar.errors.BoardError` saying what to install or check.
+missing library or device gives :class:`~redpar.errors.BoardError` saying what to install or check.
 """
 
 from __future__ import annotations
@@ -59,7 +55,8 @@ class ComediBoard:
 
     Args:
         device: the Comedi device file.
-        ao_subdevice, ao_channels, ao_range: analog outputs driving the three amplifiers (θ1, θ2, θ3 order).
+        ao_subdevice, ao_channels, ao_range: analog outputs driving the three amplifiers (θ1, θ2, θ3
+            order).
         enc_subdevice, enc_channels: the encoder counters (θ1, θ2, θ3 order).
         preload: counter values loaded at configure (the home pose reads these).
         dry_run: outputs disabled — the zero code is written instead of every command.

@@ -9,11 +9,10 @@ One call of :meth:`TickController.step` does the whole tick:
 3. q → velocity estimate q̇ by the filtered difference (:class:`~redpar.deploy.estimator.VelocityFilter`);
 4. guards: region (workspace / certified region), ‖q̇‖, closure residual, singularity margin, finiteness;
 5. SMC law (26) with tanh(β·) and minimum-norm distribution (17)–(18)
-   (:meth:`~redpar.deploy.model_np.ScalarModel.smc_torque`, checked against :func:`redpar.control.smc_force`
-   and
-   :func:`redpar.model_jax.min_norm_distribution` to 1e-9);
-6. torque limits (clip, counted) and the 14-bit ±10 V DAC codes: V = τ / torque_per_volt,
-   code = 2^(b−1) + round(V / V_range · 2^(b−1)) clipped to [0, 2^b − 1] (the s626 convention: 8192 is 0 V).
+   (:meth:`~redpar.deploy.model_np.ScalarModel.smc_torque`, checked against
+   :func:`redpar.control.smc_force` and :func:`redpar.model_jax.min_norm_distribution` to 1e-9);
+6. torque limits (clip, counted) and the 14-bit ±10 V DAC codes: V = τ / torque_per_volt, code = 2^(b−1) +
+   round(V / V_range · 2^(b−1)) clipped to [0, 2^b − 1] (the s626 convention: 8192 is 0 V).
 
 If a guard trips, the tick's output is the zero-torque code and the trip flag is returned; the loop then
 stops.
@@ -67,9 +66,10 @@ class DacCodec:
 class TickController:
     """Estimation and SMC for one artifact; mutable state lives here (the filter, the counter history).
 
-    After :meth:`step`, the attributes hold the tick's values for logging: ``theta1..3`` [rad], ``x, y`` [m],
-    ``vx, vy`` [m/s], ``residual`` [m], ``s1, s2`` [m/s], ``tau_cmd1..3`` (before limits) and ``tau1..3``
-    (the quantised torque the codes stand for) [N·m], ``codes`` (list of 3 ints), ``min_sin`` and ``flags``.
+    After :meth:`step`, the attributes hold the tick's values for logging: ``theta1..3`` [rad], ``x, y``
+    [m], ``vx, vy`` [m/s], ``residual`` [m], ``s1, s2`` [m/s], ``tau_cmd1..3`` (before limits) and
+    ``tau1..3`` (the quantised torque the codes stand for) [N·m], ``codes`` (list of 3 ints), ``min_sin``
+    and ``flags``.
     """
 
     def __init__(self, art: ControllerArtifact) -> None:
@@ -114,9 +114,8 @@ class TickController:
     def step(self, r1: int, r2: int, r3: int, dt: float) -> int:
         """One tick from raw counter readings; ``dt`` [s] is the time since the previous sample.
 
-        Returns the tick's safety flags (see :mod:`redpar.deploy.safety`); ``self.codes`` holds the DAC codes
-        to
-        write (the zero code when a trip flag is set)."""
+        Returns the tick's safety flags (see :mod:`redpar.deploy.safety`); ``self.codes`` holds the DAC
+        codes to write (the zero code when a trip flag is set)."""
         t1, t2, t3 = self.decoder.update(r1, r2, r3)
         self.theta1 = t1
         self.theta2 = t2

@@ -1,20 +1,18 @@
 """State estimation from the encoders: counts → joint angles → end point (FK) → velocity (SPEC.md §2, §9).
 
-- :class:`EncoderDecoder`: the s626 counters are 24-bit and wrap around; each reading is unwrapped against the
-  previous one (the difference taken modulo 2²⁴ into [−2²³, 2²³)), accumulated, and converted with the drive
-  calibration:  θ_i = home_offset_i + encoder_sign_i · 2π/(cpr·N) · n_i,  n_i the counts since the counter was
-  preloaded (at the home pose, where θ_i = home_offset_i).
+- :class:`EncoderDecoder`: the s626 counters are 24-bit and wrap around; each reading is unwrapped against
+  the previous one (the difference taken modulo 2²⁴ into [−2²³, 2²³)), accumulated, and converted with the
+  drive calibration: θ_i = home_offset_i + encoder_sign_i · 2π/(cpr·N) · n_i, n_i the counts since the
+  counter was preloaded (at the home pose, where θ_i = home_offset_i).
 - Position: forward kinematics (the circumcentre of the elbows, eqs. (3)–(5)) in
-  :meth:`redpar.deploy.model_np.ScalarModel.forward_kinematics`, whose closure residual
-  max_i |‖C − B_i‖ − l2| is the encoder-consistency signal.
-- :class:`VelocityFilter`: velocity by a *filtered difference* of the FK positions (not least squares through
-  J),
-  the same estimator as the simulation's (:func:`redpar.sim.estimator_update`): the first-order low-pass
-  v_k = a v_{k−1} + (1 − a)(q_k − q_{k−1})/Δt_k,  a = exp(−2π f_c Δt_k),  started with q_{−1} = q_0, v_{−1} =
-  0.
-  In simulation Δt_k is the period T; the loop passes the measured time between the two samples (≈ T), so that
-  a
-  late sample does not read as a velocity spike.  The test suite checks it against the sim's to 1e-12.
+  :meth:`redpar.deploy.model_np.ScalarModel.forward_kinematics`, whose closure residual max_i |‖C − B_i‖ −
+  l2| is the encoder-consistency signal.
+- :class:`VelocityFilter`: velocity by a *filtered difference* of the FK positions (not least squares
+  through J), the same estimator as the simulation's (:func:`redpar.sim.estimator_update`): the first-order
+  low-pass v_k = a v_{k−1} + (1 − a)(q_k − q_{k−1})/Δt_k,  a = exp(−2π f_c Δt_k),  started with q_{−1} =
+  q_0, v_{−1} = 0. In simulation Δt_k is the period T; the loop passes the measured time between the two
+  samples (≈ T), so that a late sample does not read as a velocity spike.  The test suite checks it against
+  the sim's to 1e-12.
 - Quantisation follows the sim's mid-count convention: a counter value n reads θ = h + sign·Δ·n, Δ =
   2π/(cpr·N).
 """
@@ -84,8 +82,8 @@ class EncoderDecoder:
 
     def counts_for_angles(self, theta: Sequence[float]) -> tuple[int, int, int]:
         """The raw (wrapped) readings that a perfect encoder shows at joint angles ``theta`` (mid-count
-        rounding,
-        as :func:`redpar.sim.encoder_counts`): the inverse of :meth:`update`, used by the simulated board."""
+        rounding, as :func:`redpar.sim.encoder_counts`): the inverse of :meth:`update`, used by the
+        simulated board."""
         out = []
         for i in range(3):
             n = round((float(theta[i]) - self.offset[i]) / self.scale[i])

@@ -3,26 +3,23 @@
 Layout of a log directory:
 
 - ``log.json`` — the header, written before the first tick: ``format`` (``"redpar.ticklog"``), ``version``,
-  ``columns`` (names, in record order), ``record_bytes``, ``dtype`` (``"<f8"``: every column a little-endian
-  float64), ``sample_period_s``, ``artifact_hash``, ``board``, ``started_utc``.
+  ``columns`` (names, in record order), ``record_bytes``, ``dtype`` (``"<f8"``: every column a
+  little-endian float64), ``sample_period_s``, ``artifact_hash``, ``board``, ``started_utc``.
 - ``log.bin`` — the records, back to back.  The file is preallocated (and grown by whole segments if a run
   outlasts it) and mapped with ``MAP_SHARED``: a record is one ``struct.pack_into`` into the mapping, i.e.
-  into the
-  kernel's page cache, with no system call and no allocation on the tick.  A crash or a kill of the process
-  (even SIGKILL) therefore loses nothing that was recorded — the kernel owns those pages — and a power cut
-  loses at
-  most what the kernel had not yet written back, bounded by :meth:`TickLog.flush` (called by the loop every
-  ``flush_every`` ticks off the tick's critical path, and at the end).
+  into the kernel's page cache, with no system call and no allocation on the tick.  A crash or a kill of
+  the process (even SIGKILL) therefore loses nothing that was recorded — the kernel owns those pages — and
+  a power cut loses at most what the kernel had not yet written back, bounded by :meth:`TickLog.flush`
+  (called by the loop every ``flush_every`` ticks off the tick's critical path, and at the end).
 - Unwritten records are all zero; the first column ``seq`` is the tick number + 1, so the reader keeps the
-  records
-  with ``seq > 0`` — the log is complete up to the last tick that ran.
+  records with ``seq > 0`` — the log is complete up to the last tick that ran.
 
 Columns (:data:`COLUMNS`): ``seq``; ``t_s`` (wake time since the loop's start), ``deadline_s``,
 ``lateness_us``
-(wake − deadline), ``compute_us`` (the controller's tick: counts → codes), ``cycle_us`` (wake → write done);
-``count1..3`` (raw counter readings); ``theta1..3`` [rad]; ``x, y`` [m]; ``vx, vy`` [m/s]; ``residual_m``;
-``s1, s2``; ``tau_cmd1..3`` (before limits) and ``tau1..3`` (written, quantised) [N·m]; ``code1..3``;
-``min_sin_alpha``; ``flags`` (:mod:`redpar.deploy.safety` bits).
+(wake − deadline), ``compute_us`` (the controller's tick: counts → codes), ``cycle_us`` (wake → write
+done); ``count1..3`` (raw counter readings); ``theta1..3`` [rad]; ``x, y`` [m]; ``vx, vy`` [m/s];
+``residual_m``; ``s1, s2``; ``tau_cmd1..3`` (before limits) and ``tau1..3`` (written, quantised) [N·m];
+``code1..3``; ``min_sin_alpha``; ``flags`` (:mod:`redpar.deploy.safety` bits).
 """
 
 from __future__ import annotations

@@ -1,33 +1,26 @@
 """The 1 kHz deploy loop: read → estimate/control → write at absolute deadlines, with safety and logging.
 
 Timing.  Tick k's deadline is t0 + k·T (absolute: no drift however late a tick is).  The loop waits for it
-with
-the clock's sleep-then-spin (:class:`~redpar.deploy.clock.RealClock`), reads the board, runs the
+with the clock's sleep-then-spin (:class:`~redpar.deploy.clock.RealClock`), reads the board, runs the
 :class:`~redpar.deploy.controller.TickController`, writes the codes, stamps the watchdog and appends the
-record.
-``lateness`` is wake − deadline, ``compute`` the controller's tick alone (counts → DAC codes), ``cycle`` wake
-→
-write done.  A tick whose work ends after the next deadline is an *overrun*; the loop then resumes on the next
-future grid point (the skipped periods are counted as ``missed``), never bunching ticks to catch up.
+record. ``lateness`` is wake − deadline, ``compute`` the controller's tick alone (counts → DAC codes),
+``cycle`` wake → write done.  A tick whose work ends after the next deadline is an *overrun*; the loop then
+resumes on the next future grid point (the skipped periods are counted as ``missed``), never bunching ticks
+to catch up.
 
 Real time (``LoopConfig.realtime``): CPU affinity (``os.sched_setaffinity``), ``SCHED_FIFO``
 (``os.sched_setscheduler``) and ``mlockall(MCL_CURRENT | MCL_FUTURE)`` when permitted, each with a message
-when
-not; the garbage collector is disabled during the loop.  All three are undone at the end.
+when not; the garbage collector is disabled during the loop.  All three are undone at the end.
 
 Per tick nothing is allocated beyond CPython's float and int temporaries, and there is no JAX call (the
-simulated
-board's compiled plant step is the board's business, not the controller's).
+simulated board's compiled plant step is the board's business, not the controller's).
 
 Safety (:mod:`redpar.deploy.safety`): torque saturation is counted; a trip flag (region, speed, closure
-residual,
-singularity, stale reads, watchdog, exception) writes zero torque on that tick and stops the loop.  Every exit
-path
-— normal end, trip, exception, SIGINT, SIGTERM — goes through one ``finally`` that writes zero torque
-(``board.zero_outputs()``), deactivates the board, stops the watchdog, appends a final ``SHUTDOWN`` record
-with
-the zero codes and closes the log.  SIGINT/SIGTERM handlers only set a flag, so the stop happens between
-ticks.
+residual, singularity, stale reads, watchdog, exception) writes zero torque on that tick and stops the
+loop.  Every exit path — normal end, trip, exception, SIGINT, SIGTERM — goes through one ``finally`` that
+writes zero torque (``board.zero_outputs()``), deactivates the board, stops the watchdog, appends a final
+``SHUTDOWN`` record with the zero codes and closes the log.  SIGINT/SIGTERM handlers only set a flag, so
+the stop happens between ticks.
 """
 
 from __future__ import annotations
@@ -66,8 +59,8 @@ class LoopConfig:
     Attributes:
         duration_s: run length [s] (``None``: until a signal or a trip).
         dry_run: outputs disabled — the loop computes and logs the commands but writes the zero code.
-        realtime: try SCHED_FIFO, mlockall and CPU affinity; ``priority`` (1–99) and ``cpu`` (None: the last
-        CPU).
+        realtime: try SCHED_FIFO, mlockall and CPU affinity; ``priority`` (1–99) and ``cpu`` (None: the
+            last CPU).
         flush_every: ticks between two msync of the log (off the tick's critical path: after the write).
         handle_signals: install SIGINT/SIGTERM handlers (main thread only).
         watchdog: run the watchdog thread (timeout from the artifact's ``limits.watchdog_s``).
@@ -223,8 +216,8 @@ def run_loop(
 
     Returns:
         the :class:`LoopResult`; an exception in the board or the controller is caught, recorded as a
-        ``fault``
-        safety event and returned in ``error`` (``stop_reason = "fault"``) after the outputs were zeroed.
+        ``fault`` safety event and returned in ``error`` (``stop_reason = "fault"``) after the outputs were
+        zeroed.
     """
     clock = RealClock() if clock is None else clock
     ctrl = TickController(art) if controller is None else controller

@@ -1,22 +1,22 @@
 """Scalar (plain-Python ``math``) mirror of :mod:`redpar.model_jax` and the SMC law, for the 1 kHz loop.
 
-No JAX, no NumPy arrays: at three arms and two task coordinates, closed-form arithmetic on Python
-floats is faster than dispatching tiny arrays.  Every formula here is the one of
-:mod:`redpar.model_jax` (same algebra, same order of the sums where it matters), and
-``tests/test_deploy_controller.py`` checks agreement with the JAX model and with
-:func:`redpar.control.smc_force` + :func:`redpar.model_jax.min_norm_distribution` to 1e-9 over random poses,
-velocities and gains.  This is therefore not a second unchecked copy of the model.
+No JAX, no NumPy arrays: at three arms and two task coordinates, closed-form arithmetic on Python floats is
+faster than dispatching tiny arrays.  Every formula here is the one of :mod:`redpar.model_jax` (same
+algebra, same order of the sums where it matters), and ``tests/test_deploy_controller.py`` checks agreement
+with the JAX model and with :func:`redpar.control.smc_force` +
+:func:`redpar.model_jax.min_norm_distribution` to 1e-9 over random poses, velocities and gains.  This is
+therefore not a second unchecked copy of the model.
 
-Frames and units are those of :mod:`redpar.model_jax`: q = (x, y) [m] in the world frame, θ_i [rad] from +x,
-α_i relative elbow angles, torques [N·m] at the joints.
+Frames and units are those of :mod:`redpar.model_jax`: q = (x, y) [m] in the world frame, θ_i [rad] from
++x, α_i relative elbow angles, torques [N·m] at the joints.
 
-- :meth:`ScalarModel.forward_kinematics` — eqs. (3)–(5): C is the circumcentre of B1 B2 B3, plus the closure
-  residuals ‖C − B_i‖ − l2 (SPEC.md §2) that detect an encoder fault.
+- :meth:`ScalarModel.forward_kinematics` — eqs. (3)–(5): C is the circumcentre of B1 B2 B3, plus the
+  closure residuals ‖C − B_i‖ − l2 (SPEC.md §2) that detect an encoder fault.
 - :meth:`ScalarModel.inverse_kinematics` — eqs. (6)–(9), algebraic (as ``model_jax._arm_geometry``).
-- :meth:`ScalarModel.smc_torque` — the SMC law (26) with tanh(β·) for a fixed target,
-  Jᵀτ = M̂ q̈_r + Ĉ q̇_r + N̂ − K tanh(βs), q̇_r = −Λe, q̈_r = −Λq̇, e = q − q_d, s = Λe + q̇, then the
-  minimum-norm distribution τ = J(JᵀJ)⁻¹F (17)–(18).  M̂ and Ĉ are never formed: their products with q̈_r
-  and q̇_r are accumulated arm by arm (M̂ w = Σ_i Ŵ_iᵀ M_i Ŵ_i w, eq. (2)).
+- :meth:`ScalarModel.smc_torque` — the SMC law (26) with tanh(β·) for a fixed target, Jᵀτ = M̂ q̈_r + Ĉ
+  q̇_r + N̂ − K tanh(βs), q̇_r = −Λe, q̈_r = −Λq̇, e = q − q_d, s = Λe + q̇, then the minimum-norm
+  distribution τ = J(JᵀJ)⁻¹F (17)–(18).  M̂ and Ĉ are never formed: their products with q̈_r and q̇_r are
+  accumulated arm by arm (M̂ w = Σ_i Ŵ_iᵀ M_i Ŵ_i w, eq. (2)).
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ class ScalarModel:
     def forward_kinematics(self, t1: float, t2: float, t3: float) -> tuple[float, float, float, float]:
         """(x, y, D, r_max): the circumcentre of the elbows (eqs. (3)–(5)), the determinant D (0 when the
         elbows are collinear: no solution, x = y = 0 returned) and max_i |‖C − B_i‖ − l2| [m], the closure
-        residual."""
+            residual."""
         l1 = self.l1
         ax, ay = self.ax, self.ay
         x1 = ax[0] + l1 * math.cos(t1)
@@ -101,8 +101,7 @@ class ScalarModel:
 
     def inverse_kinematics(self, x: float, y: float) -> tuple[float, float, float]:
         """θ_i = atan2 of the proximal unit vector v_i (eqs. (6)–(8)), in the working mode; NaN where the pose
-        is
-        out of reach of an arm (callers check :meth:`reachable` first)."""
+        is out of reach of an arm (callers check :meth:`reachable` first)."""
         out = []
         l1, cl = self.l1, self.c_l
         for i in range(3):
@@ -150,9 +149,9 @@ class ScalarModel:
             lam*, k*, b*: the per-axis gains Λ [1/s], K [N], β [s/m].
 
         Returns:
-            ``(τ1, τ2, τ3, F_x, F_y, s1, s2, min_i |sin α_i|)``: joint torques [N·m], the task force Jᵀτ [N],
-            the sliding variable [m/s] and the serial-singularity margin.  NaN when the pose is unreachable or
-            singular (the loop's guards catch that before the torque is used).
+            ``(τ1, τ2, τ3, F_x, F_y, s1, s2, min_i |sin α_i|)``: joint torques [N·m], the task force Jᵀτ
+            [N], the sliding variable [m/s] and the serial-singularity margin.  NaN when the pose is
+            unreachable or singular (the loop's guards catch that before the torque is used).
         """
         ex = x - xd
         ey = y - yd

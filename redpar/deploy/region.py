@@ -1,23 +1,19 @@
 """The workspace region the deployed controller may operate in, and a fast membership test for the loop.
 
 A region is stored in the artifact under a general schema — ``{"shape": ..., "description": ..., "params":
-{...},
-"margins": {...}, "source": ...}`` — with four shapes: ``disc`` (``centre_m`` (2,), ``radius_m``), ``box``
-(``lo_m`` (2,), ``hi_m`` (2,)), ``polygon`` (``vertices_m`` (n, 2), a simple polygon) and ``cells``
-(``cells_m``
-(n, 4) rows x0, y0, x1, y1 of closed axis-aligned cells on a common grid of side ``grid_m`` — the output of
-:func:`redpar.verify.singularity.certify_region`; membership is a lookup in a bitmap of the grid, O(1) per
-tick).  ``margins`` says what
-the region certifies (for example min_i |sin α_i| ≥ 0.3 and σ_min(U) ≥ 0.3 everywhere inside it).
+{...}, "margins": {...}, "source": ...}`` — with four shapes: ``disc`` (``centre_m`` (2,), ``radius_m``),
+``box`` (``lo_m`` (2,), ``hi_m`` (2,)), ``polygon`` (``vertices_m`` (n, 2), a simple polygon) and ``cells``
+(``cells_m`` (n, 4) rows x0, y0, x1, y1 of closed axis-aligned cells on a common grid of side ``grid_m`` —
+the output of :func:`redpar.verify.singularity.certify_region`; membership is a lookup in a bitmap of the
+grid, O(1) per tick).  ``margins`` says what the region certifies (for example min_i |sin α_i| ≥ 0.3 and
+σ_min(U) ≥ 0.3 everywhere inside it).
 
 :func:`conservative_disc` computes the default region when no certified region from :mod:`redpar.verify` is
 available: the largest disc about the base centroid on which the singularity margins of
-:func:`redpar.model_jax.singularity_margins` stay above the thresholds, checked on a dense polar grid and then
-shrunk
-by one grid step (the margins are Lipschitz in q, so a grid step of the order of a millimetre is conservative
-by
-construction for thresholds well above 0).  This runs at export time (JAX allowed); the loop only calls the
-closed-form :meth:`Region.contains`.
+:func:`redpar.model_jax.singularity_margins` stay above the thresholds, checked on a dense polar grid and
+then shrunk by one grid step (the margins are Lipschitz in q, so a grid step of the order of a millimetre
+is conservative by construction for thresholds well above 0).  This runs at export time (JAX allowed); the
+loop only calls the closed-form :meth:`Region.contains`.
 """
 
 from __future__ import annotations
@@ -194,9 +190,8 @@ def conservative_disc(
     n_angles: int = 256,
 ) -> Region:
     """The largest disc about ``centre`` (default: the base centroid) on which every grid pose is reachable
-    with
-    min_i |sin α_i| ≥ ``min_sin_alpha`` and σ_min(U) ≥ ``min_sigma_u`` (SPEC.md §3), shrunk by one radial
-    step.
+    with min_i |sin α_i| ≥ ``min_sin_alpha`` and σ_min(U) ≥ ``min_sigma_u`` (SPEC.md §3), shrunk by one
+    radial step.
 
     Uses :func:`redpar.model_jax.singularity_margins` (vmapped once, at export).  Raises
     :class:`~redpar.errors.InvalidInputError` when not even the centre passes.

@@ -4,10 +4,9 @@
 ``cycle_us`` (each ``{p50, p99, p999, max}``), ``final_error_m`` (‖q̂ − q_d‖ of the last estimate),
 ``safety_events`` (list of ``{kind, tick, t_s, detail}``), ``stop_reason`` (``completed``, ``safety``,
 ``watchdog``, ``fault``, ``SIGINT``, ``SIGTERM``), ``saturated_ticks``, ``stale_reads``,
-``final_output_codes``,
-``board``, ``dry_run``, ``duration_s``, ``sample_period_s``, ``artifact_hash``, ``target_m``, ``q_final_m``,
-``realtime`` (messages), ``error``; for the simulated board also ``sim_true_final_error_m`` and
-``sim_final_torque_nm`` (the torque the plant feels after the stop: zero).
+``final_output_codes``, ``board``, ``dry_run``, ``duration_s``, ``sample_period_s``, ``artifact_hash``,
+``target_m``, ``q_final_m``, ``realtime`` (messages), ``error``; for the simulated board also
+``sim_true_final_error_m`` and ``sim_final_torque_nm`` (the torque the plant feels after the stop: zero).
 """
 
 from __future__ import annotations
@@ -71,8 +70,7 @@ def deploy(
     raise_on_stop: bool = False,
 ) -> dict[str, Any]:
     """Run the loop on ``board``; with ``out_dir`` write ``log.bin``/``log.json``, ``summary.json`` and the
-    plots
-    ``timing.png``/``tracking.png``.  Returns the summary.
+    plots ``timing.png``/``tracking.png``.  Returns the summary.
 
     With ``raise_on_stop`` (the CLI), after everything is written a safety or watchdog stop raises
     :class:`~redpar.errors.SafetyTrip` and a fault raises :class:`~redpar.errors.BoardError` (the original

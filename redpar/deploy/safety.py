@@ -1,32 +1,27 @@
 """Safety limits, per-tick flags and the software watchdog of the deploy loop.
 
 The s626's hardware watchdog is disabled by the Comedi driver and has no interface (SPEC.md §9), so the
-watchdog
-is a separate thread: the loop stamps a heartbeat after every tick; if the heartbeat is older than
+watchdog is a separate thread: the loop stamps a heartbeat after every tick; if the heartbeat is older than
 ``watchdog_s`` the thread writes zero torque to the board (through the board's thread-safe
 :meth:`~redpar.deploy.board.Board.zero_outputs`), records the event and tells the loop to stop.  A Python
-thread
-runs while the loop thread is stuck in Python code or a blocking call that releases the GIL (sleep, I/O, a
-``comedi`` ioctl); it cannot preempt a C extension that holds the GIL forever — for that case the lab's
-amplifier
-enable line should be wired to a hardware watchdog (see the README's lab-PC guide).
+thread runs while the loop thread is stuck in Python code or a blocking call that releases the GIL (sleep,
+I/O, a ``comedi`` ioctl); it cannot preempt a C extension that holds the GIL forever — for that case the
+lab's amplifier enable line should be wired to a hardware watchdog (see the README's lab-PC guide).
 
 Flags (bit field, logged per tick) and which ones trip the loop (zero torque, stop):
 
 ======================  ====  ======================================================  ======
 flag                    bit   meaning                                                 trips
 ======================  ====  ======================================================  ======
-``SATURATED``           1     a joint torque was clipped at its limit (counted)       no
-``STALE``               2     the board's sample is older than ``stale_after_s``      after
-``max_stale_reads`` in a row
+``SATURATED``           1     a joint torque was clipped at its limit (counted)       no ``STALE``
+2     the board's sample is older than ``stale_after_s``      after ``max_stale_reads`` in a row
 ``OVERRUN``             4     the previous tick ended after its next deadline         no (counted)
-``WORKSPACE``           8     the end point left the certified region                 yes
-``VELOCITY``            16    ‖q̇‖ above ``task_speed_m_s``                            yes
-``CLOSURE``             32    encoder closure residual above ``closure_residual_m``   yes
-``SINGULAR``            64    min_i |sin α_i| below ``min_sin_alpha``                 yes
-``WATCHDOG``            128   the watchdog zeroed the outputs                         yes
-``FAULT``               256   an exception (board, controller)                        yes
-``DRY_RUN``             512   outputs disabled: zero written instead of the command   no
+``WORKSPACE``           8     the end point left the certified region                 yes ``VELOCITY``
+16    ‖q̇‖ above ``task_speed_m_s``                            yes ``CLOSURE``             32    encoder
+closure residual above ``closure_residual_m``   yes ``SINGULAR``            64    min_i |sin α_i| below
+``min_sin_alpha``                 yes ``WATCHDOG``            128   the watchdog zeroed the outputs
+yes ``FAULT``               256   an exception (board, controller)                        yes ``DRY_RUN``
+512   outputs disabled: zero written instead of the command   no
 ======================  ====  ======================================================  ======
 """
 
@@ -143,8 +138,8 @@ class SafetyLimits:
 class Watchdog:
     """A thread that calls ``on_stall(age_s)`` once when the heartbeat is older than ``timeout_s``.
 
-    The loop calls :meth:`beat` after every tick (one float store: no lock, no allocation).  ``clock`` is the
-    time source shared with the loop (``time.perf_counter`` in real time).
+    The loop calls :meth:`beat` after every tick (one float store: no lock, no allocation).  ``clock`` is
+    the time source shared with the loop (``time.perf_counter`` in real time).
     """
 
     def __init__(

@@ -2,18 +2,14 @@
 
 Between two calls the plant integrates :func:`redpar.sim.plant_step` (RK4 substeps, stick–slip friction by
 default) over the time that really passed on the board's clock, holding the torque last written (ZOH), so
-timing
-faults have physical consequences: a late tick holds the old torque longer, a stall lets the robot coast.  The
-plant step is compiled once in :meth:`SimBoard.configure` (``jax.jit``, a warm-up call included); the loop
-only
-calls the compiled function, never JAX tracing or compilation.
+timing faults have physical consequences: a late tick holds the old torque longer, a stall lets the robot
+coast.  The plant step is compiled once in :meth:`SimBoard.configure` (``jax.jit``, a warm-up call
+included); the loop only calls the compiled function, never JAX tracing or compilation.
 
 Sensing and actuation go through the same conversions as the hardware: the joint angles of the true pose
-(inverse
-kinematics in the working mode) are quantised to encoder counts (the sim's mid-count rounding), wrapped to the
-counters' 24 bits; the DAC codes become volts (14 bit, ±10 V) and torques by the amplifier calibration,
-clipped
-at the drive's torque limit (:func:`redpar.sim.saturate_torque`'s rule).
+(inverse kinematics in the working mode) are quantised to encoder counts (the sim's mid-count rounding),
+wrapped to the counters' 24 bits; the DAC codes become volts (14 bit, ±10 V) and torques by the amplifier
+calibration, clipped at the drive's torque limit (:func:`redpar.sim.saturate_torque`'s rule).
 """
 
 from __future__ import annotations
@@ -44,18 +40,17 @@ class SimBoard:
         robot: the true robot (default: the artifact's model robot); the plant adds the rotor inertia.
         friction: joint friction of the plant (default :class:`~redpar.params.FrictionParams` defaults).
         friction_mode: ``"stick_slip"`` (default), ``"smooth"`` or ``"none"`` (see :mod:`redpar.sim`).
-        substeps: RK4 substeps per plant step (2: h ≤ 0.5 ms; the closed-loop simulation uses 4 — the board's
-            plant step runs on the loop's thread every tick, and on a 2-core machine its cost, about 60 µs for
-            2
-            substeps against 100 µs for 4, matters more than the last digits of the integration);
+        substeps: RK4 substeps per plant step (2: h ≤ 0.5 ms; the closed-loop simulation uses 4 — the
+            board's plant step runs on the loop's thread every tick, and on a 2-core machine its cost,
+            about 60 µs for 2 substeps against 100 µs for 4, matters more than the last digits of the
+            integration);
             max_step_s: the longest interval integrated in one step [s].
-        hold_s: a write later than this after the last read first integrates the plant with the old torque up
-        to
-            the write (a stall between read and write has its physical effect); a prompt write (the compute
-            time,
-            tens of µs) switches the torque without a plant step, which halves the board's cost per tick.
+        hold_s: a write later than this after the last read first integrates the plant with the old torque
+            up to the write (a stall between read and write has its physical effect); a prompt write (the
+            compute time, tens of µs) switches the torque without a plant step, which halves the board's
+            cost per tick.
         clock: the time source (a :class:`~redpar.deploy.clock.VirtualClock` makes the run faster than real
-        time).
+            time).
     """
 
     def __init__(

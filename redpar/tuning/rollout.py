@@ -101,7 +101,8 @@ def rollout(controller: Controller, sc: sim.Scenario, config: sim.SimConfig, rem
     return Rollout(q=q, tau_cmd=tau_cmd, tau=tau, diverged=final[4])
 
 
-def rollout_batch(controller: Controller, scenarios: sim.Scenario, config: sim.SimConfig,
-                  remat: bool = True) -> Rollout:
+def rollout_batch(
+    controller: Controller, scenarios: sim.Scenario, config: sim.SimConfig, remat: bool = True
+) -> Rollout:
     """:func:`rollout` ``vmap``-ed over a batch of scenarios (leading axis on every leaf)."""
     return jax.vmap(lambda s: rollout(controller, s, config, remat))(scenarios)

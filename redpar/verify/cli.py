@@ -7,8 +7,16 @@ from pathlib import Path
 
 import click
 
-from .._cli_common import emit_json, json_option, load_sections, mode_option, out_option, params_option
-from .._cli_common import robot_from_options, seed_option
+from .._cli_common import (
+    emit_json,
+    json_option,
+    load_sections,
+    mode_option,
+    out_option,
+    params_option,
+    robot_from_options,
+    seed_option,
+)
 from ..errors import CheckFailed
 from ..params import PDGains, PlantParams, SMCGains
 
@@ -32,7 +40,8 @@ def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out
     robot = robot_from_options(params, mode)
     sections = load_sections(params)
     default = PlantParams.default()
-    plant = PlantParams(drive=sections.get("drive", default.drive), friction=sections.get("friction", default.friction))
+    plant = PlantParams(drive=sections.get("drive", default.drive),
+                        friction=sections.get("friction", default.friction))
     result = run_verification(robot, plant=plant, smc=sections.get("smc", SMCGains.paper()),
                               pd=sections.get("pd", PDGains.paper()), seed=seed)
     write_report(result, out)
@@ -42,9 +51,10 @@ def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out
         emit_json({k: v for k, v in result.items() if k != "_figures"})
     else:
         cr = result["certified_region"]
-        click.echo(f"redpar verify: {len(result['checks']) - len(failed)}/{len(result['checks'])} checks passed; "
-                   f"certified area {cr['area_m2']:.5f} m²; beta_max {result['beta_max']:.2f} s/m; "
-                   f"erratum (28) detected: {result['erratum_28_detected']}; {elapsed:.1f} s; report in {out}")
+        n = len(result["checks"])
+        click.echo(f"redpar verify: {n - len(failed)}/{n} checks passed; certified area "
+                   f"{cr['area_m2']:.5f} m²; beta_max {result['beta_max']:.2f} s/m; erratum (28) detected: "
+                   f"{result['erratum_28_detected']}; {elapsed:.1f} s; report in {out}")
     if failed:
         raise CheckFailed(f"verification failed: {', '.join(failed)} (see {out / 'report.md'})")
 

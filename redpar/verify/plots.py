@@ -15,7 +15,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 
 from .singularity import CertifiedRegion, GridMargins  # noqa: E402
 
-__all__ = ["plot_certified_region", "plot_margin_maps", "write_figures"]
+__all__ = ["plot_certified_region", "plot_margin_maps", "plot_redundancy", "write_figures"]
 
 
 def _bases(ax: Any, base: np.ndarray) -> None:
@@ -70,8 +70,9 @@ def plot_certified_region(region: CertifiedRegion, grid: GridMargins, base: np.n
     return path
 
 
-def _redundancy(regions: dict[str, CertifiedRegion], rows: list[dict[str, Any]], base: np.ndarray,
-                path: Path) -> Path:
+def plot_redundancy(regions: dict[str, CertifiedRegion], rows: list[dict[str, Any]], base: np.ndarray,
+                    path: Path) -> Path:
+    """The certified cells of each arm set, and the singularity-free fractions as bars."""
     fig, axes = plt.subplots(1, 5, figsize=(20, 4.5), constrained_layout=True)
     for ax, (name, reg) in zip(axes[:4], regions.items(), strict=True):
         _cells(ax, reg, "tab:blue" if len(reg.arms) == 3 else "tab:orange")
@@ -122,7 +123,7 @@ def write_figures(figs: dict[str, Any], result: dict[str, Any], out: Path) -> li
     paths = [plot_margin_maps(figs["maps"], base, out / "margins_modes.png"),
              plot_certified_region(figs["regions"]["1-2-3"], grid, base, out / "certified_region.png",
                                    PAPER_TARGETS),
-             _redundancy(figs["regions"], figs["rows"], base, out / "redundancy.png"),
+             plot_redundancy(figs["regions"], figs["rows"], base, out / "redundancy.png"),
              _scatter_map(figs["force_points"], {f"arms {k}": v for k, v in figs["force"].items()}, base,
                           "largest force in every direction [N]", out / "force_map.png",
                           "Torque-feasible workspace (closed-form zonotope inradius)"),

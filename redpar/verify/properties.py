@@ -258,7 +258,7 @@ def _torque(t: Any, c: _Torque) -> Any:
     return c.bias + c.amp * jnp.sin(c.omega * t + c.phase)
 
 
-def _energy_traj(p: RobotParams, q0: Any, qd0: Any, c: _Torque, h: float, steps: int) -> tuple[Any, ...]:
+def _energy_traj(p: RobotParams, q0: Any, qd0: Any, c: _Torque, h: Any, steps: Any) -> tuple[Any, ...]:
     """RK4 of y = (q, q̇, W) with Ẇ = q̇ᵀJᵀτ(t); returns (KE0, KE1, W, min σ_min(U), min |sin α|)."""
 
     def rhs(t: Any, y: Any) -> Any:
@@ -268,8 +268,8 @@ def _energy_traj(p: RobotParams, q0: Any, qd0: Any, c: _Torque, h: float, steps:
         power = qd @ (mj.jacobian_active(p, q).T @ tau)
         return jnp.concatenate([qd, qdd, power[None]])
 
-    def step(carry: Any, k: Any) -> Any:
-        y = carry
+    def body(k: Any, carry: Any) -> Any:
+        y, min_sig, min_sin = carry
         t = k * h
         k1 = rhs(t, y)
         k2 = rhs(t + 0.5 * h, y + 0.5 * h * k1)
@@ -277,17 +277,17 @@ def _energy_traj(p: RobotParams, q0: Any, qd0: Any, c: _Torque, h: float, steps:
         k4 = rhs(t + h, y + h * k3)
         y = y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         m = mj.singularity_margins(p, y[:2])
-        return y, (m.sigma_min_u, jnp.min(m.sin_alpha))
+        return y, jnp.minimum(min_sig, m.sigma_min_u), jnp.minimum(min_sin, jnp.min(m.sin_alpha))
 
     y0 = jnp.concatenate([q0, qd0, jnp.zeros(1)])
-    y1, (sig, sin_a) = jax.lax.scan(step, y0, jnp.arange(steps, dtype=jnp.float64))
+    # a dynamic trip count (a while loop): one compilation for every step size and horizon
+    y1, sig, sin_a = jax.lax.fori_loop(0, steps, body, (y0, jnp.inf, jnp.inf))
     ke0 = 0.5 * qd0 @ mj.mass_matrix_task(p, q0) @ qd0
     ke1 = 0.5 * y1[2:4] @ mj.mass_matrix_task(p, y1[:2]) @ y1[2:4]
-    return ke0, ke1, y1[4], jnp.min(sig), jnp.min(sin_a)
+    return ke0, ke1, y1[4], sig, sin_a
 
 
-_energy_batch = jax.jit(jax.vmap(_energy_traj, in_axes=(None, 0, 0, 0, None, None)),
-                        static_argnums=(4, 5))
+_energy_batch = jax.jit(jax.vmap(_energy_traj, in_axes=(None, 0, 0, 0, None, None)))
 
 
 def energy_balance_residuals(p: RobotParams, q0: Any, qd0: Any, torque: Any, *, step: float = 1e-4,
@@ -311,8 +311,8 @@ def energy_balance_residuals(p: RobotParams, q0: Any, qd0: Any, torque: Any, *, 
         raise InvalidInputError("step and duration must be > 0")
     steps = int(round(duration / step))
     c = _Torque(*(jnp.asarray(tq[:, i]) for i in range(4)))
-    ke0, ke1, w, sig, sin_a = (np.asarray(v) for v in _energy_batch(_robot(p), jnp.asarray(q0),
-                                                                   jnp.asarray(qd0), c, float(step), steps))
+    ke0, ke1, w, sig, sin_a = (np.asarray(v) for v in _energy_batch(
+        _robot(p), jnp.asarray(q0), jnp.asarray(qd0), c, jnp.asarray(float(step)), jnp.asarray(steps)))
     scale = ke0 + ke1 + np.abs(w)
     resid = np.abs(ke1 - ke0 - w) / np.where(scale > 0, scale, 1.0)
     return resid, sig, sin_a
@@ -344,7 +344,8 @@ def _friction_phi(p: RobotParams, q: Any, coulomb: Any, viscous: Any, max_speed:
     return jnp.abs(jac).T @ fbar
 
 
-_phi_batch = jax.jit(jax.vmap(lambda p, c, v, s, q: _friction_phi(p, q, c, v, s), in_axes=(None, None, None, None, 0)))
+_phi_batch = jax.jit(jax.vmap(lambda p, c, v, s, q: _friction_phi(p, q, c, v, s),
+                              in_axes=(None, None, None, None, 0)))
 
 
 def friction_gain_bound(p: RobotParams, points: Any, friction: FrictionParams, *,

@@ -105,7 +105,8 @@ def _disc(n: int, radius: float, rng: np.random.Generator) -> np.ndarray:
 def _grid_in_region(region: singularity.CertifiedRegion, step: float) -> np.ndarray:
     c = region.cells
     lo, hi = c[:, :2].min(axis=0), c[:, 2:].max(axis=0)
-    gx, gy = np.meshgrid(np.arange(lo[0] + 0.5 * step, hi[0], step), np.arange(lo[1] + 0.5 * step, hi[1], step))
+    gx, gy = np.meshgrid(np.arange(lo[0] + 0.5 * step, hi[0], step),
+                         np.arange(lo[1] + 0.5 * step, hi[1], step))
     pts = np.stack([gx.ravel(), gy.ravel()], axis=-1)
     return pts[singularity.region_contains(region, pts)]
 
@@ -141,8 +142,8 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
         tick = now
 
     # -- singularity-free regions and redundancy
-    rows, regions = singularity.redundancy_comparison(p, s.eps_sin, s.eps_u, h0=s.cell_h0_m, levels=s.cell_levels,
-                                                      grid_step=s.redundancy_grid_m)
+    rows, regions = singularity.redundancy_comparison(p, s.eps_sin, s.eps_u, h0=s.cell_h0_m,
+                                                      levels=s.cell_levels, grid_step=s.redundancy_grid_m)
     region = regions["1-2-3"]
     lo, hi = singularity.workspace_box(p)
     maps = {}
@@ -151,7 +152,8 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     from .strategies import WORKING_MODES
     for m in WORKING_MODES:
         maps[m] = singularity.margins_grid(p.replace(working_mode=m), xs, ys)
-    targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0]) for k, v in PAPER_TARGETS.items()}
+    targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0])
+                  for k, v in PAPER_TARGETS.items()}
     lap("regions")
 
     # -- property checks on states drawn in the certified region
@@ -178,14 +180,16 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     tq[:, 1] = rng.uniform(0, 1, (nt, 3)) * s.energy_torque_nm
     tq[:, 2] = rng.uniform(1.0, 40.0, (nt, 3))
     tq[:, 3] = rng.uniform(0.0, 2 * np.pi, (nt, 3))
-    checks.append(properties.check_energy_balance(p, q0, qd0, tq, eps=min(s.eps_sin, s.eps_u), rtol=s.energy_rtol,
-                                                  step=s.energy_step_s, duration=s.energy_duration_s))
+    checks.append(properties.check_energy_balance(p, q0, qd0, tq, eps=min(s.eps_sin, s.eps_u),
+                                                  rtol=s.energy_rtol, step=s.energy_step_s,
+                                                  duration=s.energy_duration_s))
     centres = 0.5 * (region.cells[:, :2] + region.cells[:, 2:])
     k_needed_cells = properties.friction_gain_bound(p, centres, friction, max_speed=s.max_speed_mps,
                                                     layer_width=s.layer_width)
     k_needed = float(k_needed_cells.max())
-    k_at_target = float(properties.friction_gain_bound(p, np.array([PAPER_TARGETS["smc"]]), friction,
-                                                       max_speed=s.max_speed_mps, layer_width=s.layer_width)[0])
+    k_at_target = float(properties.friction_gain_bound(
+        p, np.array([PAPER_TARGETS["smc"]]), friction, max_speed=s.max_speed_mps,
+        layer_width=s.layer_width)[0])
     checks.append(properties.check_friction_gain(p, smc, q, qd, q_des, friction, k_needed,
                                                  max_speed=s.max_speed_mps, layer_width=s.layer_width))
     lap("properties")
@@ -195,7 +199,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     fpts = _grid_in_region(region, s.force_grid_m)
     force: dict[str, Any] = {"tau_max_Nm": tau_max.tolist(), "grid_m": s.force_grid_m, "points": len(fpts),
                              "lp_directions": s.force_lp_directions, "sets": {}}
-    lps = {3: torque.make_force_lp(3, s.force_lp_directions), 2: torque.make_force_lp(2, s.force_lp_directions)}
+    lps = {n_arms: torque.make_force_lp(n_arms, s.force_lp_directions) for n_arms in (2, 3)}
     worst_bracket = 0.0
     force_fine: dict[str, np.ndarray] = {}
     fine_pts = _grid_in_region(region, s.map_grid_m * 2)
@@ -218,26 +222,25 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     # -- linear analysis
     tgt = PAPER_TARGETS["smc"]
     plant_robot = plant.robot(p)
-    bmax = linear.beta_max(p, smc, tgt, delay_samples=s.delay_samples, rtol=s.beta_rtol,
-                           sample_period=float(drive.sample_period))
-    bmax_nodelay = linear.beta_max(p, smc, tgt, delay_samples=0, rtol=s.beta_rtol,
-                                   sample_period=float(drive.sample_period))
-    bmax_plant = linear.beta_max(p, smc, tgt, plant=plant_robot, delay_samples=s.delay_samples, rtol=s.beta_rtol,
-                                 sample_period=float(drive.sample_period))
+    ts = float(drive.sample_period)
+    bmax = linear.beta_max(p, smc, tgt, delay_samples=s.delay_samples, rtol=s.beta_rtol, sample_period=ts)
+    bmax_nodelay = linear.beta_max(p, smc, tgt, delay_samples=0, rtol=s.beta_rtol, sample_period=ts)
+    bmax_plant = linear.beta_max(p, smc, tgt, plant=plant_robot, delay_samples=s.delay_samples,
+                                 rtol=s.beta_rtol, sample_period=ts)
     bpts = _grid_in_region(region, s.beta_grid_m)
     bmap = linear.beta_max_map(p, smc, bpts, delay_samples=s.delay_samples, rtol=s.beta_rtol,
-                               sample_period=float(drive.sample_period))
+                               sample_period=ts)
     # independent cross-check with python-control: just inside / outside β_max
     a_in = linear.analyse_loop(p, smc.replace(beta=np.full(2, bmax * (1 - 1e-3))), tgt,
-                               delay_samples=s.delay_samples, sample_period=float(drive.sample_period))
+                               delay_samples=s.delay_samples, sample_period=ts)
     a_out = linear.analyse_loop(p, smc.replace(beta=np.full(2, bmax * (1 + 1e-3))), tgt,
-                                delay_samples=s.delay_samples, sample_period=float(drive.sample_period))
+                                delay_samples=s.delay_samples, sample_period=ts)
     checks.append(properties.CheckResult(
         "beta_max_bracket", bool(a_in.stable and not a_out.stable), abs(a_in.spectral_radius - 1.0), 2, 1e-3,
         "python-control poles: stable at 0.999·β_max, unstable at 1.001·β_max (residual: 1 − ρ inside)"))
-    a_smc = linear.analyse_loop(p, smc, tgt, delay_samples=s.delay_samples, sample_period=float(drive.sample_period))
+    a_smc = linear.analyse_loop(p, smc, tgt, delay_samples=s.delay_samples, sample_period=ts)
     a_pd = linear.analyse_loop(p, pd, PAPER_TARGETS["pd"], delay_samples=s.delay_samples,
-                               sample_period=float(drive.sample_period))
+                               sample_period=ts)
     checks.append(properties.CheckResult(
         "pd_loop_stable", a_pd.stable, a_pd.spectral_radius, 1, 1.0,
         "sampled PD loop at (0.3, 0.15) with the paper's gains: spectral radius < 1"))
@@ -269,7 +272,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
         "erratum_28_detected": erratum,
         "beta_max": bmax,
         "beta_max_detail": {
-            "target_m": list(tgt), "delay_samples": s.delay_samples, "sample_period_s": float(drive.sample_period),
+            "target_m": list(tgt), "delay_samples": s.delay_samples, "sample_period_s": ts,
             "lam": np.asarray(smc.lam).tolist(), "k": np.asarray(smc.k).tolist(),
             "value": bmax, "no_delay": bmax_nodelay, "with_plant_rotor_inertia": bmax_plant,
             "region_min": float(bmap.min()), "region_max": float(bmap.max()), "region_points": len(bpts),
@@ -313,18 +316,21 @@ def _markdown(r: dict[str, Any]) -> str:
               f"workspace ({cr['reachable_area_m2']:.5f} m²); undecided at the finest level "
               f"{cr['undecided_area_m2']:.5f} m²",
               f"- certified min |sin α| ≥ {cr['min_sin_alpha_lower']:.4f}, min σ_min(U) ≥ "
-              f"{cr['min_sigma_u_lower']:.4f}; λ_min(M̂) ≥ {cr['mass_eig_lower_bound_kg']:.3e} kg on it (sound, loose)",
+              f"{cr['min_sigma_u_lower']:.4f}; λ_min(M̂) ≥ {cr['mass_eig_lower_bound_kg']:.3e} kg on it "
+              "(sound, loose)",
               f"- paper targets inside: {cr['contains_paper_targets']}", "",
               "## Redundancy: singularity-free fraction of the three-arm reachable workspace", "",
               f"At ε₁ = {cr['eps_sin']:g}, ε₂ = {cr['eps_u']:g}.", "",
-              "| actuated arms | certified area [m²] | certified fraction | sampled fraction |", "|---|---|---|---|"]
+              "| actuated arms | certified area [m²] | certified fraction | sampled fraction |",
+              "|---|---|---|---|"]
     for row in r["redundancy"]:
         lines.append(f"| {row['arms']} | {row['certified_area_m2']:.5f} | {row['certified_fraction']:.3f} | "
                      f"{row['sampled_fraction']:.3f} |")
     tf = r["torque_feasible"]
     lines += ["", "## Torque-feasible workspace", "",
-              f"Largest task force available in every direction with |τ_i| ≤ {tf['tau_max_Nm']} N·m, over the "
-              f"certified region ({tf['points']} points of a {tf['grid_m'] * 1e3:g} mm grid, one cvxpy LP each, "
+              f"Largest task force available in every direction with |τ_i| ≤ {tf['tau_max_Nm']} N·m, "
+              f"over the certified region ({tf['points']} points of a {tf['grid_m'] * 1e3:g} mm grid, "
+              "one cvxpy LP each, "
               "checked against the closed-form zonotope inradius).", "",
               "| actuated arms | min [N] | median [N] | max [N] |", "|---|---|---|---|"]
     for name, v in tf["sets"].items():
@@ -332,25 +338,30 @@ def _markdown(r: dict[str, Any]) -> str:
     ls, lpd = r["linear"]["smc_at_target"], r["linear"]["pd_at_target"]
     lines += ["", "## Linear analysis (1 kHz, zero-order hold, "
               f"{b['delay_samples']} sample(s) of computation delay)", "",
-              f"- **β_max = {b['value']:.2f} s/m** at {tuple(b['target_m'])} m with Λ = {b['lam']}, K = {b['k']} "
-              f"(no delay: {b['no_delay']:.2f}; plant with rotor inertia: {b['with_plant_rotor_inertia']:.2f}); "
+              f"- **β_max = {b['value']:.2f} s/m** at {tuple(b['target_m'])} m with Λ = {b['lam']}, "
+              f"K = {b['k']} (no delay: {b['no_delay']:.2f}; plant with rotor inertia: "
+              f"{b['with_plant_rotor_inertia']:.2f}); "
               f"over the certified region {b['region_min']:.2f} … {b['region_max']:.2f} s/m",
-              f"- configured β = {b['configured_beta']}: inside the limit: {b['configured_beta_inside_limit']}",
+              f"- configured β = {b['configured_beta']}: inside the limit: "
+              f"{b['configured_beta_inside_limit']}",
               f"- SMC at the target with the configured β: spectral radius {ls['spectral_radius']:.5f} "
               f"(stable: {ls['stable']}), gain margins {np.round(ls['gain_margin'], 3).tolist()}, "
               f"phase margins {np.round(ls['phase_margin_deg'], 2).tolist()} deg",
               f"- PD at (0.3, 0.15): spectral radius {lpd['spectral_radius']:.5f}, gain margins "
               f"{np.round(lpd['gain_margin'], 2).tolist()}, phase margins "
-              f"{np.round(lpd['phase_margin_deg'], 2).tolist()} deg, min damping {lpd['min_damping']:.3f}", "",
+              f"{np.round(lpd['phase_margin_deg'], 2).tolist()} deg, min damping "
+              f"{lpd['min_damping']:.3f}", "",
               "## Friction and the switching gain", "",
               f"With τ_c = {fg['coulomb_Nm']} N·m, b = {fg['viscous_Nms']} N·m·s/rad and ‖q̇‖ ≤ "
               f"{fg['max_speed_mps']} m/s, V̇ < 0 outside the boundary layer ‖βs‖_∞ ≥ {fg['layer_width']:g} "
               f"needs K > {fg['k_needed_region_max_N']:.3f} N over the certified region "
-              f"({fg['k_needed_at_smc_target_N']:.3f} N at the SMC target); configured K = {fg['k_configured_N']} N.",
+              f"({fg['k_needed_at_smc_target_N']:.3f} N at the SMC target); configured K = "
+              f"{fg['k_configured_N']} N.",
               "", "## Settings", "", "| setting | value | reason |", "|---|---|---|"]
     for k, v in r["settings"].items():
         lines.append(f"| {k} | {v} | {r['setting_reasons'].get(k, '')} |")
-    lines += ["", "Figures: margins_modes.png, certified_region.png, redundancy.png, force_map.png, beta_max.png.",
+    lines += ["", "Figures: margins_modes.png, certified_region.png, redundancy.png, force_map.png, "
+              "beta_max.png.",
               "", f"Run time {r['timings_s']['total']:.1f} s."]
     return "\n".join(lines) + "\n"
 

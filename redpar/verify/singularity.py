@@ -63,10 +63,13 @@ __all__ = [
     "DEFAULT_LEVELS",
     "ROUNDING_SLACK",
     "SUBSETS",
+    "CellBounds",
     "CertifiedRegion",
     "GridMargins",
+    "PointMargins",
     "cell_bounds",
     "certify_region",
+    "margins_at",
     "margins_grid",
     "point_margins",
     "reachable_area",
@@ -144,6 +147,15 @@ def _evaluate(p: RobotParams, pts: np.ndarray) -> tuple[PointMargins, int]:
     """:func:`point_margins` at (n, 2) points, sharded over all JAX devices; (result, #devices)."""
     out, used = map_poses(_point_batch, (p,), np.asarray(pts, dtype=np.float64).reshape(-1, 2))
     return PointMargins(*out), used
+
+
+def margins_at(p: RobotParams, points: Any) -> PointMargins:
+    """:func:`point_margins` at each of ``points`` (n, 2) [m] (batched, sharded); fields gain a
+    leading axis n.  Entries of unreachable points are meaningless (see ``reachable``)."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
+        raise InvalidInputError(f"points: expected finite (n, 2) poses, got shape {pts.shape}")
+    return _evaluate(_robot(p), pts)[0]
 
 
 def sigma_min_u_subset(psi: Any, arms: Sequence[int]) -> np.ndarray:

@@ -27,7 +27,6 @@ from typing import Any, NamedTuple
 
 import cvxpy as cp
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .. import model_jax as mj
@@ -106,7 +105,11 @@ def solve_force_lp(lp: ForceLP, jac: Any, tau_max: Any) -> float:
     return float(lp.t.value)
 
 
-_jac_batch = jax.jit(jax.vmap(mj.jacobian_active, in_axes=(None, 0)))
+def _jac_valid(p: RobotParams, q: Any) -> tuple[Any, Any]:
+    return mj.jacobian_active(p, q), mj.pose_valid(p, q)
+
+
+_jac_batch = jax.jit(jax.vmap(_jac_valid, in_axes=(None, 0)))
 
 
 def force_map(p: RobotParams, points: Any, tau_max: Any, arms: Sequence[int] = (0, 1, 2),
@@ -122,9 +125,11 @@ def force_map(p: RobotParams, points: Any, tau_max: Any, arms: Sequence[int] = (
     a = [int(i) for i in arms]
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     tm = np.broadcast_to(np.asarray(tau_max, dtype=np.float64), (3,))[a]
-    jac = np.asarray(map_poses(_jac_batch, (p,), pts)[0])[:, a, :]
-    if not np.all(np.isfinite(jac)):
-        raise InvalidInputError("force_map: a point is unreachable or singular")
+    (jac, valid), _ = map_poses(_jac_batch, (p,), pts)
+    if not np.all(valid):
+        bad = pts[~np.asarray(valid)][0]
+        raise InvalidInputError(f"force_map: pose ({bad[0]:.6g}, {bad[1]:.6g}) m is unreachable or singular")
+    jac = np.asarray(jac)[:, a, :]
     out = {"closed_form": force_inradius(jac, tm)}
     if lp is not None:
         if lp.jac_t.shape[1] != len(a):

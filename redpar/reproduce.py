@@ -1,0 +1,539 @@
+"""``redpar reproduce``: the paper's two experiments (Section IV) in the simulated plant.
+
+What is run (SPEC.md §8; issue 4)
+---------------------------------
+- PD (16)–(18), K_p = 110 I, K_v = 5 I, to X_d = (0.3, 0.15) m, and SMC (26) with tanh(β·),
+  Λ = 7.5 I, K = 8 I, to X_d = (0.3, 0.1) m, at 1 kHz, each from ``n_poses`` (default 8) fixed
+  start poses q0 = X_d + r(cos φ_k, sin φ_k), φ_k = 2πk/n, r = 0.05 m, at rest.
+- The plant: :class:`~redpar.params.PlantParams.default` (rotor inertia N²J_m, encoder
+  quantisation, torque limits) with **stick–slip** Coulomb + viscous friction at the default
+  :class:`~redpar.params.FrictionParams`; velocity from the 100 Hz filtered difference
+  (:mod:`redpar.sim`); ``delay_steps = 0`` — the reading, the law and the DAC write happen inside
+  one 1 ms tick (the s626 loop computes in well under a tick), so the torque computed from the
+  sample at t_k is held on [t_k, t_k+1).  3 s per run; 4 RK4 substeps per tick.
+- **β = 40 s/m, chosen by analysis**: the SMC loop linearised in its boundary layer at
+  (0.3, 0.1) with the paper's gains, sampled at 1 kHz with the estimator above and the plant's
+  (rotor-loaded) inertia, loses stability at β_lim ≈ 78 s/m (:func:`beta_stability_limit`;
+  :func:`redpar.verify.linear.beta_max` with the true velocity gives ≈ 79; without the rotor
+  inertia, the paper's bare model, ≈ 62).  β = 40 ≈ β_lim/2 keeps a gain margin of 2 (6 dB)
+  against that limit and stays inside even the bare model's limit.  Inside the limit the loop
+  sticks at the edge of its own friction band, ≈ K_p/(KβΛ) = 1/22 of PD's.
+- Steady-state error: mean of ‖q − X_d‖ over the last 0.5 s of each run (true position),
+  averaged over the start poses.  Chattering: total variation of τ per second over the same
+  window (N·m/s).  RMS torque: over the whole run and the three joints.
+- The friction band: the set of poses where the joints' static friction can hold the law's
+  task force at rest.  The forces static friction can supply form the zonotope
+  Z = {Jᵀf : |f_i| ≤ τ_c,i} (J at the target); PD is held where K_p e ∈ Z, so its band is Z/K_p;
+  SMC at rest applies −K tanh(βΛe), so its band is {e : K tanh(βΛe) ∈ Z} ≈ Z/(KβΛ).  The band's
+  radius (largest ‖e‖ in it) grows in proportion to τ_c.
+- Sweeps: β from 10 to 300 s/m (steady-state error and chattering against β, with β_lim
+  marked) and friction 0–3× the default (both laws' errors with both bands' radii).
+
+Every simulation of one law is a single call of one compiled batched simulator
+(:func:`redpar.sim.make_batch_simulator`, with one gain set per scenario for the SMC), so the
+whole reproduction compiles two programs and runs each once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+import scipy.spatial
+
+from . import control, sim
+from . import model_jax as mj
+from ._cli_common import emit_json, json_option, out_option, write_json
+from .errors import InvalidInputError
+from .params import PDGains, PlantParams, RobotParams, SMCGains
+
+__all__ = [
+    "PD_TARGET",
+    "REPRO_BETA",
+    "SMC_TARGET",
+    "ReproSettings",
+    "band_radius",
+    "beta_stability_limit",
+    "friction_band_vertices",
+    "register",
+    "reproduce",
+    "run_reproduction",
+    "start_poses",
+    "write_figures",
+]
+
+#: The paper's targets (Section IV) [m].
+PD_TARGET: tuple[float, float] = (0.3, 0.15)
+SMC_TARGET: tuple[float, float] = (0.3, 0.1)
+#: β used for the reproduction [s/m] (see the module docstring for the analysis).
+REPRO_BETA: float = 40.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ReproSettings:
+    """What to run.  The defaults are the full reproduction; :meth:`quick` a reduced one on the
+    same code path (for tests)."""
+
+    n_poses: int = 8
+    radius: float = 0.05
+    duration: float = 3.0
+    window_s: float = 0.5
+    beta: float = REPRO_BETA
+    beta_sweep: tuple[float, ...] = (10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 100.0, 150.0,
+                                     200.0, 300.0)
+    friction_scales: tuple[float, ...] = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+    delay_steps: int = 0
+    substeps: int = 4
+
+    @classmethod
+    def quick(cls, **kw: Any) -> ReproSettings:
+        """8 poses and 3 s runs as in the full run, but 4 β values and 3 friction scales."""
+        base = dict(beta_sweep=(20.0, 40.0, 120.0, 300.0), friction_scales=(0.0, 1.0, 2.0))
+        base.update(kw)
+        return cls(**base)
+
+    def sim_config(self) -> sim.SimConfig:
+        """The simulator settings of the reproduction (stick–slip friction, 1 kHz)."""
+        return sim.SimConfig(duration=self.duration, dt=1e-3, substeps=self.substeps,
+                             delay_steps=self.delay_steps, friction="stick_slip", quantize=True, saturate=True)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_poses, int) and self.n_poses >= 1):
+            raise InvalidInputError(f"n_poses must be a positive integer, got {self.n_poses!r}")
+        if not (0 < self.radius < 0.1):
+            raise InvalidInputError(f"radius must be in (0, 0.1) m, got {self.radius!r}")
+        if not (self.duration > self.window_s > 0):
+            raise InvalidInputError("need duration > window_s > 0")
+        for b in (self.beta, *self.beta_sweep):
+            if not (np.isfinite(b) and b > 0):
+                raise InvalidInputError(f"β must be a positive number of s/m, got {b!r}")
+        if any(not (np.isfinite(s) and s >= 0) for s in self.friction_scales):
+            raise InvalidInputError(f"friction scales must be >= 0, got {self.friction_scales!r}")
+
+
+# --------------------------------------------------------------------------- analysis
+
+
+def start_poses(target: Sequence[float], n: int = 8, radius: float = 0.05) -> np.ndarray:
+    """(n, 2) start poses X_d + r(cos φ_k, sin φ_k), φ_k = 2πk/n [m]."""
+    phi = 2.0 * np.pi * np.arange(n) / n
+    return np.asarray(target, float)[None, :] + radius * np.stack([np.cos(phi), np.sin(phi)], -1)
+
+
+def friction_band_vertices(jac: Any, coulomb: Any) -> np.ndarray:
+    """Vertices (counter-clockwise) of the zonotope Z = {Jᵀf : |f_i| ≤ τ_c,i} of task forces [N]
+    that static friction can hold (J (3, 2), τ_c (3,) N·m): the convex hull of the 8 points
+    Jᵀ(σ∘τ_c), σ ∈ {±1}³ (6 of them for three generators in general position)."""
+    jac = np.asarray(jac, float)
+    c = np.asarray(coulomb, float)
+    pts = np.array([jac.T @ (np.array(s) * c) for s in itertools.product((-1.0, 1.0), repeat=3)])
+    if not np.any(c > 0):
+        return np.zeros((1, 2))
+    return pts[scipy.spatial.ConvexHull(pts).vertices]
+
+
+def band_radius(jac: Any, coulomb: Any, law: str, gains: PDGains | SMCGains) -> float:
+    """Largest ‖e‖ [m] in the friction band of ``law`` ("pd": Z/K_p; "smc": K tanh(βΛe) ∈ Z).
+
+    The squared norm of the (componentwise, odd, monotone, convex on e ≥ 0) map from force to
+    e is convex, so its maximum over the zonotope is at a vertex.  An SMC whose K cannot beat
+    friction (|F_j| ≥ K_j at a vertex) has an unbounded band: +inf.
+    """
+    v = friction_band_vertices(jac, coulomb)
+    if law == "pd":
+        e = v / np.asarray(gains.kp)[None, :]
+    elif law == "smc":
+        k = np.asarray(gains.k)[None, :]
+        if np.any(np.abs(v) >= k):
+            return float("inf")
+        e = np.arctanh(v / k) / (np.asarray(gains.beta) * np.asarray(gains.lam))[None, :]
+    else:
+        raise InvalidInputError(f"law must be 'pd' or 'smc', got {law!r}")
+    return float(np.max(np.linalg.norm(e, axis=-1)))
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    n, m = a.shape[0], b.shape[1]
+    big = np.zeros((n + m, n + m))
+    big[:n, :n], big[:n, n:] = a, b
+    e = scipy.linalg.expm(big * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+def _smc_loop_matrix(beta: float, m_c: np.ndarray, ad: np.ndarray, bd: np.ndarray, lam: np.ndarray,
+                     k: np.ndarray, a_f: float, dt: float, delay: int) -> np.ndarray:
+    """Closed-loop matrix of the sampled, linearised SMC loop with the velocity estimator.
+
+    State z = (x (4): e, q̇; q̂_prev (2); v̂ (2); F_prev (2)).  v̂_k = a v̂_{k−1} + (1−a)(e_k −
+    e_{k−1})/dt; F_k = −M̂_c Λ v̂_k − Kβ(Λ e_k + v̂_k); F applied now (delay 0) or next tick."""
+    i2, z2 = np.eye(2), np.zeros((2, 2))
+    lam_m, kb = np.diag(lam), np.diag(k * beta)
+    vx = np.hstack([(1 - a_f) / dt * i2, z2])
+    vqp, vv = -(1 - a_f) / dt * i2, a_f * i2
+    g = -(m_c @ lam_m + kb)
+    fx = g @ vx + np.hstack([-kb @ lam_m, z2])
+    fqp, fv = g @ vqp, g @ vv
+    if delay == 0:
+        xn = np.hstack([ad + bd @ fx, bd @ fqp, bd @ fv, np.zeros((4, 2))])
+    else:
+        xn = np.hstack([ad, np.zeros((4, 4)), bd])
+    rows = [xn, np.hstack([i2, z2, z2, z2, z2]), np.hstack([vx, vqp, vv, z2]), np.hstack([fx, fqp, fv, z2])]
+    return np.vstack(rows)
+
+
+def beta_stability_limit(model: RobotParams, gains: SMCGains, target: Sequence[float] = SMC_TARGET, *,
+                         plant: PlantParams | None = None, true_robot: RobotParams | None = None,
+                         velocity_cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ, delay_steps: int = 0,
+                         dt: float = 1e-3, beta_hi: float = 2000.0) -> float:
+    """The β [s/m] at which the sampled SMC loop of :mod:`redpar.sim` loses stability.
+
+    The SMC law (26) linearised in its boundary layer at the target (tanh′(0) = 1:
+    F ≈ −M̂_cΛq̇ − Kβ(Λe + q̇), the ĈΛe term being of second order at rest), acting on the
+    estimator's v̂ (first-order filtered difference, ``velocity_cutoff_hz``), with ``delay_steps``
+    of delay and a ZOH at ``dt``, against the plant linearised at rest: M̂_p q̈ = F − JᵀbJq̇
+    (M̂_p of the rotor-loaded true robot, b the viscous friction; Coulomb friction has no
+    linearisation).  Returns the smallest β with spectral radius ≥ 1 (bisection to 1e-4).
+    """
+    plant = PlantParams.default() if plant is None else plant
+    true_robot = model if true_robot is None else true_robot
+    q = jnp.asarray(target, jnp.float64)
+    m_c = np.asarray(mj.mass_matrix_task(model, q))
+    m_p = np.asarray(mj.mass_matrix_task(plant.robot(true_robot), q))
+    jac = np.asarray(mj.jacobian_active(true_robot, q))
+    b = jac.T @ np.diag(np.asarray(plant.friction.viscous)) @ jac
+    minv = np.linalg.inv(m_p)
+    a = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 2)), -minv @ b]])
+    bb = np.vstack([np.zeros((2, 2)), minv])
+    ad, bd = _zoh(a, bb, dt)
+    a_f = float(np.exp(-2 * np.pi * velocity_cutoff_hz * dt))
+    lam, k = np.asarray(gains.lam, float), np.asarray(gains.k, float)
+
+    def rho(beta: float) -> float:
+        mat = _smc_loop_matrix(beta, m_c, ad, bd, lam, k, a_f, dt, delay_steps)
+        return float(np.max(np.abs(np.linalg.eigvals(mat))))
+
+    grid = np.geomspace(0.1, beta_hi, 200)
+    prev = None
+    for beta in grid:
+        if rho(beta) >= 1.0:
+            break
+        prev = beta
+    else:
+        return float("inf")
+    if prev is None:
+        return 0.0
+    lo, hi = prev, beta
+    while hi - lo > 1e-4 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if rho(mid) >= 1.0 else (mid, hi)
+    return float(hi)
+
+
+def _verify_beta_max(model: RobotParams, gains: SMCGains, plant: PlantParams, delay: int) -> float | None:
+    """β_max of :mod:`redpar.verify.linear` (true velocity, no estimator), if that module exists."""
+    try:
+        from .verify.linear import beta_max
+    except ImportError:  # pragma: no cover - the verification package is optional here
+        return None
+    return float(beta_max(model, gains, SMC_TARGET, plant=plant.robot(model),
+                          viscous=plant.friction.viscous, delay_samples=delay))
+
+
+# --------------------------------------------------------------------------- the runs
+
+
+def _scenarios(target: Sequence[float], poses: np.ndarray, robot: RobotParams,
+               plants: Sequence[PlantParams]) -> sim.Scenario:
+    return sim.stack_scenarios([sim.Scenario.make(target, q0, robot=robot, plant=pl)
+                                for pl in plants for q0 in poses])
+
+
+def _stack(objs: Sequence[Any]) -> Any:
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *objs)
+
+
+def _np(x: Any) -> np.ndarray:
+    return np.asarray(x)
+
+
+def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotParams | None = None,
+                     plant: PlantParams | None = None) -> dict[str, Any]:
+    """Run both experiments and the sweeps; return the results (JSON-ready parts under
+    ``"json"``, trajectories for the figures under ``"traj"``)."""
+    robot = RobotParams.paper() if robot is None else robot
+    plant = PlantParams.default() if plant is None else plant
+    t_start = time.perf_counter()
+    n = settings.n_poses
+    cfg = settings.sim_config()
+    fr = plant.friction
+    scales = tuple(settings.friction_scales)
+    plants_f = [PlantParams(drive=plant.drive, friction=fr.scaled(s)) for s in scales]
+    pd_gains = PDGains.paper()
+    smc_gains = SMCGains.paper(beta=settings.beta)
+    poses_pd = start_poses(PD_TARGET, n, settings.radius)
+    poses_smc = start_poses(SMC_TARGET, n, settings.radius)
+
+    # PD: the experiment (default friction), then the friction sweep, in one batch
+    pd_run = sim.make_batch_simulator(control.pd_controller, cfg)
+    sc_pd = _scenarios(PD_TARGET, poses_pd, robot, [plant, *plants_f])
+    tr_pd = pd_run(robot, pd_gains, sc_pd)
+    # SMC: the experiment, the β sweep, the friction sweep, one gain set per scenario
+    betas = tuple(settings.beta_sweep)
+    smc_list = [smc_gains] * n + [SMCGains.paper(beta=b) for b in betas for _ in range(n)] \
+        + [smc_gains] * (n * len(scales))
+    sc_smc = _scenarios(SMC_TARGET, poses_smc, robot, [plant] * (1 + len(betas)) + plants_f)
+    smc_run = sim.make_batch_simulator(control.smc_controller, cfg, gains_batched=True)
+    tr_smc = smc_run(robot, _stack(smc_list), sc_smc)
+    jax.block_until_ready((tr_pd.q, tr_smc.q))
+    t_sim = time.perf_counter() - t_start
+
+    w, dt = settings.window_s, cfg.dt
+    err_pd = _np(sim.steady_state_error(tr_pd, jnp.asarray(PD_TARGET), w, dt))
+    err_smc = _np(sim.steady_state_error(tr_smc, jnp.asarray(SMC_TARGET), w, dt))
+    tv_pd = _np(sim.total_variation(tr_pd.tau, dt, w))
+    tv_smc = _np(sim.total_variation(tr_smc.tau, dt, w))
+    rms_pd, rms_smc = _np(sim.rms_torque(tr_pd.tau)), _np(sim.rms_torque(tr_smc.tau))
+
+    jac_pd = mj.jacobian_active(robot, jnp.asarray(PD_TARGET))
+    jac_smc = mj.jacobian_active(robot, jnp.asarray(SMC_TARGET))
+    coul = _np(fr.coulomb)
+    r_pd = band_radius(jac_pd, coul, "pd", pd_gains)
+    r_smc = band_radius(jac_smc, coul, "smc", smc_gains)
+    beta_lim = beta_stability_limit(robot, smc_gains, SMC_TARGET, plant=plant,
+                                    delay_steps=settings.delay_steps, dt=dt)
+    beta_lim_delay1 = beta_stability_limit(robot, smc_gains, SMC_TARGET, plant=plant, delay_steps=1, dt=dt)
+    bare = PlantParams(drive=plant.drive.replace(rotor_inertia=0.0), friction=plant.friction)
+    beta_lim_bare = beta_stability_limit(robot, smc_gains, SMC_TARGET, plant=bare,
+                                         delay_steps=settings.delay_steps, dt=dt)
+
+    sl = slice(0, n)
+    nb = len(betas)
+    beta_err = err_smc[n:n + n * nb].reshape(nb, n)
+    beta_tv = tv_smc[n:n + n * nb].reshape(nb, n)
+    f_pd = err_pd[n:].reshape(len(scales), n)
+    f_smc = err_smc[n + n * nb:].reshape(len(scales), n)
+    pd_mean, smc_mean = float(err_pd[sl].mean()), float(err_smc[sl].mean())
+    out = {
+        "pd": {
+            "steady_state_error_m": pd_mean,
+            "steady_state_error_per_pose_m": err_pd[sl].tolist(),
+            "max_steady_state_error_m": float(err_pd[sl].max()),
+            "rms_torque_Nm": float(rms_pd[sl].mean()),
+            "chattering": float(tv_pd[sl].mean()),
+            "band_radius_m": r_pd,
+            "target_m": list(PD_TARGET),
+            "gains": pd_gains.to_dict(),
+            "stop_points_m": _np(tr_pd.q_final[sl]).tolist(),
+        },
+        "smc": {
+            "steady_state_error_m": smc_mean,
+            "steady_state_error_per_pose_m": err_smc[sl].tolist(),
+            "max_steady_state_error_m": float(err_smc[sl].max()),
+            "rms_torque_Nm": float(rms_smc[sl].mean()),
+            "chattering": float(tv_smc[sl].mean()),
+            "band_radius_m": r_smc,
+            "target_m": list(SMC_TARGET),
+            "gains": smc_gains.to_dict(),
+            "beta": settings.beta,
+            "stop_points_m": _np(tr_smc.q_final[sl]).tolist(),
+        },
+        "beta": settings.beta,
+        "beta_limit": {
+            "sampled_loop_with_estimator": beta_lim,
+            "sampled_loop_with_estimator_delay_1": beta_lim_delay1,
+            "sampled_loop_without_rotor_inertia": beta_lim_bare,
+            "verify_linear_beta_max": _verify_beta_max(robot, smc_gains, plant, settings.delay_steps),
+            "beta_inside_limit": bool(settings.beta < beta_lim),
+        },
+        "friction": fr.to_dict(),
+        "start_poses_m": {"pd": poses_pd.tolist(), "smc": poses_smc.tolist()},
+        "sim": {**dataclasses.asdict(cfg), "velocity_cutoff_hz": sim.DEFAULT_VELOCITY_CUTOFF_HZ,
+                "window_s": w, "rotor_inertia_joint_kgm2": float(_np(plant.drive.reflected_inertia))},
+        "beta_sweep": {
+            "beta": list(betas),
+            "steady_state_error_m": beta_err.mean(axis=1).tolist(),
+            "chattering": beta_tv.mean(axis=1).tolist(),
+            "band_radius_m": [band_radius(jac_smc, coul, "smc", SMCGains.paper(beta=b)) for b in betas],
+        },
+        "friction_sweep": {
+            "scale": list(scales),
+            "pd_steady_state_error_m": f_pd.mean(axis=1).tolist(),
+            "pd_max_steady_state_error_m": f_pd.max(axis=1).tolist(),
+            "smc_steady_state_error_m": f_smc.mean(axis=1).tolist(),
+            "smc_max_steady_state_error_m": f_smc.max(axis=1).tolist(),
+            "pd_band_radius_m": [r_pd * s for s in scales],
+            "smc_band_radius_m": [band_radius(jac_smc, coul * s, "smc", smc_gains) for s in scales],
+        },
+        "acceptance": {
+            "pd_error_at_least_1mm": bool(pd_mean >= 1e-3),
+            "smc_at_most_tenth_of_pd": bool(smc_mean <= 0.1 * pd_mean),
+        },
+        "diverged": int(_np(tr_pd.diverged).sum() + _np(tr_smc.diverged).sum()),
+        "seconds": {"simulation_incl_compile": round(t_sim, 2)},
+    }
+    first = jax.tree_util.tree_map(lambda x: _np(x)[sl], (tr_pd, tr_smc))
+    return {"json": out, "traj": {"pd": first[0], "smc": first[1]}, "settings": settings}
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
+    """Figures equivalent to the paper's Figs. 5–10, the band plot and the two sweeps (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    js, tr = result["json"], result["traj"]
+    lam = float(js["smc"]["gains"]["lam"][0])
+    paths: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        p = out_dir / name
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+
+    for law, tgt, fig_no in (("pd", PD_TARGET, 5), ("smc", SMC_TARGET, 8)):
+        t, q = tr[law].t[0], tr[law].q
+        fig, ax = plt.subplots(figsize=(5, 4.5))
+        for k in range(q.shape[0]):
+            ax.plot(q[k, :, 0], q[k, :, 1], lw=1)
+            ax.plot(q[k, 0, 0], q[k, 0, 1], "o", ms=3, color="grey")
+        ax.plot(*tgt, "k+", ms=12, label="target")
+        ax.set(xlabel="x_C [m]", ylabel="y_C [m]", aspect="equal",
+               title=f"{law.upper()}: end-effector paths (cf. Fig. {fig_no})")
+        ax.legend()
+        save(fig, f"fig{fig_no:02d}_{law}_path.png")
+        for j, axis in enumerate("xy"):
+            fig, ax = plt.subplots(figsize=(6, 3.2))
+            ax.plot(t, q[:, :, j].T, lw=1)
+            ax.axhline(tgt[j], color="k", ls="--", lw=0.8)
+            ax.set(xlabel="t [s]", ylabel=f"{axis}_C [m]", title=f"{law.upper()}: {axis}_C(t)")
+            no = fig_no + 1 + j if law == "pd" else fig_no
+            save(fig, f"fig{no:02d}_{law}_{axis}.png" if law == "pd" else f"fig08_smc_{axis}.png")
+    for j, axis in enumerate("xy"):
+        q, qd = tr["smc"].q[:, :, j], tr["smc"].qd[:, :, j]
+        fig, ax = plt.subplots(figsize=(5, 4))
+        ax.plot(q.T, qd.T, lw=0.8)
+        e = np.linspace(q.min(), q.max(), 50)
+        ax.plot(e, -lam * (e - SMC_TARGET[j]), "k--", lw=1.2, label="sliding line ė = −Λe")
+        ax.set(xlabel=f"{axis}_C [m]", ylabel=f"d{axis}_C/dt [m/s]",
+               title=f"SMC phase portrait {axis}–{axis}̇ (cf. Fig. {9 + j})")
+        ax.legend()
+        save(fig, f"fig{9 + j:02d}_smc_phase_{axis}.png")
+
+    # the friction bands with the stop points
+    robot = RobotParams.paper()
+    coul = np.asarray(js["friction"]["coulomb"])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    for ax, law, tgt in ((axes[0], "pd", PD_TARGET), (axes[1], "smc", SMC_TARGET)):
+        jac = np.asarray(mj.jacobian_active(robot, jnp.asarray(tgt)))
+        v = friction_band_vertices(jac, coul)
+        if law == "pd":
+            e = v / np.asarray(js["pd"]["gains"]["kp"])
+        else:
+            g = js["smc"]["gains"]
+            e = np.arctanh(v / np.asarray(g["k"])) / (np.asarray(g["beta"]) * np.asarray(g["lam"]))
+        e = np.vstack([e, e[:1]]) * 1e3
+        stops = (np.asarray(js[law]["stop_points_m"]) - np.asarray(tgt)) * 1e3
+        ax.fill(e[:, 0], e[:, 1], alpha=0.2, label="friction band")
+        ax.plot(e[:, 0], e[:, 1], lw=1)
+        ax.plot(stops[:, 0], stops[:, 1], "kx", label="stop points")
+        ax.set(xlabel="e_x [mm]", ylabel="e_y [mm]", aspect="equal",
+               title=f"{law.upper()} band (radius {js[law]['band_radius_m'] * 1e3:.3g} mm)")
+        ax.legend(fontsize=8)
+    fs = js["friction_sweep"]
+    ax = axes[2]
+    ax.plot(fs["scale"], np.asarray(fs["pd_band_radius_m"]) * 1e3, "C0-", label="PD band radius")
+    ax.plot(fs["scale"], np.asarray(fs["smc_band_radius_m"]) * 1e3, "C1-", label="SMC band radius")
+    ax.set(xlabel="friction / default", ylabel="radius [mm]", title="band radius ∝ τ_c")
+    ax.legend(fontsize=8)
+    save(fig, "band.png")
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(fs["scale"], np.asarray(fs["pd_steady_state_error_m"]) * 1e3, "C0o-", label="PD mean error")
+    ax.plot(fs["scale"], np.asarray(fs["pd_max_steady_state_error_m"]) * 1e3, "C0^", ms=4, label="PD max")
+    ax.plot(fs["scale"], np.asarray(fs["pd_band_radius_m"]) * 1e3, "C0--", label="PD band radius")
+    ax.plot(fs["scale"], np.asarray(fs["smc_steady_state_error_m"]) * 1e3, "C1o-", label="SMC mean error")
+    ax.plot(fs["scale"], np.asarray(fs["smc_band_radius_m"]) * 1e3, "C1--", label="SMC band radius")
+    ax.set(xlabel="friction (viscous and Coulomb) / default", ylabel="steady-state error [mm]",
+           title="friction sweep")
+    ax.legend(fontsize=8)
+    save(fig, "friction_sweep.png")
+
+    bs = js["beta_sweep"]
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.loglog(bs["beta"], np.asarray(bs["steady_state_error_m"]) * 1e3, "C1o-", label="SMC mean error")
+    ax.loglog(bs["beta"], np.asarray(bs["band_radius_m"]) * 1e3, "C1--", lw=1, label="band radius")
+    lim = js["beta_limit"]["sampled_loop_with_estimator"]
+    ax.axvline(lim, color="r", ls=":", label=f"1 kHz stability limit β ≈ {lim:.0f}")
+    ax.axvline(js["beta"], color="g", ls="-.", lw=1, label=f"β used = {js['beta']:g}")
+    ax.set(xlabel="β [s/m]", ylabel="steady-state error [mm]", title="β sweep")
+    ax2 = ax.twinx()
+    ax2.semilogx(bs["beta"], bs["chattering"], "C2s-", ms=4, label="chattering (TV of τ per s)")
+    ax2.set_ylabel("chattering [N·m/s]")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower left")
+    save(fig, "beta_sweep.png")
+    return paths
+
+
+def reproduce(out_dir: Path, settings: ReproSettings = ReproSettings(),
+              figures: bool = True) -> dict[str, Any]:
+    """Run the reproduction, write ``reproduce.json`` (and the figures) into ``out_dir``."""
+    t0 = time.perf_counter()
+    result = run_reproduction(settings)
+    js = result["json"]
+    if figures:
+        js["figures"] = [p.name for p in write_figures(result, Path(out_dir))]
+    js["seconds"]["total"] = round(time.perf_counter() - t0, 2)
+    write_json(Path(out_dir) / "reproduce.json", js)
+    return js
+
+
+def register(group: click.Group) -> None:
+    """Add ``redpar reproduce`` to the command group."""
+
+    @group.command("reproduce")
+    @out_option("out/reproduce")
+    @click.option("--beta", type=float, default=None,
+                  help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, chosen inside the 1 kHz limit).")
+    @click.option("--quick", is_flag=True, help="Reduced sweeps: 4 β values, 3 friction scales.")
+    @json_option
+    def reproduce_cmd(out: Path, beta: float | None, quick: bool, json_out: bool) -> None:
+        """The paper's PD and SMC experiments (Section IV) with friction; figures and reproduce.json."""
+        kw = {} if beta is None else {"beta": beta}
+        settings = ReproSettings.quick(**kw) if quick else ReproSettings(**kw)
+        js = reproduce(out, settings)
+        if json_out:
+            emit_json(js)
+            return
+        pd, smc = js["pd"], js["smc"]
+        echo = click.echo
+        echo(f"redpar reproduce: {settings.n_poses} start poses, stick-slip friction "
+             f"(τ_c = {js['friction']['coulomb'][0]:g} N·m), {settings.duration:g} s at 1 kHz")
+        echo(f"  PD  (K_p 110, K_v 5) → {PD_TARGET}: mean steady-state error "
+             f"{pd['steady_state_error_m'] * 1e3:.3f} mm (band radius {pd['band_radius_m'] * 1e3:.3f} mm), "
+             f"RMS torque {pd['rms_torque_Nm']:.4f} N·m")
+        echo(f"  SMC (Λ 7.5, K 8, β {settings.beta:g}) → {SMC_TARGET}: mean steady-state error "
+             f"{smc['steady_state_error_m'] * 1e3:.4f} mm, RMS torque {smc['rms_torque_Nm']:.4f} N·m, "
+             f"chattering {smc['chattering']:.3g} N·m/s")
+        echo(f"  β limit (1 kHz, linearised): {js['beta_limit']['sampled_loop_with_estimator']:.1f} s/m; "
+             f"acceptance: PD ≥ 1 mm {js['acceptance']['pd_error_at_least_1mm']}, "
+             f"SMC ≤ PD/10 {js['acceptance']['smc_at_most_tenth_of_pd']}")
+        echo(f"  wrote {Path(out) / 'reproduce.json'} and {len(js.get('figures', []))} figures "
+             f"in {js['seconds']['total']:.1f} s")

@@ -1,0 +1,138 @@
+"""The ``redpar tune`` subcommand: a thin shell over :mod:`redpar.tuning`."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import click
+
+from .._cli_common import emit_json, json_option, out_option, seed_option
+from ..errors import InvalidInputError
+
+__all__ = ["register", "tune_command"]
+
+
+@click.command("tune")
+@out_option("out/tune")
+@click.option(
+    "--budget",
+    type=int,
+    default=60,
+    show_default=True,
+    help="Gradient steps (value-and-gradient evaluations) at most; early stopping may end sooner.",
+)
+@seed_option
+@click.option(
+    "--space",
+    type=click.Choice(["full", "axes", "shared"]),
+    default="full",
+    show_default=True,
+    help="Tuned parameters: full = Λx, Λy, Kx, Ky, βx, βy and the velocity-filter bandwidth; "
+    "axes = without the bandwidth; shared = one Λ, K, β for both axes.",
+)
+@click.option(
+    "--robust",
+    type=click.Choice(["mean", "cvar", "max"]),
+    default="mean",
+    show_default=True,
+    help="Aggregation over the scenario batch (cvar: mean of the worst 25 %).",
+)
+@click.option("--n-train", type=int, default=16, show_default=True, help="Training scenarios.")
+@click.option("--n-heldout", type=int, default=32, show_default=True, help="Held-out scenarios.")
+@click.option(
+    "--train-duration",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Training horizon [s] (held-out runs last 3 s).",
+)
+@click.option(
+    "--lr", type=float, default=0.08, show_default=True, help="Adam's learning rate (log-gain units)."
+)
+@click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar.")
+@json_option
+def tune_command(
+    out: Path,
+    budget: int,
+    seed: int,
+    space: str,
+    robust: str,
+    n_train: int,
+    n_heldout: int,
+    train_duration: float,
+    lr: float,
+    progress: bool,
+    json_out: bool,
+) -> None:
+    """Tune the SMC gains by gradient descent through the closed loop.
+
+    Writes tuned.json (gains and held-out results, paper vs tuned), tuning.json (the run) and
+    loss_curve.png, trajectories.png, heldout_errors.png into --out.
+    """
+    from .. import sim
+    from . import objective as obj
+    from .report import write_outputs
+    from .tune import DEFAULT_TRAIN_CONFIG, TuneConfig, evaluate, make_problem, tune
+
+    if budget < 1:
+        raise InvalidInputError(f"--budget must be >= 1, got {budget}")
+    if n_train < 1 or n_heldout < 1:
+        raise InvalidInputError(f"--n-train and --n-heldout must be >= 1, got {n_train}, {n_heldout}")
+    if not (0.05 <= train_duration <= 10.0):
+        raise InvalidInputError(f"--train-duration must be in [0.05, 10] s, got {train_duration}")
+    if not lr > 0:
+        raise InvalidInputError(f"--lr must be > 0, got {lr}")
+    t0 = time.perf_counter()
+    spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
+    train_cfg = sim.SimConfig(
+        duration=train_duration,
+        dt=DEFAULT_TRAIN_CONFIG.dt,
+        substeps=DEFAULT_TRAIN_CONFIG.substeps,
+        friction=DEFAULT_TRAIN_CONFIG.friction,
+    )
+    problem = make_problem(spec, space=space, aggregate=robust, train_config=train_cfg)
+    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress))
+    paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
+    tuned = evaluate(problem, result.gains, result.cutoff_hz)
+    elapsed = time.perf_counter() - t0
+    paths = write_outputs(out, problem, result, paper, tuned, seed, budget, extra={"total_wall_s": elapsed})
+    from .report import acceptance
+
+    acc = acceptance(paper, tuned)
+    if json_out:
+        emit_json(
+            {
+                "gains": {n: getattr(result.gains, n) for n in ("lam", "k", "beta")},
+                "velocity_cutoff_hz": result.cutoff_hz,
+                "heldout": {"paper": paper.summary, "tuned": tuned.summary},
+                "acceptance": acc,
+                "files": {k: str(v) for k, v in paths.items()},
+                "wall_s": elapsed,
+            }
+        )
+        return
+    g = result.gains
+    click.echo(
+        f"redpar tune: {result.run.n_evals} steps ({result.run.stop_reason}), "
+        f"{len(result.run.events)} rejected, {elapsed:.1f} s"
+    )
+    click.echo(
+        f"  tuned  Λ = {[round(float(v), 3) for v in g.lam]}, K = {[round(float(v), 3) for v in g.k]}, "
+        f"β = {[round(float(v), 2) for v in g.beta]}, f_c = {result.cutoff_hz:.1f} Hz"
+    )
+    click.echo(
+        f"  held-out loss {paper.summary['loss']:.4g} (paper) -> {tuned.summary['loss']:.4g} (tuned), "
+        f"×{acc['loss_ratio']:.2f}; steady-state error {paper.summary['steady_state_error_m'] * 1e3:.4f} "
+        f"-> {tuned.summary['steady_state_error_m'] * 1e3:.4f} mm, ×{acc['steady_state_error_ratio']:.2f}"
+    )
+    click.echo(
+        f"  acceptance {'passed' if acc['passed'] else 'NOT passed'}: "
+        + ", ".join(f"{k}={v}" for k, v in acc.items() if isinstance(v, bool))
+    )
+    click.echo(f"  files in {out}")
+
+
+def register(group: click.Group) -> None:
+    """Add ``tune`` to the ``redpar`` command group."""
+    group.add_command(tune_command)

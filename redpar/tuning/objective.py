@@ -1,0 +1,430 @@
+"""The tuning objective: a seeded scenario batch and a loss over closed-loop runs.
+
+Scenario batch (:func:`make_scenarios`, fixed by a seed)
+--------------------------------------------------------
+Each scenario draws, independently:
+
+- a target uniformly in a disc of radius ``target_radius`` (default 0.06 m) around the base
+  centroid, kept only if it lies in the certified singularity-free region
+  (:func:`redpar.verify.singularity.certify_region`, ε = 0.1 on |sin α_i| and σ_min(U)); the
+  start pose q0 = target + r·(cos φ, sin φ) with r uniform in ``start_offset`` (5–20 mm) and φ
+  uniform, also inside the region; q̇0 = 0;
+- the plant: Coulomb and viscous friction scaled by a factor uniform in ``friction_scale``
+  (0–3× the defaults of :class:`~redpar.params.FrictionParams`), rotor inertia J_m scaled
+  uniformly in ``rotor_inertia_scale`` (0.7–1.3× 1e-6 kg·m²), encoder resolution drawn from
+  ``encoder_cpr`` (250, 500, 1000 counts per motor turn);
+- the true robot: an end-effector mass uniform in ``end_effector_mass`` (0–0.3 kg) and every
+  link mass (with its inertia) scaled by an independent factor in 1 ± ``link_mass_rel`` (±20 %).
+
+The controller does not know these draws: it uses the *model* robot (the paper's Table I plus
+the nominal reflected rotor inertia N²J_m, :func:`controller_model`).  ``n_train`` and
+``n_heldout`` scenarios come from one generator, training first, so the split is fixed.
+
+Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, dt = 1 ms)
+--------------------------------------------------------------------------------------
+    L = w_track · Σ_k ‖e_k‖ dt                      integrated tracking error [m·s]
+      + w_sse   · mean over the last window of ‖e_k‖  steady-state error [m]
+      + w_effort· mean_k ‖τ_cmd,k‖² / 3                 control effort [N²·m²]
+      + w_tv    · Σ_k ‖τ_cmd,k+1 − τ_cmd,k‖₁ / T            chattering: total variation of τ [N·m/s]
+      + w_torque· mean_k Σ_i max(|τ_cmd,i| − τ_lim,i, 0)²   torque-limit violation [N²·m²]
+      + w_beta  · Σ_axes max(β_a K_a / C − (1 − margin), 0)²  β beyond the chattering limit
+‖·‖ is evaluated as √(‖e‖² + (1 nm)²) so that its gradient is finite at e = 0 (it matches
+:func:`redpar.sim.steady_state_error` to 1e-9 m).
+
+The chattering limit (a differentiable surrogate of :func:`redpar.verify.linear.beta_max`)
+-----------------------------------------------------------------------------------------
+Inside the boundary layer M̂ṡ ≈ −Kβs, and the sampled loop with one sample of delay is stable
+while KβT/m̂ < 1 (SPEC.md §6), so β_max ≈ C/K with C = m̂/T depending on the pose (and, weakly,
+on Λ).  :func:`beta_limit_constants` computes C = K_ref · β_max(q_d) once per scenario with the
+exact linear analysis (python-control / NumPy, outside the gradient loop) at reference gains;
+the penalty keeps β_a K_a below (1 − margin)·C.  The tuned gains are re-checked with the exact
+β_max afterwards (:func:`redpar.tuning.tune.evaluate`).
+
+Aggregation over the batch (:func:`aggregate`): ``"mean"``; ``"cvar"`` — the conditional value
+at risk, the mean of the worst ⌈(1 − α)B⌉ scenario losses (α = ``cvar_alpha``, default 0.75),
+a robust variant; ``"max"`` — the worst case.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import sim
+from .._types import Array
+from ..errors import InvalidInputError
+from ..params import DriveParams, FrictionParams, PlantParams, RobotParams, SMCGains
+
+__all__ = [
+    "AGGREGATES",
+    "PARAM_SPACES",
+    "LossWeights",
+    "ParamSpace",
+    "ScenarioSet",
+    "ScenarioSpec",
+    "aggregate",
+    "beta_limit_constants",
+    "beta_penalty",
+    "controller_model",
+    "loss_components",
+    "make_scenarios",
+    "pack",
+    "param_space",
+    "unpack",
+    "weighted_loss",
+    "with_cutoff",
+]
+
+#: Batch aggregations of the per-scenario losses.
+AGGREGATES: tuple[str, ...] = ("mean", "cvar", "max")
+
+
+# --------------------------------------------------------------------------- weights
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Weights of the per-scenario loss (module docstring); hashable, static under jit.
+
+    Defaults make each term O(1) for the paper's gains on a 1 cm step: ∫‖e‖dt ≈ 1.3e-3 m·s
+    (× 1000), a steady-state error of 0.1 mm (× 1e4), mean τ² ≈ 0.05 N²m² (× 1), a chattering
+    total variation of ~800 N·m/s (× 1e-3, while a smooth loop has a few N·m/s); the penalties
+    are stiff (torque: 100 per N²m² of excess, β: 10 per unit of relative excess).
+    """
+
+    track: float = 1.0e3  #: per m·s of integrated tracking error
+    sse: float = 1.0e4  #: per m of steady-state error
+    effort: float = 1.0  #: per N²·m² of mean squared torque
+    tv: float = 1.0e-3  #: per N·m/s of torque total variation
+    torque: float = 100.0  #: per N²·m² of mean squared torque-limit excess
+    beta: float = 10.0  #: per unit² of relative excess of βK over the chattering limit
+    beta_margin: float = 0.1  #: keep βK below (1 − margin)·C
+    sse_window_s: float = 0.3  #: the steady-state window at the end of the run [s]
+    cvar_alpha: float = 0.75  #: CVaR level α of the robust aggregation
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise InvalidInputError(f"LossWeights.{f.name} must be a finite number >= 0, got {v!r}")
+        if not 0 <= self.beta_margin < 1:
+            raise InvalidInputError(f"LossWeights.beta_margin must be in [0, 1), got {self.beta_margin}")
+        if not 0 <= self.cvar_alpha < 1:
+            raise InvalidInputError(f"LossWeights.cvar_alpha must be in [0, 1), got {self.cvar_alpha}")
+        if self.sse_window_s <= 0:
+            raise InvalidInputError(f"LossWeights.sse_window_s must be > 0, got {self.sse_window_s}")
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+class ParamSpace(NamedTuple):
+    """Which controller parameters are tuned; θ holds their natural logarithms.
+
+    ``names``: labels of θ's entries.  ``shared``: one Λ, K, β for both axes (3 parameters)
+    instead of per-axis values (6).  ``cutoff``: also tune the velocity estimator's bandwidth
+    f_c [Hz] (the Scenario leaf ``velocity_cutoff_hz``).  The controller has no null-space
+    preload (:func:`redpar.control.smc_controller` uses the minimum-norm distribution), so there
+    is none to tune.
+    """
+
+    name: str
+    names: tuple[str, ...]
+    shared: bool
+    cutoff: bool
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+
+PARAM_SPACES: dict[str, ParamSpace] = {
+    "shared": ParamSpace("shared", ("log_lam", "log_k", "log_beta"), True, False),
+    "axes": ParamSpace(
+        "axes", ("log_lam_x", "log_lam_y", "log_k_x", "log_k_y", "log_beta_x", "log_beta_y"), False, False
+    ),
+    "full": ParamSpace(
+        "full",
+        ("log_lam_x", "log_lam_y", "log_k_x", "log_k_y", "log_beta_x", "log_beta_y", "log_cutoff_hz"),
+        False,
+        True,
+    ),
+}
+
+
+def param_space(name: str) -> ParamSpace:
+    """The named parameter space: "shared" (3), "axes" (6) or "full" (7, with f_c)."""
+    if name not in PARAM_SPACES:
+        raise InvalidInputError(f"unknown parameter space {name!r}; choose one of {sorted(PARAM_SPACES)}")
+    return PARAM_SPACES[name]
+
+
+def pack(space: ParamSpace, gains: SMCGains, cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ) -> Array:
+    """θ (space.size,) = log of the gains (and f_c) — the optimiser's coordinates."""
+    lam, k, beta = (np.asarray(getattr(gains, n), dtype=np.float64) for n in ("lam", "k", "beta"))
+    if space.shared:
+        vals = [lam.mean(), k.mean(), beta.mean()]
+    else:
+        vals = [*lam, *k, *beta]
+    if space.cutoff:
+        vals.append(float(cutoff_hz))
+    return jnp.log(jnp.asarray(vals, dtype=jnp.float64))
+
+
+def unpack(
+    space: ParamSpace, theta: Array, cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ
+) -> tuple[SMCGains, Array]:
+    """(gains, f_c [Hz]) from θ; traceable.  f_c is ``cutoff_hz`` when the space does not tune it."""
+    x = jnp.exp(theta)
+    if space.shared:
+        lam, k, beta = (jnp.full((2,), x[i]) for i in range(3))
+    else:
+        lam, k, beta = x[0:2], x[2:4], x[4:6]
+    fc = x[6] if space.cutoff else jnp.asarray(cutoff_hz, jnp.float64)
+    return SMCGains(lam=lam, k=k, beta=beta), fc
+
+
+# --------------------------------------------------------------------------- scenarios
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioSpec:
+    """How the scenario batch is drawn (module docstring); all ranges are closed intervals."""
+
+    n_train: int = 16
+    n_heldout: int = 32
+    seed: int = 0
+    target_radius: float = 0.06  #: m, around the base centroid
+    start_offset: tuple[float, float] = (0.005, 0.02)  #: m, ‖q0 − q_d‖
+    friction_scale: tuple[float, float] = (0.0, 3.0)
+    rotor_inertia_scale: tuple[float, float] = (0.7, 1.3)
+    encoder_cpr: tuple[float, ...] = (250.0, 500.0, 1000.0)
+    end_effector_mass: tuple[float, float] = (0.0, 0.3)  #: kg
+    link_mass_rel: float = 0.2  #: ± relative change of each link's mass and inertia
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_train, int) and self.n_train >= 1):
+            raise InvalidInputError(f"ScenarioSpec.n_train must be an integer >= 1, got {self.n_train!r}")
+        if not (isinstance(self.n_heldout, int) and self.n_heldout >= 1):
+            raise InvalidInputError(f"ScenarioSpec.n_heldout must be an integer >= 1, got {self.n_heldout!r}")
+        for name in ("start_offset", "friction_scale", "rotor_inertia_scale", "end_effector_mass"):
+            lo, hi = getattr(self, name)
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+                raise InvalidInputError(f"ScenarioSpec.{name} must be 0 <= lo <= hi, got {(lo, hi)}")
+        if not (0 < self.target_radius < 0.2):
+            raise InvalidInputError(
+                f"ScenarioSpec.target_radius must be in (0, 0.2) m, got {self.target_radius}"
+            )
+        if not (0 <= self.link_mass_rel < 1):
+            raise InvalidInputError(f"ScenarioSpec.link_mass_rel must be in [0, 1), got {self.link_mass_rel}")
+        if not self.encoder_cpr or any(c <= 0 for c in self.encoder_cpr):
+            raise InvalidInputError(
+                f"ScenarioSpec.encoder_cpr must be positive counts, got {self.encoder_cpr}"
+            )
+
+
+class ScenarioSet(NamedTuple):
+    """The drawn batch: ``train`` and ``heldout`` (batched :class:`~redpar.sim.Scenario`), and
+    ``draws``, a dict of the per-scenario random factors (NumPy, for reports)."""
+
+    train: sim.Scenario
+    heldout: sim.Scenario
+    draws: dict[str, np.ndarray]
+    spec: ScenarioSpec
+
+
+def controller_model(robot: RobotParams | None = None, drive: DriveParams | None = None) -> RobotParams:
+    """The robot the controller believes: Table I plus the nominal reflected rotor inertia N²J_m."""
+    robot = RobotParams.paper() if robot is None else robot
+    return PlantParams(drive=DriveParams() if drive is None else drive, friction=FrictionParams()).robot(
+        robot
+    )
+
+
+_REGION_CACHE: dict[tuple[Any, ...], Any] = {}
+
+
+def _region(robot: RobotParams) -> Any:
+    from ..verify.singularity import certify_region
+
+    key = tuple(np.asarray(leaf).tobytes() for leaf in jax.tree_util.tree_leaves(robot))
+    if key not in _REGION_CACHE:
+        _REGION_CACHE[key] = certify_region(robot)
+    return _REGION_CACHE[key]
+
+
+def make_scenarios(
+    spec: ScenarioSpec = ScenarioSpec(), robot: RobotParams | None = None, region: Any = None
+) -> ScenarioSet:
+    """Draw the training and held-out scenarios (deterministic for ``spec.seed``).
+
+    Args:
+        robot: the nominal robot (default the paper's); the true robots perturb it.
+        region: a :class:`~redpar.verify.singularity.CertifiedRegion` for targets and starts
+            (default: certified for ``robot`` with ε = 0.1, computed once and cached).
+    """
+    from ..verify.singularity import region_contains
+
+    robot = RobotParams.paper() if robot is None else robot
+    region = _region(robot) if region is None else region
+    rng = np.random.default_rng(spec.seed)
+    centre = np.asarray(robot.base_positions).mean(axis=0)
+    base_fr = FrictionParams()
+    base_drive = DriveParams()
+    n = spec.n_train + spec.n_heldout
+    scs: list[sim.Scenario] = []
+    draws: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "target",
+            "q0",
+            "friction_scale",
+            "rotor_inertia_scale",
+            "encoder_cpr",
+            "end_effector_mass",
+            "link_mass_scale",
+        )
+    }
+    for _ in range(n):
+        for _attempt in range(1000):
+            r = spec.target_radius * math.sqrt(rng.uniform())
+            phi = rng.uniform(0, 2 * math.pi)
+            target = centre + r * np.array([math.cos(phi), math.sin(phi)])
+            off = rng.uniform(*spec.start_offset)
+            phi0 = rng.uniform(0, 2 * math.pi)
+            q0 = target + off * np.array([math.cos(phi0), math.sin(phi0)])
+            if bool(np.all(region_contains(region, np.stack([target, q0])))):
+                break
+        else:
+            raise InvalidInputError(
+                "make_scenarios: the certified region holds no targets within "
+                f"target_radius = {spec.target_radius} m of the centroid"
+            )
+        fs = rng.uniform(*spec.friction_scale)
+        js = rng.uniform(*spec.rotor_inertia_scale)
+        cpr = float(rng.choice(np.asarray(spec.encoder_cpr)))
+        mee = rng.uniform(*spec.end_effector_mass)
+        ms = rng.uniform(1 - spec.link_mass_rel, 1 + spec.link_mass_rel, size=(2, 3))
+        true_robot = robot.replace(
+            proximal_mass=robot.proximal_mass * ms[0],
+            proximal_inertia=robot.proximal_inertia * ms[0],
+            distal_mass=robot.distal_mass * ms[1],
+            distal_inertia=robot.distal_inertia * ms[1],
+            end_effector_mass=mee,
+        )
+        plant = PlantParams(
+            drive=base_drive.replace(rotor_inertia=base_drive.rotor_inertia * js, encoder_cpr=cpr),
+            friction=base_fr.scaled(fs),
+        )
+        scs.append(sim.Scenario.make(target=target, q0=q0, robot=true_robot, plant=plant))
+        for k, v in (
+            ("target", target),
+            ("q0", q0),
+            ("friction_scale", fs),
+            ("rotor_inertia_scale", js),
+            ("encoder_cpr", cpr),
+            ("end_effector_mass", mee),
+            ("link_mass_scale", ms),
+        ):
+            draws[k].append(v)
+    return ScenarioSet(
+        train=sim.stack_scenarios(scs[: spec.n_train]),
+        heldout=sim.stack_scenarios(scs[spec.n_train :]),
+        draws={k: np.asarray(v) for k, v in draws.items()},
+        spec=spec,
+    )
+
+
+def with_cutoff(scenarios: sim.Scenario, cutoff_hz: Array) -> sim.Scenario:
+    """The batch with every scenario's velocity-estimator bandwidth set to ``cutoff_hz`` [Hz]."""
+    return scenarios.replace(
+        velocity_cutoff_hz=jnp.broadcast_to(cutoff_hz, jnp.shape(scenarios.velocity_cutoff_hz))
+    )
+
+
+# --------------------------------------------------------------------------- chattering limit
+
+
+def beta_limit_constants(
+    model: RobotParams,
+    gains: SMCGains,
+    targets: Any,
+    plant_robots: Any = None,
+    delay_samples: int = 1,
+    sample_period: float = 1e-3,
+) -> np.ndarray:
+    """C (n,) [N·s/m] with β_max ≈ C/K per target (module docstring), from the exact analysis.
+
+    C = K̄ · β_max(q_d) with K̄ the mean of ``gains.k``, β_max from
+    :func:`redpar.verify.linear.beta_max_map` at the reference ``gains`` (the controller model
+    ``model`` on the plant ``model``: the analysis's plant is the nominal one).
+    """
+    from ..verify.linear import beta_max_map
+
+    del plant_robots  # the nominal plant; per-scenario plants enter only through the simulation
+    pts = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    bm = beta_max_map(
+        model, gains, pts, plant=model, delay_samples=delay_samples, sample_period=sample_period, rtol=1e-4
+    )
+    return float(np.mean(np.asarray(gains.k))) * np.asarray(bm)
+
+
+def beta_penalty(gains: SMCGains, c: Array, margin: float) -> Array:
+    """Σ_axes max(β_a K_a / C − (1 − margin), 0)² per scenario ((B,) for c (B,))."""
+    ratio = (gains.beta * gains.k)[None, :] / jnp.asarray(c)[:, None]
+    return jnp.sum(jnp.maximum(ratio - (1.0 - margin), 0.0) ** 2, axis=-1)
+
+
+# --------------------------------------------------------------------------- loss
+
+
+def _dist(e: Array) -> Array:
+    return jnp.sqrt(jnp.sum(e * e, axis=-1) + 1e-18)
+
+
+def loss_components(
+    q: Array, tau_cmd: Array, target: Array, torque_limit: Array, weights: LossWeights, dt: float
+) -> dict[str, Array]:
+    """The unweighted terms of the per-scenario loss for a batch of runs.
+
+    Args:
+        q: (B, T, 2) m true end point; tau_cmd: (B, T, 3) N·m controller output (effort,
+        chattering and the torque-limit excess are measured on it);
+        target: (B, 2) m; torque_limit: (B, 3) N·m.
+    Returns: dict of (B,) arrays: ``track`` [m·s], ``sse`` [m], ``effort`` [N²m²], ``tv``
+    [N·m/s], ``torque`` [N²m²] (``beta`` is added by the caller, it depends on the gains only).
+    """
+    err = _dist(q - target[:, None, :])
+    steps = q.shape[-2]
+    n = max(1, min(steps, int(round(weights.sse_window_s / dt))))
+    excess = jnp.maximum(jnp.abs(tau_cmd) - torque_limit[:, None, :], 0.0)
+    return {
+        "track": jnp.sum(err, axis=-1) * dt,
+        "sse": jnp.mean(err[:, -n:], axis=-1),
+        "effort": jnp.mean(jnp.mean(tau_cmd**2, axis=-1), axis=-1),
+        "tv": jnp.sum(jnp.abs(jnp.diff(tau_cmd, axis=-2)), axis=(-2, -1)) / (max(steps - 1, 1) * dt),
+        "torque": jnp.mean(jnp.sum(excess**2, axis=-1), axis=-1),
+    }
+
+
+def weighted_loss(comp: dict[str, Array], weights: LossWeights) -> Array:
+    """Σ_term w_term · term, per scenario (B,)."""
+    return sum(getattr(weights, k) * v for k, v in comp.items())  # type: ignore[return-value]
+
+
+def aggregate(losses: Array, how: str = "mean", alpha: float = 0.75) -> Array:
+    """Batch aggregate of (B,) losses: mean, CVaR_α (mean of the worst ⌈(1 − α)B⌉) or max."""
+    if how == "mean":
+        return jnp.mean(losses)
+    if how == "max":
+        return jnp.max(losses)
+    if how == "cvar":
+        b = losses.shape[0]
+        k = max(1, int(math.ceil((1.0 - alpha) * b)))
+        return jnp.mean(jax.lax.top_k(losses, k)[0])
+    raise InvalidInputError(f"unknown aggregation {how!r}; choose one of {AGGREGATES}")

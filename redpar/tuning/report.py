@@ -1,0 +1,240 @@
+"""``redpar tune``'s outputs: ``tuned.json`` (what deploy reads), ``tuning.json`` (the run) and
+the figures (loss curve, before/after trajectories, held-out error distribution).
+
+``tuned.json`` keys: ``gains`` = {"lam": [x, y], "k": [x, y], "beta": [x, y]} (1/s, N, s/m);
+``velocity_cutoff_hz``; ``reference`` (the paper's gains and β used as the baseline);
+``heldout.paper`` and ``heldout.tuned`` (the :class:`~redpar.tuning.tune.Evaluation` summaries:
+``loss``, ``steady_state_error_m``, ``max_torque_ratio``, ``chattering_ok``, ...);
+``heldout.improvement`` (paper / tuned ratios of the loss and the steady-state error);
+``acceptance`` (the issue's criteria, each a bool); ``seed``, ``budget``, ``space``.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from .._cli_common import write_json
+from .tune import Evaluation, TuneResult, TuningProblem
+
+__all__ = ["acceptance", "plot_errors", "plot_loss", "plot_trajectories", "tuned_document", "write_outputs"]
+
+
+def _gains(g: Any) -> dict[str, list[float]]:
+    return {n: [float(v) for v in np.asarray(getattr(g, n)).ravel()] for n in ("lam", "k", "beta")}
+
+
+def acceptance(paper: Evaluation, tuned: Evaluation, factor: float = 2.0) -> dict[str, Any]:
+    """The issue's criteria on held-out scenarios: tuned ≥ ``factor``× better than the paper on
+    the objective and on the mean steady-state error, within the torque limits and the
+    chattering limit, nothing diverged."""
+    p, t = paper.summary, tuned.summary
+    loss_ratio = p["loss"] / t["loss"] if t["loss"] > 0 else float("inf")
+    sse_ratio = (
+        p["steady_state_error_m"] / t["steady_state_error_m"]
+        if t["steady_state_error_m"] > 0
+        else float("inf")
+    )
+    out = {
+        "loss_ratio": loss_ratio,
+        "steady_state_error_ratio": sse_ratio,
+        "loss_better_by_factor": bool(loss_ratio >= factor),
+        "steady_state_error_better_by_factor": bool(sse_ratio >= factor),
+        "within_torque_limit": bool(t["within_torque_limit"]),
+        "chattering_ok": bool(t["chattering_ok"]),
+        "no_divergence": bool(t["diverged"] == 0),
+        "factor": factor,
+    }
+    out["passed"] = all(
+        out[k]
+        for k in (
+            "loss_better_by_factor",
+            "steady_state_error_better_by_factor",
+            "within_torque_limit",
+            "chattering_ok",
+            "no_divergence",
+        )
+    )
+    return out
+
+
+def tuned_document(
+    problem: TuningProblem, result: TuneResult, paper: Evaluation, tuned: Evaluation, seed: int, budget: int
+) -> dict[str, Any]:
+    """The content of ``tuned.json`` (module docstring)."""
+    acc = acceptance(paper, tuned)
+    return {
+        "gains": _gains(result.gains),
+        "velocity_cutoff_hz": float(result.cutoff_hz),
+        "reference": {
+            "gains": _gains(problem.reference),
+            "velocity_cutoff_hz": problem.reference_cutoff_hz,
+            "note": "the paper's Λ = 7.5 I, K = 8 I with β = SMCGains.PAPER_BETA",
+        },
+        "heldout": {
+            "paper": paper.summary,
+            "tuned": tuned.summary,
+            "improvement": {"loss": acc["loss_ratio"], "steady_state_error": acc["steady_state_error_ratio"]},
+        },
+        "acceptance": acc,
+        "evaluation": {
+            "friction": problem.eval_config.friction,
+            "duration_s": problem.eval_config.duration,
+            "substeps": problem.eval_config.substeps,
+            "delay_steps": problem.eval_config.delay_steps,
+            "n_heldout": int(paper.loss.shape[0]),
+            "aggregate": problem.aggregate,
+        },
+        "seed": int(seed),
+        "budget": int(budget),
+        "space": problem.space.name,
+    }
+
+
+def tuning_document(problem: TuningProblem, result: TuneResult, extra: dict[str, Any] | None = None) -> dict:
+    """The content of ``tuning.json``: settings, scenario draws, history, events, timings."""
+    spec = problem.scenarios.spec
+    draws = problem.scenarios.draws
+    doc = {
+        "space": {"name": problem.space.name, "names": list(problem.space.names)},
+        "theta0": result.theta0.tolist(),
+        "theta": result.theta.tolist(),
+        "weights": problem.weights.__dict__,
+        "aggregate": problem.aggregate,
+        "scenarios": {
+            "spec": {k: (list(v) if isinstance(v, tuple) else v) for k, v in spec.__dict__.items()},
+            "draws": {k: np.asarray(v).tolist() for k, v in draws.items()},
+        },
+        "train_config": problem.train_config.__dict__,
+        "eval_config": problem.eval_config.__dict__,
+        "differentiation": "reverse mode through lax.scan with jax.checkpoint on the tick (remat)",
+        "optimiser": "optax: clip_by_global_norm(1) then adam",
+        "history": result.run.history,
+        "events": result.run.events,
+        "stop_reason": result.run.stop_reason,
+        "n_evals": result.run.n_evals,
+        "best_train_loss": result.run.loss,
+        "compile_s": result.compile_s,
+        "wall_s": result.wall_s,
+        "beta_limit_constants_train": np.asarray(problem.beta_c_train).tolist(),
+        "environment": {
+            "devices": [str(d) for d in jax.devices()],
+            "cpu_count": os.cpu_count(),
+            "load_average": list(os.getloadavg()),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+        },
+    }
+    if extra:
+        doc.update(extra)
+    return doc
+
+
+def plot_loss(result: TuneResult, path: Path) -> Path:
+    """Training loss against the step; rejected steps marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h = result.run.history
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    acc = [(r["step"], r["loss"]) for r in h if r["accepted"]]
+    rej = [(r["step"], r["loss"]) for r in h if not r["accepted"]]
+    if acc:
+        ax.plot(*zip(*acc, strict=True), "o-", ms=3, label="accepted")
+    if rej:
+        ax.plot([s for s, _ in rej], [acc[0][1] if acc else 0.0] * len(rej), "rx", label="rejected")
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("training loss")
+    ax.set_title("gradient tuning (Adam, reverse mode with remat)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_trajectories(paper: Evaluation, tuned: Evaluation, path: Path, index: int | None = None) -> Path:
+    """Error norm ‖q − q_d‖(t) and joint torques for one held-out scenario, paper vs tuned."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    i = int(np.argsort(paper.sse_m)[len(paper.sse_m) // 2]) if index is None else int(index)
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    for name, ev, style in (("paper", paper, "C0"), ("tuned", tuned, "C1")):
+        tr = ev.trajectory
+        t = np.asarray(tr.t[i])
+        q = np.asarray(tr.q[i])
+        err = np.linalg.norm(q - np.asarray(ev.targets[i]), axis=-1)
+        axes[0].semilogy(t, np.maximum(err, 1e-7) * 1e3, style, label=name)
+        axes[1].plot(t, np.asarray(tr.tau_cmd[i]), style, lw=0.6, alpha=0.8)
+    axes[0].set_ylabel("‖q − q_d‖ [mm]")
+    axes[0].legend()
+    axes[0].grid(True, which="both", alpha=0.3)
+    axes[1].set_ylabel("τ_cmd [N·m] (3 joints)")
+    axes[1].set_xlabel("t [s]")
+    axes[1].grid(True, alpha=0.3)
+    axes[0].set_title(f"held-out scenario {i}: paper gains (C0) vs tuned (C1), stick–slip plant")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_errors(paper: Evaluation, tuned: Evaluation, path: Path) -> Path:
+    """Distribution of held-out steady-state errors and losses, paper vs tuned."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    for ax, key, label in ((axes[0], "sse_m", "steady-state error [mm]"), (axes[1], "loss", "loss")):
+        a = np.asarray(getattr(paper, key)) * (1e3 if key == "sse_m" else 1.0)
+        b = np.asarray(getattr(tuned, key)) * (1e3 if key == "sse_m" else 1.0)
+        lo = max(min(a.min(), b.min()), 1e-6)
+        bins = np.geomspace(lo, max(a.max(), b.max()) * 1.01, 20)
+        ax.hist(a, bins=bins, alpha=0.6, label="paper")
+        ax.hist(b, bins=bins, alpha=0.6, label="tuned")
+        ax.set_xscale("log")
+        ax.set_xlabel(label)
+        ax.set_ylabel("held-out scenarios")
+        ax.legend()
+    fig.suptitle("held-out distribution (stick–slip plant)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(
+    out: Path,
+    problem: TuningProblem,
+    result: TuneResult,
+    paper: Evaluation,
+    tuned: Evaluation,
+    seed: int,
+    budget: int,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Path]:
+    """Write tuned.json, tuning.json and the three PNGs into ``out``; returns their paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "tuned": write_json(out / "tuned.json", tuned_document(problem, result, paper, tuned, seed, budget)),
+        "tuning": write_json(out / "tuning.json", tuning_document(problem, result, extra)),
+        "loss_curve": plot_loss(result, out / "loss_curve.png"),
+        "trajectories": plot_trajectories(paper, tuned, out / "trajectories.png"),
+        "heldout_errors": plot_errors(paper, tuned, out / "heldout_errors.png"),
+    }
+    return paths

@@ -1,0 +1,522 @@
+"""Gradient-based tuning of the SMC through the differentiable closed loop (optax).
+
+θ = log of (Λ_x, Λ_y, K_x, K_y, β_x, β_y[, f_c]) (:mod:`redpar.tuning.objective`), optimised by
+Adam (``optax.adam`` after global-norm clipping) on the training scenarios with the smooth
+friction model, then evaluated on the held-out scenarios with the stick–slip plant.
+
+Differentiation mode (chosen by measurement, ``benchmarks/bench_tuning.py``): reverse mode
+through the ``lax.scan`` of :func:`redpar.tuning.rollout.rollout` with the tick wrapped in
+``jax.checkpoint``.  On this project's 2 shared CPU cores, for 16 scenarios × 1 s it ran in
+3.8 s (64 s compile) against 4.8 s (99 s compile) for plain reverse mode through
+:func:`redpar.sim.simulate_batch` and 18.7 s (113 s compile) for forward mode (``jax.jacfwd``,
+6 parameters): forward mode carries one tangent per parameter through the whole model, which
+costs more than the recomputation remat adds to one backward pass.
+
+The loop (:func:`optimise`, generic so that it is testable on synthetic objectives):
+
+- each step evaluates value and gradient at θ_k; a non-finite value or gradient, or a diverged
+  training scenario, **rejects** the step that led to θ_k: θ_k is replaced by θ_{k−1} + ½u_{k−1}
+  (the previous update halved), the event is recorded in ``events`` and written above the
+  progress bar; the optimiser never applies a non-finite update.  More than ``max_rejections``
+  consecutive rejections (or a non-finite start) raise :class:`~redpar.errors.TuningError`;
+- early stopping: the run ends when the best loss has not improved by a relative
+  ``min_delta`` for ``patience`` accepted steps; the best θ seen is returned;
+- a ``tqdm`` progress bar shows the loss; the run is deterministic for a seed (the scenario
+  draw is seeded; the optimiser has no randomness);
+- the training batch is sharded over every JAX device (a ``Mesh`` over ``jax.devices()``,
+  ``NamedSharding`` on the scenario axis); ``jit`` partitions the vmapped loop accordingly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm.auto import tqdm
+
+from .. import control, sim
+from ..errors import InvalidInputError, TuningError
+from ..params import RobotParams, SMCGains
+from . import objective as obj
+from .rollout import rollout_batch
+
+__all__ = [
+    "DEFAULT_EVAL_CONFIG",
+    "DEFAULT_TRAIN_CONFIG",
+    "Evaluation",
+    "OptimiseResult",
+    "TuneConfig",
+    "TuneResult",
+    "TuningProblem",
+    "evaluate",
+    "make_objective",
+    "make_problem",
+    "optimise",
+    "shard_batch",
+    "tune",
+]
+
+#: Training simulation: smooth friction (differentiable), 1 s (Λ ≥ 5 /s settles well within),
+#: 2 RK4 substeps (h = 0.5 ms keeps the stiff smooth friction, ∂f/∂ω = τ_c/ω₀, stable).
+DEFAULT_TRAIN_CONFIG = sim.SimConfig(duration=1.0, substeps=2, friction="smooth")
+#: Held-out evaluation: the simulator's faithful settings, stick–slip friction, 3 s.
+DEFAULT_EVAL_CONFIG = sim.SimConfig(duration=3.0, substeps=4, friction="stick_slip")
+
+
+# --------------------------------------------------------------------------- problem
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TuningProblem:
+    """Everything the objective needs, built by :func:`make_problem`.
+
+    ``train`` is the training batch already placed (sharded) on the devices; ``beta_c_train``
+    and ``beta_c_heldout`` (B,) are the chattering-limit constants C of each scenario's target.
+    """
+
+    model: RobotParams
+    scenarios: obj.ScenarioSet
+    train: sim.Scenario
+    space: obj.ParamSpace
+    weights: obj.LossWeights
+    train_config: sim.SimConfig
+    eval_config: sim.SimConfig
+    aggregate: str
+    reference: SMCGains
+    reference_cutoff_hz: float
+    beta_c_train: Any
+    beta_c_heldout: np.ndarray
+    mesh: Mesh
+
+
+def shard_batch(tree: Any, mesh: Mesh) -> Any:
+    """Place every leaf's leading (scenario) axis across the mesh's ``batch`` axis."""
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.device_put(tree, sharding)
+
+
+def make_problem(
+    spec: obj.ScenarioSpec = obj.ScenarioSpec(),
+    space: str = "full",
+    weights: obj.LossWeights = obj.LossWeights(),
+    aggregate: str = "mean",
+    train_config: sim.SimConfig = DEFAULT_TRAIN_CONFIG,
+    eval_config: sim.SimConfig = DEFAULT_EVAL_CONFIG,
+    reference: SMCGains | None = None,
+    model: RobotParams | None = None,
+    devices: Sequence[Any] | None = None,
+) -> TuningProblem:
+    """Draw the scenarios, compute the chattering-limit constants and shard the training batch.
+
+    ``spec.n_train`` is rounded up to a multiple of the device count (each device gets the
+    same number of scenarios).  ``reference`` defaults to the paper's gains
+    (:meth:`SMCGains.paper`, Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA = 40 s/m).
+    """
+    if aggregate not in obj.AGGREGATES:
+        raise InvalidInputError(f"aggregate must be one of {obj.AGGREGATES}, got {aggregate!r}")
+    for name, cfg in (("train_config", train_config), ("eval_config", eval_config)):
+        if not isinstance(cfg, sim.SimConfig):
+            raise InvalidInputError(f"{name} must be a SimConfig, got {type(cfg).__name__}")
+    if train_config.friction == "stick_slip":
+        raise InvalidInputError(
+            "train_config.friction must be 'smooth' or 'none': stick–slip has no useful gradient"
+        )
+    devs = list(jax.devices() if devices is None else devices)
+    n_dev = len(devs)
+    n_train = int(math.ceil(spec.n_train / n_dev) * n_dev)
+    spec = dataclasses.replace(spec, n_train=n_train)
+    model = obj.controller_model() if model is None else model
+    reference = SMCGains.paper() if reference is None else reference
+    scen = obj.make_scenarios(spec)
+    c = obj.beta_limit_constants(model, reference, np.concatenate([scen.draws["target"]]))
+    mesh = Mesh(np.asarray(devs), ("batch",))
+    train = shard_batch(scen.train, mesh)
+    c_train = shard_batch(jnp.asarray(c[:n_train]), mesh)
+    return TuningProblem(
+        model=model,
+        scenarios=scen,
+        train=train,
+        space=obj.param_space(space),
+        weights=weights,
+        train_config=train_config,
+        eval_config=eval_config,
+        aggregate=aggregate,
+        reference=reference,
+        reference_cutoff_hz=sim.DEFAULT_VELOCITY_CUTOFF_HZ,
+        beta_c_train=c_train,
+        beta_c_heldout=c[n_train:],
+        mesh=mesh,
+    )
+
+
+# --------------------------------------------------------------------------- objective
+
+
+@functools.lru_cache(maxsize=16)
+def _objective_fns(
+    space: obj.ParamSpace,
+    weights: obj.LossWeights,
+    config: sim.SimConfig,
+    how: str,
+    remat: bool,
+    cutoff_default: float,
+) -> tuple[Callable[..., Any], Callable[..., Any]]:
+    def loss(
+        theta: jax.Array, model: RobotParams, batch: sim.Scenario, c: jax.Array
+    ) -> tuple[jax.Array, Any]:
+        gains, fc = obj.unpack(space, theta, cutoff_default)
+        batch = obj.with_cutoff(batch, fc)
+        ro = rollout_batch(control.smc_controller(model, gains), batch, config, remat=remat)
+        comp = obj.loss_components(
+            ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
+        )
+        comp["beta"] = obj.beta_penalty(gains, c, weights.beta_margin)
+        per = obj.weighted_loss(comp, weights)
+        value = obj.aggregate(per, how, weights.cvar_alpha)
+        aux = {
+            "diverged": jnp.sum(ro.diverged.astype(jnp.int32)),
+            "components": {k: jnp.mean(v) for k, v in comp.items()},
+        }
+        return value, aux
+
+    return jax.jit(loss), jax.jit(jax.value_and_grad(loss, has_aux=True))
+
+
+def make_objective(
+    problem: TuningProblem, remat: bool = True
+) -> tuple[Callable[[Any], tuple[float, dict]], Callable[[Any], tuple[float, np.ndarray, dict]]]:
+    """``(value(θ) -> (loss, info), value_and_grad(θ) -> (loss, grad, info))`` on the training batch.
+
+    Both are jitted once per (parameter space, weights, training config, aggregation) and shared
+    across problems; ``info`` holds ``diverged`` (count) and the batch-mean loss ``components``.
+    """
+    f, fg = _objective_fns(
+        problem.space,
+        problem.weights,
+        problem.train_config,
+        problem.aggregate,
+        remat,
+        problem.reference_cutoff_hz,
+    )
+    args = (problem.model, problem.train, problem.beta_c_train)
+
+    def info_of(aux: Any) -> dict:
+        return {
+            "diverged": int(aux["diverged"]),
+            "components": {k: float(v) for k, v in aux["components"].items()},
+        }
+
+    def value(theta: Any) -> tuple[float, dict]:
+        v, aux = f(jnp.asarray(theta, jnp.float64), *args)
+        return float(v), info_of(aux)
+
+    def value_and_grad(theta: Any) -> tuple[float, np.ndarray, dict]:
+        (v, aux), g = fg(jnp.asarray(theta, jnp.float64), *args)
+        return float(v), np.asarray(g), info_of(aux)
+
+    return value, value_and_grad
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+class OptimiseResult(NamedTuple):
+    """Result of :func:`optimise`.
+
+    ``history``: one dict per evaluation (``step``, ``loss``, ``accepted``, ``grad_norm``,
+    ``theta``, ``t_s`` wall time since the start); ``events``: the rejected steps (``step``,
+    ``reason``, ``theta``); ``stop_reason``: "budget", "early_stopping".
+    """
+
+    theta: np.ndarray
+    loss: float
+    history: list[dict]
+    events: list[dict]
+    n_evals: int
+    stop_reason: str
+    wall_s: float
+
+
+def optimise(
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray, dict]],
+    theta0: Any,
+    *,
+    steps: int = 60,
+    learning_rate: float = 0.08,
+    clip_norm: float = 1.0,
+    patience: int = 12,
+    min_delta: float = 1e-3,
+    max_rejections: int = 6,
+    progress: bool = True,
+    desc: str = "tune",
+) -> OptimiseResult:
+    """Adam on ``fun(θ) -> (loss, grad, info)`` with step rejection and early stopping (module doc).
+
+    ``info["diverged"] > 0`` counts as a failed evaluation like a non-finite value or gradient.
+    """
+    if not (isinstance(steps, int) and steps >= 1):
+        raise InvalidInputError(f"steps (the budget) must be an integer >= 1, got {steps!r}")
+    if not (learning_rate > 0 and math.isfinite(learning_rate)):
+        raise InvalidInputError(f"learning_rate must be > 0, got {learning_rate!r}")
+    theta = np.asarray(theta0, dtype=np.float64).copy()
+    if theta.ndim != 1 or not np.all(np.isfinite(theta)):
+        raise InvalidInputError(f"theta0 must be a finite vector, got {theta0!r}")
+    opt = optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(learning_rate))
+    state = opt.init(jnp.asarray(theta))
+    history: list[dict] = []
+    events: list[dict] = []
+    best_loss, best_theta, since_best = math.inf, theta.copy(), 0
+    prev: tuple[np.ndarray, Any, np.ndarray] | None = None
+    consecutive = 0
+    stop_reason = "budget"
+    t0 = time.perf_counter()
+    bar = tqdm(range(steps), desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+    for step in bar:
+        loss, grad, info = fun(theta)
+        grad = np.asarray(grad, dtype=np.float64)
+        reason = None
+        if not math.isfinite(loss):
+            reason = f"non-finite loss ({loss})"
+        elif not np.all(np.isfinite(grad)):
+            reason = f"non-finite gradient ({int(np.sum(~np.isfinite(grad)))} of {grad.size} entries)"
+        elif int(info.get("diverged", 0)) > 0:
+            reason = f"{int(info['diverged'])} training scenario(s) diverged"
+        gnorm = float(np.linalg.norm(grad)) if np.all(np.isfinite(grad)) else math.nan
+        history.append(
+            {
+                "step": step,
+                "loss": float(loss),
+                "accepted": reason is None,
+                "grad_norm": gnorm,
+                "theta": theta.tolist(),
+                "t_s": time.perf_counter() - t0,
+                "components": info.get("components", {}),
+            }
+        )
+        if reason is not None:
+            event = {"step": step, "reason": reason, "theta": theta.tolist()}
+            events.append(event)
+            bar.write(f"{desc}: step {step} rejected: {reason}; retrying with half the previous update")
+            consecutive += 1
+            if prev is None:
+                raise TuningError(f"{desc}: the objective is not finite at the starting point: {reason}")
+            if consecutive > max_rejections:
+                raise TuningError(f"{desc}: {consecutive} consecutive rejected steps (last: {reason})")
+            theta_prev, state_prev, upd = prev
+            upd = 0.5 * upd
+            prev = (theta_prev, state_prev, upd)
+            theta = theta_prev + upd
+            state = state_prev
+            continue
+        consecutive = 0
+        if loss < best_loss - min_delta * abs(best_loss) or not math.isfinite(best_loss):
+            best_loss, best_theta, since_best = float(loss), theta.copy(), 0
+        else:
+            since_best += 1
+            if loss < best_loss:
+                best_loss, best_theta = float(loss), theta.copy()
+        bar.set_postfix(loss=f"{loss:.5g}", best=f"{best_loss:.5g}")
+        if since_best >= patience:
+            stop_reason = "early_stopping"
+            break
+        updates, new_state = opt.update(jnp.asarray(grad), state, jnp.asarray(theta))
+        upd = np.asarray(updates)
+        prev = (theta.copy(), new_state, upd)
+        theta = theta + upd
+        state = new_state
+    bar.close()
+    return OptimiseResult(
+        theta=best_theta,
+        loss=best_loss,
+        history=history,
+        events=events,
+        n_evals=len(history),
+        stop_reason=stop_reason,
+        wall_s=time.perf_counter() - t0,
+    )
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+class Evaluation(NamedTuple):
+    """Held-out (or any batch) results of one gain set under ``eval_config``.
+
+    Per-scenario arrays (B,): ``loss``, ``sse_m``, ``track_ms``, ``tv`` [N·m/s, whole run],
+    ``tv_end`` [N·m/s, last 0.5 s], ``max_torque_ratio`` (max |τ_cmd| / τ_lim), ``saturated_ticks``,
+    ``diverged``; ``beta_max`` (B,) the exact chattering limit at each target for these Λ, K;
+    ``targets`` (B, 2) m;
+    ``summary``: aggregates (dict of floats); ``trajectory``: the batched
+    :class:`~redpar.sim.Trajectory` (for plots).
+    """
+
+    loss: np.ndarray
+    sse_m: np.ndarray
+    track_ms: np.ndarray
+    tv: np.ndarray
+    tv_end: np.ndarray
+    max_torque_ratio: np.ndarray
+    saturated_ticks: np.ndarray
+    diverged: np.ndarray
+    beta_max: np.ndarray
+    targets: np.ndarray
+    summary: dict[str, float]
+    trajectory: sim.Trajectory
+
+
+def evaluate(
+    problem: TuningProblem,
+    gains: SMCGains,
+    cutoff_hz: float | None = None,
+    which: str = "heldout",
+    tv_limit: float = 50.0,
+) -> Evaluation:
+    """Run ``gains`` on the held-out (or training) scenarios with ``problem.eval_config``.
+
+    The loss is the training objective's formula (same weights, aggregation and β penalty with
+    the held-out targets' C); ``summary["chattering_ok"]`` requires both β_a ≤ β_max at every
+    target (exact linear analysis, one sample of delay, :func:`redpar.verify.linear.beta_max_map`
+    at these Λ, K) and a median end-window torque variation below ``tv_limit`` N·m/s.
+    """
+    from ..verify.linear import beta_max_map
+
+    if which not in ("heldout", "train"):
+        raise InvalidInputError(f"which must be 'heldout' or 'train', got {which!r}")
+    batch = problem.scenarios.heldout if which == "heldout" else problem.scenarios.train
+    c = problem.beta_c_heldout if which == "heldout" else np.asarray(problem.beta_c_train)
+    fc = problem.reference_cutoff_hz if cutoff_hz is None else float(cutoff_hz)
+    batch = obj.with_cutoff(batch, jnp.asarray(fc))
+    cfg = problem.eval_config
+    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False)
+    traj = run(problem.model, gains, batch)
+    w = problem.weights
+    comp = obj.loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w, cfg.dt)
+    comp["beta"] = obj.beta_penalty(gains, jnp.asarray(c), w.beta_margin)
+    per = np.asarray(obj.weighted_loss(comp, w))
+    lim = np.asarray(batch.plant.drive.torque_limit)
+    ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
+    tv_end = np.asarray(sim.total_variation(traj.tau_cmd, cfg.dt, window_s=0.5))
+    bmax = beta_max_map(
+        problem.model, gains, np.asarray(batch.target), plant=problem.model, delay_samples=1, rtol=1e-4
+    )
+    beta = np.asarray(gains.beta)
+    diverged = np.asarray(traj.diverged)
+    sse = np.asarray(comp["sse"])
+    summary = {
+        "loss": float(obj.aggregate(jnp.asarray(per), problem.aggregate, w.cvar_alpha)),
+        "loss_mean": float(np.mean(per)),
+        "steady_state_error_m": float(np.mean(sse)),
+        "steady_state_error_median_m": float(np.median(sse)),
+        "steady_state_error_max_m": float(np.max(sse)),
+        "tracking_error_integral_ms": float(np.mean(np.asarray(comp["track"]))),
+        "torque_variation_nm_per_s": float(np.mean(np.asarray(comp["tv"]))),
+        "torque_variation_end_median_nm_per_s": float(np.median(tv_end)),
+        "max_torque_ratio": float(np.max(ratio)),
+        "saturated_ticks": int(np.sum(np.asarray(traj.saturation_count))),
+        "diverged": int(np.sum(diverged)),
+        "beta_max_min": float(np.min(bmax)),
+        "within_torque_limit": bool(np.max(ratio) <= 1.0),
+        "chattering_ok": bool(np.all(beta[None, :] <= bmax[:, None]) and np.median(tv_end) <= tv_limit),
+        "n_scenarios": int(per.shape[0]),
+    }
+    return Evaluation(
+        loss=per,
+        sse_m=sse,
+        track_ms=np.asarray(comp["track"]),
+        tv=np.asarray(comp["tv"]),
+        tv_end=tv_end,
+        max_torque_ratio=ratio,
+        saturated_ticks=np.asarray(traj.saturation_count),
+        diverged=diverged,
+        beta_max=bmax,
+        targets=np.asarray(batch.target),
+        summary=summary,
+        trajectory=traj,
+    )
+
+
+# --------------------------------------------------------------------------- tune
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Settings of :func:`tune`: ``budget`` value-and-gradient evaluations, Adam's
+    ``learning_rate`` (in log-gain units per step), early stopping (``patience``, ``min_delta``),
+    ``max_rejections``, ``remat`` (checkpointed tick), ``progress`` (tqdm bar)."""
+
+    budget: int = 60
+    learning_rate: float = 0.08
+    patience: int = 12
+    min_delta: float = 1e-3
+    max_rejections: int = 6
+    remat: bool = True
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.budget, int) and self.budget >= 1):
+            raise InvalidInputError(f"budget must be an integer >= 1, got {self.budget!r}")
+
+
+class TuneResult(NamedTuple):
+    """Result of :func:`tune`: the tuned ``gains`` and ``cutoff_hz``, the optimiser's
+    :class:`OptimiseResult` ``run``, the initial θ, compile time of the first value-and-gradient
+    (``compile_s``) and wall time of the whole call (``wall_s``)."""
+
+    gains: SMCGains
+    cutoff_hz: float
+    theta: np.ndarray
+    theta0: np.ndarray
+    run: OptimiseResult
+    compile_s: float
+    wall_s: float
+
+
+def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any = None) -> TuneResult:
+    """Optimise θ from the reference gains (or ``theta0``) with :func:`optimise`."""
+    t0 = time.perf_counter()
+    if theta0 is None:
+        theta0 = obj.pack(problem.space, problem.reference, problem.reference_cutoff_hz)
+    theta0 = np.asarray(theta0, dtype=np.float64)
+    if theta0.shape != (problem.space.size,):
+        raise InvalidInputError(f"theta0: expected shape ({problem.space.size},), got {theta0.shape}")
+    _, vg = make_objective(problem, remat=config.remat)
+    tc = time.perf_counter()
+    first = vg(theta0)  # compiles; reused as the first evaluation
+    compile_s = time.perf_counter() - tc
+    cache = {"first": first}
+
+    def fun(theta: np.ndarray) -> tuple[float, np.ndarray, dict]:
+        if "first" in cache and np.array_equal(theta, theta0):
+            return cache.pop("first")
+        return vg(theta)
+
+    run = optimise(
+        fun,
+        theta0,
+        steps=config.budget,
+        learning_rate=config.learning_rate,
+        patience=config.patience,
+        min_delta=config.min_delta,
+        max_rejections=config.max_rejections,
+        progress=config.progress,
+    )
+    gains, fc = obj.unpack(problem.space, jnp.asarray(run.theta), problem.reference_cutoff_hz)
+    gains = SMCGains(lam=np.asarray(gains.lam), k=np.asarray(gains.k), beta=np.asarray(gains.beta))
+    return TuneResult(
+        gains=gains,
+        cutoff_hz=float(fc),
+        theta=run.theta,
+        theta0=theta0,
+        run=run,
+        compile_s=compile_s,
+        wall_s=time.perf_counter() - t0,
+    )

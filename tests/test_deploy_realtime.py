@@ -1,0 +1,133 @@
+"""Real-time runs on SimBoard (behaviour, not timing) and fault injection: stall beyond the watchdog, SIGINT,
+SIGTERM mid-run in a subprocess.  Each shows the outputs zeroed and the log complete up to the fault."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import redpar  # noqa: F401
+from redpar.deploy import (
+    SHUTDOWN,
+    LoopConfig,
+    Region,
+    SimBoard,
+    TickLog,
+    VirtualClock,
+    build_artifact,
+    deploy,
+    read_log,
+    run_loop,
+    save_artifact,
+)
+from redpar.params import RobotParams
+
+CENTROID = tuple(np.asarray(RobotParams.paper().base_positions).mean(axis=0).tolist())
+TARGET = (0.3, 0.1)
+
+
+@pytest.fixture(scope="module")
+def art():
+    region = Region(shape="disc", params={"centre_m": list(CENTROID), "radius_m": 0.15},
+                    margins={"min_sin_alpha": 0.3}, description="test disc", source="test")
+    return build_artifact(region=region, created_utc="2026-01-01T00:00:00Z")
+
+
+def _assert_log_complete(data, ticks):
+    assert data["n"] == ticks + 1
+    np.testing.assert_array_equal(data["seq"], np.arange(1, ticks + 2))
+    assert int(data["flags"][-1]) & SHUTDOWN
+    assert [data[f"code{i}"][-1] for i in (1, 2, 3)] == [8192.0] * 3
+
+
+def test_realtime_run_reaches_target_and_stops_at_zero(art, tmp_path):
+    """4 s against the wall clock (on a shared 2-core machine ticks may be late: the behaviour must hold)."""
+    board = SimBoard()
+    s = deploy(art, board, LoopConfig(duration_s=4.0, handle_signals=False), out_dir=tmp_path)
+    start_err = math.hypot(CENTROID[0] - TARGET[0], CENTROID[1] - TARGET[1])
+    assert s["stop_reason"] == "completed" and s["ticks"] >= 1000
+    # from 97 mm to within a few mm even when the shared machine makes ticks late (sub-mm when on time)
+    assert s["sim_true_final_error_m"] < 5e-3 < start_err and s["final_error_m"] < 5e-3
+    assert s["sim_final_torque_nm"] == [0.0, 0.0, 0.0] and board.latched
+    assert board.torque_events[-1][1] == (0.0, 0.0, 0.0)
+    for key in ("lateness_us", "compute_us"):
+        assert set(s[key]) == {"p50", "p99", "p999", "max"} and s[key]["max"] >= s[key]["p50"] >= 0.0
+    assert s["overruns"] >= 0 and s["safety_events"] == []
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["ticks"] == s["ticks"] and (tmp_path / "timing.png").stat().st_size > 1000
+    assert (tmp_path / "tracking.png").stat().st_size > 1000
+    _assert_log_complete(read_log(tmp_path), s["ticks"])
+
+
+def test_stall_beyond_the_watchdog_zeroes_outputs_during_the_stall(art, tmp_path):
+    board = SimBoard()
+    stall = {}
+
+    def on_tick(k):
+        if k == 300:
+            stall["t0"] = board.clock.now()
+            time.sleep(0.3)  # the loop thread hangs 300 ms; the watchdog limit is 50 ms
+            stall["t1"] = board.clock.now()
+
+    log = TickLog(tmp_path, capacity=2000)
+    res = run_loop(art, board, LoopConfig(duration_s=1.5, handle_signals=False), log=log, on_tick=on_tick)
+    assert res.stop_reason == "watchdog" and res.ticks == 301
+    ev = [e for e in res.safety_events if e["kind"] == "watchdog"]
+    assert len(ev) == 1
+    # the outputs were zeroed *during* the stall, by the watchdog thread, within a few watchdog periods
+    during = [t for t in board.zero_times if stall["t0"] < t < stall["t1"]]
+    assert during and during[0] - stall["t0"] < art.limits.watchdog_s + 0.1
+    assert board.applied_torque == (0.0, 0.0, 0.0)
+    _assert_log_complete(read_log(tmp_path), 301)
+
+
+def test_sigint_stops_between_ticks(art, tmp_path):
+    clock = VirtualClock()
+    board = SimBoard(clock=clock)
+
+    def on_tick(k):
+        if k == 100:
+            signal.raise_signal(signal.SIGINT)
+
+    log = TickLog(tmp_path, capacity=1000)
+    res = run_loop(art, board, LoopConfig(duration_s=0.5), clock=clock, log=log, on_tick=on_tick)
+    assert res.stop_reason == "SIGINT" and res.ticks == 101
+    assert board.applied_torque == (0.0, 0.0, 0.0)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    _assert_log_complete(read_log(tmp_path), 101)
+
+
+def test_sigterm_mid_run_in_a_subprocess(art, tmp_path):
+    path = save_artifact(art, tmp_path / "controller.json")
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "redpar.cli", "deploy", "--artifact", str(path),
+                             "--duration", "60", "--out", str(out), "--no-plots"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        n = 0
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if (out / "log.json").exists():
+                n = read_log(out)["n"]
+                if n > 300:
+                    break
+        assert n > 300, proc.communicate(timeout=5)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, stderr
+    assert "stopped by SIGTERM" in stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stop_reason"] == "SIGTERM" and s["sim_final_torque_nm"] == [0.0, 0.0, 0.0]
+    assert s["ticks"] > 300
+    _assert_log_complete(read_log(out), s["ticks"])

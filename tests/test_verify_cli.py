@@ -1,0 +1,63 @@
+"""`redpar verify`: files, report.json keys, exit status (0 pass, 1 a check failed, 3 bad input)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from redpar.cli import main
+from redpar.errors import EXIT_CODES
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("verify")
+    rc = main(["verify", "--out", str(out)])
+    return rc, out, json.loads((out / "report.json").read_text())
+
+
+def test_verify_passes_and_writes_everything(report):
+    rc, out, data = report
+    assert rc == EXIT_CODES["ok"]
+    for name in ("report.md", "report.json", "margins_modes.png", "certified_region.png", "redundancy.png",
+                 "force_map.png", "beta_max.png"):
+        assert (out / name).stat().st_size > 1000, name
+    assert data["all_passed"] is True
+    names = {c["name"] for c in data["checks"]}
+    assert {"mass_matrix_spd", "skew_symmetry", "lyapunov_eq26", "erratum_28_detected", "energy_balance",
+            "friction_gain", "force_lp_vs_closed_form", "beta_max_bracket", "pd_loop_stable"} <= names
+    for c in data["checks"]:
+        assert set(c) >= {"name", "passed", "worst_residual", "samples"} and c["samples"] > 0
+    by = {c["name"]: c for c in data["checks"]}
+    assert by["skew_symmetry"]["worst_residual"] < 1e-10
+    assert by["lyapunov_eq26"]["worst_residual"] < 1e-10
+    assert data["erratum_28_detected"] is True
+    assert 30.0 < data["beta_max"] < 32.0
+    assert 61.5 < data["beta_max_detail"]["no_delay"] < 63.5
+    cr = data["certified_region"]
+    assert 0.09 < cr["area_m2"] < cr["reachable_area_m2"] and cr["description"]
+    assert cr["contains_paper_targets"] == {"pd": True, "smc": True}
+    rows = {r["arms"]: r for r in data["redundancy"]}
+    assert set(rows) == {"1-2-3", "1-2", "1-3", "2-3"}
+    assert all(rows["1-2-3"]["certified_fraction"] > rows[k]["certified_fraction"] for k in ("1-2", "1-3", "2-3"))
+    md = (out / "report.md").read_text()
+    for key in data["settings"]:  # every threshold is printed
+        assert f"| {key} |" in md
+
+
+def test_failing_check_exits_1(tmp_path, report):
+    params = tmp_path / "p.toml"
+    params.write_text("[pd]\nkp = 1.0e6\nkv = 5.0\n")  # K_p T²/m̂ ≫ 1: the sampled PD loop is unstable
+    rc = main(["verify", "--out", str(tmp_path / "o"), "--params", str(params)])
+    assert rc == EXIT_CODES["check_failed"]
+    data = json.loads((tmp_path / "o" / "report.json").read_text())
+    failed = [c["name"] for c in data["checks"] if not c["passed"]]
+    assert failed == ["pd_loop_stable"]
+
+
+def test_bad_mode_is_a_one_line_error(tmp_path, capsys):
+    rc = main(["verify", "--out", str(tmp_path), "--mode", "1,2,1"])
+    assert rc == EXIT_CODES["invalid_input"]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--mode" in err[0]

@@ -1,0 +1,120 @@
+"""Linear analysis of the sampled loops and the chattering limit β_max (issue 3, SPEC.md §6)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from redpar import model_jax as mj
+from redpar.errors import InvalidInputError
+from redpar.params import PDGains, PlantParams, RobotParams, SMCGains
+from redpar.verify import linear
+
+P = RobotParams.paper()
+G = SMCGains.paper()
+TARGET = (0.3, 0.1)
+T = 1e-3
+
+
+def _m_min(p: RobotParams, q) -> float:
+    return float(np.linalg.eigvalsh(np.asarray(mj.mass_matrix_task(p, np.asarray(q))))[0])
+
+
+def test_beta_max_at_paper_target_matches_the_boundary_layer_estimate():
+    """Inside the layer M̂ṡ = −Kβs; sampled with ZOH: s⁺ = (1 − a)s (no delay, a < 2) or
+    s⁺ = s − a s⁻ (one sample of delay, z² − z + a = 0, a < 1), a = KβT/m̂ along M̂'s lightest
+    direction.  The exact loop (with the Λ terms) lands within 2 % of these estimates."""
+    m = _m_min(P, TARGET)
+    est_delay, est_none = m / (8.0 * T), 2.0 * m / (8.0 * T)
+    b1 = linear.beta_max(P, G, TARGET)
+    b0 = linear.beta_max(P, G, TARGET, delay_samples=0)
+    assert b1 == pytest.approx(est_delay, rel=0.02)
+    assert b0 == pytest.approx(est_none, rel=0.02)
+    assert 30.0 < b1 < 32.0 and 61.5 < b0 < 63.5  # 31.0 and 62.5 (module docstring)
+    # the reported value is a stability boundary: spectral radius crosses 1 there
+    for b, d in ((b1, 1), (b0, 0)):
+        inside = linear.analyse_loop(P, G.replace(beta=b * (1 - 1e-4)), TARGET, delay_samples=d)
+        outside = linear.analyse_loop(P, G.replace(beta=b * (1 + 1e-4)), TARGET, delay_samples=d)
+        assert inside.stable and not outside.stable
+        # near the boundary ρ changes by about twice the relative change of β (z = −1 + 2a·… for
+        # the no-delay loop), so a 1e-4 step in β moves ρ by ~2e-4
+        assert abs(inside.spectral_radius - 1.0) < 3e-4
+
+
+def test_beta_max_scales_with_plant_inertia_and_gain():
+    b = linear.beta_max(P, G, TARGET)
+    heavy = PlantParams.default().robot(P)  # rotor inertia N²J_m at the joints
+    bh = linear.beta_max(P, G, TARGET, plant=heavy)
+    ratio = _m_min(heavy, TARGET) / _m_min(P, TARGET)
+    assert bh > b
+    assert bh / b == pytest.approx(ratio, rel=0.05)
+    # β_max ∝ 1/K (a = KβT/m̂)
+    assert linear.beta_max(P, G.replace(k=16.0), TARGET) == pytest.approx(b / 2, rel=0.02)
+
+
+def test_linearisation_matches_closed_form():
+    lm = linear.linearise_loop(P, G, np.array([TARGET, (0.2, 0.12)]))
+    for i, q in enumerate((TARGET, (0.2, 0.12))):
+        m = np.asarray(mj.mass_matrix_task(P, np.asarray(q)))
+        a = np.zeros((4, 4))
+        a[:2, 2:] = np.eye(2)
+        np.testing.assert_allclose(lm.a[i], a, atol=1e-12)
+        np.testing.assert_allclose(lm.b[i][2:], np.linalg.inv(m), rtol=1e-10)
+        lam, k = 7.5, 8.0
+        # F ≈ −M̂Λq̇ − Kβ(Λe + q̇): G0 = [0, −M̂Λ], G1 = −K[Λ I, I]
+        np.testing.assert_allclose(lm.g0[i], np.hstack([np.zeros((2, 2)), -lam * m]), atol=1e-12)
+        np.testing.assert_allclose(lm.g1[i], -k * np.hstack([lam * np.eye(2), np.eye(2)]), atol=1e-12)
+    pd = linear.linearise_loop(P, PDGains.paper(), np.array([TARGET]))
+    np.testing.assert_allclose(pd.g0[0], -np.hstack([110 * np.eye(2), 5 * np.eye(2)]), atol=1e-12)
+
+
+def test_python_control_poles_match_the_state_matrix():
+    lm1 = linear.linearise_loop(P, G, np.array([TARGET]))
+    lm = linear.LoopMatrices(*(np.asarray(f)[0] for f in lm1))
+    for d in (0, 1, 2):
+        closed, _ = linear.discrete_loop(lm, 20.0, T, d)
+        import control
+
+        poles = np.sort_complex(np.asarray(control.poles(closed)))
+        ad, bd = linear._discretise(lm.a, lm.b, T)
+        mine = np.sort_complex(np.linalg.eigvals(linear.closed_loop_matrix(ad, bd, lm.g0 + 20.0 * lm.g1, d)))
+        np.testing.assert_allclose(poles, mine, atol=1e-9)
+
+
+def test_pd_loop_at_paper_gains_is_stable_with_margins():
+    a = linear.analyse_loop(P, PDGains.paper(), (0.3, 0.15))
+    assert a.stable and a.spectral_radius < 0.999
+    assert np.all(a.gain_margin > 10.0)  # K_p T²/m̂ ≪ 1: a wide gain margin
+    assert np.all((a.phase_margin > 20.0) & (a.phase_margin < 90.0))
+    assert np.all(a.damping > 0)
+
+
+def test_smc_inside_limit_has_positive_margins():
+    a = linear.analyse_loop(P, G.replace(beta=20.0), TARGET)
+    assert a.stable
+    assert np.all(a.gain_margin > 1.0) and np.all(a.phase_margin > 0.0)
+    unstable = linear.analyse_loop(P, G.replace(beta=40.0), TARGET)  # SMCGains' default β
+    assert not unstable.stable
+
+
+def test_beta_max_map_agrees_with_pointwise():
+    pts = np.array([TARGET, (0.205, 0.118), (0.15, 0.1)])
+    bm = linear.beta_max_map(P, G, pts)
+    for q, b in zip(pts, bm, strict=True):
+        assert b == pytest.approx(linear.beta_max(P, G, q), rel=1e-6)
+        assert b == pytest.approx(_m_min(P, q) / (8.0 * T), rel=0.03)
+
+
+def test_bad_inputs_raise_typed_errors():
+    with pytest.raises(InvalidInputError):
+        linear.beta_max(P, G, (0.9, 0.9))  # unreachable
+    with pytest.raises(InvalidInputError):
+        linear.beta_max(P, PDGains.paper(), TARGET)  # type: ignore[arg-type]
+    with pytest.raises(InvalidInputError):
+        linear.beta_max(P, G, TARGET, delay_samples=-1)
+    with pytest.raises(InvalidInputError):
+        linear.beta_max(P, G, TARGET, sample_period=0.0)
+    with pytest.raises(InvalidInputError):
+        linear.beta_max(P, G, (0.3, np.nan))
+    with pytest.raises(InvalidInputError):
+        linear.beta_max(P, G, TARGET, viscous=-1.0)
