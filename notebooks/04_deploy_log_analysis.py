@@ -37,6 +37,7 @@ from redpar.deploy import (
     FLAG_NAMES,
     SHUTDOWN,
     LoopConfig,
+    SafetyLimits,
     SimBoard,
     build_artifact,
     conservative_disc,
@@ -47,7 +48,10 @@ from redpar.deploy import (
 log_dir = os.environ.get("REDPAR_DEPLOY_LOG")
 if log_dir is None:
     robot = redpar.RobotParams.paper()
-    art = build_artifact(robot, region=conservative_disc(robot, 0.3, 0.3, n_radii=60, n_angles=72))
+    # timing limits relaxed for a shared notebook machine (the lab PC keeps the defaults: 50 ms, 3 ms)
+    limits = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), watchdog_s=0.25, stale_after_s=0.2, max_stale_reads=50)
+    art = build_artifact(robot, region=conservative_disc(robot, 0.3, 0.3, n_radii=60, n_angles=72),
+                         limits=limits)
     base = os.environ.get("REDPAR_NOTEBOOK_OUT")
     log_dir = Path(base) / "deploy_run" if base else Path(tempfile.mkdtemp(prefix="redpar-nb04-"))
     deploy(art, SimBoard(), LoopConfig(duration_s=1.5, handle_signals=False), out_dir=log_dir, plots=False)

@@ -3,6 +3,7 @@ friction bands, the β sweep and its stability limit, the JSON contract and the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -92,25 +93,24 @@ def test_figures_written(result):
         assert n in names and (out / n).stat().st_size > 5000
 
 
-def test_beta_limit_matches_the_simulated_loop(result):
-    """Frictionless plant: the loop settles at 0.9 β_lim and oscillates at 1.1 β_lim.
-    Reuses the reproduction's compiled SMC simulator (same config, same batch size)."""
+def test_beta_limit_matches_the_simulated_loop():
+    """The linearised limit against the simulator itself (frictionless, unquantised, 0.6 s):
+    a small offset decays at 0.9 β_lim and grows into a sustained 500 Hz alternation at 1.1 β_lim."""
     robot = RobotParams.paper()
     lim = rp.beta_stability_limit(robot, SMCGains.paper(), delay_steps=SETTINGS.delay_steps)
-    n = SETTINGS.n_poses * (1 + len(SETTINGS.beta_sweep) + len(SETTINGS.friction_scales))
-    fr0 = PlantParams.default().friction.scaled(0.0)
-    plant0 = PlantParams(drive=PlantParams.default().drive, friction=fr0)
-    q0 = np.asarray(rp.SMC_TARGET) + [0.004, -0.003]
-    sc = sim.stack_scenarios([sim.Scenario.make(rp.SMC_TARGET, q0, plant=plant0)] * n)
-    gains = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *([SMCGains.paper(beta=0.9 * lim)] * (n // 2)
-                                                            + [SMCGains.paper(beta=1.1 * lim)] * (n - n // 2)))
-    run = sim.make_batch_simulator(control.smc_controller, SETTINGS.sim_config(), check=False,
-                                   gains_batched=True)
+    cfg = dataclasses.replace(SETTINGS.sim_config(), duration=0.6, friction="none", quantize=False)
+    plant0 = PlantParams(drive=PlantParams.default().drive, friction=PlantParams.default().friction.scaled(0))
+    q0 = np.asarray(rp.SMC_TARGET) + [4e-4, -3e-4]
+    sc = sim.stack_scenarios([sim.Scenario.make(rp.SMC_TARGET, q0, plant=plant0)] * 2)
+    gains = jax.tree_util.tree_map(lambda *x: jnp.stack(x), SMCGains.paper(beta=0.9 * lim),
+                                   SMCGains.paper(beta=1.1 * lim))
+    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True)
     tr = run(robot, gains, sc)
-    tail = np.asarray(tr.tau[:, -300:])
-    amp = np.abs(np.diff(tail, axis=1)).max(axis=(1, 2))
-    assert amp[: n // 2].max() < 0.05  # settled (only quantisation flicker)
-    assert amp[n // 2:].min() > 1.0  # a sustained alternation of several N·m/tick
+    jumps = np.abs(np.diff(np.asarray(tr.tau), axis=1)).max(axis=2)  # (2, T-1)
+    early, late = jumps[:, 50:100].max(axis=1), jumps[:, -50:].max(axis=1)
+    assert late[0] < 1e-2 * early[0]  # stable: the oscillation dies out
+    # unstable: it grows until tanh saturates and then alternates by ≈ 2K·|J⁺| per tick for good
+    assert late[1] > 0.5 and late[1] > 1e3 * late[0]
     # and the closed form of SPEC.md §6 is the right order: 2 m̂ / (K T) with the plant's m̂
     m_hat = np.linalg.eigvalsh(np.asarray(mj.mass_matrix_task(PlantParams.default().robot(robot),
                                                                 jnp.asarray(rp.SMC_TARGET))))[0]
@@ -122,7 +122,8 @@ def test_band_radius_and_bad_input():
     g = SMCGains.paper(beta=40.0)
     r1 = rp.band_radius(jac, [0.05] * 3, "smc", g)
     r2 = rp.band_radius(jac, [0.1] * 3, "smc", g)
-    assert r2 == pytest.approx(2 * r1, rel=1e-3)  # linear part of tanh: ∝ τ_c
+    # ∝ τ_c in the linear part of tanh; atanh's convexity makes it slightly more (0.4 % here)
+    assert 2 * r1 < r2 < 1.01 * 2 * r1
     assert rp.band_radius(jac, [5.0] * 3, "smc", g) == float("inf")  # K cannot beat friction
     with pytest.raises(rp.InvalidInputError):
         rp.band_radius(jac, [0.05] * 3, "pid", g)

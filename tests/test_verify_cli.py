@@ -40,7 +40,8 @@ def test_verify_passes_and_writes_everything(report):
     assert cr["contains_paper_targets"] == {"pd": True, "smc": True}
     rows = {r["arms"]: r for r in data["redundancy"]}
     assert set(rows) == {"1-2-3", "1-2", "1-3", "2-3"}
-    assert all(rows["1-2-3"]["certified_fraction"] > rows[k]["certified_fraction"] for k in ("1-2", "1-3", "2-3"))
+    full = rows["1-2-3"]["certified_fraction"]
+    assert all(full > rows[k]["certified_fraction"] for k in ("1-2", "1-3", "2-3"))
     md = (out / "report.md").read_text()
     for key in data["settings"]:  # every threshold is printed
         assert f"| {key} |" in md

@@ -68,6 +68,20 @@ def test_linearisation_matches_closed_form():
     np.testing.assert_allclose(pd.g0[0], -np.hstack([110 * np.eye(2), 5 * np.eye(2)]), atol=1e-12)
 
 
+def test_closed_form_linearisation_equals_autodiff_of_the_laws():
+    """The closed form used by default equals jax.jacfwd of forward_dynamics, smc_force and
+    pd_force, also with rotor inertia in the plant, viscous friction, and in-plane gravity."""
+    pts = np.array([TARGET, (0.2, 0.12), (0.15, 0.2)])
+    grav = P.replace(gravity=(0.0, -9.81), end_effector_mass=0.2)
+    cases = [(P, None, 0.0), (P, PlantParams.default().robot(P), 0.01), (grav, grav, (0.01, 0.02, 0.03))]
+    for p, plant, b in cases:
+        for gains in (SMCGains(lam=(7.5, 5.0), k=(8.0, 3.0), beta=1.0), PDGains.paper()):
+            c = linear.linearise_loop(p, gains, pts, plant=plant, viscous=b)
+            a = linear.linearise_loop(p, gains, pts, plant=plant, viscous=b, method="autodiff")
+            for fc, fa in zip(c, a, strict=True):
+                np.testing.assert_allclose(fc, fa, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(fa).max()))
+
+
 def test_python_control_poles_match_the_state_matrix():
     lm1 = linear.linearise_loop(P, G, np.array([TARGET]))
     lm = linear.LoopMatrices(*(np.asarray(f)[0] for f in lm1))
@@ -118,3 +132,5 @@ def test_bad_inputs_raise_typed_errors():
         linear.beta_max(P, G, (0.3, np.nan))
     with pytest.raises(InvalidInputError):
         linear.beta_max(P, G, TARGET, viscous=-1.0)
+    with pytest.raises(InvalidInputError):
+        linear.linearise_loop(P, G, np.array([TARGET]), method="guess")

@@ -148,11 +148,14 @@ def test_friction_gain_bound_sufficient_and_necessary_direction():
     # with a tiny K the worst-case friction makes V̇ > 0 somewhere outside the layer
     bad = pr.check_friction_gain(P, G, q, qd, qs, f, 1e-3 * k_needed)
     assert not bad.passed
+    # the certified bound from |sin α| ≥ EPS dominates the pointwise one at every such pose
+    assert pr.friction_gain_certified(P, [EPS], f) >= k_needed
+    assert pr.friction_gain_certified(P, [EPS], FrictionParams.none()) == 0.0
     # no friction: the bound is 0; β cancels out of it
     assert np.all(pr.friction_gain_bound(P, q, FrictionParams.none()) == 0.0)
     # twice the friction, twice the gain
-    np.testing.assert_allclose(pr.friction_gain_bound(P, q, f.scaled(2.0)), 2 * pr.friction_gain_bound(P, q, f),
-                               rtol=1e-12)
+    np.testing.assert_allclose(pr.friction_gain_bound(P, q, f.scaled(2.0)),
+                               2 * pr.friction_gain_bound(P, q, f), rtol=1e-12)
 
 
 def test_strategies_respect_margins():

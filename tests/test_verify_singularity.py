@@ -70,10 +70,12 @@ def test_known_singular_poses_lie_outside(comparison):
     # parallel (type II) of the subset 1-2: u1 ∥ u2, found by minimising σ_min(U_12)
     lo, hi = sg.workspace_box(P)
     g = sg.margins_grid(P, np.linspace(lo[0], hi[0], 120), np.linspace(lo[1], hi[1], 120))
-    sig12 = np.where(g.reachable & (g.sin_alpha.min(axis=-1) > 0.3), sg.sigma_min_u_subset(g.psi, (0, 1)), 9.0)
+    ok = g.reachable & (g.sin_alpha.min(axis=-1) > 0.3)
+    sig12 = np.where(ok, sg.sigma_min_u_subset(g.psi, (0, 1)), 9.0)
     j, i = np.unravel_index(np.argmin(sig12), sig12.shape)
     f = lambda q: float(sg.sigma_min_u_subset(sg.margins_at(P, q[None]).psi, (0, 1))[0] ** 2)
-    res = minimize(f, np.array([g.x[i], g.y[j]]), method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
+    res = minimize(f, np.array([g.x[i], g.y[j]]), method="Nelder-Mead",
+                   options={"xatol": 1e-10, "fatol": 1e-14})
     q2 = res.x
     assert res.fun < 1e-8
     pm2 = sg.margins_at(P, q2[None])

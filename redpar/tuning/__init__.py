@@ -20,7 +20,10 @@ from .objective import ScenarioSpec as ScenarioSpec
 from .objective import aggregate as aggregate
 from .objective import beta_limit_constants as beta_limit_constants
 from .objective import beta_penalty as beta_penalty
+from .objective import chattering_limit as chattering_limit
 from .objective import controller_model as controller_model
+from .objective import friction_band as friction_band
+from .objective import friction_capacity as friction_capacity
 from .objective import loss_components as loss_components
 from .objective import make_scenarios as make_scenarios
 from .objective import pack as pack

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
 import time
 from pathlib import Path
 
@@ -70,10 +72,11 @@ def tune_command(
     Writes tuned.json (gains and held-out results, paper vs tuned), tuning.json (the run) and
     loss_curve.png, trajectories.png, heldout_errors.png into --out.
     """
-    from .. import sim
     from . import objective as obj
+
+    tune_mod = importlib.import_module("redpar.tuning.tune")  # the module; ``tune`` is also a function
     from .report import write_outputs
-    from .tune import DEFAULT_TRAIN_CONFIG, TuneConfig, evaluate, make_problem, tune
+    from .tune import TuneConfig, evaluate, make_problem, tune
 
     if budget < 1:
         raise InvalidInputError(f"--budget must be >= 1, got {budget}")
@@ -85,13 +88,11 @@ def tune_command(
         raise InvalidInputError(f"--lr must be > 0, got {lr}")
     t0 = time.perf_counter()
     spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
-    train_cfg = sim.SimConfig(
-        duration=train_duration,
-        dt=DEFAULT_TRAIN_CONFIG.dt,
-        substeps=DEFAULT_TRAIN_CONFIG.substeps,
-        friction=DEFAULT_TRAIN_CONFIG.friction,
+    # the module's defaults, read at call time: the training horizon is the only override
+    train_cfg = dataclasses.replace(tune_mod.DEFAULT_TRAIN_CONFIG, duration=train_duration)
+    problem = make_problem(
+        spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=tune_mod.DEFAULT_EVAL_CONFIG
     )
-    problem = make_problem(spec, space=space, aggregate=robust, train_config=train_cfg)
     result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress))
     paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
     tuned = evaluate(problem, result.gains, result.cutoff_hz)

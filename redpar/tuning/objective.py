@@ -26,19 +26,38 @@ Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, d
       + w_sse   · mean over the last window of ‖e_k‖  steady-state error [m]
       + w_effort· mean_k ‖τ_cmd,k‖² / 3                 control effort [N²·m²]
       + w_tv    · Σ_k ‖τ_cmd,k+1 − τ_cmd,k‖₁ / T            chattering: total variation of τ [N·m/s]
-      + w_torque· mean_k Σ_i max(|τ_cmd,i| − τ_lim,i, 0)²   torque-limit violation [N²·m²]
+      + w_band  · ‖e_band‖                             the stick–slip friction band [m] (below)
+      + w_torque· mean_k Σ_i max(|τ_cmd,i| − ρ τ_lim,i, 0)²   torque-limit violation [N²·m²]
       + w_beta  · Σ_axes max(β_a K_a / C − (1 − margin), 0)²  β beyond the chattering limit
 ‖·‖ is evaluated as √(‖e‖² + (1 nm)²) so that its gradient is finite at e = 0 (it matches
-:func:`redpar.sim.steady_state_error` to 1e-9 m).
+:func:`redpar.sim.steady_state_error` to 1e-9 m).  ρ = ``torque_margin`` (0.8) starts the torque
+penalty below the limit, so that unseen scenarios keep a reserve.
+
+The friction band (why the smooth training plant needs it).  The smooth friction τ_c tanh(ω/ω₀)
+has no static friction, so in training the end point creeps to the target and the simulated
+steady-state error says little about the stick–slip plant.  There, at rest (q̇ = 0, so Ĉ = 0
+and q̈_r = 0) the law (26) gives the task force F = −K tanh(βΛe), and the joints' static
+friction holds the end point wherever |F_a| ≤ h_a = Σ_i τ_c,i |J_ia| (the friction zonotope's
+extent along axis a, :func:`friction_capacity`).  The end point can therefore stop anywhere in
+the band |e_a| ≤ e_band,a = atanh(min(h_a/K_a, 1 − 1e-3)) / (β_a Λ_a) — SPEC.md §8's
+"error ≈ friction/(KβΛ)", exactly for the law at rest.  The term penalises the band's size
+‖e_band‖, differentiable in the gains; h is computed once per scenario at its target.
 
 The chattering limit (a differentiable surrogate of :func:`redpar.verify.linear.beta_max`)
 -----------------------------------------------------------------------------------------
 Inside the boundary layer M̂ṡ ≈ −Kβs, and the sampled loop with one sample of delay is stable
-while KβT/m̂ < 1 (SPEC.md §6), so β_max ≈ C/K with C = m̂/T depending on the pose (and, weakly,
-on Λ).  :func:`beta_limit_constants` computes C = K_ref · β_max(q_d) once per scenario with the
-exact linear analysis (python-control / NumPy, outside the gradient loop) at reference gains;
-the penalty keeps β_a K_a below (1 − margin)·C.  The tuned gains are re-checked with the exact
-β_max afterwards (:func:`redpar.tuning.tune.evaluate`).
+while KβT/m̂ < 1 (SPEC.md §6), so β_max ≈ C/K with C ∝ m̂/T depending on the pose and on Λ.
+Measured with the exact linear analysis (python-control / NumPy, :func:`beta_max_map`), the
+product K·β_max is independent of K and falls linearly in Λ:
+
+    K β_max(q, Λ) = C₀(q) · (1 − 1.5 Λ T)         (to 0.2 % for Λ ≤ 100 /s, K = 5.5–8 N)
+
+(``tests/test_tuning.py`` checks it).  :func:`beta_limit_constants` computes C₀ once, outside
+the gradient loop, at every drawn target and on a polar grid covering the target disc, and the
+problem keeps the smallest value: the bound must hold wherever the robot may be sent, not only
+at the training targets.  The penalty keeps β_a K_a ≤ (1 − margin)·C₀(1 − 1.5 Λ_a T) per axis.
+The tuned gains are re-checked with the exact β_max at every held-out target afterwards
+(:func:`redpar.tuning.tune.evaluate`).
 
 Aggregation over the batch (:func:`aggregate`): ``"mean"``; ``"cvar"`` — the conditional value
 at risk, the mean of the worst ⌈(1 − α)B⌉ scenario losses (α = ``cvar_alpha``, default 0.75),
@@ -70,7 +89,12 @@ __all__ = [
     "aggregate",
     "beta_limit_constants",
     "beta_penalty",
+    "certified_region",
+    "chattering_limit",
+    "target_disc_grid",
     "controller_model",
+    "friction_band",
+    "friction_capacity",
     "loss_components",
     "make_scenarios",
     "pack",
@@ -94,14 +118,17 @@ class LossWeights:
     Defaults make each term O(1) for the paper's gains on a 1 cm step: ∫‖e‖dt ≈ 1.3e-3 m·s
     (× 1000), a steady-state error of 0.1 mm (× 1e4), mean τ² ≈ 0.05 N²m² (× 1), a chattering
     total variation of ~800 N·m/s (× 1e-3, while a smooth loop has a few N·m/s); the penalties
-    are stiff (torque: 100 per N²m² of excess, β: 10 per unit of relative excess).
+    are stiff (torque: 1000 per N²m² of excess, β: 10 per unit of relative excess).  The band
+    term has the steady-state error's weight: it is the steady-state error of the stick–slip plant.
     """
 
     track: float = 1.0e3  #: per m·s of integrated tracking error
     sse: float = 1.0e4  #: per m of steady-state error
     effort: float = 1.0  #: per N²·m² of mean squared torque
+    band: float = 1.0e4  #: per m of stick–slip friction band
     tv: float = 1.0e-3  #: per N·m/s of torque total variation
-    torque: float = 100.0  #: per N²·m² of mean squared torque-limit excess
+    torque: float = 1.0e3  #: per N²·m² of mean squared excess over torque_margin × the limit
+    torque_margin: float = 0.8  #: fraction ρ of the torque limit where the penalty starts
     beta: float = 10.0  #: per unit² of relative excess of βK over the chattering limit
     beta_margin: float = 0.1  #: keep βK below (1 − margin)·C
     sse_window_s: float = 0.3  #: the steady-state window at the end of the run [s]
@@ -112,6 +139,8 @@ class LossWeights:
             v = getattr(self, f.name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise InvalidInputError(f"LossWeights.{f.name} must be a finite number >= 0, got {v!r}")
+        if not 0 < self.torque_margin <= 1:
+            raise InvalidInputError(f"LossWeights.torque_margin must be in (0, 1], got {self.torque_margin}")
         if not 0 <= self.beta_margin < 1:
             raise InvalidInputError(f"LossWeights.beta_margin must be in [0, 1), got {self.beta_margin}")
         if not 0 <= self.cvar_alpha < 1:
@@ -229,13 +258,15 @@ class ScenarioSpec:
 
 
 class ScenarioSet(NamedTuple):
-    """The drawn batch: ``train`` and ``heldout`` (batched :class:`~redpar.sim.Scenario`), and
-    ``draws``, a dict of the per-scenario random factors (NumPy, for reports)."""
+    """The drawn batch: ``train`` and ``heldout`` (batched :class:`~redpar.sim.Scenario`),
+    ``draws``, a dict of the per-scenario random factors (NumPy, for reports), and the nominal
+    ``centre`` (2,) m of the target disc."""
 
     train: sim.Scenario
     heldout: sim.Scenario
     draws: dict[str, np.ndarray]
     spec: ScenarioSpec
+    centre: np.ndarray
 
 
 def controller_model(robot: RobotParams | None = None, drive: DriveParams | None = None) -> RobotParams:
@@ -249,7 +280,8 @@ def controller_model(robot: RobotParams | None = None, drive: DriveParams | None
 _REGION_CACHE: dict[tuple[Any, ...], Any] = {}
 
 
-def _region(robot: RobotParams) -> Any:
+def certified_region(robot: RobotParams) -> Any:
+    """The certified region of ``robot`` (ε = 0.1), computed once per robot and cached."""
     from ..verify.singularity import certify_region
 
     key = tuple(np.asarray(leaf).tobytes() for leaf in jax.tree_util.tree_leaves(robot))
@@ -271,7 +303,7 @@ def make_scenarios(
     from ..verify.singularity import region_contains
 
     robot = RobotParams.paper() if robot is None else robot
-    region = _region(robot) if region is None else region
+    region = certified_region(robot) if region is None else region
     rng = np.random.default_rng(spec.seed)
     centre = np.asarray(robot.base_positions).mean(axis=0)
     base_fr = FrictionParams()
@@ -337,6 +369,7 @@ def make_scenarios(
         heldout=sim.stack_scenarios(scs[spec.n_train :]),
         draws={k: np.asarray(v) for k, v in draws.items()},
         spec=spec,
+        centre=centre,
     )
 
 
@@ -350,34 +383,75 @@ def with_cutoff(scenarios: sim.Scenario, cutoff_hz: Array) -> sim.Scenario:
 # --------------------------------------------------------------------------- chattering limit
 
 
+#: dβ_max/dΛ of the surrogate: K β_max = C₀ (1 − LAMBDA_SLOPE · Λ T) (module docstring).
+LAMBDA_SLOPE = 1.5
+
+
 def beta_limit_constants(
     model: RobotParams,
     gains: SMCGains,
-    targets: Any,
-    plant_robots: Any = None,
+    points: Any,
     delay_samples: int = 1,
     sample_period: float = 1e-3,
 ) -> np.ndarray:
-    """C (n,) [N·s/m] with β_max ≈ C/K per target (module docstring), from the exact analysis.
+    """C₀ (n,) [N·s/m] at each of ``points`` (n, 2) [m]: K̄β_max / (1 − 1.5 Λ̄ T) (module docstring).
 
-    C = K̄ · β_max(q_d) with K̄ the mean of ``gains.k``, β_max from
-    :func:`redpar.verify.linear.beta_max_map` at the reference ``gains`` (the controller model
-    ``model`` on the plant ``model``: the analysis's plant is the nominal one).
+    β_max from :func:`redpar.verify.linear.beta_max_map` at the reference ``gains`` (K̄, Λ̄ their
+    axis means) for the controller model ``model`` acting on the nominal plant ``model``, with
+    ``delay_samples`` samples of delay at period ``sample_period`` T [s].
     """
     from ..verify.linear import beta_max_map
 
-    del plant_robots  # the nominal plant; per-scenario plants enter only through the simulation
-    pts = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     bm = beta_max_map(
         model, gains, pts, plant=model, delay_samples=delay_samples, sample_period=sample_period, rtol=1e-4
     )
-    return float(np.mean(np.asarray(gains.k))) * np.asarray(bm)
+    k = float(np.mean(np.asarray(gains.k)))
+    lam = float(np.mean(np.asarray(gains.lam)))
+    return k * np.asarray(bm) / (1.0 - LAMBDA_SLOPE * lam * sample_period)
 
 
-def beta_penalty(gains: SMCGains, c: Array, margin: float) -> Array:
-    """Σ_axes max(β_a K_a / C − (1 − margin), 0)² per scenario ((B,) for c (B,))."""
-    ratio = (gains.beta * gains.k)[None, :] / jnp.asarray(c)[:, None]
+def chattering_limit(c0: Array, lam: Array, sample_period: float = 1e-3) -> Array:
+    """K·β_max ≈ C₀ (1 − 1.5 Λ T) [N·s/m] (per axis for Λ (2,))."""
+    return jnp.asarray(c0) * (1.0 - LAMBDA_SLOPE * jnp.asarray(lam) * sample_period)
+
+
+def beta_penalty(gains: SMCGains, c0: Array, margin: float, sample_period: float = 1e-3) -> Array:
+    """Σ_axes max(β_a K_a / (C₀(1 − 1.5 Λ_a T)) − (1 − margin), 0)² (a scalar for a scalar C₀)."""
+    ratio = gains.beta * gains.k / chattering_limit(c0, gains.lam, sample_period)
     return jnp.sum(jnp.maximum(ratio - (1.0 - margin), 0.0) ** 2, axis=-1)
+
+
+def target_disc_grid(centre: Any, radius: float, rings: int = 4, per_ring: int = 12) -> np.ndarray:
+    """Points covering a disc (its centre and ``rings`` circles of ``per_ring`` points) (n, 2) m."""
+    pts = [np.asarray(centre, dtype=np.float64)]
+    for r in np.linspace(radius / rings, radius, rings):
+        phi = np.linspace(0.0, 2 * np.pi, per_ring, endpoint=False)
+        pts.append(np.asarray(centre)[None, :] + r * np.stack([np.cos(phi), np.sin(phi)], axis=-1))
+    return np.vstack([np.atleast_2d(p) for p in pts])
+
+
+# --------------------------------------------------------------------------- friction band
+
+
+def friction_capacity(scenarios: sim.Scenario) -> np.ndarray:
+    """h (B, 2) [N]: the largest task force along x and y the joints' Coulomb friction can hold
+    at each scenario's target, h_a = Σ_i τ_c,i |J_ia| (J of the true robot at the target)."""
+    from .. import model_jax as mj
+
+    jac = jax.vmap(lambda r, q: mj.jacobian_active(r, q))(scenarios.robot, jnp.asarray(scenarios.target))
+    coulomb = jnp.asarray(scenarios.plant.friction.coulomb)
+    return np.asarray(jnp.einsum("bi,bia->ba", coulomb, jnp.abs(jac)))
+
+
+def friction_band(gains: SMCGains, capacity: Array) -> Array:
+    """‖e_band‖ (B,) [m]: the half-width of the stick band of the law (26) at rest (module doc).
+
+    ``capacity`` (B, 2) [N] from :func:`friction_capacity`.
+    """
+    ratio = jnp.minimum(jnp.asarray(capacity) / gains.k[None, :], 1.0 - 1e-3)
+    band = jnp.arctanh(ratio) / (gains.beta * gains.lam)[None, :]
+    return jnp.sqrt(jnp.sum(band**2, axis=-1))
 
 
 # --------------------------------------------------------------------------- loss
@@ -397,12 +471,13 @@ def loss_components(
         chattering and the torque-limit excess are measured on it);
         target: (B, 2) m; torque_limit: (B, 3) N·m.
     Returns: dict of (B,) arrays: ``track`` [m·s], ``sse`` [m], ``effort`` [N²m²], ``tv``
-    [N·m/s], ``torque`` [N²m²] (``beta`` is added by the caller, it depends on the gains only).
+    [N·m/s], ``torque`` [N²m²] (``beta`` and ``band`` are added by the caller: they depend on
+    the gains and the scenario only, see :func:`beta_penalty`, :func:`friction_band`).
     """
     err = _dist(q - target[:, None, :])
     steps = q.shape[-2]
     n = max(1, min(steps, int(round(weights.sse_window_s / dt))))
-    excess = jnp.maximum(jnp.abs(tau_cmd) - torque_limit[:, None, :], 0.0)
+    excess = jnp.maximum(jnp.abs(tau_cmd) - weights.torque_margin * torque_limit[:, None, :], 0.0)
     return {
         "track": jnp.sum(err, axis=-1) * dt,
         "sse": jnp.mean(err[:, -n:], axis=-1),

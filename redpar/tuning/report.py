@@ -121,7 +121,7 @@ def tuning_document(problem: TuningProblem, result: TuneResult, extra: dict[str,
         "best_train_loss": result.run.loss,
         "compile_s": result.compile_s,
         "wall_s": result.wall_s,
-        "beta_limit_constants_train": np.asarray(problem.beta_c_train).tolist(),
+        "beta_limit_constant_c0": problem.beta_c0,
         "environment": {
             "devices": [str(d) for d in jax.devices()],
             "cpu_count": os.cpu_count(),

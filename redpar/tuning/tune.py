@@ -79,8 +79,10 @@ DEFAULT_EVAL_CONFIG = sim.SimConfig(duration=3.0, substeps=4, friction="stick_sl
 class TuningProblem:
     """Everything the objective needs, built by :func:`make_problem`.
 
-    ``train`` is the training batch already placed (sharded) on the devices; ``beta_c_train``
-    and ``beta_c_heldout`` (B,) are the chattering-limit constants C of each scenario's target.
+    ``train`` is the training batch already placed (sharded) on the devices; ``beta_c0`` [N·s/m]
+    is the chattering-limit constant C₀ (the smallest over the drawn targets and a grid of the
+    target disc, :func:`redpar.tuning.objective.beta_limit_constants`);
+    ``capacity_train``/``capacity_heldout`` (B, 2) N the friction capacities h of the band term.
     """
 
     model: RobotParams
@@ -93,8 +95,9 @@ class TuningProblem:
     aggregate: str
     reference: SMCGains
     reference_cutoff_hz: float
-    beta_c_train: Any
-    beta_c_heldout: np.ndarray
+    beta_c0: float
+    capacity_train: Any
+    capacity_heldout: np.ndarray
     mesh: Mesh
 
 
@@ -137,10 +140,15 @@ def make_problem(
     model = obj.controller_model() if model is None else model
     reference = SMCGains.paper() if reference is None else reference
     scen = obj.make_scenarios(spec)
-    c = obj.beta_limit_constants(model, reference, np.concatenate([scen.draws["target"]]))
+    from ..verify.singularity import region_contains
+
+    grid = obj.target_disc_grid(scen.centre, spec.target_radius)
+    grid = grid[region_contains(obj.certified_region(RobotParams.paper()), grid)]
+    pts = np.vstack([scen.draws["target"], grid])
+    c0 = float(np.min(obj.beta_limit_constants(model, reference, pts, sample_period=train_config.dt)))
     mesh = Mesh(np.asarray(devs), ("batch",))
     train = shard_batch(scen.train, mesh)
-    c_train = shard_batch(jnp.asarray(c[:n_train]), mesh)
+    cap_train = shard_batch(jnp.asarray(obj.friction_capacity(scen.train)), mesh)
     return TuningProblem(
         model=model,
         scenarios=scen,
@@ -152,8 +160,9 @@ def make_problem(
         aggregate=aggregate,
         reference=reference,
         reference_cutoff_hz=sim.DEFAULT_VELOCITY_CUTOFF_HZ,
-        beta_c_train=c_train,
-        beta_c_heldout=c[n_train:],
+        beta_c0=c0,
+        capacity_train=cap_train,
+        capacity_heldout=obj.friction_capacity(scen.heldout),
         mesh=mesh,
     )
 
@@ -171,7 +180,7 @@ def _objective_fns(
     cutoff_default: float,
 ) -> tuple[Callable[..., Any], Callable[..., Any]]:
     def loss(
-        theta: jax.Array, model: RobotParams, batch: sim.Scenario, c: jax.Array
+        theta: jax.Array, model: RobotParams, batch: sim.Scenario, c0: jax.Array, cap: jax.Array
     ) -> tuple[jax.Array, Any]:
         gains, fc = obj.unpack(space, theta, cutoff_default)
         batch = obj.with_cutoff(batch, fc)
@@ -179,7 +188,9 @@ def _objective_fns(
         comp = obj.loss_components(
             ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
         )
-        comp["beta"] = obj.beta_penalty(gains, c, weights.beta_margin)
+        pen = obj.beta_penalty(gains, c0, weights.beta_margin, config.dt)
+        comp["beta"] = jnp.broadcast_to(pen, comp["track"].shape)
+        comp["band"] = obj.friction_band(gains, cap)
         per = obj.weighted_loss(comp, weights)
         value = obj.aggregate(per, how, weights.cvar_alpha)
         aux = {
@@ -207,7 +218,7 @@ def make_objective(
         remat,
         problem.reference_cutoff_hz,
     )
-    args = (problem.model, problem.train, problem.beta_c_train)
+    args = (problem.model, problem.train, jnp.asarray(problem.beta_c0), problem.capacity_train)
 
     def info_of(aux: Any) -> dict:
         return {
@@ -383,7 +394,7 @@ def evaluate(
     """Run ``gains`` on the held-out (or training) scenarios with ``problem.eval_config``.
 
     The loss is the training objective's formula (same weights, aggregation and β penalty with
-    the held-out targets' C); ``summary["chattering_ok"]`` requires both β_a ≤ β_max at every
+    the same C₀); ``summary["chattering_ok"]`` requires both β_a ≤ β_max at every
     target (exact linear analysis, one sample of delay, :func:`redpar.verify.linear.beta_max_map`
     at these Λ, K) and a median end-window torque variation below ``tv_limit`` N·m/s.
     """
@@ -392,7 +403,7 @@ def evaluate(
     if which not in ("heldout", "train"):
         raise InvalidInputError(f"which must be 'heldout' or 'train', got {which!r}")
     batch = problem.scenarios.heldout if which == "heldout" else problem.scenarios.train
-    c = problem.beta_c_heldout if which == "heldout" else np.asarray(problem.beta_c_train)
+    cap = problem.capacity_heldout if which == "heldout" else np.asarray(problem.capacity_train)
     fc = problem.reference_cutoff_hz if cutoff_hz is None else float(cutoff_hz)
     batch = obj.with_cutoff(batch, jnp.asarray(fc))
     cfg = problem.eval_config
@@ -400,7 +411,9 @@ def evaluate(
     traj = run(problem.model, gains, batch)
     w = problem.weights
     comp = obj.loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w, cfg.dt)
-    comp["beta"] = obj.beta_penalty(gains, jnp.asarray(c), w.beta_margin)
+    pen = obj.beta_penalty(gains, jnp.asarray(problem.beta_c0), w.beta_margin, cfg.dt)
+    comp["beta"] = jnp.broadcast_to(pen, comp["track"].shape)
+    comp["band"] = obj.friction_band(gains, jnp.asarray(cap))
     per = np.asarray(obj.weighted_loss(comp, w))
     lim = np.asarray(batch.plant.drive.torque_limit)
     ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
@@ -418,6 +431,7 @@ def evaluate(
         "steady_state_error_median_m": float(np.median(sse)),
         "steady_state_error_max_m": float(np.max(sse)),
         "tracking_error_integral_ms": float(np.mean(np.asarray(comp["track"]))),
+        "friction_band_m": float(np.mean(np.asarray(comp["band"]))),
         "torque_variation_nm_per_s": float(np.mean(np.asarray(comp["tv"]))),
         "torque_variation_end_median_nm_per_s": float(np.median(tv_end)),
         "max_torque_ratio": float(np.max(ratio)),

@@ -31,6 +31,7 @@ _EXPORTS: dict[str, str] = {
     "check_skew_symmetry": "properties",
     "energy_balance_residuals": "properties",
     "friction_gain_bound": "properties",
+    "friction_gain_certified": "properties",
     "lyapunov_residuals": "properties",
     "mass_matrix_lower_bound": "properties",
     "skew_symmetry_residuals": "properties",

@@ -4,15 +4,19 @@ The loop at a pose q₀ (the target, so that (q₀, q̇ = 0) is the equilibrium)
 
 - **Plant** (continuous, task space; SPEC.md §4, eq. (15)): the model of ``plant`` (default:
   the controller's own model ``p``; pass e.g. ``PlantParams.robot(p)`` to add the reflected rotor
-  inertia) linearised by ``jax.jacfwd`` of :func:`redpar.model_jax.forward_dynamics` at rest,
-  state x = (q − q₀, q̇) ∈ R⁴ [m, m/s], input the task force F ∈ R² [N] distributed by the
-  minimum-norm law (17)–(18).  Optional viscous friction b [N·m·s/rad] at the actuated joints
-  (the linear part of SPEC.md §5's friction; Coulomb friction has no linearisation at rest).
-  At rest Ĉ = 0, so the plant is M̂_p q̈ = F − Jᵀb J q̇ (+ gravity terms when gravity ≠ 0).
-- **Controller** (the law itself, linearised by ``jax.jacfwd``): PD (16), F = K_p e + K_v ė, or
-  SMC (26) with tanh(βs) in its boundary layer, where tanh′(0) = 1 makes it
-  F ≈ −M̂_c Λ q̇ − Kβ(Λe + q̇) (the ĈΛe term is of second order at rest).  The gain matrix
-  ∂F/∂x is exactly affine in β: G(β) = G₀ + βG₁.
+  inertia) linearised at rest, state x = (q − q₀, q̇) ∈ R⁴ [m, m/s], input the task force F ∈ R²
+  [N] distributed by the minimum-norm law (17)–(18).  Optional viscous friction b [N·m·s/rad]
+  at the actuated joints (the linear part of SPEC.md §5's friction; Coulomb friction has no
+  linearisation at rest).  At rest Ĉ = 0, so the plant is M̂_p q̈ = F − JᵀbJ q̇ (+ gravity terms
+  when gravity ≠ 0).
+- **Controller**: PD (16), F = K_p e + K_v ė, or SMC (26) with tanh(βs) in its boundary layer,
+  where tanh′(0) = 1 makes it F ≈ −M̂_c Λ q̇ − Kβ(Λe + q̇) (the ĈΛe term is of second order at
+  rest).  The gain matrix ∂F/∂x is exactly affine in β: G(β) = G₀ + βG₁.
+- Both are computed in closed form from :mod:`redpar.model_jax` (``method="closed"``, the
+  default: cheap to compile), or by ``jax.jacfwd`` of :func:`redpar.model_jax.forward_dynamics`
+  and of :func:`redpar.control.smc_force` / :func:`~redpar.control.pd_force` themselves
+  (``method="autodiff"``); the tests check that the two agree, so the closed form cannot drift
+  from the implemented laws unnoticed.
 - **Sampling**: zero-order hold at period T (1 ms) and ``delay_samples`` samples of computation
   delay: the force computed from the state sampled at t_k is applied on [t_{k+d}, t_{k+d+1}).
 
@@ -35,6 +39,7 @@ stable even at ``beta_lo``.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -126,9 +131,9 @@ class _Lin(NamedTuple):
     valid: Any
 
 
-def _loop_lin(p: RobotParams, plant: RobotParams, lam: Any, k: Any, kp: Any, kv: Any, q0: Any,
-              b: Any) -> _Lin:
-    """Plant and both laws linearised at q₀ (one trace, shared by every caller)."""
+def _loop_lin_autodiff(p: RobotParams, plant: RobotParams, lam: Any, k: Any, kp: Any, kv: Any, q0: Any,
+                       b: Any) -> _Lin:
+    """Plant and both laws linearised at q₀ by ``jax.jacfwd`` of the implemented functions."""
     x0 = jnp.zeros(4)
 
     def smc(x: Any) -> Any:
@@ -149,7 +154,38 @@ def _loop_lin(p: RobotParams, plant: RobotParams, lam: Any, k: Any, kp: Any, kv:
     return _Lin(a, bm, g_beta1 - g1, g1, jax.jacfwd(pd)(x0), mp, valid)
 
 
-_lin_batch = jax.jit(jax.vmap(_loop_lin, in_axes=(None, None, None, None, None, None, 0, None)))
+def _loop_lin(p: RobotParams, plant: RobotParams, lam: Any, k: Any, kp: Any, kv: Any, q0: Any,
+              b: Any, gravity: bool = True) -> _Lin:
+    """The same linearisation in closed form (cheap to compile; equal to the autodiff one, tested).
+
+    At rest Ĉ = 0 and Ĉq̇ is quadratic, and the held force F = N̂ cancels the ∂M̂⁻¹/∂q term, so
+    q̈ ≈ M̂_p⁻¹(δF − ∂N̂_p/∂q δq − JᵀbJ δq̇); SMC (26): δF = ∂N̂_c/∂q δe − M̂_cΛ δq̇ − Kβ(Λδe + δq̇);
+    PD (16): δF = −K_p δe − K_v δq̇.
+    """
+    mc = mj.mass_matrix_task(p, q0)
+    mp = mj.mass_matrix_task(plant, q0)
+    jac = mj.jacobian_active(plant, q0)
+    if gravity:
+        dn_p = jax.jacfwd(lambda q: mj.gravity_task(plant, q))(q0)
+        dn_c = jax.jacfwd(lambda q: mj.gravity_task(p, q))(q0)
+    else:  # both gravity vectors are zero (checked by the caller): N̂ ≡ 0
+        dn_p = dn_c = jnp.zeros((2, 2))
+    minv = jnp.linalg.inv(mp)
+    z, eye = jnp.zeros((2, 2)), jnp.eye(2)
+    a = jnp.block([[z, eye], [-minv @ dn_p, -minv @ (jac.T @ (b[:, None] * jac))]])
+    bm = jnp.concatenate([z, minv], axis=0)
+    g1 = -k[:, None] * jnp.concatenate([jnp.diag(lam), eye], axis=1)
+    g0 = jnp.concatenate([dn_c, -mc * lam[None, :]], axis=1)
+    g_pd = -jnp.concatenate([jnp.diag(kp), jnp.diag(kv)], axis=1)
+    valid = mj.pose_valid(p, q0) & mj.pose_valid(plant, q0)
+    return _Lin(a, bm, g0, g1, g_pd, mp, valid)
+
+
+_LIN_AXES = (None, None, None, None, None, None, 0, None)
+_lin_batch = {"closed": jax.jit(jax.vmap(_loop_lin, in_axes=_LIN_AXES)),
+              "closed_no_gravity": jax.jit(jax.vmap(functools.partial(_loop_lin, gravity=False),
+                                                    in_axes=_LIN_AXES)),
+              "autodiff": jax.jit(jax.vmap(_loop_lin_autodiff, in_axes=_LIN_AXES))}
 
 
 def _bucket(n: int, smallest: int = 512) -> int:
@@ -158,7 +194,8 @@ def _bucket(n: int, smallest: int = 512) -> int:
 
 
 def linearise_loop(p: RobotParams, gains: SMCGains | PDGains, points: Any, *,
-                   plant: RobotParams | None = None, viscous: Any = 0.0) -> LoopMatrices:
+                   plant: RobotParams | None = None, viscous: Any = 0.0,
+                   method: str = "closed") -> LoopMatrices:
     """The continuous loop linearised at each of ``points`` (n, 2) [m] (each its own target).
 
     Args:
@@ -167,6 +204,9 @@ def linearise_loop(p: RobotParams, gains: SMCGains | PDGains, points: Any, *,
             gains' own β is ignored) or :class:`~redpar.params.PDGains`.
         plant: the model of the plant (default ``p``).
         viscous: viscous friction b at the actuated joints, scalar or (3,) [N·m·s/rad].
+        method: "closed" (closed form at rest, cheap to compile) or "autodiff" (``jax.jacfwd`` of
+            :func:`~redpar.model_jax.forward_dynamics` and of the control laws themselves); the
+            tests check that the two agree to 1e-10.
 
     Returns:
         :class:`LoopMatrices` with a leading axis of length n on every field.
@@ -181,13 +221,17 @@ def linearise_loop(p: RobotParams, gains: SMCGains | PDGains, points: Any, *,
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) == 0 or not np.all(np.isfinite(pts)):
         raise InvalidInputError(f"points: expected finite (n, 2) poses, got shape {pts.shape}")
+    if method not in ("closed", "autodiff"):
+        raise InvalidInputError(f"method: expected 'closed' or 'autodiff', got {method!r}")
     plant = p if plant is None else plant
+    if method == "closed" and not (np.any(np.asarray(p.gravity)) or np.any(np.asarray(plant.gravity))):
+        method = "closed_no_gravity"
     b = _viscous(viscous)
     n = len(pts)
     padded = np.concatenate([pts, np.repeat(pts[-1:], _bucket(n) - n, axis=0)])
     smc = gains if isinstance(gains, SMCGains) else SMCGains.paper()
     pd = gains if isinstance(gains, PDGains) else PDGains.paper()
-    lin = _lin_batch(p, plant, smc.lam, smc.k, pd.kp, pd.kv, jnp.asarray(padded), b)
+    lin = _lin_batch[method](p, plant, smc.lam, smc.k, pd.kp, pd.kv, jnp.asarray(padded), b)
     valid = np.asarray(lin.valid)[:n]
     if not np.all(valid):
         bad = pts[~valid][0]

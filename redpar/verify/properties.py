@@ -49,6 +49,7 @@ __all__ = [
     "check_skew_symmetry",
     "energy_balance_residuals",
     "friction_gain_bound",
+    "friction_gain_certified",
     "lyapunov_residuals",
     "mass_matrix_lower_bound",
     "skew_symmetry_residuals",
@@ -367,6 +368,28 @@ def friction_gain_bound(p: RobotParams, points: Any, friction: FrictionParams, *
     phi = np.asarray(map_poses(_phi_batch, (_robot(p), friction.coulomb, friction.viscous,
                                             jnp.asarray(float(max_speed))), pts)[0])
     return phi.sum(axis=1) / np.tanh(layer_width)
+
+
+def friction_gain_certified(p: RobotParams, sin_lower: Any, friction: FrictionParams, *,
+                            max_speed: float = DEFAULT_MAX_SPEED,
+                            layer_width: float = DEFAULT_LAYER_WIDTH) -> float:
+    """A switching gain K [N] sufficient at *every* pose of a set on which |sin α_j| ≥ ``sin_lower``.
+
+    Row j of J is u_jᵀ/(l1 sin α_j), so ‖J_j‖ ≤ 1/(l1 s) with s the lower bound, and
+    φ_1 + φ_2 = Σ_j f̄_j(|J_j1| + |J_j2|) ≤ √2 Σ_j f̄_j ‖J_j‖ with f̄_j ≤ τ_c,j + b_j v̄/(l1 s).  The
+    result, √2 Σ_j f̄_j/(l1 s)/tanh(w), bounds :func:`friction_gain_bound` everywhere on the set
+    (pass a :class:`~redpar.verify.singularity.CertifiedRegion`'s ``sin_lower``: the maximum over its
+    cells is taken).  Sound but conservative.
+    """
+    if not isinstance(friction, FrictionParams):
+        raise InvalidInputError(f"friction: expected FrictionParams, got {type(friction).__name__}")
+    s = np.asarray(sin_lower, dtype=np.float64).reshape(-1)
+    if s.size == 0 or not np.all(s > 0):
+        raise InvalidInputError("sin_lower must be a non-empty array of positive bounds")
+    l1 = float(_robot(p).proximal_length)
+    jn = 1.0 / (l1 * s)[:, None]  # (n, 1) bound of ‖J_j‖
+    fbar = np.asarray(friction.coulomb)[None, :] + np.asarray(friction.viscous)[None, :] * jn * max_speed
+    return float(np.max(np.sqrt(2.0) * np.sum(fbar * jn, axis=1)) / np.tanh(layer_width))
 
 
 def _vdot_friction(p: RobotParams, g: SMCGains, q: Any, qd: Any, q_des: Any, coulomb: Any,

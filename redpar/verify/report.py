@@ -187,6 +187,8 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     k_needed_cells = properties.friction_gain_bound(p, centres, friction, max_speed=s.max_speed_mps,
                                                     layer_width=s.layer_width)
     k_needed = float(k_needed_cells.max())
+    k_certified = properties.friction_gain_certified(p, region.sin_lower, friction, max_speed=s.max_speed_mps,
+                                                     layer_width=s.layer_width)
     k_at_target = float(properties.friction_gain_bound(
         p, np.array([PAPER_TARGETS["smc"]]), friction, max_speed=s.max_speed_mps,
         layer_width=s.layer_width)[0])
@@ -280,6 +282,8 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
             "configured_beta_inside_limit": bool(np.all(np.asarray(smc.beta) < bmax)),
         },
         "friction_gain": {"k_needed_region_max_N": k_needed, "k_needed_at_smc_target_N": k_at_target,
+                          "k_needed_region_certified_N": k_certified,
+                          "k_needed_region_max_is": "max over the certified cells' centres (sampled)",
                           "k_configured_N": np.asarray(smc.k).tolist(),
                           "coulomb_Nm": np.asarray(friction.coulomb).tolist(),
                           "viscous_Nms": np.asarray(friction.viscous).tolist(),
@@ -308,8 +312,9 @@ def _markdown(r: dict[str, Any]) -> str:
              f"Overall: **{'PASS' if r['all_passed'] else 'FAIL'}**.", "", "## Checks", "",
              "| check | passed | worst residual | tolerance | samples | what |", "|---|---|---|---|---|---|"]
     for c in r["checks"]:
+        detail = c["detail"].replace("|", "\\|")  # a literal bar inside a Markdown table cell
         lines.append(f"| {c['name']} | {'yes' if c['passed'] else '**NO**'} | {_fmt(c['worst_residual'])} | "
-                     f"{_fmt(c['tolerance'])} | {c['samples']} | {c['detail']} |")
+                     f"{_fmt(c['tolerance'])} | {c['samples']} | {detail} |")
     lines += ["", f"Erratum (28) detected: **{r['erratum_28_detected']}**.", "",
               "## Certified singularity-free region", "", cr["description"] + ".", "",
               f"- area {cr['area_m2']:.5f} m² = {100 * cr['fraction_of_reachable']:.1f} % of the reachable "
@@ -354,7 +359,8 @@ def _markdown(r: dict[str, Any]) -> str:
               "## Friction and the switching gain", "",
               f"With τ_c = {fg['coulomb_Nm']} N·m, b = {fg['viscous_Nms']} N·m·s/rad and ‖q̇‖ ≤ "
               f"{fg['max_speed_mps']} m/s, V̇ < 0 outside the boundary layer ‖βs‖_∞ ≥ {fg['layer_width']:g} "
-              f"needs K > {fg['k_needed_region_max_N']:.3f} N over the certified region "
+              f"needs K > {fg['k_needed_region_max_N']:.3f} N over the certified region (max over its cells' "
+              f"centres; a sound bound at every point of it: {fg['k_needed_region_certified_N']:.1f} N) "
               f"({fg['k_needed_at_smc_target_N']:.3f} N at the SMC target); configured K = "
               f"{fg['k_configured_N']} N.",
               "", "## Settings", "", "| setting | value | reason |", "|---|---|---|"]

@@ -1,0 +1,160 @@
+"""Tuning benchmark: gradient (Adam through the rematerialised closed loop) against Nelder–Mead on
+the same objective, at 3 parameters (shared Λ, K, β) and at the full set (7: per-axis Λ, K, β
+and the velocity-filter bandwidth); and the time of one value-and-gradient over 64 scenarios × 3 s.
+
+    python -m benchmarks tuning                       # default run (a few minutes on 2 cores)
+    python -m benchmarks.bench_tuning --quick         # shrunk: seconds of simulation, for a smoke run
+    python -m benchmarks.bench_tuning --help
+
+For each method it reports the best training loss, and the wall time (compilation excluded,
+reported apart) and number of objective evaluations ("simulations" of the training batch: one
+value, or one value-and-gradient) until its best-so-far loss came within 1 % of the best loss
+either method found.  Results go to stdout and ``--out`` (JSON).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _reach(history: list[dict], target: float, loss_key: str) -> dict[str, Any]:
+    best = np.inf
+    for i, h in enumerate(history):
+        if loss_key == "best":
+            best = h["best"]
+        elif h.get("accepted", True):
+            best = min(best, h["loss"])
+        if best <= target:
+            return {"n_sims": i + 1, "t_s": float(h["t_s"])}
+    return {"n_sims": None, "t_s": None}
+
+
+def _compare(space: str, args: argparse.Namespace) -> dict[str, Any]:
+    from redpar import sim
+    from redpar.tuning import ScenarioSpec, TuneConfig, make_problem, tune
+    from redpar.tuning.baselines import nelder_mead
+
+    cfg = sim.SimConfig(duration=args.duration, substeps=2, friction="smooth")
+    pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=args.seed), space=space,
+                      train_config=cfg)
+    g = tune(pb, TuneConfig(budget=args.grad_budget, progress=False, patience=args.grad_budget))
+    nm_budget = args.nm_budget if space == "full" else max(10, args.nm_budget // 2)
+    nm = nelder_mead(pb, budget=nm_budget)
+    best = min(g.run.loss, nm.loss)
+    target = best * 1.01 if best > 0 else best + 1e-12
+    g_reach = _reach(g.run.history, target, "loss")
+    n_reach = _reach(nm.history, target, "best")
+    # the first gradient evaluation was the compile call: its time is in compile_s, not in t_s
+    out = {
+        "space": space, "n_params": pb.space.size, "n_train": int(pb.train.target.shape[0]),
+        "duration_s": args.duration, "best_loss": best,
+        "gradient": {"best_loss": g.run.loss, "n_evals": g.run.n_evals, "compile_s": g.compile_s,
+                     "wall_s": g.run.wall_s, "to_1pct": g_reach,
+                     "s_per_eval": g.run.wall_s / max(1, g.run.n_evals - 1)},
+        "nelder_mead": {"best_loss": nm.loss, "n_evals": nm.n_evals, "compile_s": nm.compile_s,
+                        "wall_s": nm.wall_s - nm.compile_s, "to_1pct": n_reach,
+                        "s_per_eval": (nm.wall_s - nm.compile_s) / max(1, nm.n_evals)},
+    }
+    if g_reach["t_s"] is not None and n_reach["t_s"] is not None and g_reach["t_s"] > 0:
+        out["speedup_wall_gradient_over_nm"] = n_reach["t_s"] / g_reach["t_s"]
+    return out
+
+
+def _value_and_grad_timing(args: argparse.Namespace) -> dict[str, Any]:
+    from redpar import sim
+    from redpar.tuning import ScenarioSpec, make_objective, make_problem, pack
+
+    cfg = sim.SimConfig(duration=args.vg_duration, substeps=2, friction="smooth")
+    pb = make_problem(ScenarioSpec(n_train=args.vg_scenarios, n_heldout=1, seed=args.seed), space="full",
+                      train_config=cfg)
+    value, vg = make_objective(pb)
+    th = np.asarray(pack(pb.space, pb.reference, pb.reference_cutoff_hz))
+    t = time.perf_counter()
+    vg(th)
+    compile_s = time.perf_counter() - t
+    runs = []
+    for i in range(args.vg_repeats):
+        t = time.perf_counter()
+        vg(th + 1e-3 * (i + 1))
+        runs.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    value(th)
+    v_compile = time.perf_counter() - t
+    vruns = []
+    for i in range(args.vg_repeats):
+        t = time.perf_counter()
+        value(th + 1e-3 * (i + 1))
+        vruns.append(time.perf_counter() - t)
+    return {"n_scenarios": int(pb.train.target.shape[0]), "duration_s": args.vg_duration, "substeps": 2,
+            "mode": "reverse, jax.checkpoint on the tick", "compile_s": compile_s,
+            "value_and_grad_s": float(np.median(runs)), "value_compile_s": v_compile,
+            "value_s": float(np.median(vruns)), "grad_over_value": float(np.median(runs) / np.median(vruns)),
+            "target_s": 0.3, "target_compile_s": 10.0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_tuning", description=__doc__.splitlines()[0])
+    p.add_argument("--spaces", default="shared,full", help="comma-separated parameter spaces to compare")
+    p.add_argument("--n-train", type=int, default=8, help="training scenarios in the comparison")
+    p.add_argument("--duration", type=float, default=0.6, help="training horizon in the comparison [s]")
+    p.add_argument("--grad-budget", type=int, default=30, help="gradient steps")
+    p.add_argument("--nm-budget", type=int, default=300,
+                   help="Nelder–Mead evaluations at the full set (half at 3 parameters)")
+    p.add_argument("--vg-scenarios", type=int, default=64)
+    p.add_argument("--vg-duration", type=float, default=3.0)
+    p.add_argument("--vg-repeats", type=int, default=1)
+    p.add_argument("--skip-vg", action="store_true", help="skip the 64 × 3 s value-and-gradient timing")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="shrink everything (a smoke run)")
+    p.add_argument("--out", default="out/bench_tuning.json")
+    args = p.parse_args([] if argv is None else argv)
+    if args.quick:
+        args.n_train, args.duration, args.grad_budget, args.nm_budget = 2, 0.1, 4, 20
+        args.vg_scenarios, args.vg_duration = 4, 0.2
+    import redpar  # noqa: F401  (x64)
+
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {"load_average_start": list(os.getloadavg()), "cpu_count": os.cpu_count()}
+    if not args.skip_vg:
+        vgt = _value_and_grad_timing(args)
+        result["value_and_grad"] = vgt
+        print(f"value-and-grad, {vgt['n_scenarios']} scenarios × {vgt['duration_s']} s: "
+              f"{vgt['value_and_grad_s']:.3f} s (compile {vgt['compile_s']:.1f} s); value only "
+              f"{vgt['value_s']:.3f} s (compile {vgt['value_compile_s']:.1f} s); "
+              f"ratio {vgt['grad_over_value']:.1f}", flush=True)
+    result["comparison"] = []
+    for space in [s for s in args.spaces.split(",") if s]:
+        r = _compare(space, args)
+        result["comparison"].append(r)
+        gr, nm = r["gradient"], r["nelder_mead"]
+        print(f"[{space}: {r['n_params']} params, {r['n_train']} scenarios × {r['duration_s']} s] best loss "
+              f"{r['best_loss']:.5g}", flush=True)
+        for name, m in (("gradient", gr), ("nelder-mead", nm)):
+            reach = m["to_1pct"]
+            when = (f"{reach['n_sims']} sims, {reach['t_s']:.1f} s" if reach["n_sims"] is not None
+                    else "never within 1 %")
+            print(f"  {name:<12} best {m['best_loss']:.5g}  evals {m['n_evals']:>4}  "
+                  f"{m['s_per_eval']:.3f} s/eval  compile {m['compile_s']:.1f} s  to 1 %: {when}", flush=True)
+        if "speedup_wall_gradient_over_nm" in r:
+            print(f"  wall-time speed-up of gradient over Nelder–Mead to 1 %: "
+                  f"{r['speedup_wall_gradient_over_nm']:.2f}×", flush=True)
+    result["load_average_end"] = list(os.getloadavg())
+    result["total_s"] = time.perf_counter() - t0
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    print(f"total {result['total_s']:.1f} s; load average {result['load_average_start']} -> "
+          f"{result['load_average_end']}; written {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

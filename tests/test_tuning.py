@@ -1,0 +1,329 @@
+"""Gradient tuning (redpar.tuning): the rematerialised loop against the simulator, the gradient
+against finite differences, step rejection, early stopping, determinism, the scenario batch,
+the chattering-limit surrogate, the robust aggregations, the baselines and ``redpar tune``.
+
+Kept small (2 scenarios, 0.15 s horizons): the compiled value-and-gradient is shared through
+``redpar.tuning.tune``'s cache by every test that uses the module's problem.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from redpar import control, sim
+from redpar.cli import main as cli_main
+from redpar.errors import InvalidInputError, TuningError
+from redpar.params import RobotParams, SMCGains
+from redpar.tuning import (
+    LossWeights,
+    ScenarioSpec,
+    TuneConfig,
+    aggregate,
+    beta_limit_constants,
+    beta_penalty,
+    chattering_limit,
+    controller_model,
+    evaluate,
+    loss_components,
+    make_objective,
+    make_problem,
+    make_scenarios,
+    optimise,
+    pack,
+    param_space,
+    rollout_batch,
+    tune,
+    unpack,
+)
+from redpar.tuning.baselines import beta_grid, nelder_mead
+from redpar.verify.linear import beta_max_map
+from redpar.verify.singularity import certify_region, region_contains
+
+#: the module redpar.tuning.tune (the package attribute ``tune`` is the function)
+tune_mod = importlib.import_module("redpar.tuning.tune")
+
+#: Training: smooth friction, no quantisation (so that finite differences see the same smooth
+#: function the gradient differentiates), 0.15 s.
+TRAIN = sim.SimConfig(duration=0.15, substeps=2, friction="smooth", quantize=False)
+EVAL = sim.SimConfig(duration=0.4, substeps=4, friction="stick_slip")
+SPEC = ScenarioSpec(n_train=2, n_heldout=2, seed=3)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return make_problem(SPEC, space="full", train_config=TRAIN, eval_config=EVAL)
+
+
+# --------------------------------------------------------------------------- scenarios
+
+
+def test_scenarios_seeded_split_and_in_range():
+    spec = ScenarioSpec(n_train=5, n_heldout=4, seed=11)
+    a, b = make_scenarios(spec), make_scenarios(spec)
+    c = make_scenarios(ScenarioSpec(n_train=5, n_heldout=4, seed=12))
+    np.testing.assert_array_equal(a.draws["target"], b.draws["target"])
+    np.testing.assert_array_equal(np.asarray(a.heldout.plant.friction.coulomb),
+                                  np.asarray(b.heldout.plant.friction.coulomb))
+    assert not np.allclose(a.draws["target"], c.draws["target"])
+    assert np.asarray(a.train.target).shape == (5, 2) and np.asarray(a.heldout.target).shape == (4, 2)
+    np.testing.assert_array_equal(np.asarray(a.train.target), a.draws["target"][:5])
+    np.testing.assert_array_equal(np.asarray(a.heldout.target), a.draws["target"][5:])
+    d = a.draws
+    assert np.all((d["friction_scale"] >= 0) & (d["friction_scale"] <= 3))
+    assert np.all((d["end_effector_mass"] >= 0) & (d["end_effector_mass"] <= 0.3))
+    assert np.all(np.abs(d["link_mass_scale"] - 1) <= 0.2)
+    off = np.linalg.norm(d["q0"] - d["target"], axis=1)
+    assert np.all((off >= 0.005 - 1e-12) & (off <= 0.02 + 1e-12))
+    region = certify_region(RobotParams.paper())
+    assert np.all(region_contains(region, np.concatenate([d["target"], d["q0"]])))
+    # the true robots differ from the nominal one the controller uses
+    np.testing.assert_allclose(np.asarray(a.train.robot.end_effector_mass), d["end_effector_mass"][:5])
+    with pytest.raises(InvalidInputError):
+        ScenarioSpec(friction_scale=(2.0, 1.0))
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+def test_rollout_matches_simulator(problem):
+    """The rematerialised loop reproduces redpar.sim's loop (same pieces, same order)."""
+    batch = problem.scenarios.train
+    gains = SMCGains.paper()
+    cfg = sim.SimConfig(duration=0.1, substeps=2, friction="smooth", quantize=True)
+    ref = sim.simulate_batch(control.smc_controller(problem.model, gains), batch, cfg)
+    ro = rollout_batch(control.smc_controller(problem.model, gains), batch, cfg, remat=True)
+    np.testing.assert_allclose(np.asarray(ro.q), np.asarray(ref.q), atol=1e-10, rtol=0)
+    np.testing.assert_allclose(np.asarray(ro.tau_cmd), np.asarray(ref.tau_cmd), atol=1e-9, rtol=0)
+    np.testing.assert_array_equal(np.asarray(ro.diverged), np.asarray(ref.diverged))
+
+
+def test_loss_terms_match_simulator_metrics(problem):
+    batch = problem.scenarios.train
+    traj = sim.simulate_batch(control.smc_controller(problem.model, SMCGains.paper()), batch, TRAIN)
+    w = LossWeights(sse_window_s=0.05)
+    comp = loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w, 1e-3)
+    sse_ref = sim.steady_state_error(traj, batch.target, window_s=0.05)
+    np.testing.assert_allclose(np.asarray(comp["sse"]), np.asarray(sse_ref), atol=1e-9)
+    tv_ref = sim.total_variation(traj.tau_cmd)
+    np.testing.assert_allclose(np.asarray(comp["tv"]), np.asarray(tv_ref), rtol=1e-12)
+    err = np.linalg.norm(np.asarray(traj.q) - np.asarray(batch.target)[:, None, :], axis=-1)
+    np.testing.assert_allclose(np.asarray(comp["track"]), err.sum(axis=1) * 1e-3, rtol=1e-9)
+    assert np.all(np.asarray(comp["torque"]) >= 0)
+
+
+# --------------------------------------------------------------------------- objective pieces
+
+
+def test_pack_unpack_round_trip():
+    g = SMCGains(lam=(6.0, 9.0), k=(7.0, 8.5), beta=(20.0, 30.0))
+    for name in ("axes", "full"):
+        sp = param_space(name)
+        g2, fc = unpack(sp, pack(sp, g, 80.0))
+        for n in ("lam", "k", "beta"):
+            np.testing.assert_allclose(np.asarray(getattr(g2, n)), np.asarray(getattr(g, n)), rtol=1e-14)
+        assert math.isclose(float(fc), 80.0 if sp.cutoff else 100.0, rel_tol=1e-14)
+    sp = param_space("shared")
+    assert sp.size == 3 and param_space("full").size == 7
+    g3, _ = unpack(sp, pack(sp, SMCGains.paper()))
+    np.testing.assert_allclose(np.asarray(g3.lam), [7.5, 7.5], rtol=1e-14)
+    with pytest.raises(InvalidInputError):
+        param_space("everything")
+
+
+def test_aggregations():
+    losses = jnp.asarray([1.0, 5.0, 2.0, 4.0, 3.0, 10.0, 0.5, 6.0])
+    assert float(aggregate(losses, "mean")) == pytest.approx(31.5 / 8)
+    assert float(aggregate(losses, "max")) == 10.0
+    # CVaR_0.75 of 8 losses: mean of the worst ceil(0.25 * 8) = 2
+    assert float(aggregate(losses, "cvar", 0.75)) == pytest.approx(8.0)
+    assert float(aggregate(losses, "cvar", 0.5)) == pytest.approx((10 + 6 + 5 + 4) / 4)
+    with pytest.raises(InvalidInputError):
+        aggregate(losses, "median")
+
+
+def test_beta_limit_surrogate_tracks_exact_limit():
+    """K·β_max = C₀(1 − 1.5ΛT): C₀ from the reference gains predicts the exact limit elsewhere."""
+    model = controller_model()
+    pts = np.array([[0.205, 0.118], [0.24, 0.10], [0.17, 0.15]])
+    c0 = beta_limit_constants(model, SMCGains.paper(), pts)
+    exact_ref = beta_max_map(model, SMCGains.paper(), pts, plant=model, rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(chattering_limit(c0, 7.5)) / 8.0, exact_ref, rtol=1e-12)
+    for lam, k in ((40.0, 8.0), (90.0, 5.5), (20.0, 12.0)):
+        exact = beta_max_map(model, SMCGains(lam=lam, k=k, beta=1.0), pts, plant=model, rtol=1e-4)
+        np.testing.assert_allclose(np.asarray(chattering_limit(c0, lam)) / k, exact, rtol=0.01)
+    # penalty: zero inside (1 − margin)·limit, quadratic beyond, per axis
+    c = float(c0.min())
+    lim = float(chattering_limit(c, 7.5))
+    g_in = SMCGains(lam=7.5, k=8.0, beta=0.5 * lim / 8.0)
+    g_out = SMCGains(lam=7.5, k=8.0, beta=1.2 * lim / 8.0)
+    assert float(beta_penalty(g_in, c, 0.1)) == 0.0
+    assert float(beta_penalty(g_out, c, 0.1)) == pytest.approx(2 * (1.2 - 0.9) ** 2, rel=1e-12)
+
+
+# --------------------------------------------------------------------------- gradient
+
+
+def test_gradient_matches_finite_differences(problem):
+    value, value_and_grad = make_objective(problem)
+    theta = np.asarray(pack(problem.space, SMCGains(lam=(8.0, 7.0), k=(7.5, 8.5), beta=(22.0, 26.0)), 90.0))
+    v, g, info = value_and_grad(theta)
+    assert info["diverged"] == 0
+    assert v == pytest.approx(value(theta)[0], rel=1e-12)
+    h = 1e-5
+    fd = np.array([(value(theta + h * e)[0] - value(theta - h * e)[0]) / (2 * h) for e in np.eye(theta.size)])
+    # central differences: truncation O(h²·f''') and rounding O(ε·f/h) are both < 1e-7 relative
+    np.testing.assert_allclose(g, fd, rtol=2e-4, atol=1e-6 * np.max(np.abs(fd)))
+    assert np.max(np.abs(g)) > 0
+
+
+def test_tune_is_deterministic_and_reports(problem):
+    cfg = TuneConfig(budget=3, progress=False, patience=10)
+    a = tune(problem, cfg)
+    b = tune(problem, cfg)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    assert [h["loss"] for h in a.run.history] == [h["loss"] for h in b.run.history]
+    assert a.run.n_evals == 3 and a.run.events == []
+    # Adam's first step moves every coordinate by about the learning rate, downhill
+    first, second = a.run.history[0], a.run.history[1]
+    assert second["loss"] < first["loss"]
+    np.testing.assert_allclose(np.abs(np.subtract(second["theta"], first["theta"])), 0.08, rtol=1e-3)
+    assert a.run.loss == min(h["loss"] for h in a.run.history)
+    ev = evaluate(problem, a.gains, a.cutoff_hz)
+    assert ev.loss.shape == (2,) and np.all(np.isfinite(ev.loss))
+    assert set(ev.summary) >= {"loss", "steady_state_error_m", "chattering_ok", "within_torque_limit"}
+
+
+# --------------------------------------------------------------------------- the optimiser loop
+
+
+def _quadratic(theta):
+    return float(np.sum((theta - 1.0) ** 2)), 2.0 * (theta - 1.0), {"diverged": 0}
+
+
+def test_nonfinite_gradient_rejected_never_applied():
+    calls = []
+
+    def fun(theta):
+        calls.append(theta.copy())
+        v, g, info = _quadratic(theta)
+        if theta[0] > 0.35:  # a region where the "simulation" breaks down
+            return v, np.full_like(g, np.nan), info
+        return v, g, info
+
+    res = optimise(fun, np.zeros(2), steps=12, learning_rate=0.2, progress=False, patience=100)
+    assert res.events, "the non-finite gradient must be reported"
+    assert all("non-finite gradient" in e["reason"] for e in res.events)
+    for e in res.events:
+        assert e["theta"][0] > 0.35
+    # after a rejection the next point is the previous accepted point plus half the update
+    i = next(k for k, h in enumerate(res.history) if not h["accepted"])
+    prev, bad, retry = (np.asarray(res.history[j]["theta"]) for j in (i - 1, i, i + 1))
+    np.testing.assert_allclose(retry - prev, 0.5 * (bad - prev), rtol=1e-12)
+    assert all(np.all(np.isfinite(c)) for c in calls)
+    assert res.theta[0] <= 0.35 and np.all(np.isfinite(res.theta))
+
+
+def test_nonfinite_start_and_repeated_failures_raise():
+    def nan_everywhere(theta):
+        return math.nan, np.zeros_like(theta), {"diverged": 0}
+
+    with pytest.raises(TuningError, match="starting point"):
+        optimise(nan_everywhere, np.zeros(2), steps=3, progress=False)
+
+    def diverges_after_first(theta):
+        v, g, _ = _quadratic(theta)
+        return v, g, {"diverged": int(np.any(theta != 0))}
+
+    with pytest.raises(TuningError, match="consecutive"):
+        optimise(diverges_after_first, np.zeros(2), steps=20, progress=False, max_rejections=3)
+    with pytest.raises(InvalidInputError):
+        optimise(_quadratic, np.array([np.nan, 0.0]), steps=3, progress=False)
+
+
+def test_early_stopping_and_best_point():
+    res = optimise(_quadratic, np.zeros(3), steps=500, learning_rate=0.1, patience=5, min_delta=1e-3,
+                   progress=False)
+    assert res.stop_reason == "early_stopping" and res.n_evals < 500
+    np.testing.assert_allclose(res.theta, 1.0, atol=0.05)
+    assert res.loss == min(h["loss"] for h in res.history)
+
+
+# --------------------------------------------------------------------------- baselines
+
+
+def test_baselines_improve_on_reference(problem):
+    value, _ = make_objective(problem)
+    theta0 = np.asarray(pack(problem.space, problem.reference, problem.reference_cutoff_hz))
+    v0 = value(theta0)[0]
+    nm = nelder_mead(problem, budget=10)
+    assert nm.n_evals <= 12 and nm.loss <= v0 + 1e-12
+    assert nm.history[0]["loss"] == pytest.approx(v0, rel=1e-12)
+    grid = beta_grid(problem, betas=[10.0, 20.0, 40.0])
+    assert grid.best_loss == pytest.approx(grid.losses.min())
+    i40 = 2
+    assert grid.losses[i40] == pytest.approx(v0, rel=1e-12)  # β = 40 is the reference point
+
+
+# --------------------------------------------------------------------------- sharding
+
+
+def test_batch_sharded_over_two_devices(tmp_path):
+    code = textwrap.dedent("""
+        import json, numpy as np, jax
+        import redpar
+        from redpar import sim
+        from redpar.tuning import ScenarioSpec, make_problem, make_objective, pack
+        cfg = sim.SimConfig(duration=0.05, substeps=1, friction="smooth", quantize=False)
+        pb = make_problem(ScenarioSpec(n_train=3, n_heldout=1, seed=5), train_config=cfg, eval_config=cfg)
+        leaf = pb.train.target
+        value, _ = make_objective(pb)
+        th = np.asarray(pack(pb.space, pb.reference, 100.0))
+        v2 = value(th)[0]
+        one = make_problem(ScenarioSpec(n_train=4, n_heldout=1, seed=5), train_config=cfg, eval_config=cfg,
+                           devices=jax.devices()[:1])
+        v1 = make_objective(one)[0](th)[0]
+        print(json.dumps({"n_devices": len(jax.devices()), "n_train": int(leaf.shape[0]),
+                          "leaf_devices": len(leaf.sharding.device_set), "v2": v2, "v1": v1}))
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=240)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["n_devices"] == 2 and res["leaf_devices"] == 2
+    assert res["n_train"] == 4  # 3 rounded up to a multiple of the device count
+    assert res["v2"] == pytest.approx(res["v1"], rel=1e-12)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def test_cli_tune_writes_outputs(tmp_path: Path, problem, monkeypatch):
+    # the module's small configurations, so that the compiled objective is shared with the tests above
+    monkeypatch.setattr(tune_mod, "DEFAULT_TRAIN_CONFIG", TRAIN)
+    monkeypatch.setattr(tune_mod, "DEFAULT_EVAL_CONFIG", EVAL)
+    out = tmp_path / "tune"
+    rc = cli_main(["tune", "--out", str(out), "--budget", "2", "--seed", "1", "--n-train", "2",
+                   "--n-heldout", "2", "--train-duration", "0.15", "--no-progress"])
+    assert rc == 0
+    doc = json.loads((out / "tuned.json").read_text())
+    for key in ("lam", "k", "beta"):
+        assert len(doc["gains"][key]) == 2 and all(v > 0 for v in doc["gains"][key])
+    for who in ("paper", "tuned"):
+        assert doc["heldout"][who]["loss"] > 0 and doc["heldout"][who]["steady_state_error_m"] > 0
+    assert doc["reference"]["gains"]["beta"] == [SMCGains.PAPER_BETA] * 2
+    run = json.loads((out / "tuning.json").read_text())
+    assert len(run["history"]) == 2 and run["space"]["names"][0] == "log_lam_x"
+    for png in ("loss_curve.png", "trajectories.png", "heldout_errors.png"):
+        assert (out / png).stat().st_size > 1000
+    assert cli_main(["tune", "--out", str(out), "--budget", "0"]) == 3
