@@ -35,7 +35,9 @@ def _pct(x: np.ndarray) -> dict[str, float]:
 
 
 def _artifact():
-    from redpar.deploy import Region, build_artifact
+    """The paper's SMC with a disc region, and timing guards relaxed (watchdog 1 s, staleness 0.5 s) so that a
+    benchmark on a shared machine measures the timing instead of stopping at the first descheduling."""
+    from redpar.deploy import Region, SafetyLimits, build_artifact
     from redpar.params import RobotParams
 
     c = np.asarray(RobotParams.paper().base_positions).mean(axis=0)
@@ -46,7 +48,8 @@ def _artifact():
         description="benchmark disc",
         source="bench_deploy",
     )
-    return build_artifact(region=region)
+    limits = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), watchdog_s=1.0, stale_after_s=0.5, max_stale_reads=1000)
+    return build_artifact(region=region, limits=limits)
 
 
 def bench_tick(art, n_ticks: int) -> dict[str, float]:

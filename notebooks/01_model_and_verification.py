@@ -39,11 +39,9 @@ print("centroid", centroid, "eig M̂ [kg]", np.linalg.eigvalsh(np.asarray(mj.mas
 # min(|sin α_i|, σ_min(U)) on a 4 mm grid for all eight working modes.
 
 # %%
-from redpar.verify.strategies import WORKING_MODES
-
 lo, hi = singularity.workspace_box(robot)
 xs, ys = np.arange(lo[0], hi[0], 0.004), np.arange(lo[1], hi[1], 0.004)
-maps = {m: singularity.margins_grid(robot.replace(working_mode=m), xs, ys) for m in WORKING_MODES}
+maps = {m: singularity.margins_grid(robot.replace(working_mode=m), xs, ys) for m in singularity.WORKING_MODES}
 out = Path(tempfile.mkdtemp())
 display(Image(filename=str(plots.plot_margin_maps(maps, np.asarray(robot.base_positions), out / "maps.png"))))
 

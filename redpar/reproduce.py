@@ -104,7 +104,8 @@ class ReproSettings:
     def sim_config(self) -> sim.SimConfig:
         """The simulator settings of the reproduction (stick–slip friction, 1 kHz)."""
         return sim.SimConfig(duration=self.duration, dt=1e-3, substeps=self.substeps,
-                             delay_steps=self.delay_steps, friction="stick_slip", quantize=True, saturate=True)
+                             delay_steps=self.delay_steps, friction="stick_slip", quantize=True,
+                             saturate=True)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_poses, int) and self.n_poses >= 1):

@@ -581,10 +581,10 @@ def simulate(controller: Controller, scenario: Scenario, config: SimConfig = Sim
     :class:`SimulationDiverged` if the run diverged.
     """
     _check_inputs(controller, scenario, config, batched=False)
-    if not is_concrete(scenario):
-        return _simulate_core(controller, scenario, config)
+    # always through jit: inside it every scenario leaf is traced (also when only some leaves
+    # are traced by an outer grad), and the model's eager input checks stay out of the loop
     traj = jax.jit(lambda s: _simulate_core(controller, s, config))(scenario)
-    if check and is_concrete(traj.diverged):  # not when the controller closes over tracers
+    if check and is_concrete(traj.diverged):  # not inside grad/jit, nor with traced gains
         _raise_if_diverged(traj, config)
     return traj
 
@@ -598,8 +598,6 @@ def simulate_batch(controller: Controller, scenarios: Scenario, config: SimConfi
     """
     _check_inputs(controller, scenarios, config, batched=True)
     run = jax.vmap(lambda s: _simulate_core(controller, s, config))
-    if not is_concrete(scenarios):
-        return run(scenarios)
     traj = jax.jit(run)(scenarios)
     if check and is_concrete(traj.diverged):
         _raise_if_diverged(traj, config)

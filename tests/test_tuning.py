@@ -8,6 +8,7 @@ Kept small (2 scenarios, 0.15 s horizons): the compiled value-and-gradient is sh
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 import math
@@ -34,6 +35,7 @@ from redpar.tuning import (
     beta_penalty,
     chattering_limit,
     controller_model,
+    embedding,
     evaluate,
     loss_components,
     make_objective,
@@ -58,6 +60,8 @@ tune_mod = importlib.import_module("redpar.tuning.tune")
 TRAIN = sim.SimConfig(duration=0.15, substeps=2, friction="smooth", quantize=False)
 EVAL = sim.SimConfig(duration=0.4, substeps=4, friction="stick_slip")
 SPEC = ScenarioSpec(n_train=2, n_heldout=2, seed=3)
+#: the simulator's own loop, for the agreement checks (quantised encoders, as in deployment)
+SIM_CHECK = sim.SimConfig(duration=0.1, substeps=2, friction="smooth", quantize=True)
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +104,8 @@ def test_rollout_matches_simulator(problem):
     """The rematerialised loop reproduces redpar.sim's loop (same pieces, same order)."""
     batch = problem.scenarios.train
     gains = SMCGains.paper()
-    cfg = sim.SimConfig(duration=0.1, substeps=2, friction="smooth", quantize=True)
-    ref = sim.simulate_batch(control.smc_controller(problem.model, gains), batch, cfg)
+    ref = sim.make_batch_simulator(control.smc_controller, SIM_CHECK)(problem.model, gains, batch)
+    cfg = SIM_CHECK
     ro = rollout_batch(control.smc_controller(problem.model, gains), batch, cfg, remat=True)
     np.testing.assert_allclose(np.asarray(ro.q), np.asarray(ref.q), atol=1e-10, rtol=0)
     np.testing.assert_allclose(np.asarray(ro.tau_cmd), np.asarray(ref.tau_cmd), atol=1e-9, rtol=0)
@@ -110,7 +114,7 @@ def test_rollout_matches_simulator(problem):
 
 def test_loss_terms_match_simulator_metrics(problem):
     batch = problem.scenarios.train
-    traj = sim.simulate_batch(control.smc_controller(problem.model, SMCGains.paper()), batch, TRAIN)
+    traj = sim.make_batch_simulator(control.smc_controller, SIM_CHECK)(problem.model, SMCGains.paper(), batch)
     w = LossWeights(sse_window_s=0.05)
     comp = loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w, 1e-3)
     sse_ref = sim.steady_state_error(traj, batch.target, window_s=0.05)
@@ -133,6 +137,16 @@ def test_pack_unpack_round_trip():
         for n in ("lam", "k", "beta"):
             np.testing.assert_allclose(np.asarray(getattr(g2, n)), np.asarray(getattr(g, n)), rtol=1e-14)
         assert math.isclose(float(fc), 80.0 if sp.cutoff else 100.0, rel_tol=1e-14)
+    for name in ("shared", "axes", "full"):
+        sp = param_space(name)
+        a, b = embedding(sp, 100.0)
+        th = np.linspace(0.5, 2.5, sp.size)
+        g_sp, fc_sp = unpack(sp, jnp.asarray(th))
+        g_full, fc_full = unpack(param_space("full"), jnp.asarray(a @ th + b))
+        for n in ("lam", "k", "beta"):
+            np.testing.assert_allclose(np.asarray(getattr(g_sp, n)), np.asarray(getattr(g_full, n)),
+                                       rtol=1e-14)
+        assert float(fc_sp) == pytest.approx(float(fc_full), rel=1e-14)
     sp = param_space("shared")
     assert sp.size == 3 and param_space("full").size == 7
     g3, _ = unpack(sp, pack(sp, SMCGains.paper()))
@@ -185,6 +199,13 @@ def test_gradient_matches_finite_differences(problem):
     # central differences: truncation O(h²·f''') and rounding O(ε·f/h) are both < 1e-7 relative
     np.testing.assert_allclose(g, fd, rtol=2e-4, atol=1e-6 * np.max(np.abs(fd)))
     assert np.max(np.abs(g)) > 0
+    # the 3-parameter space through the same compiled objective: chain rule and finite differences
+    shared = dataclasses.replace(problem, space=param_space("shared"))
+    value_s, vg_s = make_objective(shared)
+    th_s = np.log([9.0, 7.0, 25.0])
+    vs, gs, _ = vg_s(th_s)
+    fds = np.array([(value_s(th_s + h * e)[0] - value_s(th_s - h * e)[0]) / (2 * h) for e in np.eye(3)])
+    np.testing.assert_allclose(gs, fds, rtol=2e-4, atol=1e-6 * np.max(np.abs(fds)))
 
 
 def test_tune_is_deterministic_and_reports(problem):

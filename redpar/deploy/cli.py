@@ -144,6 +144,13 @@ def export_cmd(
     default=None,
     help="SCHED_FIFO, mlockall and CPU affinity when permitted (default: on for comedi, off for sim).",
 )
+@click.option(
+    "--spin-us",
+    type=float,
+    default=200.0,
+    show_default=True,
+    help="Spin (instead of sleep) for the last µs before each deadline.",
+)
 @click.option("--cpu", type=int, default=None, help="CPU to pin the loop to (default: the last one).")
 @click.option("--device", default="/dev/comedi0", show_default=True, help="Comedi device (--board comedi).")
 @click.option("--ao-subdevice", type=int, default=1, show_default=True)
@@ -163,6 +170,7 @@ def deploy_cmd(
     out: Path,
     dry_run: bool,
     realtime: bool | None,
+    spin_us: float,
     cpu: int | None,
     device: str,
     ao_subdevice: int,
@@ -210,7 +218,9 @@ def deploy_cmd(
             dry_run=dry_run,
         )
     rt = (board == "comedi") if realtime is None else realtime
-    cfg = LoopConfig(duration_s=duration, dry_run=dry_run, realtime=rt, cpu=cpu)
+    if not (0.0 <= spin_us <= 1e6 * art.sample_period):
+        raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")
+    cfg = LoopConfig(duration_s=duration, dry_run=dry_run, realtime=rt, cpu=cpu, spin_s=spin_us * 1e-6)
     click.echo(
         f"redpar deploy: {artifact_path} (sha256 {art.content_hash[:12]}…) on {b.name} for {duration:g} s"
         + (" — DRY RUN, outputs disabled" if dry_run else ""),

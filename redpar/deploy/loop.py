@@ -64,6 +64,8 @@ class LoopConfig:
         flush_every: ticks between two msync of the log (off the tick's critical path: after the write).
         handle_signals: install SIGINT/SIGTERM handlers (main thread only).
         watchdog: run the watchdog thread (timeout from the artifact's ``limits.watchdog_s``).
+        spin_s: the last part of each wait spent spinning instead of sleeping [s] (RealClock; the default
+            0.2 ms hides most of the scheduler's wake-up latency, a full period keeps a dedicated core hot).
     """
 
     duration_s: float | None = 10.0
@@ -74,6 +76,7 @@ class LoopConfig:
     flush_every: int = 250
     handle_signals: bool = True
     watchdog: bool = True
+    spin_s: float = 2.0e-4
 
 
 @dataclass
@@ -219,7 +222,7 @@ def run_loop(
         ``fault`` safety event and returned in ``error`` (``stop_reason = "fault"``) after the outputs were
         zeroed.
     """
-    clock = RealClock() if clock is None else clock
+    clock = RealClock(config.spin_s) if clock is None else clock
     ctrl = TickController(art) if controller is None else controller
     lim = art.limits
     period = art.sample_period

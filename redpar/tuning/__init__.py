@@ -22,6 +22,7 @@ from .objective import beta_limit_constants as beta_limit_constants
 from .objective import beta_penalty as beta_penalty
 from .objective import chattering_limit as chattering_limit
 from .objective import controller_model as controller_model
+from .objective import embedding as embedding
 from .objective import friction_band as friction_band
 from .objective import friction_capacity as friction_capacity
 from .objective import loss_components as loss_components

@@ -93,6 +93,7 @@ __all__ = [
     "chattering_limit",
     "target_disc_grid",
     "controller_model",
+    "embedding",
     "friction_band",
     "friction_capacity",
     "loss_components",
@@ -216,6 +217,29 @@ def unpack(
         lam, k, beta = x[0:2], x[2:4], x[4:6]
     fc = x[6] if space.cutoff else jnp.asarray(cutoff_hz, jnp.float64)
     return SMCGains(lam=lam, k=k, beta=beta), fc
+
+
+def embedding(
+    space: ParamSpace, cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A (7, n), b (7,)) with θ_full = A θ + b: ``space``'s coordinates in the full space's.
+
+    ``unpack(space, θ) == unpack(full, A θ + b)``; the gradient maps back as Aᵀ∇_full.  The
+    objective is compiled once, for the full space, and serves every space through this.
+    """
+    full = PARAM_SPACES["full"]
+    a = np.zeros((full.size, space.size))
+    b = np.zeros(full.size)
+    if space.shared:
+        for i in range(3):
+            a[2 * i : 2 * i + 2, i] = 1.0
+    else:
+        a[:6, :6] = np.eye(6)
+    if space.cutoff:
+        a[6, space.size - 1] = 1.0
+    else:
+        b[6] = math.log(cutoff_hz)
+    return a, b
 
 
 # --------------------------------------------------------------------------- scenarios

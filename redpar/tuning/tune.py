@@ -172,17 +172,15 @@ def make_problem(
 
 @functools.lru_cache(maxsize=16)
 def _objective_fns(
-    space: obj.ParamSpace,
     weights: obj.LossWeights,
     config: sim.SimConfig,
     how: str,
     remat: bool,
-    cutoff_default: float,
 ) -> tuple[Callable[..., Any], Callable[..., Any]]:
     def loss(
         theta: jax.Array, model: RobotParams, batch: sim.Scenario, c0: jax.Array, cap: jax.Array
     ) -> tuple[jax.Array, Any]:
-        gains, fc = obj.unpack(space, theta, cutoff_default)
+        gains, fc = obj.unpack(obj.PARAM_SPACES["full"], theta)
         batch = obj.with_cutoff(batch, fc)
         ro = rollout_batch(control.smc_controller(model, gains), batch, config, remat=remat)
         comp = obj.loss_components(
@@ -207,17 +205,13 @@ def make_objective(
 ) -> tuple[Callable[[Any], tuple[float, dict]], Callable[[Any], tuple[float, np.ndarray, dict]]]:
     """``(value(θ) -> (loss, info), value_and_grad(θ) -> (loss, grad, info))`` on the training batch.
 
-    Both are jitted once per (parameter space, weights, training config, aggregation) and shared
-    across problems; ``info`` holds ``diverged`` (count) and the batch-mean loss ``components``.
+    Both are jitted once per (weights, training config, aggregation, remat) — for the full
+    parameter space, which every space maps into (:func:`redpar.tuning.objective.embedding`) —
+    and shared across problems of the same batch shape; ``info`` holds ``diverged`` (count) and
+    the batch-mean loss ``components``.
     """
-    f, fg = _objective_fns(
-        problem.space,
-        problem.weights,
-        problem.train_config,
-        problem.aggregate,
-        remat,
-        problem.reference_cutoff_hz,
-    )
+    f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat)
+    emb_a, emb_b = obj.embedding(problem.space, problem.reference_cutoff_hz)
     args = (problem.model, problem.train, jnp.asarray(problem.beta_c0), problem.capacity_train)
 
     def info_of(aux: Any) -> dict:
@@ -227,12 +221,12 @@ def make_objective(
         }
 
     def value(theta: Any) -> tuple[float, dict]:
-        v, aux = f(jnp.asarray(theta, jnp.float64), *args)
+        v, aux = f(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args)
         return float(v), info_of(aux)
 
     def value_and_grad(theta: Any) -> tuple[float, np.ndarray, dict]:
-        (v, aux), g = fg(jnp.asarray(theta, jnp.float64), *args)
-        return float(v), np.asarray(g), info_of(aux)
+        (v, aux), g = fg(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args)
+        return float(v), emb_a.T @ np.asarray(g), info_of(aux)
 
     return value, value_and_grad
 

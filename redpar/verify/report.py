@@ -149,8 +149,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     maps = {}
     xs = np.arange(lo[0], hi[0] + 1e-12, s.map_grid_m)
     ys = np.arange(lo[1], hi[1] + 1e-12, s.map_grid_m)
-    from .strategies import WORKING_MODES
-    for m in WORKING_MODES:
+    for m in singularity.WORKING_MODES:
         maps[m] = singularity.margins_grid(p.replace(working_mode=m), xs, ys)
     targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0])
                   for k, v in PAPER_TARGETS.items()}

@@ -63,6 +63,7 @@ __all__ = [
     "DEFAULT_LEVELS",
     "ROUNDING_SLACK",
     "SUBSETS",
+    "WORKING_MODES",
     "CellBounds",
     "CertifiedRegion",
     "GridMargins",
@@ -93,6 +94,9 @@ DEFAULT_H0: float = 0.016
 DEFAULT_LEVELS: int = 4
 #: Subtracted from every certified lower bound (float64 rounding of the quantities, ~1e-15).
 ROUNDING_SLACK: float = 1e-12
+#: All 2³ working modes s ∈ {+1, −1}³ (SPEC.md §2).
+WORKING_MODES: tuple[tuple[int, int, int], ...] = tuple(
+    (a, b, c) for a in (1, -1) for b in (1, -1) for c in (1, -1))
 #: The arm sets compared (0-based arm indices).
 SUBSETS: dict[str, tuple[int, ...]] = {"1-2-3": (0, 1, 2), "1-2": (0, 1), "1-3": (0, 2), "2-3": (1, 2)}
 

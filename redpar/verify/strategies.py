@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 from .. import model_jax as mj
 from ..params import RobotParams, SMCGains
+from .singularity import WORKING_MODES
 
 __all__ = [
     "DEFAULT_POSE_EPS",
@@ -33,9 +34,6 @@ __all__ = [
     "working_modes",
 ]
 
-#: All 2³ working modes s ∈ {+1, −1}³ (SPEC.md §2).
-WORKING_MODES: tuple[tuple[int, int, int], ...] = tuple(
-    (a, b, c) for a in (1, -1) for b in (1, -1) for c in (1, -1))
 #: Default singularity margin for drawn poses (|sin α_i| and σ_min(U)); see the module docstring.
 DEFAULT_POSE_EPS: float = 0.15
 #: Largest task speed drawn, m/s: well above the paper's motions (a few cm in ~1 s).
