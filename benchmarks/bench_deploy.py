@@ -3,17 +3,21 @@
 1. ``tick``: ≥ 100,000 calls of :meth:`redpar.deploy.TickController.step` (counts → angles → FK → velocity
    → SMC → min-norm → limits → DAC codes) on encoder readings of a moving pose, each timed with
    ``perf_counter``: p50 / p99 / p99.9 / max [µs].  Targets: p50 ≤ 10 µs, p99 ≤ 25 µs.
-2. ``loop``: a real-time run of ``--duration`` seconds (default 60) of the deploy loop on the simulated
-   board: lateness (wake − deadline), compute (the tick) and cycle (wake → write done) percentiles,
-   overruns.
-3. ``loop_replay``: the same loop for ``--replay-duration`` s on a plant-free board replaying encoder readings
-   (what the loop costs with the lab PC's board, where no JAX plant step runs between ticks).
+2. ``loop``: a real-time run of ``--duration`` seconds (default 60) of the deploy loop on a plant-free board
+   replaying encoder readings of a moving pose (the loop's own cost, as with the lab PC's board: no JAX plant
+   step between ticks): lateness (wake − deadline), compute (the tick) and cycle (wake → write done)
+   percentiles, overruns.
+3. ``loop_sim``: the closed loop on the simulated board for ``--sim-duration`` s (default 20): the same
+   percentiles with the plant's compiled step on the loop's thread, the stop reason and the final error (on
+   a loaded machine, late ticks lower the effective sampling rate, and the SMC with β beyond the sampled-loop
+   limit at that rate can chatter out of the region: the safety layer then stops the run — reported).
 4. ``floor``: in the same run, a minimal loop with the *same* sleep strategy (the RealClock's
    sleep-then-spin on absolute deadlines, the same overrun policy, nothing else per tick) for the same
    duration: the operating system's floor.  The loop's own overhead is reported as the ratio of lateness
    percentiles loop / floor.
 
-Run: ``python -m benchmarks.bench_deploy [--duration S] [--ticks N] [--realtime] [--out FILE.json]``.
+Run: ``python -m benchmarks.bench_deploy [--duration S] [--sim-duration S] [--ticks N] [--realtime]
+[--out FILE.json]``.
 """
 
 from __future__ import annotations
@@ -202,6 +206,8 @@ def bench_loop(art, duration_s: float, realtime: bool) -> dict:
         "compute_us": percentiles(res.compute_us),
         "cycle_us": percentiles(res.cycle_us),
         "final_error_m": math.hypot(c[0] - art.target[0], c[1] - art.target[1]),
+        "safety_events": res.safety_events,
+        "error": None if res.error is None else f"{type(res.error).__name__}: {res.error}",
         "realtime": res.realtime_messages,
     }
 
@@ -213,10 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--duration", type=float, default=60.0, help="real-time loop and floor duration [s]")
     ap.add_argument(
-        "--replay-duration",
-        type=float,
-        default=20.0,
-        help="duration of the loop on the plant-free replay board [s]",
+        "--sim-duration", type=float, default=20.0, help="duration of the closed loop on SimBoard [s]"
     )
     ap.add_argument("--ticks", type=int, default=200_000, help="controller ticks timed (>= 100000)")
     ap.add_argument(
@@ -235,10 +238,10 @@ def main(argv: list[str] | None = None) -> int:
         "met": bool(report["tick"]["p50"] <= 10.0 and report["tick"]["p99"] <= 25.0),
     }
     report["floor"] = floor_loop(args.duration)
-    report["loop"] = bench_loop(art, args.duration, args.realtime)
-    report["loop_replay"] = bench_loop_replay(art, args.replay_duration, args.realtime)
+    report["loop"] = bench_loop_replay(art, args.duration, args.realtime)
+    report["loop_sim"] = bench_loop(art, args.sim_duration, args.realtime)
     lf = report["floor"]
-    for name in ("loop", "loop_replay"):
+    for name in ("loop", "loop_sim"):
         ll = report[name]["lateness_us"]
         report[f"lateness_ratio_{name}_over_floor"] = {
             k: (ll[k] / lf[k] if lf[k] > 0 else None) for k in ("p50", "p99", "p999", "max")

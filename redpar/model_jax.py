@@ -462,7 +462,7 @@ class TaskDynamics(NamedTuple):
     gravity: Vec2  #: N̂ (2,) [N]
 
 
-def _gravity(p: RobotParams, g: ArmGeometry, j: _Jac) -> Vec2:
+def _gravity_entries(p: RobotParams, g: ArmGeometry, j: _Jac) -> tuple[Scalar, Scalar]:
     """N̂ = WᵀN − m_e g, with N = ∂V/∂(θ, α) of the open chain's potential (eq. (2))."""
     gx, gy = p.gravity[0], p.gravity[1]
     vperp_g = -g.vy * gx + g.vx * gy  # v⊥ · g
@@ -470,19 +470,22 @@ def _gravity(p: RobotParams, g: ArmGeometry, j: _Jac) -> Vec2:
     n_a = -p.distal_mass * p.distal_com * uperp_g
     n_t = -(p.proximal_mass * p.proximal_com + p.distal_mass * p.proximal_length) * vperp_g + n_a
     me = p.end_effector_mass
-    return jnp.stack([_sum_arms(j.jx * n_t + j.ax * n_a) - me * gx,
-                      _sum_arms(j.jy * n_t + j.ay * n_a) - me * gy])
+    return (_sum_arms(j.jx * n_t + j.ax * n_a) - me * gx, _sum_arms(j.jy * n_t + j.ay * n_a) - me * gy)
+
+
+def _gravity(p: RobotParams, g: ArmGeometry, j: _Jac) -> Vec2:
+    return jnp.stack(_gravity_entries(p, g, j))
 
 
 def _mat2(a: Scalar, b: Scalar, c: Scalar, d: Scalar) -> Mat2:
     return jnp.stack([jnp.stack([a, b]), jnp.stack([c, d])])
 
 
-def _mass_coriolis(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3,
-                   al_d: Vec3) -> tuple[Mat2, Mat2]:
-    """M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i and Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2):
-    the block structure of W, M and C over the arms, written out entry by entry (eq. (2))."""
-    m11, m12, m22 = joint_mass_matrices(p, g.cos_alpha)
+def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3, al_d: Vec3,
+                           m11: Vec3, m12: Vec3, m22: Vec3) -> tuple[Scalar, ...]:
+    """Entries (m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy) of M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i and
+    Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2): the block structure of W, M and
+    C over the arms, written out entry by entry (eq. (2))."""
     me = p.end_effector_mass
     # rows of M_i Ŵ_i
     r0x, r0y = m11 * j.jx + m12 * j.ax, m11 * j.jy + m12 * j.ay
@@ -497,17 +500,40 @@ def _mass_coriolis(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3
     c0y = m11 * jd.jy + m12 * jd.ay + ha * j.jy + hp * j.ay
     c1x = m12 * jd.jx + m22 * jd.ax - ht * j.jx
     c1y = m12 * jd.jy + m22 * jd.ay - ht * j.jy
-    cor = _mat2(_sum_arms(j.jx * c0x + j.ax * c1x), _sum_arms(j.jx * c0y + j.ax * c1y),
-                _sum_arms(j.jy * c0x + j.ay * c1x), _sum_arms(j.jy * c0y + j.ay * c1y))
-    return _mat2(m_xx, m_xy, m_xy, m_yy), cor
+    return (m_xx, m_xy, m_yy,
+            _sum_arms(j.jx * c0x + j.ax * c1x), _sum_arms(j.jx * c0y + j.ax * c1y),
+            _sum_arms(j.jy * c0x + j.ay * c1x), _sum_arms(j.jy * c0y + j.ay * c1y))
+
+
+def _mass_coriolis(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3,
+                   al_d: Vec3) -> tuple[Mat2, Mat2]:
+    """(M̂, Ĉ) as 2×2 matrices (see :func:`_mass_coriolis_entries`)."""
+    m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy = _mass_coriolis_entries(
+        p, g, j, jd, th_d, al_d, *joint_mass_matrices(p, g.cos_alpha))
+    return _mat2(m_xx, m_xy, m_xy, m_yy), _mat2(c_xx, c_xy, c_yx, c_yy)
+
+
+_barrier = jax.lax.optimization_barrier
 
 
 def _task_dynamics(p: RobotParams, q: Vec2, qd: Vec2) -> tuple[TaskDynamics, ArmGeometry]:
-    g = _arm_geometry(p, q)
-    j = _jacobians(p, g)
-    jd, th_d, al_d = _jacobian_dots(p, g, j, qd)
-    mass, cor = _mass_coriolis(p, g, j, jd, th_d, al_d)
-    return TaskDynamics(j.active(), mass, cor, _gravity(p, g, j)), g
+    """J, M̂, Ĉ, N̂ with shared intermediates.
+
+    The ``optimization_barrier`` calls change no value.  They mark the shared intermediates
+    (geometry, Jacobians, matrix entries) so that XLA's early passes keep them as single values;
+    measured on the closed-loop benchmark they halve its compile time (8.2 s → 4.4 s,
+    ``python -m benchmarks sim -- --duration 1``).  XLA:CPU removes the barriers before
+    fusion, so they do not change run time there.
+    """
+    g = _barrier(_arm_geometry(p, q))
+    j = _barrier(_jacobians(p, g))
+    jd, th_d, al_d = _barrier(_jacobian_dots(p, g, j, qd))
+    m11, m12, m22 = joint_mass_matrices(p, g.cos_alpha)
+    entries = _barrier(_mass_coriolis_entries(p, g, j, jd, th_d, al_d, m11, m12, m22)
+                       + tuple(_gravity_entries(p, g, j)))
+    m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy, n_x, n_y = entries
+    return TaskDynamics(j.active(), _mat2(m_xx, m_xy, m_xy, m_yy), _mat2(c_xx, c_xy, c_yx, c_yy),
+                        jnp.stack([n_x, n_y])), g
 
 
 class ModelTerms(NamedTuple):
@@ -619,12 +645,11 @@ def _workspace_terms(p: RobotParams, q: Vec2, qd: Vec2) -> WorkspaceTerms:
 def model_terms_batch(p: RobotParams, q: Float[Array, "n 2"], qd: Float[Array, "n 2"]) -> WorkspaceTerms:
     """The whole model over a batch of states (leading axis n), for workspace sweeps.
 
-    The same closed forms as the single-pose functions, vmapped, with two performance
-    measures (see ``benchmarks/bench_model.py``): ``lax.optimization_barrier`` after the
-    geometry, the Jacobians and their derivatives makes XLA materialise these shared
-    intermediates once instead of recomputing them inside every output kernel; and the result
-    is a structure of arrays (:class:`WorkspaceTerms`) rather than stacked matrices.  No
-    per-pose validation (use ``valid``); wrap in ``jax.jit`` for repeated use.
+    The same closed forms as the single-pose functions, vmapped.  The result is a structure of
+    arrays (:class:`WorkspaceTerms`) rather than stacked matrices: XLA:CPU would otherwise
+    recompute the model inside each kernel that interleaves entries into (n, 6, 2) and (n, 2, 2)
+    outputs, which measured 2–3× slower (``benchmarks/bench_model.py``).  No per-pose
+    validation (use ``valid``); wrap in ``jax.jit`` for repeated use.
     """
     _check_params(p)
     q, qd = jnp.asarray(q, jnp.float64), jnp.asarray(qd, jnp.float64)

@@ -25,8 +25,9 @@ Public API (a contract the tuning and deploy packages code against)
   torque was clipped), ``stuck`` (T,) bool (stick–slip: the plant ended the tick stuck),
   ``q_final``/``qd_final`` (2,) state at t_T, ``diverged`` () bool, ``diverged_tick`` () int
   (−1 if not), ``saturation_count`` () int.
-- :func:`simulate` (one scenario), :func:`simulate_batch` (a batch): traceable (use them inside
-  ``jax.grad``/``jit``); called eagerly they compile, run, and raise
+- :func:`simulate` (one scenario), :func:`simulate_batch` (a batch): usable inside
+  ``jax.grad``/``jit`` (the loop always runs through an inner ``jit``); called eagerly they
+  compile (per controller closure), run, and raise
   :class:`~redpar.errors.SimulationDiverged` if any scenario diverged (``check=False`` returns
   the flags instead).  :func:`make_batch_simulator` returns one cached, jitted
   ``run(model_robot, gains, scenarios) -> Trajectory`` per (controller factory, config), so that
@@ -35,7 +36,8 @@ Public API (a contract the tuning and deploy packages code against)
 - :func:`plant_step` (one ZOH interval: ``substeps`` RK4 steps), :func:`plant_derivative`,
   :func:`saturate_torque`, :func:`encoder_counts`, :func:`angles_from_counts`,
   :func:`measure_position`, :func:`velocity_filter_coefficient`, :func:`estimator_init`,
-  :func:`estimator_update` — the pieces of the loop, exposed for the simulated board and deploy.
+  :func:`estimator_update`, :func:`friction_capacity_contains`, :func:`plant_energy` — the
+  pieces of the loop, exposed for the simulated board and deploy.
 - Metrics: :func:`steady_state_error`, :func:`total_variation`, :func:`rms_torque`.
 
 The loop, tick k (t_k = k·dt)

@@ -264,17 +264,18 @@ def test_divergence_flagged_and_raised_never_nan():
         sim.make_batch_simulator(control.pd_controller, CFG_SHORT)(ROBOT, wild, sc)
 
 
-def test_grad_wrt_smc_gains_is_finite():
+def test_grad_wrt_smc_gains_and_estimator_bandwidth_is_finite():
     cfg = sim.SimConfig(duration=0.15, friction="smooth", delay_steps=1)
     sc = sim.Scenario.make((0.3, 0.1), (0.27, 0.12))
 
-    def loss(gains):
-        tr = sim.simulate(control.smc_controller(ROBOT, gains), sc, cfg)
+    def loss(gains, cutoff):
+        tr = sim.simulate(control.smc_controller(ROBOT, gains), sc.replace(velocity_cutoff_hz=cutoff), cfg)
         return jnp.mean(jnp.sum((tr.q - sc.target[None, :]) ** 2, axis=-1)) + 1e-6 * jnp.mean(tr.tau**2)
 
-    g = jax.jit(jax.grad(loss))(SMCGains.paper(beta=20.0))
+    g, g_fc = jax.jit(jax.grad(loss, argnums=(0, 1)))(SMCGains.paper(beta=20.0), jnp.asarray(100.0))
     leaves = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g)])
     assert np.all(np.isfinite(leaves)) and np.any(np.abs(leaves) > 0)
+    assert np.isfinite(float(g_fc)) and float(g_fc) != 0.0
     # the gradient w.r.t. Λ is negative: a faster sliding line lowers the tracking error
     assert float(jnp.sum(g.lam)) < 0
 

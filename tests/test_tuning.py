@@ -121,6 +121,8 @@ def test_loss_terms_match_simulator_metrics(problem):
     np.testing.assert_allclose(np.asarray(comp["sse"]), np.asarray(sse_ref), atol=1e-9)
     tv_ref = sim.total_variation(traj.tau_cmd)
     np.testing.assert_allclose(np.asarray(comp["tv"]), np.asarray(tv_ref), rtol=1e-12)
+    tv_end_ref = sim.total_variation(traj.tau_cmd, window_s=0.05)
+    np.testing.assert_allclose(np.asarray(comp["tv_end"]), np.asarray(tv_end_ref), rtol=1e-12)
     err = np.linalg.norm(np.asarray(traj.q) - np.asarray(batch.target)[:, None, :], axis=-1)
     np.testing.assert_allclose(np.asarray(comp["track"]), err.sum(axis=1) * 1e-3, rtol=1e-9)
     assert np.all(np.asarray(comp["torque"]) >= 0)
@@ -348,3 +350,21 @@ def test_cli_tune_writes_outputs(tmp_path: Path, problem, monkeypatch):
     for png in ("loss_curve.png", "trajectories.png", "heldout_errors.png"):
         assert (out / png).stat().st_size > 1000
     assert cli_main(["tune", "--out", str(out), "--budget", "0"]) == 3
+
+
+def test_acceptance_criteria():
+    from types import SimpleNamespace
+
+    from redpar.tuning.report import acceptance
+
+    base = {"loss": 10.0, "steady_state_error_m": 3e-4, "within_torque_limit": True, "chattering_ok": False,
+            "diverged": 0, "torque_variation_nm_per_s": 200.0, "torque_variation_end_max_nm_per_s": 900.0}
+    good = dict(base, loss=4.0, steady_state_error_m=1e-4, chattering_ok=True,
+                torque_variation_nm_per_s=20.0, torque_variation_end_max_nm_per_s=100.0)
+    paper = SimpleNamespace(summary=base)
+    acc = acceptance(paper, SimpleNamespace(summary=good))
+    assert acc["passed"] and acc["loss_ratio"] == pytest.approx(2.5)
+    assert acc["steady_state_error_ratio"] == pytest.approx(3.0)
+    for change in ({"loss": 6.0}, {"steady_state_error_m": 2e-4}, {"within_torque_limit": False},
+                   {"chattering_ok": False}, {"diverged": 1}, {"torque_variation_end_max_nm_per_s": 901.0}):
+        assert not acceptance(paper, SimpleNamespace(summary=dict(good, **change)))["passed"], change

@@ -14,6 +14,7 @@ calibration, clipped at the drive's torque limit (:func:`redpar.sim.saturate_tor
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 from collections.abc import Sequence
@@ -30,6 +31,47 @@ from .estimator import EncoderDecoder
 from .model_np import ScalarModel
 
 __all__ = ["SimBoard"]
+
+#: Intervals longer than two plant steps (a late tick, a stall) are integrated in calls covering up to
+#: ``COARSE_FACTOR`` steps with ``COARSE_FACTOR`` times the substeps (the same substep length): the board's
+#: cost per simulated second then falls as the loop falls behind, instead of growing with it.
+COARSE_FACTOR = 8
+
+
+_STEPS: dict[tuple, Any] = {}
+
+
+def _compiled_step(robot: RobotParams, plant: PlantParams, friction_mode: str, substeps: int) -> Any:
+    """``f(state (4,), tau (3,), dt) -> state (4,)``: :func:`redpar.sim.plant_step` for these parameters,
+    compiled once per process for each (parameter values, friction mode, substeps) — the parameters are
+    closed over (constants of the compiled step: no per-call transfer of 26 parameter arrays), and a cache
+    keyed by their values lets every SimBoard of the same robot share the compilation."""
+    key = (
+        friction_mode,
+        substeps,
+        json.dumps([robot.to_dict(), plant.drive.to_dict(), plant.friction.to_dict()], sort_keys=True),
+    )
+    fn = _STEPS.get(key)
+    if fn is None:
+        import jax
+        import jax.numpy as jnp
+
+        from .. import sim
+
+        def step(st: Any, tau: Any, dt: Any) -> Any:
+            new = sim.plant_step(
+                robot,
+                plant,
+                sim.PlantState(st[:2], st[2:]),
+                tau,
+                dt,
+                friction_mode=friction_mode,
+                substeps=substeps,
+            )
+            return jnp.concatenate([new.q, new.qd])
+
+        fn = _STEPS[key] = jax.jit(step)
+    return fn
 
 
 class SimBoard:
@@ -87,23 +129,13 @@ class SimBoard:
 
     # ------------------------------------------------------------------ lifecycle
     def configure(self, art: ControllerArtifact) -> None:
-        import jax
-        import jax.numpy as jnp
-
-        from .. import sim
-
         robot = art.robot if self._robot is None else self._robot
         self.robot = robot
         self.plant = PlantParams(drive=art.drive, friction=self.friction)
-        mode, nsub = self.friction_mode, self.substeps
-
-        def step(q: Any, qd: Any, tau: Any, dt: Any) -> Any:
-            new = sim.plant_step(
-                robot, self.plant, sim.PlantState(q, qd), tau, dt, friction_mode=mode, substeps=nsub
-            )
-            return jnp.concatenate([new.q, new.qd])
-
-        self._step = jax.jit(step)
+        self._step = _compiled_step(robot, self.plant, self.friction_mode, self.substeps)
+        self._step_coarse = _compiled_step(
+            robot, self.plant, self.friction_mode, self.substeps * COARSE_FACTOR
+        )
         self.model = ScalarModel(robot)
         self.decoder = EncoderDecoder(art.drive, bits=art.counter_bits)
         d = art.drive
@@ -117,8 +149,9 @@ class SimBoard:
         self.state = np.array([q0[0], q0[1], self.qd0[0], self.qd0[1]], dtype=np.float64)
         self.tau = np.zeros(3)
         # compile (and check) once, off the loop's path
-        out = np.asarray(self._step(self.state[:2], self.state[2:], self.tau, np.float64(1e-3)))
-        if not np.all(np.isfinite(out)):
+        out = np.asarray(self._step(self.state, self.tau, np.float64(1e-3)))
+        out_c = np.asarray(self._step_coarse(self.state, self.tau, np.float64(COARSE_FACTOR * 1e-3)))
+        if not (np.all(np.isfinite(out)) and np.all(np.isfinite(out_c))):
             raise BoardError("sim: the plant step is not finite at the start pose")
         self._sense()
         self.configured = True
@@ -136,9 +169,14 @@ class SimBoard:
     def _advance(self, t: float) -> None:
         dt = t - self.t_last
         st = self.state
+        long_s = COARSE_FACTOR * self.max_step_s
         while dt > 1e-9:
-            h = dt if dt <= self.max_step_s else self.max_step_s
-            st = np.asarray(self._step(st[:2], st[2:], self.tau, np.float64(h)))
+            if dt > 2.0 * self.max_step_s:  # a late tick or a stall: same substep length, fewer calls
+                h = dt if dt <= long_s else long_s
+                st = np.asarray(self._step_coarse(st, self.tau, np.float64(h)))
+            else:
+                h = dt if dt <= self.max_step_s else self.max_step_s
+                st = np.asarray(self._step(st, self.tau, np.float64(h)))
             dt -= h
             self.steps += 1
         if not (

@@ -26,6 +26,7 @@ Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, d
       + w_sse   · mean over the last window of ‖e_k‖  steady-state error [m]
       + w_effort· mean_k ‖τ_cmd,k‖² / 3                 control effort [N²·m²]
       + w_tv    · Σ_k ‖τ_cmd,k+1 − τ_cmd,k‖₁ / T            chattering: total variation of τ [N·m/s]
+      + w_tv_end· the same over the steady-state window     chattering at rest (a limit cycle) [N·m/s]
       + w_band  · ‖e_band‖                             the stick–slip friction band [m] (below)
       + w_torque· mean_k Σ_i max(|τ_cmd,i| − ρ τ_lim,i, 0)²   torque-limit violation [N²·m²]
       + w_beta  · Σ_axes max(β_a K_a / C − (1 − margin), 0)²  β beyond the chattering limit
@@ -116,18 +117,21 @@ AGGREGATES: tuple[str, ...] = ("mean", "cvar", "max")
 class LossWeights:
     """Weights of the per-scenario loss (module docstring); hashable, static under jit.
 
-    Defaults make each term O(1) for the paper's gains on a 1 cm step: ∫‖e‖dt ≈ 1.3e-3 m·s
-    (× 1000), a steady-state error of 0.1 mm (× 1e4), mean τ² ≈ 0.05 N²m² (× 1), a chattering
-    total variation of ~800 N·m/s (× 1e-3, while a smooth loop has a few N·m/s); the penalties
-    are stiff (torque: 1000 per N²m² of excess, β: 10 per unit of relative excess).  The band
-    term has the steady-state error's weight: it is the steady-state error of the stick–slip plant.
+    Defaults make each term O(1) for the paper's gains on a 1 cm step: ∫‖e‖dt ≈ 2e-3 m·s
+    (× 1000), a steady-state error or friction band of 0.1 mm (× 1e4, × 3e4), mean τ² ≈ 0.15
+    N²m² (× 1); chattering is expensive — the paper's gains chatter during the transient at
+    ~700 N·m/s (× 1e-2 = 7), and a limit cycle at rest of ~150 N·m/s costs 1.5 more (tv_end).
+    The penalties are stiff (torque: 1000 per N²m² of excess over 0.8 × the limit, β: 10 per
+    unit² of relative excess).  The band weight is three times the steady-state error's: the
+    band is the stick–slip plant's steady-state error, which the smooth training plant lacks.
     """
 
     track: float = 1.0e3  #: per m·s of integrated tracking error
     sse: float = 1.0e4  #: per m of steady-state error
     effort: float = 1.0  #: per N²·m² of mean squared torque
-    band: float = 1.0e4  #: per m of stick–slip friction band
-    tv: float = 1.0e-3  #: per N·m/s of torque total variation
+    band: float = 3.0e4  #: per m of stick–slip friction band
+    tv: float = 1.0e-2  #: per N·m/s of torque total variation (whole run)
+    tv_end: float = 1.0e-2  #: per N·m/s of torque total variation in the steady-state window
     torque: float = 1.0e3  #: per N²·m² of mean squared excess over torque_margin × the limit
     torque_margin: float = 0.8  #: fraction ρ of the torque limit where the penalty starts
     beta: float = 10.0  #: per unit² of relative excess of βK over the chattering limit
@@ -501,12 +505,15 @@ def loss_components(
     err = _dist(q - target[:, None, :])
     steps = q.shape[-2]
     n = max(1, min(steps, int(round(weights.sse_window_s / dt))))
+    n_tv = min(max(n, 2), steps)
     excess = jnp.maximum(jnp.abs(tau_cmd) - weights.torque_margin * torque_limit[:, None, :], 0.0)
     return {
         "track": jnp.sum(err, axis=-1) * dt,
         "sse": jnp.mean(err[:, -n:], axis=-1),
         "effort": jnp.mean(jnp.mean(tau_cmd**2, axis=-1), axis=-1),
         "tv": jnp.sum(jnp.abs(jnp.diff(tau_cmd, axis=-2)), axis=(-2, -1)) / (max(steps - 1, 1) * dt),
+        "tv_end": jnp.sum(jnp.abs(jnp.diff(tau_cmd[:, -n_tv:], axis=-2)), axis=(-2, -1))
+        / (max(n_tv - 1, 1) * dt),
         "torque": jnp.mean(jnp.sum(excess**2, axis=-1), axis=-1),
     }
 

@@ -31,8 +31,10 @@ def _gains(g: Any) -> dict[str, list[float]]:
 
 def acceptance(paper: Evaluation, tuned: Evaluation, factor: float = 2.0) -> dict[str, Any]:
     """The issue's criteria on held-out scenarios: tuned ≥ ``factor``× better than the paper on
-    the objective and on the mean steady-state error, within the torque limits and the
-    chattering limit, nothing diverged."""
+    the objective and on the mean steady-state error, within the torque limits (max |τ_cmd| ≤
+    τ_lim) and the chattering limit (β ≤ β_max at every target), nothing diverged — and, as a
+    check that the chattering limit is not met on paper only, no more torque variation than the
+    paper's gains (whole-run mean and worst end-window value)."""
     p, t = paper.summary, tuned.summary
     loss_ratio = p["loss"] / t["loss"] if t["loss"] > 0 else float("inf")
     sse_ratio = (
@@ -48,6 +50,10 @@ def acceptance(paper: Evaluation, tuned: Evaluation, factor: float = 2.0) -> dic
         "within_torque_limit": bool(t["within_torque_limit"]),
         "chattering_ok": bool(t["chattering_ok"]),
         "no_divergence": bool(t["diverged"] == 0),
+        "chatter_not_worse_than_paper": bool(
+            t["torque_variation_nm_per_s"] <= p["torque_variation_nm_per_s"]
+            and t["torque_variation_end_max_nm_per_s"] <= max(p["torque_variation_end_max_nm_per_s"], 1e-9)
+        ),
         "factor": factor,
     }
     out["passed"] = all(
@@ -58,6 +64,7 @@ def acceptance(paper: Evaluation, tuned: Evaluation, factor: float = 2.0) -> dic
             "within_torque_limit",
             "chattering_ok",
             "no_divergence",
+            "chatter_not_worse_than_paper",
         )
     )
     return out

@@ -266,6 +266,8 @@ def optimise(
 ) -> OptimiseResult:
     """Adam on ``fun(θ) -> (loss, grad, info)`` with step rejection and early stopping (module doc).
 
+    The step size decays from ``learning_rate`` to a tenth of it over ``steps`` (cosine).
+
     ``info["diverged"] > 0`` counts as a failed evaluation like a non-finite value or gradient.
     """
     if not (isinstance(steps, int) and steps >= 1):
@@ -275,7 +277,10 @@ def optimise(
     theta = np.asarray(theta0, dtype=np.float64).copy()
     if theta.ndim != 1 or not np.all(np.isfinite(theta)):
         raise InvalidInputError(f"theta0 must be a finite vector, got {theta0!r}")
-    opt = optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(learning_rate))
+    # cosine decay from the learning rate to a tenth of it over the budget: large steps while far
+    # from the optimum, small ones near it (Adam alone oscillates there at a fixed rate)
+    schedule = optax.cosine_decay_schedule(learning_rate, decay_steps=steps, alpha=0.1)
+    opt = optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(schedule))
     state = opt.init(jnp.asarray(theta))
     history: list[dict] = []
     events: list[dict] = []
@@ -388,9 +393,10 @@ def evaluate(
     """Run ``gains`` on the held-out (or training) scenarios with ``problem.eval_config``.
 
     The loss is the training objective's formula (same weights, aggregation and β penalty with
-    the same C₀); ``summary["chattering_ok"]`` requires both β_a ≤ β_max at every
+    the same C₀).  ``summary["chattering_ok"]``: β_a ≤ β_max, the chattering limit, at every
     target (exact linear analysis, one sample of delay, :func:`redpar.verify.linear.beta_max_map`
-    at these Λ, K) and a median end-window torque variation below ``tv_limit`` N·m/s.
+    at these Λ, K); ``summary["limit_cycle_free"]``: in every scenario the torque variation over
+    the last 0.5 s stays below ``tv_limit`` N·m/s (no chattering once the end point has arrived).
     """
     from ..verify.linear import beta_max_map
 
@@ -433,7 +439,9 @@ def evaluate(
         "diverged": int(np.sum(diverged)),
         "beta_max_min": float(np.min(bmax)),
         "within_torque_limit": bool(np.max(ratio) <= 1.0),
-        "chattering_ok": bool(np.all(beta[None, :] <= bmax[:, None]) and np.median(tv_end) <= tv_limit),
+        "torque_variation_end_max_nm_per_s": float(np.max(tv_end)),
+        "chattering_ok": bool(np.all(beta[None, :] <= bmax[:, None])),
+        "limit_cycle_free": bool(np.max(tv_end) <= tv_limit),
         "n_scenarios": int(per.shape[0]),
     }
     return Evaluation(
