@@ -15,6 +15,7 @@ either method found.  Results go to stdout and ``--out`` (JSON).
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -100,6 +101,42 @@ def _value_and_grad_timing(args: argparse.Namespace) -> dict[str, Any]:
             "target_s": 0.3, "target_compile_s": 10.0}
 
 
+def _modes(args: argparse.Namespace) -> dict[str, Any]:
+    """Value-and-gradient time by differentiation mode, at a small size (compiles three times)."""
+    import jax
+    import jax.numpy as jnp
+
+    from redpar import sim
+    from redpar.tuning import ScenarioSpec, embedding, make_problem, pack
+
+    tune_mod = importlib.import_module("redpar.tuning.tune")  # the module (``tune`` is also a function)
+    cfg = sim.SimConfig(duration=args.duration, substeps=2, friction="smooth")
+    pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=args.seed), space="full",
+                      train_config=cfg)
+    a, b = embedding(pb.space)
+    th = jnp.asarray(a @ np.asarray(pack(pb.space, pb.reference, 100.0)) + b)
+    xs = (pb.model, pb.train, jnp.asarray(pb.beta_c0), pb.capacity_train)
+    out: dict[str, Any] = {"n_scenarios": int(pb.train.target.shape[0]), "duration_s": args.duration}
+    f_plain = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, False)[0]
+    f_remat = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, True)[0]
+    fns = {
+        "reverse_remat": jax.jit(jax.value_and_grad(lambda t: f_remat(t, *xs)[0])),
+        "reverse_plain": jax.jit(jax.value_and_grad(lambda t: f_plain(t, *xs)[0])),
+        "forward_jacfwd": jax.jit(
+            lambda t: (f_plain(t, *xs)[0], jax.jacfwd(lambda u: f_plain(u, *xs)[0])(t))
+        ),
+    }
+    for name, fn in fns.items():
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(th))
+        c = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(th + 1e-3))
+        out[name] = {"compile_s": c, "run_s": time.perf_counter() - t0}
+        print(f"  mode {name:<15} run {out[name]['run_s']:.3f} s, compile {c:.1f} s", flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench_tuning", description=__doc__.splitlines()[0])
     p.add_argument("--spaces", default="shared,full", help="comma-separated parameter spaces to compare")
@@ -112,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--vg-duration", type=float, default=3.0)
     p.add_argument("--vg-repeats", type=int, default=1)
     p.add_argument("--skip-vg", action="store_true", help="skip the 64 × 3 s value-and-gradient timing")
+    p.add_argument("--modes", action="store_true",
+                   help="also time reverse+remat, plain reverse and forward mode (3 more compilations)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="shrink everything (a smoke run)")
     p.add_argument("--out", default="out/bench_tuning.json")
@@ -130,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{vgt['value_and_grad_s']:.3f} s (compile {vgt['compile_s']:.1f} s); value only "
               f"{vgt['value_s']:.3f} s (compile {vgt['value_compile_s']:.1f} s); "
               f"ratio {vgt['grad_over_value']:.1f}", flush=True)
+    if args.modes:
+        print(f"differentiation modes, {args.n_train} scenarios × {args.duration} s:", flush=True)
+        result["modes"] = _modes(args)
     result["comparison"] = []
     for space in [s for s in args.spaces.split(",") if s]:
         r = _compare(space, args)

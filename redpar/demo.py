@@ -168,9 +168,10 @@ def _summary_lines(s: dict[str, Any]) -> list[str]:
         f" region       certified singularity-free area {_fmt(v['certified_area_m2'], '.3g', 1e4, ' cm²')}",
         f" reproduce    steady-state error PD {_fmt(r['pd_steady_state_error_m'], '.3g', 1e3, ' mm')}"
         f" vs SMC {_fmt(r['smc_steady_state_error_m'], '.3g', 1e3, ' mm')};"
-        f" rms torque PD {_fmt(r['pd_rms_torque_Nm'], '.3g')} / SMC {_fmt(r['smc_rms_torque_Nm'], '.3g')} N·m",
-        f" tune         Λ = {gains.get('lam', 'n/a')}, K = {gains.get('k', 'n/a')}, β = {gains.get('beta', 'n/a')}"
-        f"  (paper Λ = 7.5, K = 8)",
+        f" rms torque PD {_fmt(r['pd_rms_torque_Nm'], '.3g')} / SMC "
+        f"{_fmt(r['smc_rms_torque_Nm'], '.3g')} N·m",
+        f" tune         Λ = {gains.get('lam', 'n/a')}, K = {gains.get('k', 'n/a')}, "
+        f"β = {gains.get('beta', 'n/a')}  (paper Λ = 7.5, K = 8)",
         f"              held-out loss {_fmt(t['paper_loss'])} → {_fmt(t['tuned_loss'])}; steady-state error"
         f" {_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → {_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}",
         f" deploy       {d.get('ticks', 'n/a')} ticks, {d.get('overruns', 'n/a')} overruns; lateness p50/p99"
@@ -215,10 +216,12 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
               "## 3. Tuning", "",
               f"Tuned gains: `{json.dumps(t.get('gains'))}`. Held-out objective {_fmt(t['paper_loss'])} "
               f"(paper's gains) → {_fmt(t['tuned_loss'])} (tuned); steady-state error "
-              f"{_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → {_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}.", "",
+              f"{_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → "
+              f"{_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}.", "",
               *_figures(out / "tune", out), "",
               "## 4. Deploy (simulated board, real time)", "",
-              f"{d.get('ticks')} ticks, {d.get('overruns')} overruns, safety events {d.get('safety_events')}; "
+              f"{d.get('ticks')} ticks, {d.get('overruns')} overruns, "
+              f"safety events {d.get('safety_events')}; "
               f"lateness {d.get('lateness_us')} µs; compute {d.get('compute_us')} µs; final error "
               f"{_fmt(d.get('final_error_m'), '.3g', 1e3, ' mm')}. Summary: "
               "[deploy/summary.json](deploy/summary.json).", "",

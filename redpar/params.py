@@ -392,8 +392,12 @@ class SMCGains(_Params):
 
     ``lam`` (2,) 1/s: Λ of s = Λe + ė.  ``k`` (2,) N: K of the switching term.
     ``beta`` (2,) s/m: the tanh slope β (1/β is the boundary layer's half-width in s).
-    Paper: Λ = 7.5 I, K = 8 I; β is not given.  The default β = 40 lies inside the 1 kHz
-    sampled-loop stability limit (≈ 60 at (0.3, 0.1), SPEC.md §6).
+    Paper: Λ = 7.5 I, K = 8 I; β is not given.  The default β = 40 is chosen by analysis
+    (``redpar reproduce``): the boundary-layer SMC loop at (0.3, 0.1), sampled at 1 kHz with the
+    torque written in the same tick as the read (as the deploy loop does), is stable up to
+    β ≈ 62 for the paper's model and ≈ 78 with the rotor inertia, so β = 40 keeps a gain
+    margin of about 2.  With a full sample of computation delay (the conservative case that
+    ``redpar verify`` reports as ``beta_max``) the limit drops to ≈ 31 (SPEC.md §6).
     """
 
     lam: Any

@@ -34,8 +34,10 @@ KEYS = {
 }
 scalars = st.one_of(st.floats(allow_nan=False, allow_infinity=False, width=32), st.integers(-10, 10),
                     st.text(max_size=5), st.booleans())
-values = st.one_of(scalars, st.lists(scalars, max_size=4), st.lists(st.lists(scalars, max_size=3), max_size=4),
-                   st.dictionaries(st.text(string.ascii_letters, min_size=1, max_size=4), scalars, max_size=2))
+values = st.one_of(scalars, st.lists(scalars, max_size=4),
+                   st.lists(st.lists(scalars, max_size=3), max_size=4),
+                   st.dictionaries(st.text(string.ascii_letters, min_size=1, max_size=4), scalars,
+                                   max_size=2))
 
 
 @st.composite
@@ -88,23 +90,45 @@ def test_fuzzed_toml_through_the_cli(tmp_path_factory, capsys, doc):
     assert code in (0, EXIT_CODES["invalid_input"])
 
 
-ARG_WORDS = ["info", "verify", "reproduce", "tune", "export", "deploy", "demo", "--out", "--seed", "--json",
-             "--mode", "--params", "--budget", "--duration", "--board", "--artifact", "--gains", "-1,1,1",
-             "1,1", "abc", "-5", "0", "nan", "1e9", "/nonexistent/file.json", "--help", "comedi", "sim"]
+#: (command, option) pairs whose value the fuzzer corrupts; the rest of each command line is valid,
+#: so a clean rejection of the bad value is the only way the command can end quickly.
+OPTION_VALUES = {
+    ("verify", "--mode"): ["1,1", "2,1,1", "a,b,c", ""],
+    ("verify", "--params"): ["/nonexistent/p.toml"],
+    ("verify", "--seed"): ["abc", "1.5"],
+    ("reproduce", "--beta"): ["-5", "0", "abc", "nan"],
+    ("tune", "--budget"): ["0", "-3", "abc"],
+    ("tune", "--seed"): ["x"],
+    ("deploy", "--duration"): ["-1", "abc", "nan"],
+    ("deploy", "--board"): ["usb", ""],
+    ("deploy", "--artifact"): ["/nonexistent/controller.json"],
+    ("export", "--gains"): ["/nonexistent/tuned.json"],
+    ("export", "--target"): ["1,1", "0.3", "a,b", "nan,0.1"],
+    ("demo", "--duration"): ["-2", "abc"],
+    ("demo", "--budget"): ["0", "abc"],
+}
+OTHER = ["--json", "--seed", "3", "--mode", "1,1,1", "--out"]
 
 
 @FUZZ
-@given(args=st.lists(st.sampled_from(ARG_WORDS), min_size=1, max_size=4))
-def test_fuzzed_arguments_never_traceback(capsys, args):
-    # Commands that would do long work are never given a complete valid command line here:
-    # every list contains at least one bad or incomplete token, or is --help.
-    long_running = {"verify", "reproduce", "tune", "deploy", "demo"}
-    if args[0] in long_running and all(a in ("--json",) for a in args[1:]):
-        args = [*args, "--bogus-option"]
-    if args[0] in long_running and "--help" not in args and not any(
-            a in ("abc", "-5", "nan", "1e9", "/nonexistent/file.json", "1,1", "--bogus-option") for a in args):
-        args = [*args, "--bogus-option"]
+@given(key=st.sampled_from(sorted(OPTION_VALUES)), data=st.data())
+def test_bad_option_values_exit_cleanly(tmp_path_factory, capsys, key, data):
+    cmd, opt = key
+    bad = data.draw(st.sampled_from(OPTION_VALUES[key]))
+    out = str(tmp_path_factory.mktemp("o"))
+    args = [cmd, opt, bad, "--out", out]
+    if cmd == "deploy" and opt != "--artifact":
+        args += ["--artifact", "/nonexistent/controller.json"]
     code = main(args)
+    err = capsys.readouterr().err
+    _cli_is_clean(code, err)
+    assert code in (EXIT_CODES["usage"], EXIT_CODES["invalid_input"], EXIT_CODES["artifact"]), (args, err)
+
+
+@FUZZ
+@given(words=st.lists(st.sampled_from([*OTHER, "abc", "-5", "1,2,3", "--bogus", "x.toml"]), max_size=4))
+def test_fuzzed_info_arguments_never_traceback(capsys, words):
+    code = main(["info", *words])
     err = capsys.readouterr().err
     _cli_is_clean(code, err)
 

@@ -82,15 +82,17 @@ class SimBoard:
         robot: the true robot (default: the artifact's model robot); the plant adds the rotor inertia.
         friction: joint friction of the plant (default :class:`~redpar.params.FrictionParams` defaults).
         friction_mode: ``"stick_slip"`` (default), ``"smooth"`` or ``"none"`` (see :mod:`redpar.sim`).
-        substeps: RK4 substeps per plant step (2: h ≤ 0.5 ms; the closed-loop simulation uses 4 — the
-            board's plant step runs on the loop's thread every tick, and on a 2-core machine its cost,
-            about 60 µs for 2 substeps against 100 µs for 4, matters more than the last digits of the
-            integration);
-            max_step_s: the longest interval integrated in one step [s].
+        substeps: RK4 substeps per plant step (2, of at most ``max_step_s``: h ≤ 0.5 ms at 1 kHz; the
+            closed-loop simulation uses 4 of 0.25 ms — the board's plant step runs on the loop's thread every
+            tick, and on a 2-core machine its cost, about 60 µs for 2 substeps against 100 µs for 4, matters
+            more than the last digits of the integration).
+        max_step_s: the nominal step [s]: an interval up to twice this is one call of the compiled step
+            (normally one per tick); longer ones are integrated ``COARSE_FACTOR`` steps per call.
         hold_s: a write later than this after the last read first integrates the plant with the old torque
-            up to the write (a stall between read and write has its physical effect); a prompt write (the
-            compute time, tens of µs) switches the torque without a plant step, which halves the board's
-            cost per tick.
+            up to the write (a stall between read and write has its physical effect); a prompt write
+            switches the torque without a plant step (the read → write delay, the read's own cost plus the
+            controller's, then acts as the computation delay that the closed-loop simulation models with
+            one sample of delay).
         clock: the time source (a :class:`~redpar.deploy.clock.VirtualClock` makes the run faster than real
             time).
     """
@@ -104,7 +106,7 @@ class SimBoard:
         friction_mode: str = "stick_slip",
         substeps: int = 2,
         max_step_s: float = 1e-3,
-        hold_s: float = 2e-4,
+        hold_s: float = 1e-3,
         clock: Clock | None = None,
     ) -> None:
         self.name = "sim"
@@ -174,8 +176,8 @@ class SimBoard:
             if dt > 2.0 * self.max_step_s:  # a late tick or a stall: same substep length, fewer calls
                 h = dt if dt <= long_s else long_s
                 st = np.asarray(self._step_coarse(st, self.tau, np.float64(h)))
-            else:
-                h = dt if dt <= self.max_step_s else self.max_step_s
+            else:  # one call per tick: up to two nominal steps (substeps of at most max_step_s)
+                h = dt
                 st = np.asarray(self._step(st, self.tau, np.float64(h)))
             dt -= h
             self.steps += 1
@@ -211,14 +213,15 @@ class SimBoard:
                 self._advance(t)
             if self.latched:
                 return
-            tau = np.empty(3)
+            vals = []
             for i in range(3):
                 v = self.dac.torque(i, int(codes[i]))
                 lim = self.tau_limit[i]
-                tau[i] = lim if v > lim else (-lim if v < -lim else v)
-            if not np.array_equal(tau, self.tau):
-                self.torque_events.append((t, (float(tau[0]), float(tau[1]), float(tau[2]))))
-            self.tau = tau
+                vals.append(lim if v > lim else (-lim if v < -lim else v))
+            new = (vals[0], vals[1], vals[2])
+            if new != self.torque_events[-1][1]:
+                self.torque_events.append((t, new))
+                self.tau = np.array(new)
 
     def zero_outputs(self) -> None:
         if not self.configured:

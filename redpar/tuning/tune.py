@@ -1,12 +1,15 @@
 """Gradient-based tuning of the SMC through the differentiable closed loop (optax).
 
 θ = log of (Λ_x, Λ_y, K_x, K_y, β_x, β_y[, f_c]) (:mod:`redpar.tuning.objective`), optimised by
-Adam (``optax.adam`` after global-norm clipping) on the training scenarios with the smooth
-friction model, then evaluated on the held-out scenarios with the stick–slip plant.
+Adam (``optax.adam`` with a cosine-decayed step, after global-norm clipping) on the training
+scenarios with the smooth friction model, then evaluated on the held-out scenarios with the
+stick–slip plant.
 
 Differentiation mode (chosen by measurement, ``benchmarks/bench_tuning.py``): reverse mode
 through the ``lax.scan`` of :func:`redpar.tuning.rollout.rollout` with the tick wrapped in
-``jax.checkpoint``.  On this project's 2 shared CPU cores, for 16 scenarios × 1 s it ran in
+``jax.checkpoint``.  On this project's 2 shared CPU cores (load average ≈ 5 from other jobs;
+4 RK4 substeps; ``python -m benchmarks.bench_tuning --modes`` re-measures), for 16 scenarios × 1 s
+it ran in
 3.8 s (64 s compile) against 4.8 s (99 s compile) for plain reverse mode through
 :func:`redpar.sim.simulate_batch` and 18.7 s (113 s compile) for forward mode (``jax.jacfwd``,
 6 parameters): forward mode carries one tangent per parameter through the whole model, which
