@@ -96,7 +96,7 @@ print("tuned Λ", np.round(g.lam, 3), "K", np.round(g.k, 3), "β", np.round(g.be
 paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
 tuned = evaluate(problem, result.gains, result.cutoff_hz)
 for key in ("loss", "steady_state_error_m", "friction_band_m", "torque_variation_nm_per_s", "max_torque_ratio",
-            "beta_max_min", "chattering_ok"):
+            "chattering_margin_min", "chattering_ok"):
     print(f"{key:<28} paper {paper.summary[key]!s:<24.10} tuned {tuned.summary[key]!s:.10}")
 
 i = int(np.argmax(paper.sse_m))

@@ -134,6 +134,41 @@ def _safe_sqrt(x: Array) -> Array:
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
 
 
+# Cephes' rational minimax approximation of atan on [−tan(π/8), tan(π/8)] (relative error
+# ≈ 1e-16): atan(w) = w + w·z·P(z)/Q(z), z = w².
+_ATAN_P = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+           -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q = (2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+           4.853903996359136964868e2, 1.945506571482613964425e2)
+_TAN_PI_8 = 0.41421356237309503
+
+
+def _atan2(y: Array, x: Array) -> Array:
+    """atan2(y, x) ∈ [−π, π] (the same conventions as ``jnp.arctan2``, signed zeros included),
+    as elementwise polynomial arithmetic with one range reduction and two divisions.
+
+    XLA:CPU lowers float64 ``atan2`` to a scalar kernel it cannot fuse or vectorise (≈ 3× the
+    cost of this, and half the run time of :func:`model_terms_batch`).  Agrees with
+    ``jnp.arctan2`` to ≈ 2 ulp; its derivative is the rational's, equal to the exact one to
+    ≈ 1e-15 relative.  atan2(0, 0) = 0 (±0, ±π for signed zeros, as the C library).
+    """
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    hi = jnp.maximum(ax, ay)
+    lo = jnp.minimum(ax, ay)
+    big = lo > _TAN_PI_8 * hi  # atan(lo/hi) > π/8: reduce by atan((t − 1)/(t + 1)) = atan t − π/4
+    num = jnp.where(big, lo - hi, lo)
+    den = jnp.where(big, lo + hi, hi)
+    w = _safe_div(num, den)
+    z = w * w
+    pz = (((_ATAN_P[0] * z + _ATAN_P[1]) * z + _ATAN_P[2]) * z + _ATAN_P[3]) * z + _ATAN_P[4]
+    qz = ((((z + _ATAN_Q[0]) * z + _ATAN_Q[1]) * z + _ATAN_Q[2]) * z + _ATAN_Q[3]) * z + _ATAN_Q[4]
+    a = w + w * (z * pz / qz)
+    a = jnp.where(big, a + 0.25 * np.pi, a)  # atan(lo/hi) ∈ [0, π/4]
+    a = jnp.where(ay > ax, 0.5 * np.pi - a, a)
+    a = jnp.where(jnp.signbit(x), np.pi - a, a)
+    return jnp.copysign(a, y)
+
+
 def _sym2_eigvals(a: Array, b: Array, c: Array) -> tuple[Array, Array]:
     """Eigenvalues (λ_min, λ_max) of the symmetric 2×2 matrix [[a, b], [b, c]]."""
     mean = 0.5 * (a + c)
@@ -285,8 +320,8 @@ def inverse_kinematics(p: RobotParams, q: Vec2) -> tuple[Vec3, Vec3]:
     """
     q = _check_pose(p, q, nonsingular=False)
     g = _arm_geometry(p, q)
-    theta = jnp.arctan2(g.v[:, 1], g.v[:, 0])
-    alpha = jnp.arctan2(g.sin_alpha, g.cos_alpha)
+    theta = _atan2(g.vy, g.vx)
+    alpha = _atan2(g.sin_alpha, g.cos_alpha)
     return theta, alpha
 
 
@@ -557,7 +592,7 @@ def _model_terms(p: RobotParams, q: Vec2, qd: Vec2) -> ModelTerms:
     mass, cor = _mass_coriolis(p, g, j, jd, th_d, al_d)
     mg = _margins(g, j)
     valid = g.reachable & jnp.all(mg.sin_alpha >= SINGULAR_TOL) & (mg.sigma_min_u >= SINGULAR_TOL)
-    return ModelTerms(jnp.arctan2(g.vy, g.vx), jnp.arctan2(g.sin_alpha, g.cos_alpha), j.all(), jd.all(),
+    return ModelTerms(_atan2(g.vy, g.vx), _atan2(g.sin_alpha, g.cos_alpha), j.all(), jd.all(),
                       mass, cor, _gravity(p, g, j), mg, valid)
 
 
@@ -631,14 +666,16 @@ def _workspace_terms(p: RobotParams, q: Vec2, qd: Vec2) -> WorkspaceTerms:
     g = jax.lax.optimization_barrier(_arm_geometry(p, q))
     j = jax.lax.optimization_barrier(_jacobians(p, g))
     jd, th_d, al_d = jax.lax.optimization_barrier(_jacobian_dots(p, g, j, qd))
-    mass, cor = _mass_coriolis(p, g, j, jd, th_d, al_d)
+    # the entries themselves: stacking them into 2×2 matrices and slicing them out again
+    # leaves (2, n) concatenations in the compiled program that recompute the whole chain
+    m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy = _mass_coriolis_entries(
+        p, g, j, jd, th_d, al_d, *joint_mass_matrices(p, g.cos_alpha))
     mg = _margins(g, j)
     ok_sin = mg.sin_alpha >= SINGULAR_TOL
     valid = g.reachable & ok_sin[0] & ok_sin[1] & ok_sin[2] & (mg.sigma_min_u >= SINGULAR_TOL)
     return WorkspaceTerms(
-        jnp.arctan2(g.vy, g.vx), jnp.arctan2(g.sin_alpha, g.cos_alpha), j.jx, j.jy, j.ax, j.ay,
-        jd.jx, jd.jy, jd.ax, jd.ay, mass[0, 0], mass[0, 1], mass[1, 1],
-        cor[0, 0], cor[0, 1], cor[1, 0], cor[1, 1], mg.sin_alpha, mg.sigma_min_u, mg.sigma_min_j,
+        _atan2(g.vy, g.vx), _atan2(g.sin_alpha, g.cos_alpha), j.jx, j.jy, j.ax, j.ay,
+        jd.jx, jd.jy, jd.ax, jd.ay, m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy, mg.sin_alpha, mg.sigma_min_u, mg.sigma_min_j,
         mg.cond_j, valid)
 
 

@@ -34,6 +34,7 @@ from redpar.tuning import (
     beta_limit_constants,
     beta_penalty,
     chattering_limit,
+    chattering_scale,
     controller_model,
     embedding,
     evaluate,
@@ -185,6 +186,13 @@ def test_beta_limit_surrogate_tracks_exact_limit():
     g_out = SMCGains(lam=7.5, k=8.0, beta=1.2 * lim / 8.0)
     assert float(beta_penalty(g_in, c, 0.1)) == 0.0
     assert float(beta_penalty(g_out, c, 0.1)) == pytest.approx(2 * (1.2 - 0.9) ** 2, rel=1e-12)
+    # the exact check used on held-out scenarios depends on K·β only, and is β_max/β for equal axes
+    s_paper = chattering_scale(model, SMCGains.paper(), pts)
+    np.testing.assert_allclose(s_paper, exact_ref / SMCGains.PAPER_BETA, rtol=1e-4)
+    np.testing.assert_allclose(chattering_scale(model, SMCGains(lam=7.5, k=4.0, beta=80.0), pts), s_paper,
+                               rtol=1e-4)
+    s_axes = chattering_scale(model, SMCGains(lam=7.5, k=(8.0, 4.0), beta=(40.0, 40.0)), pts)
+    assert np.all(s_axes > s_paper)  # a softer y axis leaves more room
 
 
 # --------------------------------------------------------------------------- gradient

@@ -38,6 +38,7 @@ from .tune import OptimiseResult as OptimiseResult
 from .tune import TuneConfig as TuneConfig
 from .tune import TuneResult as TuneResult
 from .tune import TuningProblem as TuningProblem
+from .tune import chattering_scale as chattering_scale
 from .tune import evaluate as evaluate
 from .tune import make_objective as make_objective
 from .tune import make_problem as make_problem

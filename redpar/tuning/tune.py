@@ -60,6 +60,7 @@ __all__ = [
     "TuneConfig",
     "TuneResult",
     "TuningProblem",
+    "chattering_scale",
     "evaluate",
     "make_objective",
     "make_problem",
@@ -366,7 +367,8 @@ class Evaluation(NamedTuple):
 
     Per-scenario arrays (B,): ``loss``, ``sse_m``, ``track_ms``, ``tv`` [N·m/s, whole run],
     ``tv_end`` [N·m/s, last 0.5 s], ``max_torque_ratio`` (max |τ_cmd| / τ_lim), ``saturated_ticks``,
-    ``diverged``; ``beta_max`` (B,) the exact chattering limit at each target for these Λ, K;
+    ``diverged``; ``beta_max`` (B, 2) the exact per-axis chattering limit at each target
+    (:func:`chattering_scale` × β);
     ``targets`` (B, 2) m;
     ``summary``: aggregates (dict of floats); ``trajectory``: the batched
     :class:`~redpar.sim.Trajectory` (for plots).
@@ -396,13 +398,11 @@ def evaluate(
     """Run ``gains`` on the held-out (or training) scenarios with ``problem.eval_config``.
 
     The loss is the training objective's formula (same weights, aggregation and β penalty with
-    the same C₀).  ``summary["chattering_ok"]``: β_a ≤ β_max, the chattering limit, at every
-    target (exact linear analysis, one sample of delay, :func:`redpar.verify.linear.beta_max_map`
-    at these Λ, K); ``summary["limit_cycle_free"]``: in every scenario the torque variation over
+    the same C₀).  ``summary["chattering_ok"]``: the tanh slopes are within the chattering limit
+    at every target, exactly (:func:`chattering_scale` ≥ 1); ``beta_max`` (B, 2) are the per-axis
+    limits β_a·scale; ``summary["limit_cycle_free"]``: in every scenario the torque variation over
     the last 0.5 s stays below ``tv_limit`` N·m/s (no chattering once the end point has arrived).
     """
-    from ..verify.linear import beta_max_map
-
     if which not in ("heldout", "train"):
         raise InvalidInputError(f"which must be 'heldout' or 'train', got {which!r}")
     batch = problem.scenarios.heldout if which == "heldout" else problem.scenarios.train
@@ -421,10 +421,7 @@ def evaluate(
     lim = np.asarray(batch.plant.drive.torque_limit)
     ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
     tv_end = np.asarray(sim.total_variation(traj.tau_cmd, cfg.dt, window_s=0.5))
-    bmax = beta_max_map(
-        problem.model, gains, np.asarray(batch.target), plant=problem.model, delay_samples=1, rtol=1e-4
-    )
-    beta = np.asarray(gains.beta)
+    bmax = chattering_scale(problem.model, gains, np.asarray(batch.target))[:, None] * np.asarray(gains.beta)
     diverged = np.asarray(traj.diverged)
     sse = np.asarray(comp["sse"])
     summary = {
@@ -440,10 +437,11 @@ def evaluate(
         "max_torque_ratio": float(np.max(ratio)),
         "saturated_ticks": int(np.sum(np.asarray(traj.saturation_count))),
         "diverged": int(np.sum(diverged)),
-        "beta_max_min": float(np.min(bmax)),
+        "chattering_margin_min": float(np.min(bmax / np.asarray(gains.beta))),
+        "beta_max_min": [float(v) for v in np.min(bmax, axis=0)],
         "within_torque_limit": bool(np.max(ratio) <= 1.0),
         "torque_variation_end_max_nm_per_s": float(np.max(tv_end)),
-        "chattering_ok": bool(np.all(beta[None, :] <= bmax[:, None])),
+        "chattering_ok": bool(np.all(bmax >= np.asarray(gains.beta))),
         "limit_cycle_free": bool(np.max(tv_end) <= tv_limit),
         "n_scenarios": int(per.shape[0]),
     }
@@ -461,6 +459,25 @@ def evaluate(
         summary=summary,
         trajectory=traj,
     )
+
+
+def chattering_scale(model: RobotParams, gains: SMCGains, points: Any) -> np.ndarray:
+    """The largest factor s (n,) by which the slopes β_a (per axis) may be scaled at each of
+    ``points`` (n, 2) m before the sampled SMC loop loses stability (the chattering limit).
+
+    Linearised in its boundary layer the switching term −K_a tanh(β_a s_a) is −K_aβ_a s_a, so the
+    loop depends on K and β only through the products K_aβ_a.  The gain set (Λ, K_aβ_a, β = 1)
+    therefore has the same linearisation as ``gains`` at scale 1, and
+    :func:`redpar.verify.linear.beta_max_map` (one sample of delay, the nominal plant) on it
+    returns s directly.  ``gains`` are within the limit iff s ≥ 1; for equal axes
+    s = β_max/β.
+    """
+    from ..verify.linear import beta_max_map
+
+    kb = np.asarray(gains.k) * np.asarray(gains.beta)
+    equiv = SMCGains(lam=np.asarray(gains.lam), k=kb, beta=1.0)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return beta_max_map(model, equiv, pts, plant=model, delay_samples=1, rtol=1e-5, beta_lo=1e-3, beta_hi=1e3)
 
 
 # --------------------------------------------------------------------------- tune
