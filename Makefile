@@ -1,5 +1,7 @@
 # redpar: two-command quick start.  `make demo` and `make test` both create .venv on first use.
 PYTHON ?= python3
+# e.g. VENV_FLAGS=--system-site-packages on the lab PC, so the venv sees Debian's python3-comedilib
+VENV_FLAGS ?=
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.redpar-installed
@@ -9,7 +11,7 @@ OUT    ?= out
 
 # Re-install only when pyproject.toml changes (the stamp is newer than it otherwise).
 $(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
+	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
