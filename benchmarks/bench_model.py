@@ -11,6 +11,7 @@ Targets (issue 2): ≥ 5e6 points/s and ≥ 4× NumPy on a 2-core machine.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -36,12 +37,16 @@ def workspace_points(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return out[:n], rng.uniform(-0.5, 0.5, size=(n, 2))
 
 
-def _median_time(fn, repeats: int) -> float:
-    ts = []
+def _median_time(fn, repeats: int, cpu: list[float] | None = None) -> float:
+    """Median wall time of ``repeats`` calls; their median CPU time (all threads) into ``cpu``."""
+    ts, cs = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    if cpu is not None:
+        cpu.append(statistics.median(cs))
     return statistics.median(ts)
 
 
@@ -57,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(p, qj, qdj))
     compile_s = time.perf_counter() - t0
-    t_jax = _median_time(lambda: jax.block_until_ready(fn(p, qj, qdj)), args.repeats)
+    cpu_jax: list[float] = []
+    t_jax = _median_time(lambda: jax.block_until_ready(fn(p, qj, qdj)), args.repeats, cpu_jax)
     ref = full_model_numpy(p, q, qd)
     t_np = _median_time(lambda: full_model_numpy(p, q, qd), max(1, args.repeats // 2))
     got = {"theta": out.theta, "alpha": out.alpha, "W": out.jacobian_all, "Wdot": out.jacobian_all_dot,
@@ -68,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"points: {n:,}  devices: {jax.device_count()} x {jax.devices()[0].platform}  float64")
     print(f"jax   (jit+vmap): {n / t_jax:14,.0f} points/s   median {t_jax * 1e3:8.1f} ms  "
           f"(compile+first {compile_s:.2f} s)")
+    print(f"      CPU time (all threads): median {cpu_jax[0] * 1e3:8.1f} ms  "
+          f"(wall/CPU {t_jax / cpu_jax[0]:.2f}: < 1 when both cores were free), "
+          f"load {os.getloadavg()[0]:.2f}")
     print(f"numpy (vectorised): {n / t_np:12,.0f} points/s   median {t_np * 1e3:8.1f} ms")
     print(f"ratio jax/numpy: {t_np / t_jax:.1f}x   max relative difference: {worst:.2e}")
     ok = worst < 1e-9

@@ -9,22 +9,47 @@ Printed: the compile time (first call minus a run), the best wall time of ``repe
 aggregated control steps per second (scenarios × ticks / wall time), the same per CPU-second
 (robust on a shared machine), and the model evaluations per second this implies.  Target
 (issue 4): ≥ 2e6 control steps/s on 2 cores after compilation.
+
+Both cores: XLA:CPU runs the loop's small kernels (a few hundred elements each) on one thread,
+so the benchmark exposes one XLA host device per core (``XLA_FLAGS=
+--xla_force_host_platform_device_count=N``, N = ``os.cpu_count()``, set before JAX starts; if
+JAX was already started with one device, the benchmark re-runs itself in a fresh process) and
+shards the scenario batch across them (``jax.sharding.NamedSharding`` on the leading axis: the
+scenarios are independent, so each device runs its share of the same compiled loop).
+``--devices 1`` measures one device.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import time
 from typing import Any
 
-import jax
-import numpy as np
+_DEVICE_FLAG = "--xla_force_host_platform_device_count"
 
-import redpar  # noqa: F401  (float64)
-from redpar import control, sim
-from redpar.params import RobotParams, SMCGains
+
+def _jax_started() -> bool:
+    if "jax" not in sys.modules:
+        return False
+    from jax._src import xla_bridge
+
+    return bool(xla_bridge.backends_are_initialized())
+
+
+if not _jax_started() and _DEVICE_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + f" {_DEVICE_FLAG}={max(1, os.cpu_count() or 1)}").strip()
+
+import jax  # noqa: E402  (after XLA_FLAGS)
+import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
+
+import redpar  # noqa: E402,F401  (float64)
+from redpar import control, sim  # noqa: E402
+from redpar.params import RobotParams, SMCGains  # noqa: E402
 
 #: Model evaluations (redpar.model_jax.task_dynamics) per control tick: 4 substeps × 4 RK4
 #: stages in the plant, 1 in the SMC law (measurement FK/IK and the divergence test are extra).
@@ -40,13 +65,25 @@ def scenarios(n: int) -> sim.Scenario:
                                 for a in phi])
 
 
+def shard(sc: sim.Scenario, n_devices: int) -> tuple[sim.Scenario, int]:
+    """The batch split over the first ``n_devices`` devices (fewer if they do not divide it)."""
+    n = int(np.shape(sc.q0)[0])
+    k = max(1, min(n_devices, jax.device_count()))
+    while n % k:
+        k -= 1
+    if k == 1:
+        return sc, 1
+    mesh = Mesh(np.array(jax.devices()[:k]), ("scenario",))
+    return jax.device_put(sc, NamedSharding(mesh, PartitionSpec("scenario"))), k
+
+
 def run(n_scenarios: int = 256, duration: float = 3.0, friction: str = "smooth",
-        repeats: int = 3) -> dict[str, Any]:
+        repeats: int = 3, devices: int | None = None) -> dict[str, Any]:
     """Measure; returns the numbers printed by :func:`main`."""
     cfg = sim.SimConfig(duration=duration, friction=friction)
     robot = RobotParams.paper()
     gains = SMCGains.paper()
-    sc = scenarios(n_scenarios)
+    sc, n_dev = shard(scenarios(n_scenarios), jax.device_count() if devices is None else devices)
     runner = sim.make_batch_simulator(control.smc_controller, cfg)
     t0 = time.perf_counter()
     jax.block_until_ready(runner(robot, gains, sc))
@@ -65,7 +102,7 @@ def run(n_scenarios: int = 256, duration: float = 3.0, friction: str = "smooth",
         "compile_s": first - best, "run_s": best, "cpu_s": min(cpus),
         "steps_per_s": steps / best, "steps_per_cpu_s": steps / min(cpus),
         "model_evals_per_s": steps * MODEL_EVALS_PER_TICK / best,
-        "diverged": int(np.asarray(traj.diverged).sum()),
+        "diverged": int(np.asarray(traj.diverged).sum()), "devices": n_dev,
         "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
 
@@ -77,10 +114,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--friction", choices=sim.FRICTION_MODES, default="smooth")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--devices", type=int, default=None, help="XLA devices to shard over (default: all)")
     args = ap.parse_args([] if argv is None else argv)
-    r = run(args.scenarios, args.duration, args.friction, args.repeats)
+    cores = os.cpu_count() or 1
+    if jax.device_count() < min(cores, args.devices or cores) and not os.environ.get("_REDPAR_BENCH_CHILD"):
+        # JAX was started (by another benchmark in this process) with fewer devices than cores
+        env = dict(os.environ, _REDPAR_BENCH_CHILD="1",
+                   XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + f" {_DEVICE_FLAG}={cores}").strip())
+        print(f"(re-running in a fresh process with {cores} XLA host devices)", flush=True)
+        cmd = [sys.executable, "-m", "benchmarks.bench_sim", *(argv or [])]
+        return subprocess.run(cmd, env=env, check=False).returncode
+    r = run(args.scenarios, args.duration, args.friction, args.repeats, args.devices)
     print(f"closed loop: {r['scenarios']} scenarios x {r['ticks']} ticks (1 kHz, {r['substeps']} RK4 "
-          f"substeps, friction={r['friction']}, SMC), {r['cpus']} CPUs, load {r['load_avg_1min']}")
+          f"substeps, friction={r['friction']}, SMC), {r['cpus']} CPUs, load {r['load_avg_1min']}, "
+          f"sharded over {r['devices']} XLA device(s)")
     print(f"  compile        {r['compile_s']:8.2f} s")
     print(f"  run (best of {args.repeats}) {r['run_s']:8.3f} s wall, {r['cpu_s']:.3f} s CPU")
     print(f"  control steps  {r['steps_per_s']:12.4g} /s aggregated  "

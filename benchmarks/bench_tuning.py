@@ -46,7 +46,8 @@ def _compare(space: str, args: argparse.Namespace) -> dict[str, Any]:
     cfg = sim.SimConfig(duration=args.duration, substeps=2, friction="smooth")
     pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=args.seed), space=space,
                       train_config=cfg)
-    g = tune(pb, TuneConfig(budget=args.grad_budget, progress=False, patience=args.grad_budget))
+    g = tune(pb, TuneConfig(budget=args.grad_budget, learning_rate=args.lr, progress=False,
+                            patience=args.grad_budget))
     nm_budget = args.nm_budget if space == "full" else max(10, args.nm_budget // 2)
     nm = nelder_mead(pb, budget=nm_budget)
     best = min(g.run.loss, nm.loss)
@@ -142,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spaces", default="shared,full", help="comma-separated parameter spaces to compare")
     p.add_argument("--n-train", type=int, default=8, help="training scenarios in the comparison")
     p.add_argument("--duration", type=float, default=0.6, help="training horizon in the comparison [s]")
-    p.add_argument("--grad-budget", type=int, default=30, help="gradient steps")
+    p.add_argument("--grad-budget", type=int, default=40, help="gradient steps")
+    p.add_argument("--lr", type=float, default=0.25, help="Adam's learning rate (log-gain units)")
     p.add_argument("--nm-budget", type=int, default=300,
                    help="Nelder–Mead evaluations at the full set (half at 3 parameters)")
     p.add_argument("--vg-scenarios", type=int, default=64)

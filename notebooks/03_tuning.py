@@ -33,6 +33,7 @@ import numpy as np
 from redpar import sim
 from redpar.params import SMCGains
 from redpar.tuning import (
+    LossWeights,
     ScenarioSpec,
     TuneConfig,
     chattering_limit,
@@ -47,8 +48,9 @@ from redpar.tuning.baselines import beta_grid
 BUDGET = int(os.environ.get("REDPAR_TUNING_BUDGET", "6"))
 train_cfg = sim.SimConfig(duration=0.3, substeps=2, friction="smooth")
 eval_cfg = sim.SimConfig(duration=1.0, substeps=4, friction="stick_slip")
+# a 0.1 s steady-state window: the last third of the short training horizon
 problem = make_problem(ScenarioSpec(n_train=4, n_heldout=6, seed=0), space="full",
-                       train_config=train_cfg, eval_config=eval_cfg)
+                       weights=LossWeights(sse_window_s=0.1), train_config=train_cfg, eval_config=eval_cfg)
 d = problem.scenarios.draws
 print("training targets [m]:\n", np.round(d["target"][:4], 4))
 print("friction scale", np.round(d["friction_scale"], 2), "\nend-effector mass [kg]",
@@ -104,7 +106,8 @@ fig, ax = plt.subplots(figsize=(6, 3))
 for name, ev in (("paper", paper), ("tuned", tuned)):
     tr = ev.trajectory
     err = np.linalg.norm(np.asarray(tr.q[i]) - ev.targets[i], axis=-1)
-    ax.semilogy(np.asarray(tr.t[i]), np.maximum(err, 1e-7) * 1e3, label=name)
+    t = np.arange(err.shape[0]) * eval_cfg.dt
+    ax.semilogy(t, np.maximum(err, 1e-7) * 1e3, label=name)
 ax.set_xlabel("t [s]")
 ax.set_ylabel("‖q − q_d‖ [mm]")
 ax.legend()

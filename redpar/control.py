@@ -76,11 +76,25 @@ def smc_force(p: RobotParams, gains: SMCGains, q: Vec2, qd: Vec2, q_des: Vec2,
     qd_des = jnp.zeros(2) if qd_des is None else qd_des
     qdd_des = jnp.zeros(2) if qdd_des is None else qdd_des
     dyn = mj.task_dynamics(p, q, qd) if dyn is None else dyn
-    e = q - q_des
-    s = gains.lam * e + (qd - qd_des)
-    qd_r = qd_des - gains.lam * e
-    qdd_r = qdd_des - gains.lam * (qd - qd_des)
-    return dyn.mass @ qdd_r + dyn.coriolis @ qd_r + dyn.gravity - gains.k * jnp.tanh(gains.beta * s)
+    m, c, n = dyn.mass, dyn.coriolis, dyn.gravity
+    fx, fy = _smc_force_entries(gains, (m[0, 0], m[0, 1], m[1, 0], m[1, 1]),
+                                (c[0, 0], c[0, 1], c[1, 0], c[1, 1]), (n[0], n[1]),
+                                q - q_des, qd - qd_des, qd_des, qdd_des)
+    return jnp.stack([fx, fy])
+
+
+def _smc_force_entries(gains: SMCGains, m: tuple[Any, ...], c: tuple[Any, ...], n: tuple[Any, Any],
+                       e: Any, ed: Any, qd_des: Any, qdd_des: Any) -> tuple[Any, Any]:
+    """The SMC law (26) in components: M̂ q̈_r + Ĉ q̇_r + N̂ − K tanh(β s), s = Λe + ė,
+    q̇_r = q̇_d − Λe, q̈_r = q̈_d − Λė.  ``m``, ``c``: (xx, xy, yx, yy) entries; ``n``: (x, y);
+    ``e``, ``ed``, ``qd_des``, ``qdd_des``: pairs (x, y) (indexable), any common shape."""
+    lam, k, beta = gains.lam, gains.k, gains.beta
+    sx, sy = lam[0] * e[0] + ed[0], lam[1] * e[1] + ed[1]
+    rvx, rvy = qd_des[0] - lam[0] * e[0], qd_des[1] - lam[1] * e[1]
+    rax, ray = qdd_des[0] - lam[0] * ed[0], qdd_des[1] - lam[1] * ed[1]
+    fx = (m[0] * rax + m[1] * ray) + (c[0] * rvx + c[1] * rvy) + n[0] - k[0] * jnp.tanh(beta[0] * sx)
+    fy = (m[2] * rax + m[3] * ray) + (c[2] * rvx + c[3] * rvy) + n[1] - k[1] * jnp.tanh(beta[1] * sy)
+    return fx, fy
 
 
 def smc_force_printed_eq28(p: RobotParams, gains: SMCGains, q: Vec2, qd: Vec2, q_des: Vec2,
@@ -164,6 +178,47 @@ def smc_controller(p: RobotParams, gains: SMCGains, *, distribution: str = "min_
         return tau, ControllerState(state.tick + 1, state.saturations + sat)
 
     return Controller(_init, update)
+
+
+# --------------------------------------------------------------------------- batched laws
+
+#: τ = law(q_x, q_y, v_x, v_y, t_x, t_y) (3, ...) from component arrays of any common shape S.
+ComponentLaw = Callable[..., Any]
+
+
+def _smc_min_norm_law(p: RobotParams, gains: SMCGains) -> ComponentLaw:
+    """:func:`smc_controller`'s torque (default min-norm distribution) in components, for the
+    batch-last closed loop of :mod:`redpar.sim` (``p``'s and ``gains``' leaves broadcast against
+    (3, *S) / (2, *S); see :func:`redpar.model_jax._task_dynamics_entries`)."""
+
+    def law(qx: Any, qy: Any, vx: Any, vy: Any, tx: Any, ty: Any) -> Any:
+        td, _ = mj._task_dynamics_entries(p, (qx, qy), (vx, vy), split=True)
+        zero = jnp.zeros_like(qx)
+        fx, fy = _smc_force_entries(gains, (td.m_xx, td.m_xy, td.m_xy, td.m_yy),
+                                    (td.c_xx, td.c_xy, td.c_yx, td.c_yy), (td.n_x, td.n_y),
+                                    (qx - tx, qy - ty), (vx, vy), (zero, zero), (zero, zero))
+        return mj._min_norm_entries(td.jx, td.jy, fx, fy)
+
+    return law
+
+
+def _pd_min_norm_law(p: RobotParams, gains: PDGains) -> ComponentLaw:
+    """:func:`pd_controller`'s torque (default min-norm distribution) in components."""
+
+    def law(qx: Any, qy: Any, vx: Any, vy: Any, tx: Any, ty: Any) -> Any:
+        j = mj._jacobians(p, mj._arm_geometry(p, (qx, qy)))
+        fx = gains.kp[0] * (tx - qx) + gains.kv[0] * (0.0 - vx)
+        fy = gains.kp[1] * (ty - qy) + gains.kv[1] * (0.0 - vy)
+        return mj._min_norm_entries(j.jx, j.jy, fx, fy)
+
+    return law
+
+
+def _component_law(factory: Any) -> Callable[[Any, Any], ComponentLaw] | None:
+    """The component form of ``factory(p, gains)``'s torque when ``factory`` is one of the
+    built-in factories called with its defaults (min-norm, no limit: the controller state then
+    carries nothing observable), else ``None``."""
+    return {smc_controller: _smc_min_norm_law, pd_controller: _pd_min_norm_law}.get(factory)
 
 
 def smc_printed_eq28_controller(p: RobotParams, gains: SMCGains) -> Controller:

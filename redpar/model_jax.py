@@ -44,7 +44,7 @@ naming the pose and the arm at fault.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -96,6 +96,7 @@ SINGULAR_TOL: float = 1e-6
 _TINY = 1e-300  # guard for divisions by quantities that are exactly zero only at invalid poses
 
 FrictionFn = Callable[[Vec3], Vec3]
+_T = TypeVar("_T")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -183,6 +184,22 @@ def _solve2(m: Mat2, r: Vec2) -> Vec2:
     x0 = m[1, 1] * r[0] - m[0, 1] * r[1]
     x1 = m[0, 0] * r[1] - m[1, 0] * r[0]
     return jnp.stack([x0 * inv_det, x1 * inv_det])
+
+
+def _solve2_entries(a: Array, b: Array, c: Array, d: Array, r0: Array, r1: Array) -> tuple[Array, Array]:
+    """Solve [[a, b], [c, d]] x = (r0, r1) by Cramer's rule, in components (any common shape)."""
+    inv_det = _reciprocal(a * d - b * c)
+    return (d * r0 - b * r1) * inv_det, (a * r1 - c * r0) * inv_det
+
+
+def _min_norm_entries(jx: Array, jy: Array, fx: Array, fy: Array) -> Array:
+    """τ = J (JᵀJ)⁻¹ F with J given by its columns ``jx``, ``jy`` (3, ...) and F = (fx, fy):
+    the component form of :func:`min_norm_distribution` (3, ...)."""
+    a = _sum_arms(jx * jx)
+    b = _sum_arms(jx * jy)
+    c = _sum_arms(jy * jy)
+    x0, x1 = _solve2_entries(a, b, b, c, fx, fy)
+    return jx * x0 + jy * x1
 
 
 # --------------------------------------------------------------------------- input checks
@@ -282,8 +299,9 @@ class _Jac(NamedTuple):
                                 jnp.stack([self.ax, self.ay], axis=-1)], axis=0)
 
 
-def _arm_geometry(p: RobotParams, q: Vec2) -> ArmGeometry:
-    """Algebraic inverse kinematics (eqs. (6)–(9)) without trigonometry; NaN-free."""
+def _arm_geometry(p: RobotParams, q: Vec2, split: bool = False) -> ArmGeometry:
+    """Algebraic inverse kinematics (eqs. (6)–(9)) without trigonometry; NaN-free.  ``split``:
+    shared intermediates computed once (:func:`_split`, for the closed loop's small batches)."""
     l1 = p.proximal_length
     l2 = p.distal_length
     rx = q[0] - p.base_positions[:, 0]  # C − A_i
@@ -297,8 +315,10 @@ def _arm_geometry(p: RobotParams, q: Vec2) -> ArmGeometry:
     pos = d > 0
     ex = jnp.where(pos, rx * inv_d, 1.0)
     ey = jnp.where(pos, ry * inv_d, 0.0)
+    cos_g, sin_g, ex, ey = _once(split, (cos_g, sin_g, ex, ey))
     vx = cos_g * ex - sin_g * ey  # v = cos γ e + s sin γ e⊥
     vy = cos_g * ey + sin_g * ex
+    vx, vy = _once(split, (vx, vy))
     inv_l2 = 1.0 / l2
     ux = (rx - l1 * vx) * inv_l2
     uy = (ry - l1 * vy) * inv_l2
@@ -332,13 +352,28 @@ def elbow_positions(p: RobotParams, theta: Vec3) -> Mat32:
     return p.base_positions + p.proximal_length * jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
 
 
-def _circumcentre(b: Mat32) -> tuple[Vec2, Scalar]:
-    (x1, y1), (x2, y2), (x3, y3) = b[0], b[1], b[2]
+def _circumcentre_entries(bx: Array, by: Array) -> tuple[Array, Array, Array]:
+    """(x, y, D) of the circumcentre of the elbows, given their coordinates ``bx``, ``by`` (3, ...)."""
+    x1, x2, x3 = bx[0], bx[1], bx[2]
+    y1, y2, y3 = by[0], by[1], by[2]
     den = 2.0 * (x1 * (y2 - y3) + x2 * (y3 - y1) + x3 * (y1 - y2))
     n1, n2, n3 = x1**2 + y1**2, x2**2 + y2**2, x3**2 + y3**2
     x = n1 * (y2 - y3) + n2 * (y3 - y1) + n3 * (y1 - y2)
     y = n1 * (x3 - x2) + n2 * (x1 - x3) + n3 * (x2 - x1)
-    return jnp.stack([_safe_div(x, den), _safe_div(y, den)]), den
+    return _safe_div(x, den), _safe_div(y, den), den
+
+
+def _circumcentre(b: Mat32) -> tuple[Vec2, Scalar]:
+    x, y, den = _circumcentre_entries(b[:, 0], b[:, 1])
+    return jnp.stack([x, y]), den
+
+
+def _forward_kinematics_entries(p: RobotParams, theta: Array) -> tuple[Array, Array]:
+    """(x, y) of :func:`forward_kinematics` for angles ``theta`` (3, ...), without checks."""
+    bx = p.base_positions[:, 0] + p.proximal_length * jnp.cos(theta)
+    by = p.base_positions[:, 1] + p.proximal_length * jnp.sin(theta)
+    x, y, _ = _circumcentre_entries(bx, by)
+    return x, y
 
 
 def forward_kinematics(p: RobotParams, theta: Vec3) -> Vec2:
@@ -381,7 +416,8 @@ def _jacobians(p: RobotParams, g: ArmGeometry) -> _Jac:
                 -(g.vy * inv_l2 + g.uy * inv_l1) * inv_s)
 
 
-def _jacobian_dots(p: RobotParams, g: ArmGeometry, j: _Jac, qd: Vec2) -> tuple[_Jac, Vec3, Vec3]:
+def _jacobian_dots(p: RobotParams, g: ArmGeometry, j: _Jac, qd: Vec2,
+                   split: bool = False) -> tuple[_Jac, Vec3, Vec3]:
     """(J̇ and J̇_α, θ̇, α̇) along the task velocity ``qd`` (closed form):
     v̇ = θ̇ v⊥, u̇ = ψ̇ u⊥, (sin α)˙ = cos α · α̇, with v⊥ = (−v_y, v_x)."""
     inv_l1 = 1.0 / p.proximal_length
@@ -393,6 +429,7 @@ def _jacobian_dots(p: RobotParams, g: ArmGeometry, j: _Jac, qd: Vec2) -> tuple[_
     rate = g.cos_alpha * al_d * inv_s  # (sin α)˙ / sin α
     w = psi_d * inv_s * inv_l1
     t = th_d * inv_s * inv_l2
+    rate, w, t = _once(split, (rate, w, t))
     jd = _Jac(-w * g.uy - j.jx * rate, w * g.ux - j.jy * rate,
               t * g.vy + w * g.uy - j.ax * rate, -t * g.vx - w * g.ux - j.ay * rate)
     return jd, th_d, al_d
@@ -465,8 +502,7 @@ def pose_valid(p: RobotParams, q: Vec2, eps_sin: float = SINGULAR_TOL,
     """The validity mask: reachable, and |sin α_i| ≥ eps_sin, σ_min(U) ≥ eps_u (no NaN, jit-able)."""
     _check_params(p)
     q = _check_shape("q", q, (2,))
-    g = _arm_geometry(p, q)
-    return g.reachable & jnp.all(jnp.abs(g.sin_alpha) >= eps_sin) & (_sigma_min_u(g) >= eps_u)
+    return _pose_valid_entries(p, q, eps_sin, eps_u)
 
 
 # --------------------------------------------------------------------------- dynamics
@@ -517,7 +553,7 @@ def _mat2(a: Scalar, b: Scalar, c: Scalar, d: Scalar) -> Mat2:
 
 
 def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3, al_d: Vec3,
-                           m11: Vec3, m12: Vec3, m22: Vec3) -> tuple[Scalar, ...]:
+                           m11: Vec3, m12: Vec3, m22: Vec3, split: bool = False) -> tuple[Scalar, ...]:
     """Entries (m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy) of M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i and
     Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2): the block structure of W, M and
     C over the arms, written out entry by entry (eq. (2))."""
@@ -525,6 +561,7 @@ def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th
     # rows of M_i Ŵ_i
     r0x, r0y = m11 * j.jx + m12 * j.ax, m11 * j.jy + m12 * j.ay
     r1x, r1y = m12 * j.jx + m22 * j.ax, m12 * j.jy + m22 * j.ay
+    r0x, r0y, r1x, r1y = _once(split, (r0x, r0y, r1x, r1y))
     m_xx = _sum_arms(j.jx * r0x + j.ax * r1x) + me
     m_xy = _sum_arms(j.jx * r0y + j.ax * r1y)  # = the (y, x) entry: M̂ is symmetric
     m_yy = _sum_arms(j.jy * r0y + j.ay * r1y) + me
@@ -535,6 +572,7 @@ def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th
     c0y = m11 * jd.jy + m12 * jd.ay + ha * j.jy + hp * j.ay
     c1x = m12 * jd.jx + m22 * jd.ax - ht * j.jx
     c1y = m12 * jd.jy + m22 * jd.ay - ht * j.jy
+    c0x, c0y, c1x, c1y = _once(split, (c0x, c0y, c1x, c1y))
     return (m_xx, m_xy, m_yy,
             _sum_arms(j.jx * c0x + j.ax * c1x), _sum_arms(j.jx * c0y + j.ax * c1y),
             _sum_arms(j.jy * c0x + j.ay * c1x), _sum_arms(j.jy * c0y + j.ay * c1y))
@@ -548,27 +586,93 @@ def _mass_coriolis(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3
     return _mat2(m_xx, m_xy, m_xy, m_yy), _mat2(c_xx, c_xy, c_yx, c_yy)
 
 
+def _materialize_leaf(x: Array) -> Array:
+    if not jnp.issubdtype(jnp.result_type(x), jnp.floating):
+        return x
+    # x + (−0) == x exactly for every x (±0, ±inf and NaN included); XLA keeps the reduction
+    # as its own kernel, so x is computed once and read by its consumers
+    return jnp.sum(jnp.stack([x, jnp.full_like(x, -0.0)]), axis=0)
+
+
 _barrier = jax.lax.optimization_barrier
 
 
-def _task_dynamics(p: RobotParams, q: Vec2, qd: Vec2) -> tuple[TaskDynamics, ArmGeometry]:
-    """J, M̂, Ĉ, N̂ with shared intermediates.
+def _once(split: bool, tree: _T) -> _T:
+    """Each floating leaf of ``tree`` computed once by XLA:CPU when ``split`` (see :func:`_split`)."""
+    return jax.tree_util.tree_map(_materialize_leaf, tree) if split else tree
+
+
+def _split(tree: _T) -> _T:
+    """:func:`_barrier`, and make XLA:CPU compute each floating leaf once: changes no value (nor
+    gradient).
+
+    XLA:CPU expands ``optimization_barrier`` before fusion and then duplicates every cheap
+    elementwise chain into each kernel that consumes it (the geometry, Jacobians and entries,
+    recomputed dozens of times per evaluation).  Here each floating leaf is also routed through
+    a sum with −0 over a new axis of size 2: a reduction, which XLA:CPU does not duplicate into
+    its consumers.  Worth it for small batches, where the kernels are short (the closed loop,
+    256 scenarios: −30 % CPU time per tick, ``python -m benchmarks sim``); for 10⁶ points the
+    extra memory traffic costs 3× (``benchmarks/bench_model.py``), so it is opt-in.
+    """
+    return _barrier(jax.tree_util.tree_map(_materialize_leaf, tree))
+
+
+class _TaskDynamicsEntries(NamedTuple):
+    """:class:`TaskDynamics` in components: J's columns (3, ...) and the entries of M̂, Ĉ, N̂."""
+
+    jx: Array
+    jy: Array
+    m_xx: Array
+    m_xy: Array  #: = m_yx (M̂ is symmetric)
+    m_yy: Array
+    c_xx: Array
+    c_xy: Array
+    c_yx: Array
+    c_yy: Array
+    n_x: Array
+    n_y: Array
+
+
+def _task_dynamics_entries(p: RobotParams, q: Vec2 | tuple[Array, Array],
+                           qd: Vec2 | tuple[Array, Array],
+                           split: bool = False) -> tuple[_TaskDynamicsEntries, ArmGeometry]:
+    """J, M̂, Ĉ, N̂ in components, with shared intermediates; no checks.
+
+    ``q`` and ``qd`` may be (2,) vectors or pairs of component arrays of any common shape S,
+    provided the per-arm leaves of ``p`` broadcast as (3, *S) (the closed loop's batch-last
+    layout, :mod:`redpar.sim`): every operation is elementwise, and no small matrix is built.
 
     The ``optimization_barrier`` calls change no value.  They mark the shared intermediates
     (geometry, Jacobians, matrix entries) so that XLA's early passes keep them as single values;
     measured on the closed-loop benchmark they halve its compile time (8.2 s → 4.4 s,
     ``python -m benchmarks sim -- --duration 1``).  XLA:CPU removes the barriers before
-    fusion, so they do not change run time there.
+    fusion, so they do not change run time there; with ``split`` they are :func:`_split` (for
+    small batches: each intermediate computed once).
     """
-    g = _barrier(_arm_geometry(p, q))
-    j = _barrier(_jacobians(p, g))
-    jd, th_d, al_d = _barrier(_jacobian_dots(p, g, j, qd))
+    bar = _split if split else _barrier
+    g = bar(_arm_geometry(p, q, split))
+    j = bar(_jacobians(p, g))
+    jd, th_d, al_d = bar(_jacobian_dots(p, g, j, qd, split))
     m11, m12, m22 = joint_mass_matrices(p, g.cos_alpha)
-    entries = _barrier(_mass_coriolis_entries(p, g, j, jd, th_d, al_d, m11, m12, m22)
-                       + tuple(_gravity_entries(p, g, j)))
-    m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy, n_x, n_y = entries
-    return TaskDynamics(j.active(), _mat2(m_xx, m_xy, m_xy, m_yy), _mat2(c_xx, c_xy, c_yx, c_yy),
-                        jnp.stack([n_x, n_y])), g
+    entries = bar(_mass_coriolis_entries(p, g, j, jd, th_d, al_d, m11, m12, m22, split)
+                  + tuple(_gravity_entries(p, g, j)))
+    return _TaskDynamicsEntries(j.jx, j.jy, *entries), g
+
+
+def _task_dynamics(p: RobotParams, q: Vec2, qd: Vec2) -> tuple[TaskDynamics, ArmGeometry]:
+    """J, M̂, Ĉ, N̂ as matrices, assembled from :func:`_task_dynamics_entries`."""
+    e, g = _task_dynamics_entries(p, q, qd)
+    return TaskDynamics(jnp.stack([e.jx, e.jy], axis=-1), _mat2(e.m_xx, e.m_xy, e.m_xy, e.m_yy),
+                        _mat2(e.c_xx, e.c_xy, e.c_yx, e.c_yy), jnp.stack([e.n_x, e.n_y])), g
+
+
+def _pose_valid_entries(p: RobotParams, q: Vec2 | tuple[Array, Array], eps_sin: float,
+                        eps_u: float, split: bool = False) -> Array:
+    """:func:`pose_valid` without checks, for component arrays (see :func:`_task_dynamics_entries`)."""
+    g = _arm_geometry(p, q, split)
+    s = jnp.abs(g.sin_alpha)
+    ok_sin = (s[0] >= eps_sin) & (s[1] >= eps_sin) & (s[2] >= eps_sin)
+    return g.reachable & ok_sin & (_sigma_min_u(g) >= eps_u)
 
 
 class ModelTerms(NamedTuple):
@@ -675,8 +779,8 @@ def _workspace_terms(p: RobotParams, q: Vec2, qd: Vec2) -> WorkspaceTerms:
     valid = g.reachable & ok_sin[0] & ok_sin[1] & ok_sin[2] & (mg.sigma_min_u >= SINGULAR_TOL)
     return WorkspaceTerms(
         _atan2(g.vy, g.vx), _atan2(g.sin_alpha, g.cos_alpha), j.jx, j.jy, j.ax, j.ay,
-        jd.jx, jd.jy, jd.ax, jd.ay, m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy, mg.sin_alpha, mg.sigma_min_u, mg.sigma_min_j,
-        mg.cond_j, valid)
+        jd.jx, jd.jy, jd.ax, jd.ay, m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy, mg.sin_alpha,
+        mg.sigma_min_u, mg.sigma_min_j, mg.cond_j, valid)
 
 
 def model_terms_batch(p: RobotParams, q: Float[Array, "n 2"], qd: Float[Array, "n 2"]) -> WorkspaceTerms:
@@ -740,7 +844,7 @@ def null_space_vector(jac: Mat32) -> Vec3:
 
 def min_norm_distribution(jac: Mat32, force: Vec2) -> Vec3:
     """τ = J (JᵀJ)⁻¹ F, the minimum-norm solution of Jᵀτ = F (eqs. (17)–(18)), (3,) [N·m]."""
-    return jac @ _solve2(jac.T @ jac, force)
+    return _min_norm_entries(jac[:, 0], jac[:, 1], force[0], force[1])
 
 
 def forward_dynamics(p: RobotParams, q: Vec2, qd: Vec2, tau: Vec3,

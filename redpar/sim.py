@@ -98,8 +98,8 @@ import numpy as np
 
 from . import model_jax as mj
 from ._pytree import is_concrete, pytree_dataclass
-from ._types import Array, Mask, Mat2, Mat32, Scalar, Vec2, Vec3
-from .control import Controller, ControllerState
+from ._types import Array, Mask, Mat32, Scalar, Vec2, Vec3
+from .control import Controller, ControllerState, _component_law
 from .errors import InvalidInputError, ParameterError, SimulationDiverged
 from .params import DriveParams, FrictionParams, PlantParams, RobotParams
 
@@ -283,16 +283,34 @@ class Trajectory(NamedTuple):
 
 
 # --------------------------------------------------------------------------- small helpers
+#
+# The loop is written in components: a vector is a pair of arrays (x, y), a per-joint quantity
+# one array whose leading axis (3) is the joint, and every array may carry trailing batch axes
+# (the batch-last layout of :func:`make_batch_simulator`'s fast path, see ``_to_batch_last``).
+# No small matrix is built on the hot path: XLA:CPU would recompute the model inside every
+# kernel that interleaves entries into (…, 2, 2) or (…, 3, 2) arrays.
 
 
-def _solve2(m: Mat2, r: Vec2) -> Vec2:
-    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+def _solve2(a: Array, b: Array, c: Array, d: Array, r0: Array, r1: Array) -> tuple[Array, Array]:
+    """Solve [[a, b], [c, d]] x = (r0, r1) (Cramer; det 0 → 1 so that nothing is NaN)."""
+    det = a * d - b * c
     det = jnp.where(det == 0, 1.0, det)
-    return jnp.stack([m[1, 1] * r[0] - m[0, 1] * r[1], m[0, 0] * r[1] - m[1, 0] * r[0]]) / det
+    return (d * r0 - b * r1) / det, (a * r1 - c * r0) / det
 
 
-def _perp(a: Array) -> Array:
-    return jnp.stack([-a[..., 1], a[..., 0]], axis=-1)
+def _sum3(x: Array) -> Array:
+    return x[0] + x[1] + x[2]
+
+
+def _capacity_contains(jx: Array, jy: Array, coulomb: Array, fx: Array, fy: Array) -> Mask:
+    """:func:`friction_capacity_contains` in components (J's columns ``jx``, ``jy`` (3, ...))."""
+    inside = None
+    for k in range(3):
+        nx, ny = -jy[k], jx[k]  # n_k ⟂ J_k (row k of J)
+        support = _sum3(jnp.abs(nx * jx + ny * jy) * coulomb)  # h_Z(n_k) = Σ_i τ_c,i |n_kᵀJ_i|
+        ok = jnp.abs(nx * fx + ny * fy) <= support * (1.0 + 1e-12)
+        inside = ok if inside is None else inside & ok
+    return inside
 
 
 def friction_capacity_contains(jac: Mat32, coulomb: Vec3, force: Vec2) -> Mask:
@@ -302,19 +320,22 @@ def friction_capacity_contains(jac: Mat32, coulomb: Vec3, force: Vec2) -> Mask:
     Args:
         jac: J (3, 2) [rad/m]; coulomb: τ_c (3,) [N·m]; force: (2,) [N].
     """
-    normals = _perp(jac)  # (3, 2): n_k ⟂ J_k (row k of J)
-    proj = normals @ jac.T  # (3, 3): n_kᵀ J_i
-    support = jnp.abs(proj) @ coulomb  # h_Z(n_k) = Σ_i τ_c,i |n_kᵀJ_i|
-    return jnp.all(jnp.abs(normals @ force) <= support * (1.0 + 1e-12))
+    jac = jnp.asarray(jac)
+    force = jnp.asarray(force)
+    return _capacity_contains(jac[:, 0], jac[:, 1], jnp.asarray(coulomb), force[0], force[1])
 
 
 # --------------------------------------------------------------------------- measurement
 
 
+def _any3(x: Array) -> Mask:
+    return x[0] | x[1] | x[2]
+
+
 def saturate_torque(drive: DriveParams, tau: Vec3) -> tuple[Vec3, Mask]:
     """Clip each joint torque to ±``torque_limit`` (the amplifier).  Returns (τ, clipped?)."""
     lim = drive.torque_limit
-    return jnp.clip(tau, -lim, lim), jnp.any(jnp.abs(tau) > lim)
+    return jnp.clip(tau, -lim, lim), _any3(jnp.abs(tau) > lim)
 
 
 def encoder_counts(drive: DriveParams, theta: Vec3) -> Vec3:
@@ -334,12 +355,20 @@ def _quantize_ste(drive: DriveParams, theta: Vec3) -> Vec3:
     return theta + jax.lax.stop_gradient(q - theta)
 
 
-def measure_position(robot: RobotParams, drive: DriveParams, q: Vec2, quantize: bool = True) -> Vec2:
-    """What the controller sees of the end point: FK of the (quantised) encoder angles (2,) m."""
-    theta, _ = mj.inverse_kinematics(robot, q)
+def _measure(robot: RobotParams, drive: DriveParams, qx: Array, qy: Array,
+             quantize: bool) -> tuple[Array, Array]:
+    """:func:`measure_position` in components: IK angles, quantised, then FK."""
+    g = mj._arm_geometry(robot, (qx, qy), split=True)
+    theta = mj._atan2(g.vy, g.vx)
     if quantize:
         theta = _quantize_ste(drive, theta)
-    return mj.forward_kinematics(robot, theta)
+    return mj._forward_kinematics_entries(robot, theta)
+
+
+def measure_position(robot: RobotParams, drive: DriveParams, q: Vec2, quantize: bool = True) -> Vec2:
+    """What the controller sees of the end point: FK of the (quantised) encoder angles (2,) m."""
+    q = mj._check_pose(robot, q, nonsingular=False)
+    return jnp.stack(_measure(robot, drive, q[0], q[1], quantize))
 
 
 def velocity_filter_coefficient(cutoff_hz: Scalar | float, dt: float) -> Scalar:
@@ -352,44 +381,50 @@ def estimator_init(q_meas: Vec2) -> EstimatorState:
     return EstimatorState(q_prev=q_meas, v=jnp.zeros_like(q_meas))
 
 
+def _filter(a: Array, v: Array, q_meas: Array, q_prev: Array, dt: float) -> Array:
+    return a * v + (1.0 - a) * (q_meas - q_prev) / dt
+
+
 def estimator_update(state: EstimatorState, q_meas: Vec2, cutoff_hz: Scalar | float,
                      dt: float) -> tuple[Vec2, EstimatorState]:
     """v̂_k = a v̂_{k−1} + (1 − a)(q̂_k − q̂_{k−1})/dt, a = exp(−2π f_c dt).  Returns (v̂_k, state)."""
-    a = velocity_filter_coefficient(cutoff_hz, dt)
-    v = a * state.v + (1.0 - a) * (q_meas - state.q_prev) / dt
+    v = _filter(velocity_filter_coefficient(cutoff_hz, dt), state.v, q_meas, state.q_prev, dt)
     return v, EstimatorState(q_prev=q_meas, v=v)
 
 
 # --------------------------------------------------------------------------- plant
 
 
-def _accel_td(td: mj.TaskDynamics, fr: FrictionParams, qd: Vec2, tau: Vec3, mode: str,
-              at_start: bool = False) -> tuple[Vec2, Vec2]:
-    """(q̈, F_a) from precomputed task dynamics: M̂q̈ = Jᵀ(τ − f(Jq̇)) − Ĉq̇ − N̂.
+def _accel_td(td: Any, fr: FrictionParams, vx: Array, vy: Array, tau: Array, mode: str,
+              at_start: bool = False) -> tuple[Array, Array, Array, Array]:
+    """(q̈_x, q̈_y, F_a,x, F_a,y) from precomputed task dynamics (entries,
+    :func:`redpar.model_jax._task_dynamics_entries`): M̂q̈ = Jᵀ(τ − f(Jq̇)) − Ĉq̇ − N̂.
 
     F_a = Jᵀ(τ − bω) − Ĉq̇ − N̂ is the applied non-Coulomb task force.  In "stick_slip" at the start
     of a substep (the only place q̇ can be exactly 0, after sticking) the Coulomb sign at rest is
     that of the impending motion J M̂⁻¹F_a."""
-    omega = td.jacobian @ qd
-    base = -td.coriolis @ qd - td.gravity
+    omega = td.jx * vx + td.jy * vy
+    bx = -(td.c_xx * vx + td.c_xy * vy) - td.n_x
+    by = -(td.c_yx * vx + td.c_yy * vy) - td.n_y
+    m = (td.m_xx, td.m_xy, td.m_xy, td.m_yy)
     if mode == "none":
-        return _solve2(td.mass, td.jacobian.T @ tau + base), jnp.zeros(2)
-    visc = fr.viscous * omega
-    f_a = td.jacobian.T @ (tau - visc) + base
+        ax, ay = _solve2(*m, _sum3(td.jx * tau) + bx, _sum3(td.jy * tau) + by)
+        zero = jnp.zeros_like(ax)
+        return ax, ay, zero, zero
+    net = tau - fr.viscous * omega
+    fax = _sum3(td.jx * net) + bx
+    fay = _sum3(td.jy * net) + by
     if mode == "smooth":
         coul = fr.coulomb * jnp.tanh(omega / fr.smoothing_velocity)
     else:
         direction = omega
         if at_start:
-            impending = td.jacobian @ _solve2(td.mass, f_a)
-            direction = jnp.where(jnp.all(qd == 0.0), impending, omega)
+            ix, iy = _solve2(*m, fax, fay)
+            impending = td.jx * ix + td.jy * iy
+            direction = jnp.where((vx == 0.0) & (vy == 0.0), impending, omega)
         coul = fr.coulomb * jnp.sign(direction)
-    return _solve2(td.mass, f_a - td.jacobian.T @ coul), f_a
-
-
-def _accel(rob: RobotParams, fr: FrictionParams, q: Vec2, qd: Vec2, tau: Vec3, mode: str) -> Vec2:
-    """q̈ of M̂q̈ + Ĉq̇ + N̂ + Jᵀf(Jq̇) = Jᵀτ for the rotor-loaded robot ``rob``."""
-    return _accel_td(mj.task_dynamics(rob, q, qd), fr, qd, tau, mode, at_start=True)[0]
+    ax, ay = _solve2(*m, fax - _sum3(td.jx * coul), fay - _sum3(td.jy * coul))
+    return ax, ay, fax, fay
 
 
 def plant_derivative(robot: RobotParams, plant: PlantParams, state: PlantState, tau: Vec3,
@@ -401,33 +436,46 @@ def plant_derivative(robot: RobotParams, plant: PlantParams, state: PlantState, 
     """
     _check_mode(friction_mode)
     rob = plant.robot(robot)
-    return PlantState(state.qd, _accel(rob, plant.friction, state.q, state.qd, tau, friction_mode))
+    q = mj._check_pose(rob, state.q, nonsingular=True)
+    qd = mj._check_shape("qd", state.qd, (2,))
+    td, _ = mj._task_dynamics_entries(rob, q, qd)
+    ax, ay, _, _ = _accel_td(td, plant.friction, qd[0], qd[1], jnp.asarray(tau, jnp.float64),
+                             friction_mode, at_start=True)
+    return PlantState(state.qd, jnp.stack([ax, ay]))
 
 
-def _substep(rob: RobotParams, fr: FrictionParams, q: Vec2, qd: Vec2, tau: Vec3, h: float,
-             mode: str) -> tuple[Vec2, Vec2, Mask]:
-    """One classical RK4 step of length h, with the stick test of "stick_slip" (4 model
-    evaluations: the first stage's task dynamics also serve the stick test)."""
-    td0 = mj.task_dynamics(rob, q, qd)
-    k1v, f_a = _accel_td(td0, fr, qd, tau, mode, at_start=True)
-    k1q = qd
+def _substep(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, h: float,
+             mode: str) -> tuple[Array, ...]:
+    """One classical RK4 step of length h on x = (q_x, q_y, v_x, v_y), with the stick test of
+    "stick_slip" (4 model evaluations: the first stage's task dynamics also serve the stick
+    test).  Returns (q_x, q_y, v_x, v_y, stuck)."""
+    qx, qy, vx, vy = x
+    td0, _ = mj._task_dynamics_entries(rob, (qx, qy), (vx, vy), split=True)
+    k1ax, k1ay, fax, fay = _accel_td(td0, fr, vx, vy, tau, mode, at_start=True)
 
-    def acc(qq: Vec2, vv: Vec2) -> Vec2:
-        return _accel_td(mj.task_dynamics(rob, qq, vv), fr, vv, tau, mode)[0]
+    def acc(px: Array, py: Array, wx: Array, wy: Array) -> tuple[Array, Array]:
+        td, _ = mj._task_dynamics_entries(rob, (px, py), (wx, wy), split=True)
+        return _accel_td(td, fr, wx, wy, tau, mode)[:2]
 
-    q2, v2 = q + 0.5 * h * k1q, qd + 0.5 * h * k1v
-    k2q, k2v = v2, acc(q2, v2)
-    q3, v3 = q + 0.5 * h * k2q, qd + 0.5 * h * k2v
-    k3q, k3v = v3, acc(q3, v3)
-    q4, v4 = q + h * k3q, qd + h * k3v
-    k4q, k4v = v4, acc(q4, v4)
-    q1 = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
-    v1 = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+    hh = 0.5 * h
+    v2x, v2y = vx + hh * k1ax, vy + hh * k1ay
+    k2ax, k2ay = acc(qx + hh * vx, qy + hh * vy, v2x, v2y)
+    v3x, v3y = vx + hh * k2ax, vy + hh * k2ay
+    k3ax, k3ay = acc(qx + hh * v2x, qy + hh * v2y, v3x, v3y)
+    v4x, v4y = vx + h * k3ax, vy + h * k3ay
+    k4ax, k4ay = acc(qx + h * v3x, qy + h * v3y, v4x, v4y)
+    w = h / 6.0
+    q1x = qx + w * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+    q1y = qy + w * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+    v1x = vx + w * (k1ax + 2.0 * k2ax + 2.0 * k3ax + k4ax)
+    v1y = vy + w * (k1ay + 2.0 * k2ay + 2.0 * k3ay + k4ay)
     if mode != "stick_slip":
-        return q1, v1, jnp.zeros((), bool)
+        return q1x, q1y, v1x, v1y, jnp.zeros(jnp.shape(q1x), bool)
     # stick when static friction can cancel F_a and bring q̇ to 0 within h (implicit Euler)
-    stick = friction_capacity_contains(td0.jacobian, fr.coulomb, f_a + td0.mass @ qd / h)
-    return jnp.where(stick, q, q1), jnp.where(stick, 0.0, v1), stick
+    stick = _capacity_contains(td0.jx, td0.jy, fr.coulomb, fax + (td0.m_xx * vx + td0.m_xy * vy) / h,
+                               fay + (td0.m_xy * vx + td0.m_yy * vy) / h)
+    return (jnp.where(stick, qx, q1x), jnp.where(stick, qy, q1y), jnp.where(stick, 0.0, v1x),
+            jnp.where(stick, 0.0, v1y), stick)
 
 
 def _check_mode(mode: str) -> None:
@@ -435,16 +483,16 @@ def _check_mode(mode: str) -> None:
         raise InvalidInputError(f"friction_mode must be one of {FRICTION_MODES}, got {mode!r}")
 
 
-def _plant_step(rob: RobotParams, fr: FrictionParams, state: PlantState, tau: Vec3, dt: float,
-                mode: str, substeps: int) -> tuple[PlantState, Mask]:
+def _plant_step(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, dt: float,
+                mode: str, substeps: int) -> tuple[Array, ...]:
+    """``substeps`` RK4 steps on x = (q_x, q_y, v_x, v_y); returns (q_x, q_y, v_x, v_y, stuck)."""
     h = dt / substeps
 
-    def body(_: Array, c: tuple[Vec2, Vec2, Mask]) -> tuple[Vec2, Vec2, Mask]:
-        return _substep(rob, fr, c[0], c[1], tau, h, mode)
+    def body(_: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
+        return _substep(rob, fr, c[:4], tau, h, mode)
 
     # a rolled loop: one copy of the RK4 body in the compiled program (compile time)
-    q, qd, stuck = jax.lax.fori_loop(0, substeps, body, (state.q, state.qd, jnp.zeros((), bool)))
-    return PlantState(q, qd), stuck
+    return jax.lax.fori_loop(0, substeps, body, (*x, jnp.zeros(jnp.shape(x[0]), bool)))
 
 
 def plant_step(robot: RobotParams, plant: PlantParams, state: PlantState, tau: Vec3, dt: float,
@@ -459,10 +507,11 @@ def plant_step(robot: RobotParams, plant: PlantParams, state: PlantState, tau: V
     _check_mode(friction_mode)
     if not (isinstance(substeps, int) and substeps >= 1):
         raise InvalidInputError(f"substeps must be an integer >= 1, got {substeps!r}")
-    state = PlantState(jnp.asarray(state[0], jnp.float64), jnp.asarray(state[1], jnp.float64))
-    new, _ = _plant_step(plant.robot(robot), plant.friction, state, jnp.asarray(tau, jnp.float64),
-                         dt, friction_mode, substeps)
-    return new
+    q = mj._check_shape("q", state[0], (2,))
+    qd = mj._check_shape("qd", state[1], (2,))
+    qx, qy, vx, vy, _ = _plant_step(plant.robot(robot), plant.friction, (q[0], q[1], qd[0], qd[1]),
+                                    jnp.asarray(tau, jnp.float64), dt, friction_mode, substeps)
+    return PlantState(jnp.stack([qx, qy]), jnp.stack([vx, vy]))
 
 
 def plant_energy(robot: RobotParams, plant: PlantParams, state: PlantState) -> Scalar:
@@ -475,71 +524,131 @@ def plant_energy(robot: RobotParams, plant: PlantParams, state: PlantState) -> S
 # --------------------------------------------------------------------------- closed loop
 
 
-class _Carry(NamedTuple):
-    plant: PlantState
-    est: EstimatorState
-    ctrl: ControllerState
-    tau_prev: Vec3
-    diverged: Mask
-    diverged_tick: Array
+def _valid_state(robot: RobotParams, qx: Array, qy: Array, vx: Array, vy: Array,
+                 max_speed: float) -> Mask:
+    finite = jnp.isfinite(qx) & jnp.isfinite(qy) & jnp.isfinite(vx) & jnp.isfinite(vy)
+    sqx, sqy = jnp.where(finite, qx, 0.0), jnp.where(finite, qy, 0.0)
+    svx, svy = jnp.where(finite, vx, 0.0), jnp.where(finite, vy, 0.0)
+    ok = mj._pose_valid_entries(robot, (sqx, sqy), _DIVERGENCE_EPS, _DIVERGENCE_EPS, split=True)
+    return finite & ok & (svx * svx + svy * svy < max_speed**2)
 
 
-def _valid_state(robot: RobotParams, state: PlantState, max_speed: float) -> Mask:
-    finite = jnp.all(jnp.isfinite(state.q)) & jnp.all(jnp.isfinite(state.qd))
-    q = jnp.where(finite, state.q, 0.0)
-    qd = jnp.where(finite, state.qd, 0.0)
-    ok = mj.pose_valid(robot, q, _DIVERGENCE_EPS, _DIVERGENCE_EPS)
-    return finite & ok & (jnp.sum(qd * qd) < max_speed**2)
+#: update(ctrl, q̂_x, q̂_y, v̂_x, v̂_y, t_x, t_y) -> (τ (3, ...), ctrl): a controller in components.
+_ComponentUpdate = Callable[..., tuple[Array, Any]]
 
 
-def _simulate_core(controller: Controller, sc: Scenario, config: SimConfig) -> Trajectory:
+def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams,
+          config: SimConfig, batched: bool) -> Trajectory:
+    """The closed loop (module docstring, steps 1–6) in components.
+
+    ``sc`` and ``rob_plant`` (the rotor-loaded true robot) are one scenario (``batched`` False:
+    the usual shapes), or a batch in the batch-last layout (``batched`` True: every leaf's batch
+    axis last, so per-joint arrays are (3, B), vectors (2, B), scalars (B,)); the trajectory is
+    returned in the usual layout (batch axis first).
+    """
     dt = config.dt
     mode = config.friction
     drive = sc.plant.drive
     fr = sc.plant.friction
-    rob_plant = sc.plant.robot(sc.robot)
     q0 = jnp.asarray(sc.q0, jnp.float64)
     qd0 = jnp.asarray(sc.qd0, jnp.float64)
-    target = jnp.asarray(sc.target, jnp.float64)
+    tx, ty = jnp.asarray(sc.target, jnp.float64)
+    a = velocity_filter_coefficient(sc.velocity_cutoff_hz, dt)
 
-    def measure(q: Vec2) -> Vec2:
-        return measure_position(sc.robot, drive, q, config.quantize)
+    def measure(qx: Array, qy: Array) -> tuple[Array, Array]:
+        return _measure(sc.robot, drive, qx, qy, config.quantize)
 
-    init = _Carry(
-        plant=PlantState(q0, qd0),
-        est=estimator_init(measure(q0)),
-        ctrl=controller.init(),
-        tau_prev=jnp.zeros(3),
-        diverged=~_valid_state(sc.robot, PlantState(q0, qd0), config.max_speed),
-        diverged_tick=jnp.where(_valid_state(sc.robot, PlantState(q0, qd0), config.max_speed), -1, 0),
-    )
+    ok0 = _valid_state(sc.robot, q0[0], q0[1], qd0[0], qd0[1], config.max_speed)
+    m0x, m0y = measure(q0[0], q0[1])
+    zero = jnp.zeros_like(m0x)
+    init = ((q0[0], q0[1], qd0[0], qd0[1]), (m0x, m0y, zero, zero), ctrl0,
+            jnp.zeros((3, *jnp.shape(m0x))), ~ok0, jnp.where(ok0, -1, 0))
 
-    def tick(carry: _Carry, k: Array) -> tuple[_Carry, tuple[Array, ...]]:
-        st = carry.plant
-        q_hat = measure(st.q)
-        v_hat, est = estimator_update(carry.est, q_hat, sc.velocity_cutoff_hz, dt)
-        tau_cmd, ctrl = controller.update(carry.ctrl, q_hat, v_hat, target)
-        tau_ctrl_ok = jnp.all(jnp.isfinite(tau_cmd))
-        tau_cmd = jnp.where(tau_ctrl_ok, tau_cmd, 0.0)
-        tau_in = tau_cmd if config.delay_steps == 0 else carry.tau_prev
+    def tick(carry: tuple[Any, ...], k: Array) -> tuple[tuple[Any, ...], tuple[Array, ...]]:
+        x, (pmx, pmy, evx, evy), ctrl, tau_prev, diverged, div_tick = carry
+        hx, hy = measure(x[0], x[1])
+        evx, evy = _filter(a, evx, hx, pmx, dt), _filter(a, evy, hy, pmy, dt)
+        tau_cmd, ctrl = update(ctrl, hx, hy, evx, evy, tx, ty)
+        cmd_ok = jnp.isfinite(tau_cmd[0]) & jnp.isfinite(tau_cmd[1]) & jnp.isfinite(tau_cmd[2])
+        tau_cmd = jnp.where(cmd_ok, tau_cmd, 0.0)
+        tau_in = tau_cmd if config.delay_steps == 0 else tau_prev
         if config.saturate:
             tau_app, sat = saturate_torque(drive, tau_in)
         else:
-            tau_app, sat = tau_in, jnp.zeros((), bool)
-        new, stuck = _plant_step(rob_plant, fr, st, tau_app, dt, mode, config.substeps)
-        ok = _valid_state(sc.robot, new, config.max_speed) & tau_ctrl_ok
-        newly = (~carry.diverged) & (~ok)
-        diverged = carry.diverged | ~ok
-        new = PlantState(jnp.where(diverged, st.q, new.q), jnp.where(diverged, st.qd, new.qd))
-        carry = _Carry(new, est, ctrl, tau_cmd, diverged, jnp.where(newly, k, carry.diverged_tick))
-        return carry, (st.q, st.qd, q_hat, v_hat, tau_cmd, tau_app, sat, stuck)
+            tau_app, sat = tau_in, jnp.zeros(jnp.shape(hx), bool)
+        new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps)
+        ok = _valid_state(sc.robot, *new[:4], config.max_speed) & cmd_ok
+        newly = (~diverged) & (~ok)
+        diverged = diverged | ~ok
+        x_new = tuple(jnp.where(diverged, old, nw) for old, nw in zip(x, new[:4], strict=True))
+        carry = (x_new, (hx, hy, evx, evy), ctrl, tau_cmd, diverged, jnp.where(newly, k, div_tick))
+        return carry, (*x, hx, hy, evx, evy, tau_cmd, tau_app, sat, new[4])
 
     ks = jnp.arange(config.steps)
-    final, (q, qd, q_est, qd_est, tau_cmd, tau, sat, stuck) = jax.lax.scan(tick, init, ks)
+    final, ys = jax.lax.scan(tick, init, ks)
+    qx, qy, vx, vy, hx, hy, evx, evy, tau_cmd, tau, sat, stuck = ys
+
+    def vec(*c: Array) -> Array:  # (T, *S) components -> (*S, T, k)
+        v = jnp.stack(c, axis=-1)
+        return jnp.swapaxes(v, 0, 1) if batched else v
+
+    def joints(t: Array) -> Array:  # (T, 3, *S) -> (*S, T, 3)
+        return vec(t[:, 0], t[:, 1], t[:, 2])
+
+    def per_tick(t: Array) -> Array:  # (T, *S) -> (*S, T)
+        return t.T if batched else t
+
+    (fqx, fqy, fvx, fvy), _, _, _, diverged, div_tick = final
+    sat = per_tick(sat)
+    t = ks * dt
+    if batched:  # every field carries the batch axis, as from vmap
+        t = jnp.broadcast_to(t, sat.shape)
     return Trajectory(
-        t=ks * dt, q=q, qd=qd, q_est=q_est, qd_est=qd_est, tau_cmd=tau_cmd, tau=tau, saturated=sat,
-        stuck=stuck, q_final=final.plant.q, qd_final=final.plant.qd, diverged=final.diverged,
-        diverged_tick=final.diverged_tick, saturation_count=jnp.sum(sat.astype(jnp.int32)))
+        t=t, q=vec(qx, qy), qd=vec(vx, vy), q_est=vec(hx, hy), qd_est=vec(evx, evy),
+        tau_cmd=joints(tau_cmd), tau=joints(tau), saturated=sat, stuck=per_tick(stuck),
+        q_final=jnp.stack([fqx, fqy], -1), qd_final=jnp.stack([fvx, fvy], -1), diverged=diverged,
+        diverged_tick=div_tick, saturation_count=jnp.sum(sat.astype(jnp.int32), axis=-1))
+
+
+def _simulate_core(controller: Controller, sc: Scenario, config: SimConfig) -> Trajectory:
+    """One scenario with any controller (``vmap`` it for a batch)."""
+
+    def update(ctrl: ControllerState, hx: Array, hy: Array, vx: Array, vy: Array, tx: Array,
+               ty: Array) -> tuple[Array, ControllerState]:
+        return controller.update(ctrl, jnp.stack([hx, hy]), jnp.stack([vx, vy]), jnp.stack([tx, ty]))
+
+    return _loop(update, controller.init(), sc, sc.plant.robot(sc.robot), config, batched=False)
+
+
+def _to_batch_last(tree: Any, batched: bool) -> Any:
+    """Every leaf with its leading batch axis moved last (``batched``), or with a trailing axis
+    of size 1 added (shared, unbatched leaves), so that it broadcasts in the batch-last loop."""
+    if batched:
+        return jax.tree_util.tree_map(lambda x: jnp.moveaxis(jnp.asarray(x), 0, -1), tree)
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[..., None], tree)
+
+
+def _simulate_batch_last(law_factory: Callable[[Any, Any], Any], model: RobotParams, gains: Any,
+                         sc: Scenario, config: SimConfig, gains_batched: bool) -> Trajectory:
+    """A batch of scenarios through the batch-last loop, with a built-in controller's torque in
+    component form (``law_factory`` from :func:`redpar.control._component_law`).
+
+    Same arithmetic as the vmapped loop; the batch is the minor (contiguous) axis of every
+    array, and neither the model nor the law builds a small matrix, so XLA:CPU fuses each
+    stage into a few kernels over the whole batch.
+    """
+    rob_plant = jax.vmap(lambda s: s.plant.robot(s.robot))(sc)
+    # broadcasting (3, 1) or (B,) against (3, B) is the point of the layout: allowed here even
+    # where the caller asked NumPy rank promotion to raise
+    with jax.numpy_rank_promotion("allow"):
+        law = law_factory(_to_batch_last(model, False), _to_batch_last(gains, gains_batched))
+        tick = jnp.zeros((), jnp.int32)
+
+        def update(ctrl: Array, *xs: Array) -> tuple[Array, Array]:
+            return law(*xs), ctrl + 1
+
+        return _loop(update, tick, _to_batch_last(sc, True), _to_batch_last(rob_plant, True), config,
+                     batched=True)
 
 
 def _check_inputs(controller: Controller, sc: Scenario, config: SimConfig, batched: bool) -> None:
@@ -612,6 +721,11 @@ ControllerFactory = Callable[[RobotParams, Any], Controller]
 @functools.lru_cache(maxsize=32)
 def _batch_runner(factory: ControllerFactory, config: SimConfig,
                   gains_batched: bool) -> Callable[..., Trajectory]:
+    law = _component_law(factory)
+    if law is not None:  # a built-in controller: the batch-last loop (benchmarks/bench_sim.py)
+        return jax.jit(lambda model, gains, sc: _simulate_batch_last(law, model, gains, sc, config,
+                                                                     gains_batched))
+
     def one(model: RobotParams, gains: Any, sc: Scenario) -> Trajectory:
         return _simulate_core(factory(model, gains), sc, config)
 
@@ -629,6 +743,12 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
     gains carry the scenarios' leading axis too (one gain set per scenario: sweeps in one call).
     Cached per (factory, config, gains_batched).  With ``check``, a diverged scenario raises
     :class:`SimulationDiverged`.
+
+    For the built-in :func:`~redpar.control.smc_controller` and
+    :func:`~redpar.control.pd_controller` (with their default min-norm distribution) the loop
+    runs on the whole batch at once in a batch-last layout, with the laws in component form
+    (the same arithmetic, to rounding; ≈ 4× the vmapped loop's throughput on 256 scenarios,
+    ``python -m benchmarks sim``); any other factory runs the vmapped loop.
     """
     if not isinstance(config, SimConfig):
         raise InvalidInputError(f"config must be a SimConfig, got {type(config).__name__}")

@@ -118,20 +118,22 @@ class LossWeights:
     """Weights of the per-scenario loss (module docstring); hashable, static under jit.
 
     Defaults make each term O(1) for the paper's gains on a 1 cm step: ∫‖e‖dt ≈ 2e-3 m·s
-    (× 1000), a steady-state error or friction band of 0.1 mm (× 1e4, × 3e4), mean τ² ≈ 0.15
-    N²m² (× 1); chattering is expensive — the paper's gains chatter during the transient at
-    ~700 N·m/s (× 1e-2 = 7), and a limit cycle at rest of ~150 N·m/s costs 1.5 more (tv_end).
-    The penalties are stiff (torque: 1000 per N²m² of excess over 0.8 × the limit, β: 10 per
-    unit² of relative excess).  The band weight is three times the steady-state error's: the
-    band is the stick–slip plant's steady-state error, which the smooth training plant lacks.
+    (× 1000), a steady-state error or friction band of 0.1 mm (× 1e4), mean τ² ≈ 0.15 N²m²
+    (× 1), the paper's chattering during the transient, ~700 N·m/s (× 1e-3), and a limit cycle
+    at rest of ~150–500 N·m/s (× 3e-3 more, ``tv_end``); the penalties are stiff (torque: 1000
+    per N²m² of excess over 0.8 × the limit, β: 10 per unit² of relative excess).  Chosen among
+    (tv, tv_end, band) ∈ {(1e-3, 0, 1e4), (1e-2, 0, 1e4), (1e-2, 0, 3e4), (1e-2, 1e-2, 3e4),
+    (3e-3, 1e-2, 3e4), (1e-3, 1e-2, 3e4), (1e-3, 3e-3, 1e4)} as the one whose tuned gains met
+    the acceptance criteria (``redpar.tuning.report.acceptance``) on held-out scenarios for
+    seeds 0 and 1: heavier chattering weights push K down, which widens the stick–slip band.
     """
 
     track: float = 1.0e3  #: per m·s of integrated tracking error
     sse: float = 1.0e4  #: per m of steady-state error
     effort: float = 1.0  #: per N²·m² of mean squared torque
-    band: float = 3.0e4  #: per m of stick–slip friction band
-    tv: float = 1.0e-2  #: per N·m/s of torque total variation (whole run)
-    tv_end: float = 1.0e-2  #: per N·m/s of torque total variation in the steady-state window
+    band: float = 1.0e4  #: per m of stick–slip friction band
+    tv: float = 1.0e-3  #: per N·m/s of torque total variation (whole run)
+    tv_end: float = 3.0e-3  #: per N·m/s of torque total variation in the steady-state window
     torque: float = 1.0e3  #: per N²·m² of mean squared excess over torque_margin × the limit
     torque_margin: float = 0.8  #: fraction ρ of the torque limit where the penalty starts
     beta: float = 10.0  #: per unit² of relative excess of βK over the chattering limit

@@ -156,7 +156,9 @@ def plot_loss(result: TuneResult, path: Path) -> Path:
     if acc:
         ax.plot(*zip(*acc, strict=True), "o-", ms=3, label="accepted")
     if rej:
-        ax.plot([s for s, _ in rej], [acc[0][1] if acc else 0.0] * len(rej), "rx", label="rejected")
+        top = max((v for _, v in acc), default=1.0)
+        ys = [v if np.isfinite(v) and v > 0 else top for _, v in rej]  # non-finite: drawn at the top
+        ax.plot([s for s, _ in rej], ys, "rx", label="rejected")
     ax.set_yscale("log")
     ax.set_xlabel("step")
     ax.set_ylabel("training loss")
@@ -180,7 +182,8 @@ def plot_trajectories(paper: Evaluation, tuned: Evaluation, path: Path, index: i
     fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
     for name, ev, style in (("paper", paper, "C0"), ("tuned", tuned, "C1")):
         tr = ev.trajectory
-        t = np.asarray(tr.t[i])
+        t = np.asarray(tr.t)
+        t = t[i] if t.ndim == 2 else t  # (T,) or, from a vmapped run, (B, T)
         q = np.asarray(tr.q[i])
         err = np.linalg.norm(q - np.asarray(ev.targets[i]), axis=-1)
         axes[0].semilogy(t, np.maximum(err, 1e-7) * 1e3, style, label=name)

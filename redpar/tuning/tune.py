@@ -5,15 +5,14 @@ Adam (``optax.adam`` with a cosine-decayed step, after global-norm clipping) on 
 scenarios with the smooth friction model, then evaluated on the held-out scenarios with the
 stick–slip plant.
 
-Differentiation mode (chosen by measurement, ``benchmarks/bench_tuning.py``): reverse mode
-through the ``lax.scan`` of :func:`redpar.tuning.rollout.rollout` with the tick wrapped in
-``jax.checkpoint``.  On this project's 2 shared CPU cores (load average ≈ 5 from other jobs;
-4 RK4 substeps; ``python -m benchmarks.bench_tuning --modes`` re-measures), for 16 scenarios × 1 s
-it ran in
-3.8 s (64 s compile) against 4.8 s (99 s compile) for plain reverse mode through
-:func:`redpar.sim.simulate_batch` and 18.7 s (113 s compile) for forward mode (``jax.jacfwd``,
-6 parameters): forward mode carries one tangent per parameter through the whole model, which
-costs more than the recomputation remat adds to one backward pass.
+Differentiation mode (chosen by measurement, ``python -m benchmarks.bench_tuning --modes``):
+reverse mode through the ``lax.scan`` of :func:`redpar.tuning.rollout.rollout` with the tick
+wrapped in ``jax.checkpoint``.  On this project's 2 shared CPU cores (load average ≈ 3 from
+other jobs), one value-and-gradient over 8 scenarios × 0.6 s (2 RK4 substeps, 7 parameters)
+took 0.63 s (32 s compile) with remat, 0.99 s (56 s compile) in plain reverse mode and 1.23 s
+(30 s compile) in forward mode (``jax.jacfwd``): forward mode carries one tangent per parameter
+through the whole model, which costs more than the recomputation remat adds to one backward
+pass, and plain reverse mode stores every intermediate of every tick.
 
 The loop (:func:`optimise`, generic so that it is testable on synthetic objectives):
 
