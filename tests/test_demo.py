@@ -51,7 +51,8 @@ def _fake_runner(fail: str | None = None):
 def test_demo_runs_stages_in_order_and_summarises(tmp_path):
     runner, calls = _fake_runner()
     lines: list[str] = []
-    code, summary = run_demo(tmp_path / "out", seed=3, budget=7, duration=2.0, runner=runner, echo=lines.append)
+    code, summary = run_demo(tmp_path / "out", seed=3, budget=7, duration=2.0, runner=runner,
+                             echo=lines.append)
     assert code == 0
     assert [c[0] for c in calls] == ["verify", "reproduce", "tune", "export", "deploy"]
     assert calls[2][-4:] == ["--seed", "3", "--budget", "7"]

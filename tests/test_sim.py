@@ -299,3 +299,21 @@ def test_bad_inputs_raise_typed_errors():
         sim.simulate(ctrl, sc, sim.SimConfig(dt=2e-3, duration=0.01))
     with pytest.raises(InvalidInputError):
         sim.plant_step(ROBOT, PLANT, sim.PlantState(Q_CENTRE, jnp.zeros(2)), jnp.zeros(3), 1e-3, "dry")
+
+
+def test_fast_batch_path_equals_the_vmapped_loop_for_smc():
+    """make_batch_simulator's batch-last SMC path against simulate_batch (the vmapped loop)."""
+    cfg = sim.SimConfig(duration=0.3, friction="smooth", delay_steps=1)
+    starts = [(0.25, 0.08), (0.33, 0.14), (0.28, 0.12)]
+    sc = _batch([(0.3, 0.1)] * 3, starts)
+    gains = SMCGains.paper()
+    fast = sim.make_batch_simulator(control.smc_controller, cfg, check=False)(ROBOT, gains, sc)
+    ref = sim.simulate_batch(control.smc_controller(ROBOT, gains), sc, cfg, check=False)
+    for name in ("q", "qd", "q_est", "qd_est", "tau_cmd", "tau", "q_final", "qd_final"):
+        a, b = np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name))
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, float(np.abs(b).max())), err_msg=name)
+    np.testing.assert_array_equal(np.asarray(fast.saturation_count), np.asarray(ref.saturation_count))
+    np.testing.assert_array_equal(np.asarray(fast.diverged), np.asarray(ref.diverged))
+    # and it really tracked: the end point approached the target
+    assert float(np.max(np.linalg.norm(np.asarray(fast.q_final) - np.array([0.3, 0.1]), axis=-1))) < 0.03
