@@ -57,6 +57,13 @@ def _fmt(x: Any, spec: str = ".3g", scale: float = 1.0, unit: str = "") -> str:
     return "n/a"
 
 
+def _vec(v: Any) -> str:
+    """A short rendering of a per-axis gain list."""
+    if isinstance(v, list) and all(isinstance(x, int | float) for x in v):
+        return "(" + ", ".join(f"{x:.3g}" for x in v) + ")"
+    return "n/a"
+
+
 def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> list[Stage]:
     """The pipeline's stages with their command lines (paths inside ``out``)."""
     tune = ["tune", "--out", str(out / "tune"), "--seed", str(seed)]
@@ -133,6 +140,8 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
             "pd_rms_torque_Nm": _get(rep, "pd.rms_torque_Nm"),
             "smc_rms_torque_Nm": _get(rep, "smc.rms_torque_Nm"),
             "smc_chattering": _get(rep, "smc.chattering"),
+            "beta": rep.get("beta"),
+            "beta_limit_same_tick": _get(rep, "beta_limit.sampled_loop_with_estimator"),
         },
         "tune": {
             "gains": tun.get("gains"),
@@ -164,14 +173,15 @@ def _summary_lines(s: dict[str, Any]) -> list[str]:
         f" stages       {stages}  (total {s['total_seconds']:.0f} s)",
         f" verify       {v['checks_passed']}/{v['checks_total']} checks passed"
         + (f"; failed: {', '.join(map(str, v['failed']))}" if v["failed"] else "")
-        + f"; erratum (28) detected: {v['erratum_28_detected']}; β_max = {_fmt(v['beta_max'], '.1f')}",
-        f" region       certified singularity-free area {_fmt(v['certified_area_m2'], '.3g', 1e4, ' cm²')}",
+        + f"; erratum (28) detected: {v['erratum_28_detected']};"
+        f" β_max = {_fmt(v['beta_max'], '.1f')} s/m (one sample of delay)",
+        f" region       certified singularity-free area {_fmt(v['certified_area_m2'], '.4f', 1.0, ' m²')}",
         f" reproduce    steady-state error PD {_fmt(r['pd_steady_state_error_m'], '.3g', 1e3, ' mm')}"
         f" vs SMC {_fmt(r['smc_steady_state_error_m'], '.3g', 1e3, ' mm')};"
         f" rms torque PD {_fmt(r['pd_rms_torque_Nm'], '.3g')} / SMC "
         f"{_fmt(r['smc_rms_torque_Nm'], '.3g')} N·m",
-        f" tune         Λ = {gains.get('lam', 'n/a')}, K = {gains.get('k', 'n/a')}, "
-        f"β = {gains.get('beta', 'n/a')}  (paper Λ = 7.5, K = 8)",
+        f" tune         Λ = {_vec(gains.get('lam'))}, K = {_vec(gains.get('k'))}, "
+        f"β = {_vec(gains.get('beta'))}  (paper Λ = 7.5, K = 8)",
         f"              held-out loss {_fmt(t['paper_loss'])} → {_fmt(t['tuned_loss'])}; steady-state error"
         f" {_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → {_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}",
         f" deploy       {d.get('ticks', 'n/a')} ticks, {d.get('overruns', 'n/a')} overruns; lateness p50/p99"
@@ -201,9 +211,12 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
     lines += ["", "## 1. Verification", "",
               f"{v['checks_passed']} of {v['checks_total']} checks passed. The erratum in eq. (28) was "
               f"{'detected' if v['erratum_28_detected'] else 'NOT detected'}. "
-              f"Largest stable tanh slope at 1 kHz: β_max = {_fmt(v['beta_max'], '.1f')} s/m. "
+              f"Largest stable tanh slope at 1 kHz: β_max = {_fmt(v['beta_max'], '.1f')} s/m with one "
+              "sample of computation delay (the conservative case; the reproduction's loop, which "
+              "writes in the tick it reads as the deploy loop does, is stable up to "
+              f"{_fmt(r['beta_limit_same_tick'], '.1f')} s/m and uses β = {_fmt(r['beta'], '.3g')}). "
               f"Certified region: {v['certified_description'] or 'n/a'} "
-              f"(area {_fmt(v['certified_area_m2'], '.4g', 1e4, ' cm²')}). "
+              f"(area {_fmt(v['certified_area_m2'], '.4f', 1.0, ' m²')}). "
               "Full report: [verify/report.md](verify/report.md).", "",
               *_figures(out / "verify", out), "",
               "## 2. The paper's experiments", "",
