@@ -171,13 +171,10 @@ class ReplayBoard:
         pass
 
 
-def bench_loop_replay(art, duration_s: float, realtime: bool) -> dict:
-    from redpar.deploy import LoopConfig, run_loop
+def _loop_stats(res) -> dict:
+    """Counts and timing percentiles of a :class:`~redpar.deploy.LoopResult`."""
     from redpar.deploy.loop import percentiles
 
-    res = run_loop(
-        art, ReplayBoard(art), LoopConfig(duration_s=duration_s, realtime=realtime, handle_signals=False)
-    )
     return {
         "ticks": res.ticks,
         "overruns": res.overruns,
@@ -186,25 +183,26 @@ def bench_loop_replay(art, duration_s: float, realtime: bool) -> dict:
         "lateness_us": percentiles(res.lateness_us),
         "compute_us": percentiles(res.compute_us),
         "cycle_us": percentiles(res.cycle_us),
-        "realtime": res.realtime_messages,
     }
+
+
+def bench_loop_replay(art, duration_s: float, realtime: bool) -> dict:
+    from redpar.deploy import LoopConfig, run_loop
+
+    res = run_loop(
+        art, ReplayBoard(art), LoopConfig(duration_s=duration_s, realtime=realtime, handle_signals=False)
+    )
+    return {**_loop_stats(res), "realtime": res.realtime_messages}
 
 
 def bench_loop(art, duration_s: float, realtime: bool) -> dict:
     from redpar.deploy import LoopConfig, SimBoard, run_loop
-    from redpar.deploy.loop import percentiles
 
     board = SimBoard()
     res = run_loop(art, board, LoopConfig(duration_s=duration_s, realtime=realtime, handle_signals=False))
     c = board.q
     return {
-        "ticks": res.ticks,
-        "overruns": res.overruns,
-        "missed_deadlines": res.missed,
-        "stop_reason": res.stop_reason,
-        "lateness_us": percentiles(res.lateness_us),
-        "compute_us": percentiles(res.compute_us),
-        "cycle_us": percentiles(res.cycle_us),
+        **_loop_stats(res),
         "final_error_m": math.hypot(c[0] - art.target[0], c[1] - art.target[1]),
         "safety_events": res.safety_events,
         "error": None if res.error is None else f"{type(res.error).__name__}: {res.error}",
