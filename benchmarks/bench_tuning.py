@@ -70,6 +70,19 @@ def _compare(space: str, args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def _first_and_repeats(fn, th, repeats: int) -> tuple[float, list[float]]:
+    """Wall time of the first call (compile + run) and of ``repeats`` calls at nearby points."""
+    t = time.perf_counter()
+    fn(th)
+    first = time.perf_counter() - t
+    runs = []
+    for i in range(repeats):
+        t = time.perf_counter()
+        fn(th + 1e-3 * (i + 1))
+        runs.append(time.perf_counter() - t)
+    return first, runs
+
+
 def _value_and_grad_timing(args: argparse.Namespace) -> dict[str, Any]:
     from redpar import sim
     from redpar.tuning import ScenarioSpec, make_objective, make_problem, pack
@@ -79,22 +92,8 @@ def _value_and_grad_timing(args: argparse.Namespace) -> dict[str, Any]:
                       train_config=cfg)
     value, vg = make_objective(pb)
     th = np.asarray(pack(pb.space, pb.reference, pb.reference_cutoff_hz))
-    t = time.perf_counter()
-    vg(th)
-    compile_s = time.perf_counter() - t
-    runs = []
-    for i in range(args.vg_repeats):
-        t = time.perf_counter()
-        vg(th + 1e-3 * (i + 1))
-        runs.append(time.perf_counter() - t)
-    t = time.perf_counter()
-    value(th)
-    v_compile = time.perf_counter() - t
-    vruns = []
-    for i in range(args.vg_repeats):
-        t = time.perf_counter()
-        value(th + 1e-3 * (i + 1))
-        vruns.append(time.perf_counter() - t)
+    compile_s, runs = _first_and_repeats(vg, th, args.vg_repeats)
+    v_compile, vruns = _first_and_repeats(value, th, args.vg_repeats)
     return {"n_scenarios": int(pb.train.target.shape[0]), "duration_s": args.vg_duration, "substeps": 2,
             "mode": "reverse, jax.checkpoint on the tick", "compile_s": compile_s,
             "value_and_grad_s": float(np.median(runs)), "value_compile_s": v_compile,

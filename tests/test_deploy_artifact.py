@@ -27,16 +27,10 @@ from redpar.deploy import (
 )
 from redpar.errors import EXIT_CODES, ArtifactError
 from redpar.params import DriveParams, RobotParams, SMCGains
+from tests.deploy_helpers import CENTROID, TEST_DISC
 
 PAPER = RobotParams.paper()
-CENTROID = tuple(np.asarray(PAPER.base_positions).mean(axis=0).tolist())
-DISC = Region(
-    shape="disc",
-    params={"centre_m": list(CENTROID), "radius_m": 0.15},
-    margins={"min_sin_alpha": 0.3},
-    description="test disc",
-    source="test",
-)
+DISC = TEST_DISC
 
 
 @pytest.fixture(scope="module")

@@ -2,23 +2,20 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 import redpar  # noqa: F401
 from redpar.deploy import (
     ComediBoard,
     LoopConfig,
-    Region,
     TickController,
     VirtualClock,
     build_artifact,
     run_loop,
 )
 from redpar.errors import BoardError
-from redpar.params import RobotParams
+from tests.deploy_helpers import TEST_DISC
 
-CENTROID = tuple(np.asarray(RobotParams.paper().base_positions).mean(axis=0).tolist())
 MASK24 = (1 << 24) - 1
 
 
@@ -146,13 +143,7 @@ class FakeComedi:
 
 @pytest.fixture(scope="module")
 def art():
-    region = Region(
-        shape="disc",
-        params={"centre_m": list(CENTROID), "radius_m": 0.15},
-        margins={"min_sin_alpha": 0.3},
-        description="test disc",
-        source="test",
-    )
+    region = TEST_DISC
     return build_artifact(region=region, created_utc="2026-01-01T00:00:00Z")
 
 

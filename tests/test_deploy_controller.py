@@ -17,7 +17,6 @@ from redpar import model_jax as mj
 from redpar.deploy import (
     DacCodec,
     EncoderDecoder,
-    Region,
     ScalarModel,
     TickController,
     VelocityFilter,
@@ -26,9 +25,9 @@ from redpar.deploy import (
 )
 from redpar.deploy.safety import CLOSURE, SATURATED, TRIP_MASK, VELOCITY, WORKSPACE
 from redpar.params import DriveParams, RobotParams, SMCGains
+from tests.deploy_helpers import CENTROID, TEST_DISC
 
 PAPER = RobotParams.paper()
-CENTROID = tuple(np.asarray(PAPER.base_positions).mean(axis=0).tolist())
 #: A variant exercising every term: unequal links, end-effector mass, in-plane gravity, rotor inertia, mode.
 VARIANT = RobotParams.paper(working_mode=(1, -1, 1)).replace(
     distal_length=0.21, end_effector_mass=0.05, gravity=(0.3, -9.81), actuator_inertia=(2.5e-3, 1e-3, 0.0))
@@ -166,8 +165,7 @@ def test_dac_codec_s626_convention():
 
 @pytest.fixture(scope="module")
 def art():
-    region = Region(shape="disc", params={"centre_m": list(CENTROID), "radius_m": 0.15},
-                    margins={"min_sin_alpha": 0.3}, description="test disc", source="test")
+    region = TEST_DISC
     return build_artifact(region=region, created_utc="2026-01-01T00:00:00Z")
 
 

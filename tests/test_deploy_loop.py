@@ -17,7 +17,6 @@ import redpar  # noqa: F401
 from redpar.deploy import (
     SHUTDOWN,
     LoopConfig,
-    Region,
     SimBoard,
     TickController,
     TickLog,
@@ -29,16 +28,14 @@ from redpar.deploy import (
 from redpar.deploy.loop import RealtimeSettings, percentiles
 from redpar.deploy.safety import CLOSURE, DRY_RUN, OVERRUN, STALE
 from redpar.errors import BoardError
-from redpar.params import RobotParams
+from tests.deploy_helpers import TEST_DISC
 
-CENTROID = tuple(np.asarray(RobotParams.paper().base_positions).mean(axis=0).tolist())
 ZERO = [8192, 8192, 8192]
 
 
 @pytest.fixture(scope="module")
 def art():
-    region = Region(shape="disc", params={"centre_m": list(CENTROID), "radius_m": 0.15},
-                    margins={"min_sin_alpha": 0.3}, description="test disc", source="test")
+    region = TEST_DISC
     return build_artifact(region=region, created_utc="2026-01-01T00:00:00Z")
 
 

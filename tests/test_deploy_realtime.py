@@ -17,7 +17,6 @@ import redpar  # noqa: F401
 from redpar.deploy import (
     SHUTDOWN,
     LoopConfig,
-    Region,
     SafetyLimits,
     SimBoard,
     TickLog,
@@ -28,9 +27,8 @@ from redpar.deploy import (
     run_loop,
     save_artifact,
 )
-from redpar.params import RobotParams
+from tests.deploy_helpers import CENTROID, TEST_DISC
 
-CENTROID = tuple(np.asarray(RobotParams.paper().base_positions).mean(axis=0).tolist())
 TARGET = (0.3, 0.1)
 
 
@@ -43,8 +41,7 @@ LIMITS = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), stale_after_s=0.2, max_stale_re
 
 @pytest.fixture(scope="module")
 def art():
-    region = Region(shape="disc", params={"centre_m": list(CENTROID), "radius_m": 0.15},
-                    margins={"min_sin_alpha": 0.3}, description="test disc", source="test")
+    region = TEST_DISC
     return build_artifact(region=region, limits=LIMITS, created_utc="2026-01-01T00:00:00Z")
 
 
