@@ -23,27 +23,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import time
 from typing import Any
 
-_DEVICE_FLAG = "--xla_force_host_platform_device_count"
+from benchmarks import _cores
 
+_cores.setup()  # one XLA host device per core, before JAX starts (see benchmarks/_cores.py)
 
-def _jax_started() -> bool:
-    if "jax" not in sys.modules:
-        return False
-    from jax._src import xla_bridge
-
-    return bool(xla_bridge.backends_are_initialized())
-
-
-if not _jax_started() and _DEVICE_FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" {_DEVICE_FLAG}={max(1, os.cpu_count() or 1)}").strip()
-
-import jax  # noqa: E402  (after XLA_FLAGS)
+import jax  # noqa: E402  (after the device setup)
 import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 
@@ -116,14 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--devices", type=int, default=None, help="XLA devices to shard over (default: all)")
     args = ap.parse_args([] if argv is None else argv)
-    cores = os.cpu_count() or 1
-    if jax.device_count() < min(cores, args.devices or cores) and not os.environ.get("_REDPAR_BENCH_CHILD"):
-        # JAX was started (by another benchmark in this process) with fewer devices than cores
-        env = dict(os.environ, _REDPAR_BENCH_CHILD="1",
-                   XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + f" {_DEVICE_FLAG}={cores}").strip())
-        print(f"(re-running in a fresh process with {cores} XLA host devices)", flush=True)
-        cmd = [sys.executable, "-m", "benchmarks.bench_sim", *(argv or [])]
-        return subprocess.run(cmd, env=env, check=False).returncode
+    rc = _cores.rerun_if_needed("benchmarks.bench_sim", argv, args.devices)
+    if rc is not None:
+        return rc
     r = run(args.scenarios, args.duration, args.friction, args.repeats, args.devices)
     print(f"closed loop: {r['scenarios']} scenarios x {r['ticks']} ticks (1 kHz, {r['substeps']} RK4 "
           f"substeps, friction={r['friction']}, SMC), {r['cpus']} CPUs, load {r['load_avg_1min']}, "

@@ -6,6 +6,9 @@ and the velocity-filter bandwidth); and the time of one value-and-gradient over 
     python -m benchmarks.bench_tuning --quick         # shrunk: seconds of simulation, for a smoke run
     python -m benchmarks.bench_tuning --help
 
+Like ``bench_sim``, it exposes one XLA host device per core (``benchmarks/_cores.py``) and the
+tuning problem shards its scenario batch over them.
+
 For each method it reports the best training loss, and the wall time (compilation excluded,
 reported apart) and number of objective evaluations ("simulations" of the training batch: one
 value, or one value-and-gradient) until its best-so-far loss came within 1 % of the best loss
@@ -24,6 +27,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from benchmarks import _cores
+
+_cores.setup()  # one XLA host device per core: the tuning batch is sharded over them
 
 
 def _reach(history: list[dict], target: float, loss_key: str) -> dict[str, Any]:
@@ -160,6 +167,10 @@ def main(argv: list[str] | None = None) -> int:
         args.n_train, args.duration, args.grad_budget, args.nm_budget = 2, 0.1, 4, 20
         args.vg_scenarios, args.vg_duration = 4, 0.2
     import redpar  # noqa: F401  (x64)
+
+    rc = _cores.rerun_if_needed("benchmarks.bench_tuning", argv)
+    if rc is not None:
+        return rc
 
     t0 = time.perf_counter()
     result: dict[str, Any] = {"load_average_start": list(os.getloadavg()), "cpu_count": os.cpu_count()}

@@ -1,13 +1,18 @@
 """redpar: a verified control-design workbench for redundantly actuated parallel robots.
 
 Importing redpar turns on JAX's float64 mode: the model, the verification residuals (1e-10)
-and the deploy controller's agreement with the model (1e-9) need double precision.
+and the deploy controller's agreement with the model (1e-9) need double precision.  It also
+asks XLA:CPU for multi-output fusion (and 512-bit vectors on AVX-512 machines) if JAX's backend
+has not started yet (:mod:`redpar._xla`; opt out with ``REDPAR_XLA_DEFAULTS=0``).
 """
 
 from __future__ import annotations
 
 import jax as _jax
 
+from . import _xla
+
+_xla.configure()
 _jax.config.update("jax_enable_x64", True)
 
 from . import model_jax as model_jax  # noqa: E402

@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from . import __version__
+from . import __version__, _xla
 from . import model_jax as mj
 from ._cli_common import emit_json, json_option, mode_option, params_option, robot_from_options
 from .errors import EXIT_CODES, RedparError, exit_code_for
@@ -103,6 +103,8 @@ _register_subcommands()
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``redpar`` console script; returns (and exits with) the exit code."""
     args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] in (["tune"], ["demo"]):
+        _xla.use_all_cores()  # the tuning batch is sharded over the devices: one per core
     try:
         rv = app.main(args=args, prog_name="redpar", standalone_mode=False)
         code = rv if isinstance(rv, int) else EXIT_CODES["ok"]

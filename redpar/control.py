@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from . import _xla
 from . import distribution as dist
 from . import model_jax as mj
 from ._types import Mat32, Vec2, Vec3
@@ -88,13 +89,26 @@ def _smc_force_entries(gains: SMCGains, m: tuple[Any, ...], c: tuple[Any, ...], 
     """The SMC law (26) in components: M̂ q̈_r + Ĉ q̇_r + N̂ − K tanh(β s), s = Λe + ė,
     q̇_r = q̇_d − Λe, q̈_r = q̈_d − Λė.  ``m``, ``c``: (xx, xy, yx, yy) entries; ``n``: (x, y);
     ``e``, ``ed``, ``qd_des``, ``qdd_des``: pairs (x, y) (indexable), any common shape."""
-    lam, k, beta = gains.lam, gains.k, gains.beta
-    sx, sy = lam[0] * e[0] + ed[0], lam[1] * e[1] + ed[1]
-    rvx, rvy = qd_des[0] - lam[0] * e[0], qd_des[1] - lam[1] * e[1]
-    rax, ray = qdd_des[0] - lam[0] * ed[0], qdd_des[1] - lam[1] * ed[1]
-    fx = (m[0] * rax + m[1] * ray) + (c[0] * rvx + c[1] * rvy) + n[0] - k[0] * jnp.tanh(beta[0] * sx)
-    fy = (m[2] * rax + m[3] * ray) + (c[2] * rvx + c[3] * rvy) + n[1] - k[1] * jnp.tanh(beta[1] * sy)
-    return fx, fy
+    s, rv, ra = _smc_reference(gains, e, ed, qd_des, qdd_des)
+    h = (c[0] * rv[0] + c[1] * rv[1] + n[0], c[2] * rv[0] + c[3] * rv[1] + n[1])
+    return _smc_combine(gains, m, h, ra, s)
+
+
+def _smc_reference(gains: SMCGains, e: Any, ed: Any, qd_des: Any,
+                   qdd_des: Any) -> tuple[tuple[Any, Any], tuple[Any, Any], tuple[Any, Any]]:
+    """(s, q̇_r, q̈_r) of the SMC law in components: s = Λe + ė, q̇_r = q̇_d − Λe, q̈_r = q̈_d − Λė."""
+    lam = gains.lam
+    return ((lam[0] * e[0] + ed[0], lam[1] * e[1] + ed[1]),
+            (qd_des[0] - lam[0] * e[0], qd_des[1] - lam[1] * e[1]),
+            (qdd_des[0] - lam[0] * ed[0], qdd_des[1] - lam[1] * ed[1]))
+
+
+def _smc_combine(gains: SMCGains, m: tuple[Any, ...], h: tuple[Any, Any], ra: tuple[Any, Any],
+                 s: tuple[Any, Any]) -> tuple[Any, Any]:
+    """F = M̂ q̈_r + h − K tanh(β s), h = Ĉ q̇_r + N̂ (eq. (26)); ``m``: (xx, xy, yx, yy) entries."""
+    k, beta = gains.k, gains.beta
+    return (m[0] * ra[0] + m[1] * ra[1] + h[0] - k[0] * jnp.tanh(beta[0] * s[0]),
+            m[2] * ra[0] + m[3] * ra[1] + h[1] - k[1] * jnp.tanh(beta[1] * s[1]))
 
 
 def smc_force_printed_eq28(p: RobotParams, gains: SMCGains, q: Vec2, qd: Vec2, q_des: Vec2,
@@ -192,12 +206,12 @@ def _smc_min_norm_law(p: RobotParams, gains: SMCGains) -> ComponentLaw:
     (3, *S) / (2, *S); see :func:`redpar.model_jax._task_dynamics_entries`)."""
 
     def law(qx: Any, qy: Any, vx: Any, vy: Any, tx: Any, ty: Any) -> Any:
-        td, _ = mj._task_dynamics_entries(p, (qx, qy), (vx, vy), split=True)
         zero = jnp.zeros_like(qx)
-        fx, fy = _smc_force_entries(gains, (td.m_xx, td.m_xy, td.m_xy, td.m_yy),
-                                    (td.c_xx, td.c_xy, td.c_yx, td.c_yy), (td.n_x, td.n_y),
-                                    (qx - tx, qy - ty), (vx, vy), (zero, zero), (zero, zero))
-        return mj._min_norm_entries(td.jx, td.jy, fx, fy)
+        s, rv, ra = _smc_reference(gains, (qx - tx, qy - ty), (vx, vy), (zero, zero), (zero, zero))
+        # Ĉ q̇_r + N̂ without forming Ĉ (the same value as smc_force's Ĉ @ q̇_r + N̂, to rounding)
+        a = mj._dynamics_action(p, (qx, qy), (vx, vy), rv, split=not _xla.multi_output_fusion())
+        fx, fy = _smc_combine(gains, (a.m_xx, a.m_xy, a.m_xy, a.m_yy), (a.h_x, a.h_y), ra, s)
+        return mj._min_norm_entries(a.jx, a.jy, fx, fy)
 
     return law
 

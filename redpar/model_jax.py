@@ -102,14 +102,44 @@ _T = TypeVar("_T")
 # --------------------------------------------------------------------------- helpers
 
 
+@jax.custom_jvp
 def _sum_arms(x: Array) -> Array:
     """Σ over the leading arm axis (size 3), as explicit adds.
 
     Reductions over tiny axes are written out by hand throughout this module: XLA:CPU hands
     reductions to a library kernel, which breaks the elementwise fusion and materialises
     intermediates when the model is vmapped over many poses (``benchmarks/bench_model.py``).
+    The tangent is a ``sum`` all the same: reverse mode transposes it into a broadcast, where
+    the slices' transpose (pads) makes XLA:CPU re-evaluate the cotangent once per pad inside
+    its fused kernels, compounding through the model (see :func:`_arms`).
     """
     return x[0] + x[1] + x[2]
+
+
+@_sum_arms.defjvp
+def _sum_arms_jvp(primals: tuple[Array], tangents: tuple[Array]) -> tuple[Array, Array]:
+    (x,), (t,) = primals, tangents
+    return _sum_arms(x), jnp.sum(t, axis=0)
+
+
+@jax.custom_jvp
+def _arms(x: Array) -> Array:
+    """``x`` (S) broadcast along a new leading arm axis: (3, *S).
+
+    Per-pose quantities that meet per-arm ones go through this rather than implicit
+    broadcasting, for reverse mode: the tangent is a stack, which transposes into a sum of
+    three slices (elementwise); a broadcast transposes into a reduction, which XLA:CPU fuses
+    into the elementwise kernels that use it and re-evaluates per element (the closed loop's
+    gradient ran 20× slower, ``python -m benchmarks.bench_tuning``).  The value is a plain
+    broadcast (a stack here costs the forward pass 4×).  Same values either way.
+    """
+    return jnp.broadcast_to(x, (3, *jnp.shape(x)))
+
+
+@_arms.defjvp
+def _arms_jvp(primals: tuple[Array], tangents: tuple[Array]) -> tuple[Array, Array]:
+    (x,), (t,) = primals, tangents
+    return _arms(x), jnp.stack([t, t, t])
 
 
 def _safe_div(num: Array, den: Array) -> Array:
@@ -199,7 +229,7 @@ def _min_norm_entries(jx: Array, jy: Array, fx: Array, fy: Array) -> Array:
     b = _sum_arms(jx * jy)
     c = _sum_arms(jy * jy)
     x0, x1 = _solve2_entries(a, b, b, c, fx, fy)
-    return jx * x0 + jy * x1
+    return jx * _arms(x0) + jy * _arms(x1)
 
 
 # --------------------------------------------------------------------------- input checks
@@ -301,28 +331,31 @@ class _Jac(NamedTuple):
 
 def _arm_geometry(p: RobotParams, q: Vec2, split: bool = False) -> ArmGeometry:
     """Algebraic inverse kinematics (eqs. (6)–(9)) without trigonometry; NaN-free.  ``split``:
-    shared intermediates computed once (:func:`_split`, for the closed loop's small batches)."""
+    shared intermediates computed once (:func:`_split`, for the closed loop's small batches).
+
+    With r = C − A_i, d² = |r|², cos γ = (d² + l1² − l2²)/(2 l1 d) and γ the angle between r
+    and the proximal link: v = (cos γ/d) r + s (sin γ/d) r⊥, where cos γ/d = (d² + l1² −
+    l2²)/(2 l1 d²) and sin γ/d = √(1/d² − (cos γ/d)²), one square root and one division per
+    arm.  Out of reach the root's argument is clamped at 0 (finite values; ``reachable`` False).
+    """
     l1 = p.proximal_length
     l2 = p.distal_length
-    rx = q[0] - p.base_positions[:, 0]  # C − A_i
-    ry = q[1] - p.base_positions[:, 1]
+    rx = _arms(q[0]) - p.base_positions[:, 0]  # C − A_i
+    ry = _arms(q[1]) - p.base_positions[:, 1]
     d2 = rx * rx + ry * ry
-    d = _safe_sqrt(d2)
-    inv_d = _reciprocal(d)
-    cos_g = jnp.clip((d2 + l1**2 - l2**2) * inv_d * (0.5 / l1), -1.0, 1.0)
-    ok = (d > jnp.abs(l1 - l2)) & (d < l1 + l2)
-    sin_g = p.working_mode * _safe_sqrt(1.0 - cos_g**2)
-    pos = d > 0
-    ex = jnp.where(pos, rx * inv_d, 1.0)
-    ey = jnp.where(pos, ry * inv_d, 0.0)
-    cos_g, sin_g, ex, ey = _once(split, (cos_g, sin_g, ex, ey))
-    vx = cos_g * ex - sin_g * ey  # v = cos γ e + s sin γ e⊥
-    vy = cos_g * ey + sin_g * ex
+    inv_d2 = _reciprocal(d2)
+    cg = (d2 + (l1**2 - l2**2)) * (0.5 / l1) * inv_d2  # cos γ / d
+    sg = p.working_mode * _safe_sqrt(inv_d2 - cg * cg)  # s·sin γ / d
+    ok = (d2 > (l1 - l2) ** 2) & (d2 < (l1 + l2) ** 2)
+    cg, sg = _once(split, (cg, sg))
+    vx = cg * rx - sg * ry  # v = cos γ e + s sin γ e⊥
+    vy = cg * ry + sg * rx
     vx, vy = _once(split, (vx, vy))
     inv_l2 = 1.0 / l2
     ux = (rx - l1 * vx) * inv_l2
     uy = (ry - l1 * vy) * inv_l2
-    return ArmGeometry(d, vx, vy, ux, uy, vx * uy - vy * ux, vx * ux + vy * uy, ok[0] & ok[1] & ok[2])
+    return ArmGeometry(_safe_sqrt(d2), vx, vy, ux, uy, vx * uy - vy * ux, vx * ux + vy * uy,
+                       ok[0] & ok[1] & ok[2])
 
 
 def inverse_kinematics(p: RobotParams, q: Vec2) -> tuple[Vec3, Vec3]:
@@ -533,15 +566,22 @@ class TaskDynamics(NamedTuple):
     gravity: Vec2  #: N̂ (2,) [N]
 
 
-def _gravity_entries(p: RobotParams, g: ArmGeometry, j: _Jac) -> tuple[Scalar, Scalar]:
-    """N̂ = WᵀN − m_e g, with N = ∂V/∂(θ, α) of the open chain's potential (eq. (2))."""
+def _gravity_arms(p: RobotParams, g: ArmGeometry) -> tuple[Vec3, Vec3]:
+    """Per arm, N_i = ∂V_i/∂(θ_i, α_i) of the open chain's potential (eq. (2)): (n_θ, n_α)."""
     gx, gy = p.gravity[0], p.gravity[1]
     vperp_g = -g.vy * gx + g.vx * gy  # v⊥ · g
     uperp_g = -g.uy * gx + g.ux * gy
     n_a = -p.distal_mass * p.distal_com * uperp_g
     n_t = -(p.proximal_mass * p.proximal_com + p.distal_mass * p.proximal_length) * vperp_g + n_a
+    return n_t, n_a
+
+
+def _gravity_entries(p: RobotParams, g: ArmGeometry, j: _Jac) -> tuple[Scalar, Scalar]:
+    """N̂ = WᵀN − m_e g, with N = ∂V/∂(θ, α) of the open chain's potential (eq. (2))."""
+    n_t, n_a = _gravity_arms(p, g)
     me = p.end_effector_mass
-    return (_sum_arms(j.jx * n_t + j.ax * n_a) - me * gx, _sum_arms(j.jy * n_t + j.ay * n_a) - me * gy)
+    return (_sum_arms(j.jx * n_t + j.ax * n_a) - me * p.gravity[0],
+            _sum_arms(j.jy * n_t + j.ay * n_a) - me * p.gravity[1])
 
 
 def _gravity(p: RobotParams, g: ArmGeometry, j: _Jac) -> Vec2:
@@ -552,19 +592,25 @@ def _mat2(a: Scalar, b: Scalar, c: Scalar, d: Scalar) -> Mat2:
     return jnp.stack([jnp.stack([a, b]), jnp.stack([c, d])])
 
 
-def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3, al_d: Vec3,
-                           m11: Vec3, m12: Vec3, m22: Vec3, split: bool = False) -> tuple[Scalar, ...]:
-    """Entries (m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy) of M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i and
-    Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2): the block structure of W, M and
-    C over the arms, written out entry by entry (eq. (2))."""
+def _mass_entries(p: RobotParams, j: _Jac, m11: Vec3, m12: Vec3, m22: Vec3,
+                  split: bool = False) -> tuple[Scalar, Scalar, Scalar]:
+    """Entries (m_xx, m_xy, m_yy) of M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i + m_e I, Ŵ_i = [J_i; J_α,i] (eq. (2))."""
     me = p.end_effector_mass
     # rows of M_i Ŵ_i
     r0x, r0y = m11 * j.jx + m12 * j.ax, m11 * j.jy + m12 * j.ay
     r1x, r1y = m12 * j.jx + m22 * j.ax, m12 * j.jy + m22 * j.ay
     r0x, r0y, r1x, r1y = _once(split, (r0x, r0y, r1x, r1y))
-    m_xx = _sum_arms(j.jx * r0x + j.ax * r1x) + me
-    m_xy = _sum_arms(j.jx * r0y + j.ax * r1y)  # = the (y, x) entry: M̂ is symmetric
-    m_yy = _sum_arms(j.jy * r0y + j.ay * r1y) + me
+    return (_sum_arms(j.jx * r0x + j.ax * r1x) + me,
+            _sum_arms(j.jx * r0y + j.ax * r1y),  # = the (y, x) entry: M̂ is symmetric
+            _sum_arms(j.jy * r0y + j.ay * r1y) + me)
+
+
+def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3, al_d: Vec3,
+                           m11: Vec3, m12: Vec3, m22: Vec3, split: bool = False) -> tuple[Scalar, ...]:
+    """Entries (m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy) of M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i and
+    Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2): the block structure of W, M and
+    C over the arms, written out entry by entry (eq. (2))."""
+    m_xx, m_xy, m_yy = _mass_entries(p, j, m11, m12, m22, split)
     # C_i = [[h α̇, h(θ̇+α̇)], [−h θ̇, 0]], h = −m2 l1 lc2 sin α (Christoffel form, SPEC.md §4)
     h = -p.distal_mass * p.proximal_length * p.distal_com * g.sin_alpha
     ha, hp, ht = h * al_d, h * (th_d + al_d), h * th_d
@@ -664,6 +710,78 @@ def _task_dynamics(p: RobotParams, q: Vec2, qd: Vec2) -> tuple[TaskDynamics, Arm
     e, g = _task_dynamics_entries(p, q, qd)
     return TaskDynamics(jnp.stack([e.jx, e.jy], axis=-1), _mat2(e.m_xx, e.m_xy, e.m_xy, e.m_yy),
                         _mat2(e.c_xx, e.c_xy, e.c_yx, e.c_yy), jnp.stack([e.n_x, e.n_y])), g
+
+
+class _DynamicsAction(NamedTuple):
+    """J's columns (3, ...), M̂'s entries and h = Ĉ(q, q̇) w + N̂ (see :func:`_dynamics_action`)."""
+
+    jx: Array
+    jy: Array
+    m_xx: Array
+    m_xy: Array  #: = m_yx
+    m_yy: Array
+    h_x: Array
+    h_y: Array
+
+
+def _dynamics_action(p: RobotParams, q: Vec2 | tuple[Array, Array], qd: Vec2 | tuple[Array, Array],
+                     w: Vec2 | tuple[Array, Array], split: bool = False) -> _DynamicsAction:
+    """J, M̂ and the action h = Ĉ(q, q̇)·w + N̂ on one vector ``w`` [m/s], without forming Ĉ.
+
+    What the plant (w = q̇: M̂q̈ = Jᵀτ − h) and the SMC law (w = q̇_r) need, in about half the
+    arithmetic of :func:`_task_dynamics_entries` (the closed loop evaluates it 17 times per tick).
+    The same M̂ and Ĉ (eq. (2)), written in each arm's absolute angles φ_i = (θ_i, ψ_i),
+    ψ = θ + α, a constant linear change of the joint coordinates that leaves Ŵᵀ M Ŵ and the
+    Christoffel-form Ŵᵀ(M Ẇ + C Ŵ) unchanged:
+
+    - M_φ = [[a1, b cos α], [b cos α, a2]], a1 = m1 lc1² + I1 + m2 l1² + I_act,
+      a2 = m2 lc2² + I2, b = m2 l1 lc2; C_φ = b sin α [[0, −ψ̇], [θ̇, 0]];
+      N_φ = (−(m1 lc1 + m2 l1) v⊥·g, −m2 lc2 u⊥·g).
+    - Rows W_i = [u_i/(l1 sin α_i); −v_i/(l2 sin α_i)] (eq. (13), ψ̇ = θ̇ + α̇), and the closure
+      C̈ = l1 θ̈ v⊥ − l1 θ̇² v + l2 ψ̈ u⊥ − l2 ψ̇² u gives Ẇ_i along q̇ applied to w (the
+      symmetric bilinear form of the Hessians of θ_i, ψ_i):
+      J̇ w = (l1 cos α θ̇ θ̇_w + l2 ψ̇ ψ̇_w)/(l1 sin α), J̇_ψ w = −(l1 θ̇ θ̇_w + l2 cos α ψ̇ ψ̇_w)/(l2 sin α),
+      θ̇_w = J w, ψ̇_w = J_ψ w.
+
+    Shapes as :func:`_task_dynamics_entries` (components of any common shape, arms leading);
+    agreement with the matrix form to rounding is tested (``tests/test_model.py``).  ``split``:
+    shared intermediates computed once (:func:`_once`; only without multi-output fusion).
+    """
+    g = _arm_geometry(p, q, split)
+    l1, l2 = p.proximal_length, p.distal_length
+    inv_s = _reciprocal(g.sin_alpha)
+    kt = inv_s * (1.0 / l1)
+    kp = -inv_s * (1.0 / l2)
+    jx, jy = g.ux * kt, g.uy * kt  # J_i (eq. (13))
+    px, py = g.vx * kp, g.vy * kp  # J_ψ,i
+    kt, kp, jx, jy, px, py, sin_a, c = _once(split, (kt, kp, jx, jy, px, py, g.sin_alpha, g.cos_alpha))
+    vx, vy = _arms(qd[0]), _arms(qd[1])
+    wx, wy = (vx, vy) if w is qd else (_arms(w[0]), _arms(w[1]))
+    th_d = jx * vx + jy * vy
+    ps_d = px * vx + py * vy
+    th_w = jx * wx + jy * wy
+    ps_w = px * wx + py * wy
+    tt, pp = th_d * th_w, ps_d * ps_w
+    jdw = (l1 * c * tt + l2 * pp) * kt
+    pdw = (l1 * tt + l2 * c * pp) * kp
+    a1 = (p.proximal_mass * p.proximal_com**2 + p.proximal_inertia + p.distal_mass * l1**2
+          + p.actuator_inertia)
+    a2 = p.distal_mass * p.distal_com**2 + p.distal_inertia
+    b = p.distal_mass * l1 * p.distal_com
+    bc, bs = b * c, b * sin_a
+    gx, gy = p.gravity[0], p.gravity[1]
+    n_t = -(p.proximal_mass * p.proximal_com + p.distal_mass * l1) * (g.vx * gy - g.vy * gx)
+    n_p = -p.distal_mass * p.distal_com * (g.ux * gy - g.uy * gx)
+    bt = a1 * jdw + bc * pdw - bs * ps_d * ps_w + n_t
+    bp = bc * jdw + a2 * pdw + bs * th_d * th_w + n_p
+    bt, bp = _once(split, (bt, bp))
+    me = p.end_effector_mass
+    r0x, r0y = a1 * jx + bc * px, a1 * jy + bc * py
+    r1x, r1y = bc * jx + a2 * px, bc * jy + a2 * py
+    return _DynamicsAction(
+        jx, jy, _sum_arms(jx * r0x + px * r1x) + me, _sum_arms(jx * r0y + px * r1y),
+        _sum_arms(jy * r0y + py * r1y) + me,
+        _sum_arms(jx * bt + px * bp) - me * gx, _sum_arms(jy * bt + py * bp) - me * gy)
 
 
 def _pose_valid_entries(p: RobotParams, q: Vec2 | tuple[Array, Array], eps_sin: float,

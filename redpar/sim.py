@@ -17,7 +17,8 @@ Public API (a contract the tuning and deploy packages code against)
   several with :func:`stack_scenarios`.
 - :class:`SimConfig` (frozen, hashable: shapes and branches): ``duration`` s, ``dt`` s (control
   period), ``substeps`` (RK4 steps per tick), ``delay_steps`` ∈ {0, 1}, ``friction`` ∈
-  {"smooth", "stick_slip", "none"}, ``quantize``, ``saturate``, ``max_speed`` m/s.
+  {"smooth", "stick_slip", "none"}, ``quantize``, ``saturate``, ``max_speed`` m/s, ``remat``
+  (checkpointed ticks for reverse mode).
 - :class:`Trajectory` (NamedTuple; with a leading batch axis from :func:`simulate_batch`):
   ``t`` (T,), ``q``/``qd`` (T, 2) true state at t_k, ``q_est``/``qd_est`` (T, 2) what the
   controller saw at t_k, ``tau_cmd`` (T, 3) the controller's output at t_k, ``tau`` (T, 3) the
@@ -46,8 +47,8 @@ The loop, tick k (t_k = k·dt)
    θ̂ = h + Δ·round((θ − h)/Δ), Δ = ``DriveParams.rad_per_count`` = 2π/(cpr·N), h =
    ``home_offset`` (the mid-count convention: a counter value n read as h + n·Δ is within ±Δ/2
    of the truth when the counter is zeroed half a count from the edge — deploy must use the same
-   reading).  The rounding is a straight-through estimator (value quantised, derivative 1) so
-   gradients still flow through the feedback.  q̂_k = FK(θ̂) (eqs. (3)–(5)).
+   reading).  q̂_k = FK(θ̂) (eqs. (3)–(5)).  Its derivative is straight through the whole
+   chain (FK∘IK = id: the Jacobian of the reading is I), so gradients flow through the feedback.
 2. Estimate the velocity, exactly as deploy does: a first-order low-pass filtered backward
    difference of the measured positions,
        v̂_k = a·v̂_{k−1} + (1 − a)·(q̂_k − q̂_{k−1})/dt,   a = exp(−2π f_c dt),
@@ -96,6 +97,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _xla
 from . import model_jax as mj
 from ._pytree import is_concrete, pytree_dataclass
 from ._types import Array, Mask, Mat32, Scalar, Vec2, Vec3
@@ -142,6 +144,13 @@ DEFAULT_VELOCITY_CUTOFF_HZ: float = 100.0
 
 #: Divergence test: |sin α_i| and σ_min(U) must stay above this (SPEC.md §3 margins).
 _DIVERGENCE_EPS = 1e-6
+
+
+def _split() -> bool:
+    """Materialise shared intermediates by hand (:func:`redpar.model_jax._once`): only where
+    XLA:CPU runs without multi-output fusion (:mod:`redpar._xla`), which would otherwise
+    recompute them inside every consumer; with it, the hand-made kernels only cost time."""
+    return not _xla.multi_output_fusion()
 
 
 # --------------------------------------------------------------------------- data
@@ -217,6 +226,9 @@ class SimConfig:
       evaluation) or "none".
     - ``quantize``: encoder quantisation; ``saturate``: clip torques at ``torque_limit``.
     - ``max_speed`` m/s: a task speed above this counts as divergence.
+    - ``remat``: wrap each tick in :func:`jax.checkpoint`, so that reverse mode stores only the
+      loop carry per tick and recomputes the tick's internals on the way back (the tuning
+      gradient, :mod:`redpar.tuning`); no effect on values.
     """
 
     duration: float = 3.0
@@ -227,6 +239,7 @@ class SimConfig:
     quantize: bool = True
     saturate: bool = True
     max_speed: float = 20.0
+    remat: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.dt, int | float) and self.dt > 0 and np.isfinite(self.dt)):
@@ -242,6 +255,8 @@ class SimConfig:
             raise ParameterError(f"SimConfig.friction must be one of {FRICTION_MODES}, got {self.friction!r}")
         if not (isinstance(self.max_speed, int | float) and self.max_speed > 0):
             raise ParameterError(f"SimConfig.max_speed must be > 0, got {self.max_speed!r}")
+        if not isinstance(self.remat, bool):
+            raise ParameterError(f"SimConfig.remat must be True or False, got {self.remat!r}")
 
     @property
     def steps(self) -> int:
@@ -298,8 +313,7 @@ def _solve2(a: Array, b: Array, c: Array, d: Array, r0: Array, r1: Array) -> tup
     return (d * r0 - b * r1) / det, (a * r1 - c * r0) / det
 
 
-def _sum3(x: Array) -> Array:
-    return x[0] + x[1] + x[2]
+_sum3 = mj._sum_arms
 
 
 def _capacity_contains(jx: Array, jy: Array, coulomb: Array, fx: Array, fy: Array) -> Mask:
@@ -348,21 +362,28 @@ def angles_from_counts(drive: DriveParams, counts: Vec3) -> Vec3:
     return drive.home_offset + drive.rad_per_count * drive.encoder_sign * counts
 
 
-def _quantize_ste(drive: DriveParams, theta: Vec3) -> Vec3:
-    """θ̂ = home + Δ·round((θ − home)/Δ) with derivative 1 (straight-through)."""
-    delta = drive.rad_per_count
-    q = drive.home_offset + delta * jnp.round((theta - drive.home_offset) / delta)
-    return theta + jax.lax.stop_gradient(q - theta)
-
-
 def _measure(robot: RobotParams, drive: DriveParams, qx: Array, qy: Array,
              quantize: bool) -> tuple[Array, Array]:
-    """:func:`measure_position` in components: IK angles, quantised, then FK."""
-    g = mj._arm_geometry(robot, (qx, qy), split=True)
-    theta = mj._atan2(g.vy, g.vx)
-    if quantize:
-        theta = _quantize_ste(drive, theta)
-    return mj._forward_kinematics_entries(robot, theta)
+    """:func:`measure_position` in components: IK angles, quantised, then FK.
+
+    Derivative: the identity (straight through the whole encoder chain, FK∘IK = id), i.e.
+    q̂ = q + stop_gradient(FK(θ̂) − q).  Differentiating through atan2, the rounding's
+    straight-through estimate and FK instead gives J_FK(θ̂) J_IK(q) = I + O(Δ) at a cost
+    comparable to the plant's, and XLA:CPU compiles that backward pass badly.  Without
+    quantisation FK(IK(q)) = q, so q is returned as it is.
+    """
+    if not quantize:
+        return qx, qy
+
+    def reading(qx: Array, qy: Array) -> tuple[Array, Array]:
+        g = mj._arm_geometry(robot, (qx, qy), split=_split())
+        theta = mj._atan2(g.vy, g.vx)
+        delta = drive.rad_per_count
+        theta = drive.home_offset + delta * jnp.round((theta - drive.home_offset) / delta)
+        return mj._forward_kinematics_entries(robot, theta)
+
+    hx, hy = jax.lax.stop_gradient(reading(qx, qy))
+    return qx + jax.lax.stop_gradient(hx - qx), qy + jax.lax.stop_gradient(hy - qy)
 
 
 def measure_position(robot: RobotParams, drive: DriveParams, q: Vec2, quantize: bool = True) -> Vec2:
@@ -397,15 +418,14 @@ def estimator_update(state: EstimatorState, q_meas: Vec2, cutoff_hz: Scalar | fl
 
 def _accel_td(td: Any, fr: FrictionParams, vx: Array, vy: Array, tau: Array, mode: str,
               at_start: bool = False) -> tuple[Array, Array, Array, Array]:
-    """(q̈_x, q̈_y, F_a,x, F_a,y) from precomputed task dynamics (entries,
-    :func:`redpar.model_jax._task_dynamics_entries`): M̂q̈ = Jᵀ(τ − f(Jq̇)) − Ĉq̇ − N̂.
+    """(q̈_x, q̈_y, F_a,x, F_a,y) from precomputed task dynamics (J, M̂ and h = Ĉq̇ + N̂ in
+    entries, :func:`redpar.model_jax._dynamics_action` with w = q̇): M̂q̈ = Jᵀ(τ − f(Jq̇)) − h.
 
     F_a = Jᵀ(τ − bω) − Ĉq̇ − N̂ is the applied non-Coulomb task force.  In "stick_slip" at the start
     of a substep (the only place q̇ can be exactly 0, after sticking) the Coulomb sign at rest is
     that of the impending motion J M̂⁻¹F_a."""
-    omega = td.jx * vx + td.jy * vy
-    bx = -(td.c_xx * vx + td.c_xy * vy) - td.n_x
-    by = -(td.c_yx * vx + td.c_yy * vy) - td.n_y
+    omega = td.jx * mj._arms(vx) + td.jy * mj._arms(vy)
+    bx, by = -td.h_x, -td.h_y
     m = (td.m_xx, td.m_xy, td.m_xy, td.m_yy)
     if mode == "none":
         ax, ay = _solve2(*m, _sum3(td.jx * tau) + bx, _sum3(td.jy * tau) + by)
@@ -420,7 +440,7 @@ def _accel_td(td: Any, fr: FrictionParams, vx: Array, vy: Array, tau: Array, mod
         direction = omega
         if at_start:
             ix, iy = _solve2(*m, fax, fay)
-            impending = td.jx * ix + td.jy * iy
+            impending = td.jx * mj._arms(ix) + td.jy * mj._arms(iy)
             direction = jnp.where((vx == 0.0) & (vy == 0.0), impending, omega)
         coul = fr.coulomb * jnp.sign(direction)
     ax, ay = _solve2(*m, fax - _sum3(td.jx * coul), fay - _sum3(td.jy * coul))
@@ -438,7 +458,7 @@ def plant_derivative(robot: RobotParams, plant: PlantParams, state: PlantState, 
     rob = plant.robot(robot)
     q = mj._check_pose(rob, state.q, nonsingular=True)
     qd = mj._check_shape("qd", state.qd, (2,))
-    td, _ = mj._task_dynamics_entries(rob, q, qd)
+    td = mj._dynamics_action(rob, q, qd, qd)
     ax, ay, _, _ = _accel_td(td, plant.friction, qd[0], qd[1], jnp.asarray(tau, jnp.float64),
                              friction_mode, at_start=True)
     return PlantState(state.qd, jnp.stack([ax, ay]))
@@ -450,11 +470,11 @@ def _substep(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Ar
     "stick_slip" (4 model evaluations: the first stage's task dynamics also serve the stick
     test).  Returns (q_x, q_y, v_x, v_y, stuck)."""
     qx, qy, vx, vy = x
-    td0, _ = mj._task_dynamics_entries(rob, (qx, qy), (vx, vy), split=True)
+    td0 = mj._dynamics_action(rob, (qx, qy), (vx, vy), (vx, vy), split=_split())
     k1ax, k1ay, fax, fay = _accel_td(td0, fr, vx, vy, tau, mode, at_start=True)
 
     def acc(px: Array, py: Array, wx: Array, wy: Array) -> tuple[Array, Array]:
-        td, _ = mj._task_dynamics_entries(rob, (px, py), (wx, wy), split=True)
+        td = mj._dynamics_action(rob, (px, py), (wx, wy), (wx, wy), split=_split())
         return _accel_td(td, fr, wx, wy, tau, mode)[:2]
 
     hh = 0.5 * h
@@ -484,15 +504,20 @@ def _check_mode(mode: str) -> None:
 
 
 def _plant_step(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, dt: float,
-                mode: str, substeps: int) -> tuple[Array, ...]:
-    """``substeps`` RK4 steps on x = (q_x, q_y, v_x, v_y); returns (q_x, q_y, v_x, v_y, stuck)."""
+                mode: str, substeps: int, unroll: bool = False) -> tuple[Array, ...]:
+    """``substeps`` RK4 steps on x = (q_x, q_y, v_x, v_y); returns (q_x, q_y, v_x, v_y, stuck).
+
+    Rolled by default (one copy of the RK4 body in the compiled program: compile time);
+    ``unroll`` for the rematerialised tick of reverse mode, where a rolled loop would store its
+    per-substep residuals in an inner loop (≈ 2× the gradient's run time,
+    ``python -m benchmarks.bench_tuning``)."""
     h = dt / substeps
 
     def body(_: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
         return _substep(rob, fr, c[:4], tau, h, mode)
 
-    # a rolled loop: one copy of the RK4 body in the compiled program (compile time)
-    return jax.lax.fori_loop(0, substeps, body, (*x, jnp.zeros(jnp.shape(x[0]), bool)))
+    return jax.lax.fori_loop(0, substeps, body, (*x, jnp.zeros(jnp.shape(x[0]), bool)),
+                             unroll=bool(unroll))
 
 
 def plant_step(robot: RobotParams, plant: PlantParams, state: PlantState, tau: Vec3, dt: float,
@@ -529,7 +554,7 @@ def _valid_state(robot: RobotParams, qx: Array, qy: Array, vx: Array, vy: Array,
     finite = jnp.isfinite(qx) & jnp.isfinite(qy) & jnp.isfinite(vx) & jnp.isfinite(vy)
     sqx, sqy = jnp.where(finite, qx, 0.0), jnp.where(finite, qy, 0.0)
     svx, svy = jnp.where(finite, vx, 0.0), jnp.where(finite, vy, 0.0)
-    ok = mj._pose_valid_entries(robot, (sqx, sqy), _DIVERGENCE_EPS, _DIVERGENCE_EPS, split=True)
+    ok = mj._pose_valid_entries(robot, (sqx, sqy), _DIVERGENCE_EPS, _DIVERGENCE_EPS, split=_split())
     return finite & ok & (svx * svx + svy * svy < max_speed**2)
 
 
@@ -576,7 +601,7 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
             tau_app, sat = saturate_torque(drive, tau_in)
         else:
             tau_app, sat = tau_in, jnp.zeros(jnp.shape(hx), bool)
-        new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps)
+        new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps, unroll=config.remat)
         ok = _valid_state(sc.robot, *new[:4], config.max_speed) & cmd_ok
         newly = (~diverged) & (~ok)
         diverged = diverged | ~ok
@@ -585,7 +610,7 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
         return carry, (*x, hx, hy, evx, evy, tau_cmd, tau_app, sat, new[4])
 
     ks = jnp.arange(config.steps)
-    final, ys = jax.lax.scan(tick, init, ks)
+    final, ys = jax.lax.scan(jax.checkpoint(tick) if config.remat else tick, init, ks)
     qx, qy, vx, vy, hx, hy, evx, evy, tau_cmd, tau, sat, stuck = ys
 
     def vec(*c: Array) -> Array:  # (T, *S) components -> (*S, T, k)
@@ -620,12 +645,22 @@ def _simulate_core(controller: Controller, sc: Scenario, config: SimConfig) -> T
     return _loop(update, controller.init(), sc, sc.plant.robot(sc.robot), config, batched=False)
 
 
-def _to_batch_last(tree: Any, batched: bool) -> Any:
-    """Every leaf with its leading batch axis moved last (``batched``), or with a trailing axis
-    of size 1 added (shared, unbatched leaves), so that it broadcasts in the batch-last loop."""
+def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
+    """Every leaf with its leading batch axis moved last (``batched``), or with a trailing batch
+    axis added (shared, unbatched leaves): of size 1 (it broadcasts in the batch-last loop), or
+    broadcast to ``size``.
+
+    The loop gets shared leaves (the model, the gains) at the full batch size: reverse mode then
+    accumulates their cotangents elementwise in the loop carry and sums over the batch once,
+    after the loop.  Broadcast inside the loop, every tick's backward pass would reduce over the
+    batch inside its elementwise kernels, which XLA:CPU fuses with quadratic cost (a 20× slower
+    gradient, ``python -m benchmarks.bench_tuning``)."""
     if batched:
         return jax.tree_util.tree_map(lambda x: jnp.moveaxis(jnp.asarray(x), 0, -1), tree)
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[..., None], tree)
+    if size is None:
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[..., None], tree)
+    return jax.tree_util.tree_map(
+        lambda x: jnp.broadcast_to(jnp.asarray(x)[..., None], (*jnp.shape(x), size)), tree)
 
 
 def _simulate_batch_last(law_factory: Callable[[Any, Any], Any], model: RobotParams, gains: Any,
@@ -641,7 +676,8 @@ def _simulate_batch_last(law_factory: Callable[[Any, Any], Any], model: RobotPar
     # broadcasting (3, 1) or (B,) against (3, B) is the point of the layout: allowed here even
     # where the caller asked NumPy rank promotion to raise
     with jax.numpy_rank_promotion("allow"):
-        law = law_factory(_to_batch_last(model, False), _to_batch_last(gains, gains_batched))
+        n = int(jnp.shape(sc.q0)[0])
+        law = law_factory(_to_batch_last(model, False, n), _to_batch_last(gains, gains_batched, n))
         tick = jnp.zeros((), jnp.int32)
 
         def update(ctrl: Array, *xs: Array) -> tuple[Array, Array]:

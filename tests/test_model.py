@@ -40,6 +40,8 @@ ref_mass = jax.jit(ref.mass_matrix_energy)
 ref_vel = jax.jit(ref.velocity_terms_lagrange)
 ref_ik = jax.jit(ref.ik_spec)
 ref_grav = jax.jit(jax.grad(ref.potential_energy_direct, argnums=1))
+tdyn = jax.jit(mj.task_dynamics)
+action = jax.jit(mj._dynamics_action)
 
 
 def wrap(a):
@@ -195,6 +197,45 @@ def test_coriolis_equals_lagrange_velocity_terms(pq, qd, sc):
     cq = np.asarray(cor(p, q, qd) @ qd)
     ref_cq = np.asarray(ref_vel(p, q, qd))
     np.testing.assert_allclose(cq, ref_cq, atol=1e-10 * max(1e-3, np.abs(ref_cq).max()))
+
+
+@given(poses(), velocities, velocities, scales)
+def test_dynamics_action_equals_matrix_form(pq, qd, w, sc):
+    """The closed loop's matrix-free form (absolute arm angles): J, M̂ and Ĉ(q, q̇)·w + N̂ equal
+    the matrix path's (relative angles, eq. (2)) for any w, with gravity and a payload, and
+    Ĉq̇ equals Lagrange's velocity terms of the independent model."""
+    p, q = pq
+    p = _perturbed(p, sc)
+    p = p.replace(gravity=jnp.asarray([0.4, -9.81]))
+    td = tdyn(p, q, qd)
+    a = action(p, q, qd, w)
+    m = np.asarray(td.mass)
+    np.testing.assert_allclose(np.stack([a.jx, a.jy], -1), td.jacobian, rtol=1e-13,
+                               atol=1e-13 * np.abs(td.jacobian).max())
+    np.testing.assert_allclose([[a.m_xx, a.m_xy], [a.m_xy, a.m_yy]], m, rtol=0, atol=1e-13 * np.abs(m).max())
+    h = np.asarray(td.coriolis @ w + td.gravity)
+    np.testing.assert_allclose([a.h_x, a.h_y], h, rtol=0, atol=1e-12 * max(1.0, np.abs(h).max()))
+    a_q = action(p, q, qd, qd)
+    ref_h = np.asarray(ref_vel(p, q, qd)) + np.asarray(ref_grav(p, q))
+    np.testing.assert_allclose([a_q.h_x, a_q.h_y], ref_h, atol=1e-10 * max(1e-3, np.abs(ref_h).max()))
+
+
+def test_arm_broadcast_and_sum_have_the_plain_derivatives():
+    """_arms / _sum_arms (custom tangents, for XLA:CPU's reverse mode) differentiate like the
+    broadcast and the sum they are, in forward and reverse mode."""
+    x = jnp.array([0.3, -1.2, 2.0])
+    y = jnp.array([[0.5, 1.0, -2.0], [1.5, -0.3, 0.2], [0.7, 0.1, 0.9]])
+
+    def f(x, y):
+        return mj._sum_arms(jnp.sin(mj._arms(x)) * y) ** 2
+
+    def g(x, y):
+        return jnp.sum(jnp.sin(jnp.broadcast_to(x, (3, 3))) * y, axis=0) ** 2
+
+    np.testing.assert_allclose(f(x, y), g(x, y), rtol=1e-15)
+    for jac in (jax.jacfwd, jax.jacrev):
+        for arg in (0, 1):
+            np.testing.assert_allclose(jac(f, arg)(x, y), jac(g, arg)(x, y), rtol=1e-14, atol=1e-14)
 
 
 @given(poses(), velocities)

@@ -191,6 +191,18 @@ def test_quantised_measurement_error_bounded(x, y):
 _measure = jax.jit(lambda q: sim.measure_position(ROBOT, PLANT.drive, q, True))
 
 
+def test_measurement_derivative_is_the_identity():
+    """The encoder chain's derivative is straight through (FK∘IK = id): exactly I, with and
+    without quantisation; without it the reading is the position itself."""
+    q = jnp.array([0.21, 0.12])
+    for quantize in (True, False):
+        jac = jax.jacfwd(lambda x, qz=quantize: sim.measure_position(ROBOT, PLANT.drive, x, qz))(q)
+        np.testing.assert_array_equal(np.asarray(jac), np.eye(2))
+    exact = sim.measure_position(ROBOT, PLANT.drive, q, False)
+    np.testing.assert_array_equal(np.asarray(exact), np.asarray(q))
+    assert float(jnp.max(jnp.abs(_measure(q) - q))) > 0  # quantised: the reading differs
+
+
 def test_velocity_estimator_tracks_a_ramp():
     """On q = v t the filtered difference converges to v as 1 − a^k (exact for a first-order filter)."""
     v = jnp.array([0.02, -0.01])

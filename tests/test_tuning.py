@@ -18,6 +18,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -45,7 +46,6 @@ from redpar.tuning import (
     optimise,
     pack,
     param_space,
-    rollout_batch,
     tune,
     unpack,
 )
@@ -101,16 +101,28 @@ def test_scenarios_seeded_split_and_in_range():
 # --------------------------------------------------------------------------- the loop
 
 
-def test_rollout_matches_simulator(problem):
-    """The rematerialised loop reproduces redpar.sim's loop (same pieces, same order)."""
-    batch = problem.scenarios.train
+def test_remat_changes_no_value_nor_gradient(problem):
+    """SimConfig.remat (checkpointed tick, unrolled substeps: what tuning differentiates) gives
+    the simulator's values, and the gradient reverse mode gets without it."""
+    batch = jax.tree_util.tree_map(lambda x: x[:3], problem.scenarios.train)
     gains = SMCGains.paper()
+    remat = dataclasses.replace(SIM_CHECK, remat=True)
     ref = sim.make_batch_simulator(control.smc_controller, SIM_CHECK)(problem.model, gains, batch)
-    cfg = SIM_CHECK
-    ro = rollout_batch(control.smc_controller(problem.model, gains), batch, cfg, remat=True)
-    np.testing.assert_allclose(np.asarray(ro.q), np.asarray(ref.q), atol=1e-10, rtol=0)
-    np.testing.assert_allclose(np.asarray(ro.tau_cmd), np.asarray(ref.tau_cmd), atol=1e-9, rtol=0)
-    np.testing.assert_array_equal(np.asarray(ro.diverged), np.asarray(ref.diverged))
+    got = sim.make_batch_simulator(control.smc_controller, remat)(problem.model, gains, batch)
+    np.testing.assert_allclose(np.asarray(got.q), np.asarray(ref.q), atol=1e-12, rtol=0)
+    np.testing.assert_allclose(np.asarray(got.tau_cmd), np.asarray(ref.tau_cmd), atol=1e-10, rtol=0)
+    np.testing.assert_array_equal(np.asarray(got.diverged), np.asarray(ref.diverged))
+
+    def loss(log_k: jax.Array, cfg: sim.SimConfig) -> jax.Array:
+        g = dataclasses.replace(gains, k=gains.k * jnp.exp(log_k))
+        traj = sim.make_batch_simulator(control.smc_controller, cfg, check=False)(problem.model, g, batch)
+        return jnp.mean(jnp.sum((traj.q - batch.target[:, None, :]) ** 2, axis=-1))
+
+    x = jnp.array([0.1, -0.2])
+    g_plain = jax.grad(loss)(x, SIM_CHECK)
+    g_remat = jax.grad(loss)(x, remat)
+    assert np.all(np.isfinite(np.asarray(g_plain))) and np.abs(np.asarray(g_plain)).max() > 0
+    np.testing.assert_allclose(np.asarray(g_remat), np.asarray(g_plain), rtol=1e-9, atol=0)
 
 
 def test_loss_terms_match_simulator_metrics(problem):

@@ -2,7 +2,6 @@
 
 - :mod:`~redpar.tuning.objective`: the seeded scenario batch, the loss and its weights, the
   parameter spaces (log gains), the robust (CVaR / worst-case) aggregation.
-- :mod:`~redpar.tuning.rollout`: the simulator's closed loop with a rematerialised tick.
 - :mod:`~redpar.tuning.tune`: the optax loop (step rejection, early stopping, sharding), and
   the held-out evaluation.
 - :mod:`~redpar.tuning.baselines`: Nelder–Mead on the same objective, and a grid over β.
@@ -30,9 +29,6 @@ from .objective import make_scenarios as make_scenarios
 from .objective import pack as pack
 from .objective import param_space as param_space
 from .objective import unpack as unpack
-from .rollout import Rollout as Rollout
-from .rollout import rollout as rollout
-from .rollout import rollout_batch as rollout_batch
 from .tune import Evaluation as Evaluation
 from .tune import OptimiseResult as OptimiseResult
 from .tune import TuneConfig as TuneConfig

@@ -6,13 +6,12 @@ scenarios with the smooth friction model, then evaluated on the held-out scenari
 stick–slip plant.
 
 Differentiation mode (chosen by measurement, ``python -m benchmarks.bench_tuning --modes``):
-reverse mode through the ``lax.scan`` of :func:`redpar.tuning.rollout.rollout` with the tick
-wrapped in ``jax.checkpoint``.  On this project's 2 shared CPU cores (load average ≈ 3 from
-other jobs), one value-and-gradient over 8 scenarios × 0.6 s (2 RK4 substeps, 7 parameters)
-took 0.63 s (32 s compile) with remat, 0.99 s (56 s compile) in plain reverse mode and 1.23 s
-(30 s compile) in forward mode (``jax.jacfwd``): forward mode carries one tangent per parameter
-through the whole model, which costs more than the recomputation remat adds to one backward
-pass, and plain reverse mode stores every intermediate of every tick.
+reverse mode through the simulator's own batched loop (:func:`redpar.sim.make_batch_simulator`
+with ``SimConfig(remat=True)``: each tick wrapped in ``jax.checkpoint``, its RK4 substeps
+unrolled).  Measured on this project's 2-core machine, 64 scenarios × 1 s (2 RK4 substeps,
+7 parameters, one device): 0.27 s per value-and-gradient with remat (8.6 s compile), 0.71 s in
+plain reverse mode (it stores every intermediate of every tick) and 1.75 s in forward mode
+(``jax.jacfwd``: one tangent per parameter through the whole model); a value alone took 0.05 s.
 
 The loop (:func:`optimise`, generic so that it is testable on synthetic objectives):
 
@@ -49,7 +48,6 @@ from .. import control, sim
 from ..errors import InvalidInputError, TuningError
 from ..params import RobotParams, SMCGains
 from . import objective as obj
-from .rollout import rollout_batch
 
 __all__ = [
     "DEFAULT_EVAL_CONFIG",
@@ -185,7 +183,9 @@ def _objective_fns(
     ) -> tuple[jax.Array, Any]:
         gains, fc = obj.unpack(obj.PARAM_SPACES["full"], theta)
         batch = obj.with_cutoff(batch, fc)
-        ro = rollout_batch(control.smc_controller(model, gains), batch, config, remat=remat)
+        run = sim.make_batch_simulator(control.smc_controller, dataclasses.replace(config, remat=remat),
+                                       check=False)
+        ro = run(model, gains, batch)
         comp = obj.loss_components(
             ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
         )

@@ -1,0 +1,89 @@
+"""XLA:CPU compiler options redpar asks for, set once when redpar is imported.
+
+The closed loop (:mod:`redpar.sim`) evaluates the model 17 times per 1 kHz tick on a few hundred
+scenarios: many small elementwise kernels.  Two XLA:CPU options make it about 1.7× faster
+(``python -m benchmarks sim``, measured side by side in ``benchmarks/bench_sim.py --xla-defaults``):
+
+- ``--xla_backend_extra_options=xla_cpu_use_multi_output_fusion``: XLA:CPU fuses sibling
+  elementwise kernels into multi-output kernels and stops duplicating shared intermediates into
+  every consumer (without it, XLA recomputes the arm geometry inside each kernel that uses it).
+- ``--xla_cpu_prefer_vector_width=512`` (only where the CPU has AVX-512F): 8 doubles per vector.
+
+Neither changes a value's semantics (fusion and vector width only).  They must be in
+``XLA_FLAGS`` before JAX starts its CPU backend, so :func:`configure` adds them when redpar is
+imported, unless the backend is already running, the user's ``XLA_FLAGS`` already sets
+``xla_backend_extra_options`` (theirs wins), or ``REDPAR_XLA_DEFAULTS=0``.
+:func:`multi_output_fusion` tells the simulator which code shape to trace (it materialises
+shared intermediates by hand when multi-output fusion is off).
+"""
+
+from __future__ import annotations
+
+import os
+
+_MOF = "xla_cpu_use_multi_output_fusion"
+_DEVICES = "--xla_force_host_platform_device_count"
+_EXTRA = "--xla_backend_extra_options"
+_WIDTH = "--xla_cpu_prefer_vector_width"
+_state: dict[str, bool] = {}
+
+
+def _has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return "avx512f" in line.split()
+    except OSError:
+        pass
+    return False
+
+
+def _backend_started() -> bool:
+    from jax._src import xla_bridge
+
+    return bool(xla_bridge.backends_are_initialized())
+
+
+def configure() -> bool:
+    """Add redpar's XLA:CPU options to ``XLA_FLAGS`` where that still takes effect (see the
+    module docstring).  Returns whether multi-output fusion is on, as far as redpar can tell."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    wanted = os.environ.get("REDPAR_XLA_DEFAULTS", "1") not in ("0", "false", "no", "")
+    if wanted and _EXTRA not in flags and not _backend_started():
+        extra = [f"{_EXTRA}={_MOF}"]
+        if _WIDTH not in flags and _has_avx512():
+            extra.append(f"{_WIDTH}=512")
+        flags = " ".join([flags, *extra]).strip()
+        os.environ["XLA_FLAGS"] = flags
+    on = any(tok.startswith(_EXTRA + "=") and _MOF in tok for tok in flags.split())
+    _state["mof"] = on
+    return on
+
+
+def multi_output_fusion() -> bool:
+    """Whether XLA:CPU multi-output fusion is on (set by :func:`configure` at import)."""
+    if "mof" not in _state:
+        configure()
+    return _state["mof"]
+
+
+def use_all_cores(n: int | None = None) -> int:
+    """Expose ``n`` XLA host devices (default: one per core) so that work sharded over
+    ``jax.devices()`` (the tuning batch, ``benchmarks/bench_sim.py``) runs on every core: XLA:CPU
+    runs a loop of small kernels on one thread per device.  Adds
+    ``--xla_force_host_platform_device_count`` to ``XLA_FLAGS`` unless it is set already or the
+    backend has started (then nothing changes).  Returns the count that will be in effect when
+    this call could set it, else the current device count."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _DEVICES in flags:
+        for tok in flags.split():
+            if tok.startswith(_DEVICES + "="):
+                return int(tok.split("=", 1)[1])
+    if _backend_started():
+        import jax
+
+        return jax.device_count()
+    n = max(1, int(n if n is not None else (os.cpu_count() or 1)))
+    os.environ["XLA_FLAGS"] = f"{flags} {_DEVICES}={n}".strip()
+    return n
