@@ -84,11 +84,13 @@ def run(n_scenarios: int = 256, duration: float = 3.0, friction: str = "smooth",
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
     best = min(walls)
+    median = float(np.median(walls))
     steps = n_scenarios * cfg.steps
     return {
         "scenarios": n_scenarios, "ticks": cfg.steps, "substeps": cfg.substeps, "friction": friction,
-        "compile_s": first - best, "run_s": best, "cpu_s": min(cpus),
-        "steps_per_s": steps / best, "steps_per_cpu_s": steps / min(cpus),
+        "compile_s": first - best, "run_s": best, "run_median_s": median, "cpu_s": min(cpus),
+        "steps_per_s": steps / best, "steps_per_s_median": steps / median,
+        "steps_per_cpu_s": steps / min(cpus),
         "model_evals_per_s": steps * MODEL_EVALS_PER_TICK / best,
         "diverged": int(np.asarray(traj.diverged).sum()), "devices": n_dev,
         "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
@@ -101,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", type=int, default=256)
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--friction", choices=sim.FRICTION_MODES, default="smooth")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--devices", type=int, default=None, help="XLA devices to shard over (default: all)")
     args = ap.parse_args([] if argv is None else argv)
     rc = _cores.rerun_if_needed("benchmarks.bench_sim", argv, args.devices)
@@ -112,12 +114,13 @@ def main(argv: list[str] | None = None) -> int:
           f"substeps, friction={r['friction']}, SMC), {r['cpus']} CPUs, load {r['load_avg_1min']}, "
           f"sharded over {r['devices']} XLA device(s)")
     print(f"  compile        {r['compile_s']:8.2f} s")
-    print(f"  run (best of {args.repeats}) {r['run_s']:8.3f} s wall, {r['cpu_s']:.3f} s CPU")
-    print(f"  control steps  {r['steps_per_s']:12.4g} /s aggregated  "
-          f"({r['steps_per_cpu_s']:.4g} per CPU-second)")
+    print(f"  run (best of {args.repeats}) {r['run_s']:8.3f} s wall (median {r['run_median_s']:.3f} s), "
+          f"{r['cpu_s']:.3f} s CPU")
+    print(f"  control steps  {r['steps_per_s']:12.4g} /s aggregated, best run; median "
+          f"{r['steps_per_s_median']:.4g} /s  ({r['steps_per_cpu_s']:.4g} per CPU-second)")
     print(f"  model evals    {r['model_evals_per_s']:12.4g} /s  ({MODEL_EVALS_PER_TICK} per tick)")
-    ok = r["steps_per_s"] >= TARGET_STEPS_PER_S
-    print(f"  target {TARGET_STEPS_PER_S:.0e} steps/s: {'met' if ok else 'NOT met'}; "
+    ok = r["steps_per_s_median"] >= TARGET_STEPS_PER_S
+    print(f"  target {TARGET_STEPS_PER_S:.0e} steps/s (median run): {'met' if ok else 'NOT met'}; "
           f"diverged: {r['diverged']}")
     return 0
 

@@ -354,7 +354,8 @@ def _arm_geometry(p: RobotParams, q: Vec2, split: bool = False) -> ArmGeometry:
     inv_l2 = 1.0 / l2
     ux = (rx - l1 * vx) * inv_l2
     uy = (ry - l1 * vy) * inv_l2
-    return ArmGeometry(_safe_sqrt(d2), vx, vy, ux, uy, vx * uy - vy * ux, vx * ux + vy * uy,
+    # sin α = v × u = (v × r)/l2 = −(s sin γ/d) d²/l2 and cos α = v·u = ((cos γ/d) d² − l1)/l2
+    return ArmGeometry(_safe_sqrt(d2), vx, vy, ux, uy, -sg * d2 * inv_l2, (cg * d2 - l1) * inv_l2,
                        ok[0] & ok[1] & ok[2])
 
 

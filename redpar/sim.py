@@ -146,6 +146,11 @@ DEFAULT_VELOCITY_CUTOFF_HZ: float = 100.0
 _DIVERGENCE_EPS = 1e-6
 
 
+#: The loop unrolls up to this many RK4 substeps per tick (XLA then fuses across them: ≈ 3 %
+#: faster at 4, +0.6 s compile, ``python -m benchmarks sim``); more stay a rolled loop.
+_UNROLL_SUBSTEPS = 4
+
+
 def _split() -> bool:
     """Materialise shared intermediates by hand (:func:`redpar.model_jax._once`): only where
     XLA:CPU runs without multi-output fusion (:mod:`redpar._xla`), which would otherwise
@@ -309,8 +314,8 @@ class Trajectory(NamedTuple):
 def _solve2(a: Array, b: Array, c: Array, d: Array, r0: Array, r1: Array) -> tuple[Array, Array]:
     """Solve [[a, b], [c, d]] x = (r0, r1) (Cramer; det 0 → 1 so that nothing is NaN)."""
     det = a * d - b * c
-    det = jnp.where(det == 0, 1.0, det)
-    return (d * r0 - b * r1) / det, (a * r1 - c * r0) / det
+    inv = 1.0 / jnp.where(det == 0, 1.0, det)
+    return (d * r0 - b * r1) * inv, (a * r1 - c * r0) * inv
 
 
 _sum3 = mj._sum_arms
@@ -435,7 +440,10 @@ def _accel_td(td: Any, fr: FrictionParams, vx: Array, vy: Array, tau: Array, mod
     fax = _sum3(td.jx * net) + bx
     fay = _sum3(td.jy * net) + by
     if mode == "smooth":
-        coul = fr.coulomb * jnp.tanh(omega / fr.smoothing_velocity)
+        # one sum per component (F_a, the sum without Coulomb, is only needed for sticking)
+        drive = net - fr.coulomb * jnp.tanh(omega * (1.0 / fr.smoothing_velocity))
+        ax, ay = _solve2(*m, _sum3(td.jx * drive) + bx, _sum3(td.jy * drive) + by)
+        return ax, ay, fax, fay
     else:
         direction = omega
         if at_start:
@@ -508,9 +516,9 @@ def _plant_step(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau:
     """``substeps`` RK4 steps on x = (q_x, q_y, v_x, v_y); returns (q_x, q_y, v_x, v_y, stuck).
 
     Rolled by default (one copy of the RK4 body in the compiled program: compile time);
-    ``unroll`` for the rematerialised tick of reverse mode, where a rolled loop would store its
-    per-substep residuals in an inner loop (≈ 2× the gradient's run time,
-    ``python -m benchmarks.bench_tuning``)."""
+    ``unroll`` for the closed loop's few substeps, and always for the rematerialised tick of
+    reverse mode, where a rolled loop would store its per-substep residuals in an inner loop
+    (≈ 2× the gradient's run time, ``python -m benchmarks.bench_tuning``)."""
     h = dt / substeps
 
     def body(_: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
@@ -601,7 +609,8 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
             tau_app, sat = saturate_torque(drive, tau_in)
         else:
             tau_app, sat = tau_in, jnp.zeros(jnp.shape(hx), bool)
-        new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps, unroll=config.remat)
+        new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps,
+                          unroll=config.remat or config.substeps <= _UNROLL_SUBSTEPS)
         ok = _valid_state(sc.robot, *new[:4], config.max_speed) & cmd_ok
         newly = (~diverged) & (~ok)
         diverged = diverged | ~ok
@@ -610,7 +619,8 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
         return carry, (*x, hx, hy, evx, evy, tau_cmd, tau_app, sat, new[4])
 
     ks = jnp.arange(config.steps)
-    final, ys = jax.lax.scan(jax.checkpoint(tick) if config.remat else tick, init, ks)
+    body = jax.checkpoint(tick) if config.remat else tick
+    final, ys = jax.lax.scan(body, init, ks)
     qx, qy, vx, vy, hx, hy, evx, evy, tau_cmd, tau, sat, stuck = ys
 
     def vec(*c: Array) -> Array:  # (T, *S) components -> (*S, T, k)
