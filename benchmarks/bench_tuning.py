@@ -124,8 +124,9 @@ def _modes(args: argparse.Namespace) -> dict[str, Any]:
     th = jnp.asarray(a @ np.asarray(pack(pb.space, pb.reference, 100.0)) + b)
     xs = (pb.model, pb.train, jnp.asarray(pb.beta_c0), pb.capacity_train)
     out: dict[str, Any] = {"n_scenarios": int(pb.train.target.shape[0]), "duration_s": args.duration}
-    f_plain = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, False)[0]
-    f_remat = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, True)[0]
+    flat = sim._horizontal(pb.model, pb.train.robot)
+    f_plain = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, False, flat)[0]
+    f_remat = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, True, flat)[0]
     fns = {
         "reverse_remat": jax.jit(jax.value_and_grad(lambda t: f_remat(t, *xs)[0])),
         "reverse_plain": jax.jit(jax.value_and_grad(lambda t: f_plain(t, *xs)[0])),
@@ -155,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="Nelder–Mead evaluations at the full set (half at 3 parameters)")
     p.add_argument("--vg-scenarios", type=int, default=64)
     p.add_argument("--vg-duration", type=float, default=3.0)
-    p.add_argument("--vg-repeats", type=int, default=1)
+    p.add_argument("--vg-repeats", type=int, default=7, help="timed value-and-gradient calls (median)")
     p.add_argument("--skip-vg", action="store_true", help="skip the 64 × 3 s value-and-gradient timing")
     p.add_argument("--modes", action="store_true",
                    help="also time reverse+remat, plain reverse and forward mode (3 more compilations)")

@@ -200,24 +200,27 @@ def smc_controller(p: RobotParams, gains: SMCGains, *, distribution: str = "min_
 ComponentLaw = Callable[..., Any]
 
 
-def _smc_min_norm_law(p: RobotParams, gains: SMCGains) -> ComponentLaw:
+def _smc_min_norm_law(p: RobotParams, gains: SMCGains, gravity: bool = True) -> ComponentLaw:
     """:func:`smc_controller`'s torque (default min-norm distribution) in components, for the
     batch-last closed loop of :mod:`redpar.sim` (``p``'s and ``gains``' leaves broadcast against
-    (3, *S) / (2, *S); see :func:`redpar.model_jax._task_dynamics_entries`)."""
+    (3, *S) / (2, *S); see :func:`redpar.model_jax._task_dynamics_entries`).  ``gravity``
+    False: the model robot is known to be horizontal (N̂ = 0 not computed)."""
 
     def law(qx: Any, qy: Any, vx: Any, vy: Any, tx: Any, ty: Any) -> Any:
         zero = jnp.zeros_like(qx)
         s, rv, ra = _smc_reference(gains, (qx - tx, qy - ty), (vx, vy), (zero, zero), (zero, zero))
         # Ĉ q̇_r + N̂ without forming Ĉ (the same value as smc_force's Ĉ @ q̇_r + N̂, to rounding)
-        a = mj._dynamics_action(p, (qx, qy), (vx, vy), rv, split=not _xla.multi_output_fusion())
+        a = mj._dynamics_action(p, (qx, qy), (vx, vy), rv, split=not _xla.multi_output_fusion(),
+                                gravity=gravity)
         fx, fy = _smc_combine(gains, (a.m_xx, a.m_xy, a.m_xy, a.m_yy), (a.h_x, a.h_y), ra, s)
         return mj._min_norm_entries(a.jx, a.jy, fx, fy)
 
     return law
 
 
-def _pd_min_norm_law(p: RobotParams, gains: PDGains) -> ComponentLaw:
-    """:func:`pd_controller`'s torque (default min-norm distribution) in components."""
+def _pd_min_norm_law(p: RobotParams, gains: PDGains, gravity: bool = True) -> ComponentLaw:
+    """:func:`pd_controller`'s torque (default min-norm distribution) in components (PD has no
+    model term: ``gravity`` is accepted for the common signature)."""
 
     def law(qx: Any, qy: Any, vx: Any, vy: Any, tx: Any, ty: Any) -> Any:
         j = mj._jacobians(p, mj._arm_geometry(p, (qx, qy)))

@@ -725,8 +725,32 @@ class _DynamicsAction(NamedTuple):
     h_y: Array
 
 
+class _ArmConstants(NamedTuple):
+    """Pose-independent per-arm coefficients of :func:`_dynamics_action` (3, ...)."""
+
+    inv_l1: Array  #: 1/l1 [1/m]
+    inv_l2: Array  #: 1/l2 [1/m]
+    a1: Array  #: m1 lc1² + I1 + m2 l1² + I_act [kg·m²]
+    a2: Array  #: m2 lc2² + I2 [kg·m²]
+    b: Array  #: m2 l1 lc2 [kg·m²]
+    g_t: Array  #: (m1 lc1 + m2 l1) [kg·m]
+    g_p: Array  #: m2 lc2 [kg·m]
+
+
+def _arm_constants(p: RobotParams) -> _ArmConstants:
+    """The coefficients :func:`_dynamics_action` needs from ``p`` (compute once per simulation:
+    the closed loop evaluates the model 17 times per tick on the same robot)."""
+    l1 = p.proximal_length
+    return _ArmConstants(
+        1.0 / l1 + jnp.zeros_like(p.distal_mass), 1.0 / p.distal_length + jnp.zeros_like(p.distal_mass),
+        p.proximal_mass * p.proximal_com**2 + p.proximal_inertia + p.distal_mass * l1**2 + p.actuator_inertia,
+        p.distal_mass * p.distal_com**2 + p.distal_inertia, p.distal_mass * l1 * p.distal_com,
+        p.proximal_mass * p.proximal_com + p.distal_mass * l1, p.distal_mass * p.distal_com)
+
+
 def _dynamics_action(p: RobotParams, q: Vec2 | tuple[Array, Array], qd: Vec2 | tuple[Array, Array],
-                     w: Vec2 | tuple[Array, Array], split: bool = False) -> _DynamicsAction:
+                     w: Vec2 | tuple[Array, Array], split: bool = False,
+                     k: _ArmConstants | None = None, gravity: bool = True) -> _DynamicsAction:
     """J, M̂ and the action h = Ĉ(q, q̇)·w + N̂ on one vector ``w`` [m/s], without forming Ĉ.
 
     What the plant (w = q̇: M̂q̈ = Jᵀτ − h) and the SMC law (w = q̇_r) need, in about half the
@@ -746,13 +770,16 @@ def _dynamics_action(p: RobotParams, q: Vec2 | tuple[Array, Array], qd: Vec2 | t
 
     Shapes as :func:`_task_dynamics_entries` (components of any common shape, arms leading);
     agreement with the matrix form to rounding is tested (``tests/test_model.py``).  ``split``:
-    shared intermediates computed once (:func:`_once`; only without multi-output fusion).
+    shared intermediates computed once (:func:`_once`; only without multi-output fusion).  ``k``:
+    :func:`_arm_constants` of ``p``, if precomputed.  ``gravity`` False: the caller knows
+    ``p.gravity`` is zero (the horizontal robot), and N̂ = 0 is not computed.
     """
+    k = _arm_constants(p) if k is None else k
     g = _arm_geometry(p, q, split)
     l1, l2 = p.proximal_length, p.distal_length
     inv_s = _reciprocal(g.sin_alpha)
-    kt = inv_s * (1.0 / l1)
-    kp = -inv_s * (1.0 / l2)
+    kt = inv_s * k.inv_l1
+    kp = -inv_s * k.inv_l2
     jx, jy = g.ux * kt, g.uy * kt  # J_i (eq. (13))
     px, py = g.vx * kp, g.vy * kp  # J_ψ,i
     kt, kp, jx, jy, px, py, sin_a, c = _once(split, (kt, kp, jx, jy, px, py, g.sin_alpha, g.cos_alpha))
@@ -765,24 +792,24 @@ def _dynamics_action(p: RobotParams, q: Vec2 | tuple[Array, Array], qd: Vec2 | t
     tt, pp = th_d * th_w, ps_d * ps_w
     jdw = (l1 * c * tt + l2 * pp) * kt
     pdw = (l1 * tt + l2 * c * pp) * kp
-    a1 = (p.proximal_mass * p.proximal_com**2 + p.proximal_inertia + p.distal_mass * l1**2
-          + p.actuator_inertia)
-    a2 = p.distal_mass * p.distal_com**2 + p.distal_inertia
-    b = p.distal_mass * l1 * p.distal_com
-    bc, bs = b * c, b * sin_a
-    gx, gy = p.gravity[0], p.gravity[1]
-    n_t = -(p.proximal_mass * p.proximal_com + p.distal_mass * l1) * (g.vx * gy - g.vy * gx)
-    n_p = -p.distal_mass * p.distal_com * (g.ux * gy - g.uy * gx)
-    bt = a1 * jdw + bc * pdw - bs * ps_d * ps_w + n_t
-    bp = bc * jdw + a2 * pdw + bs * th_d * th_w + n_p
+    a1, a2 = k.a1, k.a2
+    bc, bs = k.b * c, k.b * sin_a
+    bt = a1 * jdw + bc * pdw - bs * ps_d * ps_w
+    bp = bc * jdw + a2 * pdw + bs * th_d * th_w
+    if gravity:
+        gx, gy = p.gravity[0], p.gravity[1]
+        bt = bt - k.g_t * (g.vx * gy - g.vy * gx)
+        bp = bp - k.g_p * (g.ux * gy - g.uy * gx)
     bt, bp = _once(split, (bt, bp))
     me = p.end_effector_mass
     r0x, r0y = a1 * jx + bc * px, a1 * jy + bc * py
     r1x, r1y = bc * jx + a2 * px, bc * jy + a2 * py
+    hx, hy = _sum_arms(jx * bt + px * bp), _sum_arms(jy * bt + py * bp)
+    if gravity:
+        hx, hy = hx - me * p.gravity[0], hy - me * p.gravity[1]
     return _DynamicsAction(
         jx, jy, _sum_arms(jx * r0x + px * r1x) + me, _sum_arms(jx * r0y + px * r1y),
-        _sum_arms(jy * r0y + py * r1y) + me,
-        _sum_arms(jx * bt + px * bp) - me * gx, _sum_arms(jy * bt + py * bp) - me * gy)
+        _sum_arms(jy * r0y + py * r1y) + me, hx, hy)
 
 
 def _pose_valid_entries(p: RobotParams, q: Vec2 | tuple[Array, Array], eps_sin: float,

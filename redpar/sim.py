@@ -473,16 +473,18 @@ def plant_derivative(robot: RobotParams, plant: PlantParams, state: PlantState, 
 
 
 def _substep(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, h: float,
-             mode: str) -> tuple[Array, ...]:
+             mode: str, k: Any = None, gravity: bool = True) -> tuple[Array, ...]:
     """One classical RK4 step of length h on x = (q_x, q_y, v_x, v_y), with the stick test of
     "stick_slip" (4 model evaluations: the first stage's task dynamics also serve the stick
     test).  Returns (q_x, q_y, v_x, v_y, stuck)."""
     qx, qy, vx, vy = x
-    td0 = mj._dynamics_action(rob, (qx, qy), (vx, vy), (vx, vy), split=_split())
+    k = mj._arm_constants(rob) if k is None else k
+    td0 = mj._dynamics_action(rob, (qx, qy), (vx, vy), (vx, vy), split=_split(), k=k, gravity=gravity)
     k1ax, k1ay, fax, fay = _accel_td(td0, fr, vx, vy, tau, mode, at_start=True)
 
     def acc(px: Array, py: Array, wx: Array, wy: Array) -> tuple[Array, Array]:
-        td = mj._dynamics_action(rob, (px, py), (wx, wy), (wx, wy), split=_split())
+        td = mj._dynamics_action(rob, (px, py), (wx, wy), (wx, wy), split=_split(), k=k,
+                                 gravity=gravity)
         return _accel_td(td, fr, wx, wy, tau, mode)[:2]
 
     hh = 0.5 * h
@@ -512,17 +514,23 @@ def _check_mode(mode: str) -> None:
 
 
 def _plant_step(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, dt: float,
-                mode: str, substeps: int, unroll: bool = False) -> tuple[Array, ...]:
+                mode: str, substeps: int, unroll: bool = False, k: Any = None,
+                gravity: bool = True) -> tuple[Array, ...]:
     """``substeps`` RK4 steps on x = (q_x, q_y, v_x, v_y); returns (q_x, q_y, v_x, v_y, stuck).
 
     Rolled by default (one copy of the RK4 body in the compiled program: compile time);
     ``unroll`` for the closed loop's few substeps, and always for the rematerialised tick of
     reverse mode, where a rolled loop would store its per-substep residuals in an inner loop
-    (≈ 2× the gradient's run time, ``python -m benchmarks.bench_tuning``)."""
+    (≈ 2× the gradient's run time, ``python -m benchmarks.bench_tuning``).  The robot's
+    :func:`redpar.model_jax._arm_constants` are computed once here for the 4·``substeps``
+    model evaluations (``k``: given); hoisted out of the closed loop instead, they made the
+    reverse pass of the rematerialised tick 15 % slower (``bench_tuning``).  ``gravity`` False:
+    the robot is known to be horizontal (no N̂ terms)."""
     h = dt / substeps
+    k = mj._arm_constants(rob) if k is None else k
 
     def body(_: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
-        return _substep(rob, fr, c[:4], tau, h, mode)
+        return _substep(rob, fr, c[:4], tau, h, mode, k, gravity)
 
     return jax.lax.fori_loop(0, substeps, body, (*x, jnp.zeros(jnp.shape(x[0]), bool)),
                              unroll=bool(unroll))
@@ -571,7 +579,7 @@ _ComponentUpdate = Callable[..., tuple[Array, Any]]
 
 
 def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams,
-          config: SimConfig, batched: bool) -> Trajectory:
+          config: SimConfig, batched: bool, gravity: bool = True) -> Trajectory:
     """The closed loop (module docstring, steps 1–6) in components.
 
     ``sc`` and ``rob_plant`` (the rotor-loaded true robot) are one scenario (``batched`` False:
@@ -610,7 +618,7 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
         else:
             tau_app, sat = tau_in, jnp.zeros(jnp.shape(hx), bool)
         new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps,
-                          unroll=config.remat or config.substeps <= _UNROLL_SUBSTEPS)
+                          unroll=config.remat or config.substeps <= _UNROLL_SUBSTEPS, gravity=gravity)
         ok = _valid_state(sc.robot, *new[:4], config.max_speed) & cmd_ok
         newly = (~diverged) & (~ok)
         diverged = diverged | ~ok
@@ -645,14 +653,16 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
         diverged_tick=div_tick, saturation_count=jnp.sum(sat.astype(jnp.int32), axis=-1))
 
 
-def _simulate_core(controller: Controller, sc: Scenario, config: SimConfig) -> Trajectory:
+def _simulate_core(controller: Controller, sc: Scenario, config: SimConfig,
+                   gravity: bool = True) -> Trajectory:
     """One scenario with any controller (``vmap`` it for a batch)."""
 
     def update(ctrl: ControllerState, hx: Array, hy: Array, vx: Array, vy: Array, tx: Array,
                ty: Array) -> tuple[Array, ControllerState]:
         return controller.update(ctrl, jnp.stack([hx, hy]), jnp.stack([vx, vy]), jnp.stack([tx, ty]))
 
-    return _loop(update, controller.init(), sc, sc.plant.robot(sc.robot), config, batched=False)
+    return _loop(update, controller.init(), sc, sc.plant.robot(sc.robot), config, batched=False,
+                 gravity=gravity)
 
 
 def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
@@ -673,8 +683,9 @@ def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
         lambda x: jnp.broadcast_to(jnp.asarray(x)[..., None], (*jnp.shape(x), size)), tree)
 
 
-def _simulate_batch_last(law_factory: Callable[[Any, Any], Any], model: RobotParams, gains: Any,
-                         sc: Scenario, config: SimConfig, gains_batched: bool) -> Trajectory:
+def _simulate_batch_last(law_factory: Callable[..., Any], model: RobotParams, gains: Any,
+                         sc: Scenario, config: SimConfig, gains_batched: bool,
+                         gravity: bool = True) -> Trajectory:
     """A batch of scenarios through the batch-last loop, with a built-in controller's torque in
     component form (``law_factory`` from :func:`redpar.control._component_law`).
 
@@ -687,14 +698,15 @@ def _simulate_batch_last(law_factory: Callable[[Any, Any], Any], model: RobotPar
     # where the caller asked NumPy rank promotion to raise
     with jax.numpy_rank_promotion("allow"):
         n = int(jnp.shape(sc.q0)[0])
-        law = law_factory(_to_batch_last(model, False, n), _to_batch_last(gains, gains_batched, n))
+        law = law_factory(_to_batch_last(model, False, n), _to_batch_last(gains, gains_batched, n),
+                          gravity=gravity)
         tick = jnp.zeros((), jnp.int32)
 
         def update(ctrl: Array, *xs: Array) -> tuple[Array, Array]:
             return law(*xs), ctrl + 1
 
         return _loop(update, tick, _to_batch_last(sc, True), _to_batch_last(rob_plant, True), config,
-                     batched=True)
+                     batched=True, gravity=gravity)
 
 
 def _check_inputs(controller: Controller, sc: Scenario, config: SimConfig, batched: bool) -> None:
@@ -765,22 +777,31 @@ ControllerFactory = Callable[[RobotParams, Any], Controller]
 
 
 @functools.lru_cache(maxsize=32)
-def _batch_runner(factory: ControllerFactory, config: SimConfig,
-                  gains_batched: bool) -> Callable[..., Trajectory]:
+def _batch_runner(factory: ControllerFactory, config: SimConfig, gains_batched: bool,
+                  gravity: bool = True) -> Callable[..., Trajectory]:
     law = _component_law(factory)
     if law is not None:  # a built-in controller: the batch-last loop (benchmarks/bench_sim.py)
         return jax.jit(lambda model, gains, sc: _simulate_batch_last(law, model, gains, sc, config,
-                                                                     gains_batched))
+                                                                     gains_batched, gravity))
 
     def one(model: RobotParams, gains: Any, sc: Scenario) -> Trajectory:
-        return _simulate_core(factory(model, gains), sc, config)
+        return _simulate_core(factory(model, gains), sc, config, gravity)
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0 if gains_batched else None, 0)))
 
 
+def _horizontal(*robots: RobotParams) -> bool:
+    """True when every robot's gravity vector is concrete and zero (the paper's robot lies on a
+    table): the model's N̂ terms can then be left out of the compiled loop."""
+    for r in robots:
+        if not is_concrete(r.gravity) or np.any(np.asarray(r.gravity) != 0):
+            return False
+    return True
+
+
 def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConfig(),
-                         check: bool = True,
-                         gains_batched: bool = False) -> Callable[[RobotParams, Any, Scenario], Trajectory]:
+                         check: bool = True, gains_batched: bool = False,
+                         gravity: bool | None = None) -> Callable[[RobotParams, Any, Scenario], Trajectory]:
     """A compiled batch simulator ``run(model_robot, gains, scenarios) -> Trajectory``.
 
     ``factory`` is e.g. :func:`redpar.control.smc_controller`: the controller is built inside
@@ -788,7 +809,10 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
     serves every gain value and scenario batch of the same shape.  With ``gains_batched`` the
     gains carry the scenarios' leading axis too (one gain set per scenario: sweeps in one call).
     Cached per (factory, config, gains_batched).  With ``check``, a diverged scenario raises
-    :class:`SimulationDiverged`.
+    :class:`SimulationDiverged`.  ``gravity``: whether the compiled loop computes N̂ (the model
+    and plant's gravity terms); ``None`` decides per call, leaving them out when every robot's
+    gravity is concretely zero (a horizontal robot: the same values, ≈ 4 % less work); ``False``
+    promises that (the tuning objective, whose robots are traced), checked where concrete.
 
     For the built-in :func:`~redpar.control.smc_controller` and
     :func:`~redpar.control.pd_controller` (with their default min-norm distribution) the loop
@@ -798,12 +822,19 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
     """
     if not isinstance(config, SimConfig):
         raise InvalidInputError(f"config must be a SimConfig, got {type(config).__name__}")
-    runner = _batch_runner(factory, config, bool(gains_batched))
+    if gravity not in (None, True, False):
+        raise InvalidInputError(f"gravity must be None, True or False, got {gravity!r}")
 
     def run(model: RobotParams, gains: Any, scenarios: Scenario) -> Trajectory:
         if not isinstance(scenarios, Scenario):
             raise InvalidInputError(f"scenarios must be a Scenario, got {type(scenarios).__name__}")
-        traj = runner(model, gains, scenarios)
+        with_gravity = not _horizontal(model, scenarios.robot) if gravity is None else gravity
+        if not with_gravity:
+            for r in (model, scenarios.robot):
+                if is_concrete(r.gravity) and np.any(np.asarray(r.gravity) != 0):
+                    raise InvalidInputError("make_batch_simulator(gravity=False) with a robot whose "
+                                            f"gravity is {np.unique(np.asarray(r.gravity)).tolist()}")
+        traj = _batch_runner(factory, config, bool(gains_batched), with_gravity)(model, gains, scenarios)
         if check and is_concrete(traj.diverged):
             _raise_if_diverged(traj, config)
         return traj

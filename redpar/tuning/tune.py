@@ -177,6 +177,7 @@ def _objective_fns(
     config: sim.SimConfig,
     how: str,
     remat: bool,
+    horizontal: bool = False,
 ) -> tuple[Callable[..., Any], Callable[..., Any]]:
     def loss(
         theta: jax.Array, model: RobotParams, batch: sim.Scenario, c0: jax.Array, cap: jax.Array
@@ -184,7 +185,7 @@ def _objective_fns(
         gains, fc = obj.unpack(obj.PARAM_SPACES["full"], theta)
         batch = obj.with_cutoff(batch, fc)
         run = sim.make_batch_simulator(control.smc_controller, dataclasses.replace(config, remat=remat),
-                                       check=False)
+                                       check=False, gravity=not horizontal)
         ro = run(model, gains, batch)
         comp = obj.loss_components(
             ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
@@ -208,12 +209,15 @@ def make_objective(
 ) -> tuple[Callable[[Any], tuple[float, dict]], Callable[[Any], tuple[float, np.ndarray, dict]]]:
     """``(value(θ) -> (loss, info), value_and_grad(θ) -> (loss, grad, info))`` on the training batch.
 
-    Both are jitted once per (weights, training config, aggregation, remat) — for the full
+    Both are jitted once per (weights, training config, aggregation, remat, whether the robots
+    are all horizontal: then the gravity terms are compiled out) — for the full
     parameter space, which every space maps into (:func:`redpar.tuning.objective.embedding`) —
     and shared across problems of the same batch shape; ``info`` holds ``diverged`` (count) and
     the batch-mean loss ``components``.
     """
-    f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat)
+    # the robots are traced inside the objective: say here whether they are all horizontal
+    horizontal = sim._horizontal(problem.model, problem.train.robot)
+    f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat, horizontal)
     emb_a, emb_b = obj.embedding(problem.space, problem.reference_cutoff_hz)
     args = (problem.model, problem.train, jnp.asarray(problem.beta_c0), problem.capacity_train)
 
