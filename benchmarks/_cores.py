@@ -19,7 +19,9 @@ _CHILD = "_REDPAR_BENCH_CHILD"
 
 
 def setup() -> int:
-    """Ask for one host device per core (no-op once JAX's backend is running)."""
+    """Ask for redpar's XLA:CPU options for the closed loop (as the ``redpar`` command does) and
+    one host device per core (no-ops once JAX's backend is running)."""
+    _xla.configure()
     return _xla.use_all_cores()
 
 

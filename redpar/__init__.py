@@ -1,18 +1,20 @@
 """redpar: a verified control-design workbench for redundantly actuated parallel robots.
 
 Importing redpar turns on JAX's float64 mode: the model, the verification residuals (1e-10)
-and the deploy controller's agreement with the model (1e-9) need double precision.  It also
-asks XLA:CPU for multi-output fusion (and 512-bit vectors on AVX-512 machines) if JAX's backend
-has not started yet (:mod:`redpar._xla`; opt out with ``REDPAR_XLA_DEFAULTS=0``).
+and the deploy controller's agreement with the model (1e-9) need double precision.
+
+:func:`configure_xla` (called by the ``redpar`` command before JAX starts) asks XLA:CPU for
+the options that make the closed-loop simulation fast (:mod:`redpar._xla`); a script that
+simulates a lot calls it right after ``import redpar``.
 """
 
 from __future__ import annotations
 
 import jax as _jax
 
-from . import _xla
+from ._xla import configure as configure_xla  # noqa: F401
+from ._xla import use_all_cores as use_all_cores  # noqa: F401
 
-_xla.configure()
 _jax.config.update("jax_enable_x64", True)
 
 from . import model_jax as model_jax  # noqa: E402

@@ -1,20 +1,23 @@
-"""XLA:CPU compiler options redpar asks for, set once when redpar is imported.
+"""XLA:CPU compiler options for the closed loop: :func:`configure` (the ``redpar`` command and
+the simulation benchmarks call it before JAX starts; a script may too) and :func:`use_all_cores`.
 
 The closed loop (:mod:`redpar.sim`) evaluates the model 17 times per 1 kHz tick on a few hundred
-scenarios: many small elementwise kernels.  Two XLA:CPU options make it about 1.7× faster
-(``python -m benchmarks sim``, measured side by side in ``benchmarks/bench_sim.py --xla-defaults``):
+scenarios: many small elementwise kernels.  Two XLA:CPU options make it faster (measured side
+by side, ``python -m benchmarks sim`` with and without ``REDPAR_XLA_DEFAULTS=0``):
 
 - ``--xla_backend_extra_options=xla_cpu_use_multi_output_fusion``: XLA:CPU fuses sibling
   elementwise kernels into multi-output kernels and stops duplicating shared intermediates into
-  every consumer (without it, XLA recomputes the arm geometry inside each kernel that uses it).
+  every consumer (without it, XLA recomputes the arm geometry inside each kernel that uses it,
+  and the simulator materialises the intermediates by hand instead, see ``_split`` there).
 - ``--xla_cpu_prefer_vector_width=512`` (only where the CPU has AVX-512F): 8 doubles per vector.
 
-Neither changes a value's semantics (fusion and vector width only).  They must be in
-``XLA_FLAGS`` before JAX starts its CPU backend, so :func:`configure` adds them when redpar is
-imported, unless the backend is already running, the user's ``XLA_FLAGS`` already sets
+Neither changes a value (fusion and vector width only).  They are not set by ``import redpar``:
+a sweep of 10⁶ poses in one kernel (``model_terms_batch``, ``python -m benchmarks model``) is
+about 20 % faster without multi-output fusion, because there XLA's recomputation saves memory
+traffic.  They must be in ``XLA_FLAGS`` before JAX starts its CPU backend; :func:`configure`
+adds them unless the backend is already running, the user's ``XLA_FLAGS`` already sets
 ``xla_backend_extra_options`` (theirs wins), or ``REDPAR_XLA_DEFAULTS=0``.
-:func:`multi_output_fusion` tells the simulator which code shape to trace (it materialises
-shared intermediates by hand when multi-output fusion is off).
+:func:`multi_output_fusion` tells the simulator which code shape to trace.
 """
 
 from __future__ import annotations
@@ -25,7 +28,6 @@ _MOF = "xla_cpu_use_multi_output_fusion"
 _DEVICES = "--xla_force_host_platform_device_count"
 _EXTRA = "--xla_backend_extra_options"
 _WIDTH = "--xla_cpu_prefer_vector_width"
-_state: dict[str, bool] = {}
 
 
 def _has_avx512() -> bool:
@@ -45,27 +47,26 @@ def _backend_started() -> bool:
     return bool(xla_bridge.backends_are_initialized())
 
 
-def configure() -> bool:
-    """Add redpar's XLA:CPU options to ``XLA_FLAGS`` where that still takes effect (see the
-    module docstring).  Returns whether multi-output fusion is on, as far as redpar can tell."""
+def configure(enable: bool = True) -> bool:
+    """Add redpar's XLA:CPU options to ``XLA_FLAGS`` (``enable``) where that still takes effect
+    (see the module docstring).  Returns whether multi-output fusion is on, as far as redpar can
+    tell (``enable=False`` only reads the user's ``XLA_FLAGS``)."""
     flags = os.environ.get("XLA_FLAGS", "")
-    wanted = os.environ.get("REDPAR_XLA_DEFAULTS", "1") not in ("0", "false", "no", "")
+    wanted = enable and os.environ.get("REDPAR_XLA_DEFAULTS", "1") not in ("0", "false", "no", "")
     if wanted and _EXTRA not in flags and not _backend_started():
         extra = [f"{_EXTRA}={_MOF}"]
         if _WIDTH not in flags and _has_avx512():
             extra.append(f"{_WIDTH}=512")
         flags = " ".join([flags, *extra]).strip()
         os.environ["XLA_FLAGS"] = flags
-    on = any(tok.startswith(_EXTRA + "=") and _MOF in tok for tok in flags.split())
-    _state["mof"] = on
-    return on
+    return multi_output_fusion()
 
 
 def multi_output_fusion() -> bool:
-    """Whether XLA:CPU multi-output fusion is on (set by :func:`configure` at import)."""
-    if "mof" not in _state:
-        configure()
-    return _state["mof"]
+    """Whether ``XLA_FLAGS`` asks XLA:CPU for multi-output fusion (read when the simulator is
+    traced; XLA reads the flags once, when its backend starts)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    return any(tok.startswith(_EXTRA + "=") and _MOF in tok for tok in flags.split())
 
 
 def use_all_cores(n: int | None = None) -> int:

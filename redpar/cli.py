@@ -103,6 +103,7 @@ _register_subcommands()
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``redpar`` console script; returns (and exits with) the exit code."""
     args = sys.argv[1:] if argv is None else list(argv)
+    _xla.configure()  # XLA:CPU options for the closed loop (no-op once JAX has started)
     if args[:1] in (["tune"], ["demo"]):
         _xla.use_all_cores()  # the tuning batch is sharded over the devices: one per core
     try:

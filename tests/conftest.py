@@ -9,6 +9,11 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import jax  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
+import redpar  # noqa: E402
+
+# the suite runs in the ``redpar`` command's XLA configuration (multi-output fusion, the
+# closed loop's code shape); tests/test_sim.py checks the other shape agrees, in a subprocess
+redpar.configure_xla()
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
