@@ -26,6 +26,9 @@ from pathlib import Path
 import numpy as np
 from IPython.display import Image, display
 
+import redpar  # noqa: I001
+
+redpar.configure_xla()  # the closed loop's XLA:CPU options, before JAX starts (README)
 from redpar import reproduce as rp
 from redpar.params import FrictionParams, RobotParams, SMCGains
 

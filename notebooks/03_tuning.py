@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -30,6 +32,9 @@ import os
 import matplotlib.pyplot as plt
 import numpy as np
 
+import redpar  # noqa: I001
+
+redpar.configure_xla()  # the closed loop's XLA:CPU options, before JAX starts (README)
 from redpar import sim
 from redpar.params import SMCGains
 from redpar.tuning import (
