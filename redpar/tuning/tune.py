@@ -9,9 +9,12 @@ Differentiation mode (chosen by measurement, ``python -m benchmarks.bench_tuning
 reverse mode through the simulator's own batched loop (:func:`redpar.sim.make_batch_simulator`
 with ``SimConfig(remat=True)``: each tick wrapped in ``jax.checkpoint``, its RK4 substeps
 unrolled).  Measured on this project's 2-core machine, 64 scenarios × 1 s (2 RK4 substeps,
-7 parameters, one device): 0.27 s per value-and-gradient with remat (8.6 s compile), 0.71 s in
-plain reverse mode (it stores every intermediate of every tick) and 1.75 s in forward mode
-(``jax.jacfwd``: one tangent per parameter through the whole model); a value alone took 0.05 s.
+7 parameters, one device, :func:`redpar.configure_xla`): 0.25 s per value-and-gradient with
+remat (8.9 s compile), 0.78 s in plain reverse mode (it stores every intermediate of every tick,
+9.6 s compile) and 1.59 s in forward mode (``jax.jacfwd``: one tangent per parameter through
+the whole model, 11.5 s compile); a value alone took 0.03 s.  Without the closed loop's XLA
+options the simulator's hand-materialised intermediates make the reverse pass about 40× slower
+to run and 15× slower to compile: :func:`make_objective` warns then.
 
 The loop (:func:`optimise`, generic so that it is testable on synthetic objectives):
 
@@ -34,6 +37,7 @@ import dataclasses
 import functools
 import math
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
@@ -44,7 +48,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
-from .. import control, sim
+from .. import _xla, control, sim
 from ..errors import InvalidInputError, TuningError
 from ..params import RobotParams, SMCGains
 from . import objective as obj
@@ -217,6 +221,10 @@ def make_objective(
     """
     # the robots are traced inside the objective: say here whether they are all horizontal
     horizontal = sim._horizontal(problem.model, problem.train.robot)
+    if not _xla.multi_output_fusion():
+        warnings.warn("XLA:CPU multi-output fusion is off: the tuning gradient compiles and runs "
+                      "tens of times slower; call redpar.configure_xla() right after `import redpar` "
+                      "(before JAX starts), as the redpar command does", RuntimeWarning, stacklevel=2)
     f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat, horizontal)
     emb_a, emb_b = obj.embedding(problem.space, problem.reference_cutoff_hz)
     args = (problem.model, problem.train, jnp.asarray(problem.beta_c0), problem.capacity_train)
