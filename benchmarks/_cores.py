@@ -26,18 +26,21 @@ def setup() -> int:
 
 
 def rerun_if_needed(module: str, argv: list[str] | None, wanted: int | None = None) -> int | None:
-    """If JAX runs with fewer devices than ``wanted`` (default: the cores), run ``python -m
-    module argv`` in a fresh process with one device per core and return its exit code; else
-    ``None`` (carry on here)."""
+    """If JAX runs with fewer devices than ``wanted`` (default: the cores), or without the closed
+    loop's XLA options (JAX was started before :func:`setup`), run ``python -m module argv`` in
+    a fresh process with both and return its exit code; else ``None`` (carry on here)."""
     import jax
 
     cores = os.cpu_count() or 1
     wanted = cores if wanted is None else min(wanted, cores)
-    if jax.device_count() >= wanted or os.environ.get(_CHILD):
+    opted_out = os.environ.get("REDPAR_XLA_DEFAULTS", "1") in ("0", "false", "no", "")
+    fusion_ok = _xla.multi_output_fusion() or opted_out
+    if (jax.device_count() >= wanted and fusion_ok) or os.environ.get(_CHILD):
         return None
     flags = " ".join(t for t in os.environ.get("XLA_FLAGS", "").split()
                      if not t.startswith("--xla_force_host_platform_device_count"))
     env = dict(os.environ, **{_CHILD: "1"},
                XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={cores}".strip())
-    print(f"(re-running in a fresh process with {cores} XLA host devices)", flush=True)
+    print(f"(re-running in a fresh process with {cores} XLA host devices and the closed loop's XLA "
+          "options)", flush=True)
     return subprocess.run([sys.executable, "-m", module, *(argv or [])], env=env, check=False).returncode

@@ -1,21 +1,22 @@
 """Throughput of the batched closed-loop simulation (redpar.sim): control steps per second.
 
-``python -m benchmarks sim [-- --scenarios 256 --duration 3 --friction smooth --repeats 3]`` or
+``python -m benchmarks sim [-- --scenarios 256 --duration 3 --friction smooth --repeats 7]`` or
 ``python -m benchmarks.bench_sim``.  One compiled :func:`redpar.sim.make_batch_simulator` runs
 ``scenarios`` SMC scenarios (start poses on a 5 cm ring around (0.3, 0.1), default plant) for
 ``duration`` s at 1 kHz with the plant's 4 RK4 substeps per tick, encoder quantisation, the
 velocity estimator, saturation and one sample of delay (the default :class:`~redpar.sim.SimConfig`).
-Printed: the compile time (first call minus a run), the best wall time of ``repeats`` runs, the
-aggregated control steps per second (scenarios × ticks / wall time), the same per CPU-second
-(robust on a shared machine), and the model evaluations per second this implies.  Target
-(issue 4): ≥ 2e6 control steps/s on 2 cores after compilation.
+Printed: the compile time (first call minus a run), the best and the median wall time of
+``repeats`` runs, the aggregated control steps per second (scenarios × ticks / wall time) of
+both, the same per CPU-second (robust on a shared machine), and the model evaluations per second
+this implies.  Target (issue 4): ≥ 2e6 control steps/s on 2 cores after compilation, judged on
+the median run.
 
-Both cores: XLA:CPU runs the loop's small kernels (a few hundred elements each) on one thread,
-so the benchmark exposes one XLA host device per core (``XLA_FLAGS=
---xla_force_host_platform_device_count=N``, N = ``os.cpu_count()``, set before JAX starts; if
-JAX was already started with one device, the benchmark re-runs itself in a fresh process) and
-shards the scenario batch across them (``jax.sharding.NamedSharding`` on the leading axis: the
-scenarios are independent, so each device runs its share of the same compiled loop).
+Set-up, as the ``redpar`` command has it (``benchmarks/_cores.py``): the closed loop's XLA:CPU
+options (:func:`redpar.configure_xla`; ``REDPAR_XLA_DEFAULTS=0`` measures without them) and one
+XLA host device per core, since XLA:CPU runs the loop's small kernels on one thread per device;
+the scenario batch is sharded across the devices (``jax.sharding.NamedSharding`` on the leading
+axis: the scenarios are independent, so each device runs its share of the same compiled loop).
+If JAX was already started otherwise, the benchmark re-runs itself in a fresh process.
 ``--devices 1`` measures one device.
 """
 

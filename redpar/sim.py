@@ -817,8 +817,9 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
     For the built-in :func:`~redpar.control.smc_controller` and
     :func:`~redpar.control.pd_controller` (with their default min-norm distribution) the loop
     runs on the whole batch at once in a batch-last layout, with the laws in component form
-    (the same arithmetic, to rounding; ≈ 4× the vmapped loop's throughput on 256 scenarios,
-    ``python -m benchmarks sim``); any other factory runs the vmapped loop.
+    (the same arithmetic, to rounding; 2.0× the vmapped loop's throughput on 256 scenarios × 1 s
+    with the closed loop's XLA options, both on 2 devices); any other factory runs the vmapped
+    loop.
     """
     if not isinstance(config, SimConfig):
         raise InvalidInputError(f"config must be a SimConfig, got {type(config).__name__}")
