@@ -8,7 +8,7 @@ by side, ``python -m benchmarks sim`` with and without ``REDPAR_XLA_DEFAULTS=0``
 - ``--xla_backend_extra_options=xla_cpu_use_multi_output_fusion``: XLA:CPU fuses sibling
   elementwise kernels into multi-output kernels and stops duplicating shared intermediates into
   every consumer (without it, XLA recomputes the arm geometry inside each kernel that uses it,
-  and the simulator materialises the intermediates by hand instead, see ``_split`` there).
+  and the simulator materialises the intermediates by hand instead, see :func:`materialise_by_hand`).
 - ``--xla_cpu_prefer_vector_width=512`` (only where the CPU has AVX-512F): 8 doubles per vector.
 
 Neither changes a value (fusion and vector width only).  They are not set by ``import redpar``:
@@ -67,6 +67,14 @@ def multi_output_fusion() -> bool:
     traced; XLA reads the flags once, when its backend starts)."""
     flags = os.environ.get("XLA_FLAGS", "")
     return any(tok.startswith(_EXTRA + "=") and _MOF in tok for tok in flags.split())
+
+
+def materialise_by_hand() -> bool:
+    """Whether the simulator should materialise shared intermediates itself
+    (:func:`redpar.model_jax._once`): only where XLA:CPU runs without multi-output fusion, which
+    would otherwise recompute them inside every consumer; with it, hand-made kernels only cost
+    time.  Read at trace time by :mod:`redpar.sim` and the batched control laws."""
+    return not multi_output_fusion()
 
 
 def use_all_cores(n: int | None = None) -> int:

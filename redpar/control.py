@@ -210,7 +210,7 @@ def _smc_min_norm_law(p: RobotParams, gains: SMCGains, gravity: bool = True) -> 
         zero = jnp.zeros_like(qx)
         s, rv, ra = _smc_reference(gains, (qx - tx, qy - ty), (vx, vy), (zero, zero), (zero, zero))
         # Ĉ q̇_r + N̂ without forming Ĉ (the same value as smc_force's Ĉ @ q̇_r + N̂, to rounding)
-        a = mj._dynamics_action(p, (qx, qy), (vx, vy), rv, split=not _xla.multi_output_fusion(),
+        a = mj._dynamics_action(p, (qx, qy), (vx, vy), rv, split=_xla.materialise_by_hand(),
                                 gravity=gravity)
         fx, fy = _smc_combine(gains, (a.m_xx, a.m_xy, a.m_xy, a.m_yy), (a.h_x, a.h_y), ra, s)
         return mj._min_norm_entries(a.jx, a.jy, fx, fy)

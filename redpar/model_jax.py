@@ -331,7 +331,7 @@ class _Jac(NamedTuple):
 
 def _arm_geometry(p: RobotParams, q: Vec2, split: bool = False) -> ArmGeometry:
     """Algebraic inverse kinematics (eqs. (6)–(9)) without trigonometry; NaN-free.  ``split``:
-    shared intermediates computed once (:func:`_split`, for the closed loop's small batches).
+    shared intermediates computed once (:func:`_once`, for the closed loop's small batches).
 
     With r = C − A_i, d² = |r|², cos γ = (d² + l1² − l2²)/(2 l1 d) and γ the angle between r
     and the proximal link: v = (cos γ/d) r + s (sin γ/d) r⊥, where cos γ/d = (d² + l1² −
@@ -450,8 +450,7 @@ def _jacobians(p: RobotParams, g: ArmGeometry) -> _Jac:
                 -(g.vy * inv_l2 + g.uy * inv_l1) * inv_s)
 
 
-def _jacobian_dots(p: RobotParams, g: ArmGeometry, j: _Jac, qd: Vec2,
-                   split: bool = False) -> tuple[_Jac, Vec3, Vec3]:
+def _jacobian_dots(p: RobotParams, g: ArmGeometry, j: _Jac, qd: Vec2) -> tuple[_Jac, Vec3, Vec3]:
     """(J̇ and J̇_α, θ̇, α̇) along the task velocity ``qd`` (closed form):
     v̇ = θ̇ v⊥, u̇ = ψ̇ u⊥, (sin α)˙ = cos α · α̇, with v⊥ = (−v_y, v_x)."""
     inv_l1 = 1.0 / p.proximal_length
@@ -463,7 +462,6 @@ def _jacobian_dots(p: RobotParams, g: ArmGeometry, j: _Jac, qd: Vec2,
     rate = g.cos_alpha * al_d * inv_s  # (sin α)˙ / sin α
     w = psi_d * inv_s * inv_l1
     t = th_d * inv_s * inv_l2
-    rate, w, t = _once(split, (rate, w, t))
     jd = _Jac(-w * g.uy - j.jx * rate, w * g.ux - j.jy * rate,
               t * g.vy + w * g.uy - j.ax * rate, -t * g.vx - w * g.ux - j.ay * rate)
     return jd, th_d, al_d
@@ -593,25 +591,23 @@ def _mat2(a: Scalar, b: Scalar, c: Scalar, d: Scalar) -> Mat2:
     return jnp.stack([jnp.stack([a, b]), jnp.stack([c, d])])
 
 
-def _mass_entries(p: RobotParams, j: _Jac, m11: Vec3, m12: Vec3, m22: Vec3,
-                  split: bool = False) -> tuple[Scalar, Scalar, Scalar]:
+def _mass_entries(p: RobotParams, j: _Jac, m11: Vec3, m12: Vec3, m22: Vec3) -> tuple[Scalar, Scalar, Scalar]:
     """Entries (m_xx, m_xy, m_yy) of M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i + m_e I, Ŵ_i = [J_i; J_α,i] (eq. (2))."""
     me = p.end_effector_mass
     # rows of M_i Ŵ_i
     r0x, r0y = m11 * j.jx + m12 * j.ax, m11 * j.jy + m12 * j.ay
     r1x, r1y = m12 * j.jx + m22 * j.ax, m12 * j.jy + m22 * j.ay
-    r0x, r0y, r1x, r1y = _once(split, (r0x, r0y, r1x, r1y))
     return (_sum_arms(j.jx * r0x + j.ax * r1x) + me,
             _sum_arms(j.jx * r0y + j.ax * r1y),  # = the (y, x) entry: M̂ is symmetric
             _sum_arms(j.jy * r0y + j.ay * r1y) + me)
 
 
 def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th_d: Vec3, al_d: Vec3,
-                           m11: Vec3, m12: Vec3, m22: Vec3, split: bool = False) -> tuple[Scalar, ...]:
+                           m11: Vec3, m12: Vec3, m22: Vec3) -> tuple[Scalar, ...]:
     """Entries (m_xx, m_xy, m_yy, c_xx, c_xy, c_yx, c_yy) of M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i and
     Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2): the block structure of W, M and
     C over the arms, written out entry by entry (eq. (2))."""
-    m_xx, m_xy, m_yy = _mass_entries(p, j, m11, m12, m22, split)
+    m_xx, m_xy, m_yy = _mass_entries(p, j, m11, m12, m22)
     # C_i = [[h α̇, h(θ̇+α̇)], [−h θ̇, 0]], h = −m2 l1 lc2 sin α (Christoffel form, SPEC.md §4)
     h = -p.distal_mass * p.proximal_length * p.distal_com * g.sin_alpha
     ha, hp, ht = h * al_d, h * (th_d + al_d), h * th_d
@@ -619,7 +615,6 @@ def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th
     c0y = m11 * jd.jy + m12 * jd.ay + ha * j.jy + hp * j.ay
     c1x = m12 * jd.jx + m22 * jd.ax - ht * j.jx
     c1y = m12 * jd.jy + m22 * jd.ay - ht * j.jy
-    c0x, c0y, c1x, c1y = _once(split, (c0x, c0y, c1x, c1y))
     return (m_xx, m_xy, m_yy,
             _sum_arms(j.jx * c0x + j.ax * c1x), _sum_arms(j.jx * c0y + j.ax * c1y),
             _sum_arms(j.jy * c0x + j.ay * c1x), _sum_arms(j.jy * c0y + j.ay * c1y))
@@ -645,23 +640,11 @@ _barrier = jax.lax.optimization_barrier
 
 
 def _once(split: bool, tree: _T) -> _T:
-    """Each floating leaf of ``tree`` computed once by XLA:CPU when ``split`` (see :func:`_split`)."""
+    """Each floating leaf of ``tree`` computed once by XLA:CPU when ``split``: a sum with −0 over a
+    new axis of size 2 (:func:`_materialize_leaf`), a reduction, which XLA:CPU without
+    multi-output fusion does not duplicate into every consumer (:func:`redpar._xla.materialise_by_hand`).
+    Changes no value, nor gradient."""
     return jax.tree_util.tree_map(_materialize_leaf, tree) if split else tree
-
-
-def _split(tree: _T) -> _T:
-    """:func:`_barrier`, and make XLA:CPU compute each floating leaf once: changes no value (nor
-    gradient).
-
-    XLA:CPU expands ``optimization_barrier`` before fusion and then duplicates every cheap
-    elementwise chain into each kernel that consumes it (the geometry, Jacobians and entries,
-    recomputed dozens of times per evaluation).  Here each floating leaf is also routed through
-    a sum with −0 over a new axis of size 2: a reduction, which XLA:CPU does not duplicate into
-    its consumers.  Worth it for small batches, where the kernels are short (the closed loop,
-    256 scenarios: −30 % CPU time per tick, ``python -m benchmarks sim``); for 10⁶ points the
-    extra memory traffic costs 3× (``benchmarks/bench_model.py``), so it is opt-in.
-    """
-    return _barrier(jax.tree_util.tree_map(_materialize_leaf, tree))
 
 
 class _TaskDynamicsEntries(NamedTuple):
@@ -681,8 +664,7 @@ class _TaskDynamicsEntries(NamedTuple):
 
 
 def _task_dynamics_entries(p: RobotParams, q: Vec2 | tuple[Array, Array],
-                           qd: Vec2 | tuple[Array, Array],
-                           split: bool = False) -> tuple[_TaskDynamicsEntries, ArmGeometry]:
+                           qd: Vec2 | tuple[Array, Array]) -> tuple[_TaskDynamicsEntries, ArmGeometry]:
     """J, M̂, Ĉ, N̂ in components, with shared intermediates; no checks.
 
     ``q`` and ``qd`` may be (2,) vectors or pairs of component arrays of any common shape S,
@@ -693,16 +675,15 @@ def _task_dynamics_entries(p: RobotParams, q: Vec2 | tuple[Array, Array],
     (geometry, Jacobians, matrix entries) so that XLA's early passes keep them as single values;
     measured on the closed-loop benchmark they halve its compile time (8.2 s → 4.4 s,
     ``python -m benchmarks sim -- --duration 1``).  XLA:CPU removes the barriers before
-    fusion, so they do not change run time there; with ``split`` they are :func:`_split` (for
-    small batches: each intermediate computed once).
+    fusion, so they do not change run time there.  (The closed loop uses
+    :func:`_dynamics_action` instead.)
     """
-    bar = _split if split else _barrier
-    g = bar(_arm_geometry(p, q, split))
-    j = bar(_jacobians(p, g))
-    jd, th_d, al_d = bar(_jacobian_dots(p, g, j, qd, split))
+    g = _barrier(_arm_geometry(p, q))
+    j = _barrier(_jacobians(p, g))
+    jd, th_d, al_d = _barrier(_jacobian_dots(p, g, j, qd))
     m11, m12, m22 = joint_mass_matrices(p, g.cos_alpha)
-    entries = bar(_mass_coriolis_entries(p, g, j, jd, th_d, al_d, m11, m12, m22, split)
-                  + tuple(_gravity_entries(p, g, j)))
+    entries = _barrier(_mass_coriolis_entries(p, g, j, jd, th_d, al_d, m11, m12, m22)
+                       + tuple(_gravity_entries(p, g, j)))
     return _TaskDynamicsEntries(j.jx, j.jy, *entries), g
 
 
@@ -784,7 +765,7 @@ def _dynamics_action(p: RobotParams, q: Vec2 | tuple[Array, Array], qd: Vec2 | t
     px, py = g.vx * kp, g.vy * kp  # J_ψ,i
     kt, kp, jx, jy, px, py, sin_a, c = _once(split, (kt, kp, jx, jy, px, py, g.sin_alpha, g.cos_alpha))
     vx, vy = _arms(qd[0]), _arms(qd[1])
-    wx, wy = (vx, vy) if w is qd else (_arms(w[0]), _arms(w[1]))
+    wx, wy = _arms(w[0]), _arms(w[1])  # = (vx, vy) for w = q̇: XLA merges the two
     th_d = jx * vx + jy * vy
     ps_d = px * vx + py * vy
     th_w = jx * wx + jy * wy

@@ -151,13 +151,6 @@ _DIVERGENCE_EPS = 1e-6
 _UNROLL_SUBSTEPS = 4
 
 
-def _split() -> bool:
-    """Materialise shared intermediates by hand (:func:`redpar.model_jax._once`): only where
-    XLA:CPU runs without multi-output fusion (:mod:`redpar._xla`), which would otherwise
-    recompute them inside every consumer; with it, the hand-made kernels only cost time."""
-    return not _xla.multi_output_fusion()
-
-
 # --------------------------------------------------------------------------- data
 
 
@@ -381,7 +374,7 @@ def _measure(robot: RobotParams, drive: DriveParams, qx: Array, qy: Array,
         return qx, qy
 
     def reading(qx: Array, qy: Array) -> tuple[Array, Array]:
-        g = mj._arm_geometry(robot, (qx, qy), split=_split())
+        g = mj._arm_geometry(robot, (qx, qy), split=_xla.materialise_by_hand())
         theta = mj._atan2(g.vy, g.vx)
         delta = drive.rad_per_count
         theta = drive.home_offset + delta * jnp.round((theta - drive.home_offset) / delta)
@@ -473,19 +466,22 @@ def plant_derivative(robot: RobotParams, plant: PlantParams, state: PlantState, 
 
 
 def _substep(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, h: float,
-             mode: str, k: Any = None, gravity: bool = True) -> tuple[Array, ...]:
+             mode: str, k: Any, gravity: bool = True) -> tuple[Array, ...]:
     """One classical RK4 step of length h on x = (q_x, q_y, v_x, v_y), with the stick test of
     "stick_slip" (4 model evaluations: the first stage's task dynamics also serve the stick
-    test).  Returns (q_x, q_y, v_x, v_y, stuck)."""
+    test; ``k``: the robot's :func:`redpar.model_jax._arm_constants`).  Returns (q_x, q_y, v_x,
+    v_y, stuck)."""
     qx, qy, vx, vy = x
-    k = mj._arm_constants(rob) if k is None else k
-    td0 = mj._dynamics_action(rob, (qx, qy), (vx, vy), (vx, vy), split=_split(), k=k, gravity=gravity)
+    split = _xla.materialise_by_hand()
+
+    def dyn(px: Array, py: Array, wx: Array, wy: Array) -> Any:
+        return mj._dynamics_action(rob, (px, py), (wx, wy), (wx, wy), split=split, k=k, gravity=gravity)
+
+    td0 = dyn(qx, qy, vx, vy)
     k1ax, k1ay, fax, fay = _accel_td(td0, fr, vx, vy, tau, mode, at_start=True)
 
     def acc(px: Array, py: Array, wx: Array, wy: Array) -> tuple[Array, Array]:
-        td = mj._dynamics_action(rob, (px, py), (wx, wy), (wx, wy), split=_split(), k=k,
-                                 gravity=gravity)
-        return _accel_td(td, fr, wx, wy, tau, mode)[:2]
+        return _accel_td(dyn(px, py, wx, wy), fr, wx, wy, tau, mode)[:2]
 
     hh = 0.5 * h
     v2x, v2y = vx + hh * k1ax, vy + hh * k1ay
@@ -570,7 +566,8 @@ def _valid_state(robot: RobotParams, qx: Array, qy: Array, vx: Array, vy: Array,
     finite = jnp.isfinite(qx) & jnp.isfinite(qy) & jnp.isfinite(vx) & jnp.isfinite(vy)
     sqx, sqy = jnp.where(finite, qx, 0.0), jnp.where(finite, qy, 0.0)
     svx, svy = jnp.where(finite, vx, 0.0), jnp.where(finite, vy, 0.0)
-    ok = mj._pose_valid_entries(robot, (sqx, sqy), _DIVERGENCE_EPS, _DIVERGENCE_EPS, split=_split())
+    ok = mj._pose_valid_entries(robot, (sqx, sqy), _DIVERGENCE_EPS, _DIVERGENCE_EPS,
+                                split=_xla.materialise_by_hand())
     return finite & ok & (svx * svx + svy * svy < max_speed**2)
 
 
@@ -673,7 +670,7 @@ def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
     The loop gets shared leaves (the model, the gains) at the full batch size: reverse mode then
     accumulates their cotangents elementwise in the loop carry and sums over the batch once,
     after the loop.  Broadcast inside the loop, every tick's backward pass would reduce over the
-    batch inside its elementwise kernels, which XLA:CPU fuses with quadratic cost (a 20× slower
+    batch inside its elementwise kernels, which XLA:CPU fuses with quadratic cost (a 10× slower
     gradient, ``python -m benchmarks.bench_tuning``)."""
     if batched:
         return jax.tree_util.tree_map(lambda x: jnp.moveaxis(jnp.asarray(x), 0, -1), tree)
@@ -790,13 +787,15 @@ def _batch_runner(factory: ControllerFactory, config: SimConfig, gains_batched: 
     return jax.jit(jax.vmap(one, in_axes=(None, 0 if gains_batched else None, 0)))
 
 
+def _has_gravity(r: RobotParams) -> bool | None:
+    """Whether the robot's gravity vector is non-zero; ``None`` when it is traced (unknown)."""
+    return bool(np.any(np.asarray(r.gravity) != 0)) if is_concrete(r.gravity) else None
+
+
 def _horizontal(*robots: RobotParams) -> bool:
     """True when every robot's gravity vector is concrete and zero (the paper's robot lies on a
     table): the model's N̂ terms can then be left out of the compiled loop."""
-    for r in robots:
-        if not is_concrete(r.gravity) or np.any(np.asarray(r.gravity) != 0):
-            return False
-    return True
+    return all(_has_gravity(r) is False for r in robots)
 
 
 def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConfig(),
@@ -830,11 +829,9 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
         if not isinstance(scenarios, Scenario):
             raise InvalidInputError(f"scenarios must be a Scenario, got {type(scenarios).__name__}")
         with_gravity = not _horizontal(model, scenarios.robot) if gravity is None else gravity
-        if not with_gravity:
-            for r in (model, scenarios.robot):
-                if is_concrete(r.gravity) and np.any(np.asarray(r.gravity) != 0):
-                    raise InvalidInputError("make_batch_simulator(gravity=False) with a robot whose "
-                                            f"gravity is {np.unique(np.asarray(r.gravity)).tolist()}")
+        if not with_gravity and any(_has_gravity(r) for r in (model, scenarios.robot)):
+            raise InvalidInputError("make_batch_simulator(gravity=False) with a robot whose gravity is "
+                                    "not zero")
         traj = _batch_runner(factory, config, bool(gains_batched), with_gravity)(model, gains, scenarios)
         if check and is_concrete(traj.diverged):
             _raise_if_diverged(traj, config)
