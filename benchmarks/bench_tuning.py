@@ -1,6 +1,7 @@
-"""Tuning benchmark: gradient (Adam through the rematerialised closed loop) against Nelder–Mead on
-the same objective, at 3 parameters (shared Λ, K, β) and at the full set (7: per-axis Λ, K, β
-and the velocity-filter bandwidth); and the time of one value-and-gradient over 64 scenarios × 3 s.
+"""Tuning benchmark: gradient tuning (Adam, and L-BFGS with exact gradients, both through the
+rematerialised closed loop) against Nelder–Mead on the same objective, at 3 parameters (shared
+Λ, K, β) and at the full set (7: per-axis Λ, K, β and the velocity-filter bandwidth), for
+several scenario seeds; and the time of one value-and-gradient over 64 scenarios × 3 s.
 
     python -m benchmarks tuning                       # default run (a few minutes on 2 cores)
     python -m benchmarks.bench_tuning --quick         # shrunk: seconds of simulation, for a smoke run
@@ -12,7 +13,12 @@ tuning problem shards its scenario batch over them.
 For each method it reports the best training loss, and the wall time (compilation excluded,
 reported apart) and number of objective evaluations ("simulations" of the training batch: one
 value, or one value-and-gradient) until its best-so-far loss came within 1 % of the best loss
-either method found.  Results go to stdout and ``--out`` (JSON).
+any method found, and the largest gradient norm a gradient method saw.  Where Nelder–Mead never
+came within 1 %, the speed-up is reported as a lower bound (its whole run over the gradient
+method's time).  The comparison runs 64 scenarios × 1 s, the tuner's training horizon: with
+few scenarios the objective is rough (encoder quantisation makes the loss piecewise constant
+in the gains; the previous default, 8 × 0.6 s, changed by 0.2 % between gains 1e-4 apart).
+Results go to stdout and ``--out`` (JSON).
 """
 
 from __future__ import annotations
@@ -45,35 +51,45 @@ def _reach(history: list[dict], target: float, loss_key: str) -> dict[str, Any]:
     return {"n_sims": None, "t_s": None}
 
 
-def _compare(space: str, args: argparse.Namespace) -> dict[str, Any]:
+def _compare(space: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     from redpar import sim
     from redpar.tuning import ScenarioSpec, TuneConfig, make_problem, tune
     from redpar.tuning.baselines import nelder_mead
 
     cfg = sim.SimConfig(duration=args.duration, substeps=2, friction="smooth")
-    pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=args.seed), space=space,
+    pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=seed), space=space,
                       train_config=cfg)
-    g = tune(pb, TuneConfig(budget=args.grad_budget, learning_rate=args.lr, progress=False,
-                            patience=args.grad_budget))
+    runs: dict[str, Any] = {}
+    for method in ("adam", "lbfgs"):
+        runs[method] = tune(pb, TuneConfig(budget=args.grad_budget, learning_rate=args.lr, progress=False,
+                                           patience=args.grad_budget, method=method))
     nm_budget = args.nm_budget if space == "full" else max(10, args.nm_budget // 2)
     nm = nelder_mead(pb, budget=nm_budget)
-    best = min(g.run.loss, nm.loss)
+    best = min([nm.loss] + [g.run.loss for g in runs.values()])
     target = best * 1.01 if best > 0 else best + 1e-12
-    g_reach = _reach(g.run.history, target, "loss")
-    n_reach = _reach(nm.history, target, "best")
+    out: dict[str, Any] = {"space": space, "seed": seed, "n_params": pb.space.size,
+                           "n_train": int(pb.train.target.shape[0]), "duration_s": args.duration,
+                           "best_loss": best}
     # the first gradient evaluation was the compile call: its time is in compile_s, not in t_s
-    out = {
-        "space": space, "n_params": pb.space.size, "n_train": int(pb.train.target.shape[0]),
-        "duration_s": args.duration, "best_loss": best,
-        "gradient": {"best_loss": g.run.loss, "n_evals": g.run.n_evals, "compile_s": g.compile_s,
-                     "wall_s": g.run.wall_s, "to_1pct": g_reach,
-                     "s_per_eval": g.run.wall_s / max(1, g.run.n_evals - 1)},
-        "nelder_mead": {"best_loss": nm.loss, "n_evals": nm.n_evals, "compile_s": nm.compile_s,
-                        "wall_s": nm.wall_s - nm.compile_s, "to_1pct": n_reach,
-                        "s_per_eval": (nm.wall_s - nm.compile_s) / max(1, nm.n_evals)},
-    }
-    if g_reach["t_s"] is not None and n_reach["t_s"] is not None and g_reach["t_s"] > 0:
-        out["speedup_wall_gradient_over_nm"] = n_reach["t_s"] / g_reach["t_s"]
+    for method, g in runs.items():
+        norms = [h["grad_norm"] for h in g.run.history if np.isfinite(h["grad_norm"])]
+        out[method] = {"best_loss": g.run.loss, "n_evals": g.run.n_evals, "compile_s": g.compile_s,
+                       "wall_s": g.run.wall_s, "to_1pct": _reach(g.run.history, target, "loss"),
+                       "s_per_eval": g.run.wall_s / max(1, g.run.n_evals - 1),
+                       "stop_reason": g.run.stop_reason, "rejected": len(g.run.events),
+                       "max_grad_norm": max(norms, default=float("nan"))}
+    out["nelder_mead"] = {"best_loss": nm.loss, "n_evals": nm.n_evals, "compile_s": nm.compile_s,
+                          "wall_s": nm.wall_s - nm.compile_s, "to_1pct": _reach(nm.history, target, "best"),
+                          "s_per_eval": (nm.wall_s - nm.compile_s) / max(1, nm.n_evals)}
+    nm_t = out["nelder_mead"]["to_1pct"]["t_s"]
+    for method in runs:
+        g_t = out[method]["to_1pct"]["t_s"]
+        if g_t is None or g_t <= 0:
+            continue
+        if nm_t is not None:
+            out[f"speedup_{method}_over_nm"] = nm_t / g_t
+        else:  # Nelder–Mead never came within 1 %: a lower bound, its whole run over the gradient's time
+            out[f"speedup_{method}_over_nm_at_least"] = out["nelder_mead"]["wall_s"] / g_t
     return out
 
 
@@ -148,11 +164,13 @@ def _modes(args: argparse.Namespace) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench_tuning", description=__doc__.splitlines()[0])
     p.add_argument("--spaces", default="shared,full", help="comma-separated parameter spaces to compare")
-    p.add_argument("--n-train", type=int, default=8, help="training scenarios in the comparison")
-    p.add_argument("--duration", type=float, default=0.6, help="training horizon in the comparison [s]")
-    p.add_argument("--grad-budget", type=int, default=40, help="gradient steps")
-    p.add_argument("--lr", type=float, default=0.25, help="Adam's learning rate (log-gain units)")
-    p.add_argument("--nm-budget", type=int, default=300,
+    p.add_argument("--n-train", type=int, default=64, help="training scenarios in the comparison")
+    p.add_argument("--duration", type=float, default=1.0, help="training horizon in the comparison [s]")
+    p.add_argument("--seeds", default="0,1", help="comma-separated scenario seeds of the comparison")
+    p.add_argument("--grad-budget", type=int, default=60,
+                   help="value-and-gradient evaluations (Adam, L-BFGS)")
+    p.add_argument("--lr", type=float, default=0.08, help="Adam's learning rate (log-gain units)")
+    p.add_argument("--nm-budget", type=int, default=600,
                    help="Nelder–Mead evaluations at the full set (half at 3 parameters)")
     p.add_argument("--vg-scenarios", type=int, default=64)
     p.add_argument("--vg-duration", type=float, default=3.0)
@@ -165,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="out/bench_tuning.json")
     args = p.parse_args([] if argv is None else argv)
     if args.quick:
-        args.n_train, args.duration, args.grad_budget, args.nm_budget = 2, 0.1, 4, 20
+        args.n_train, args.duration, args.grad_budget, args.nm_budget, args.seeds = 2, 0.1, 4, 20, "0"
         args.vg_scenarios, args.vg_duration = 4, 0.2
     import redpar  # noqa: F401  (x64)
 
@@ -187,20 +205,29 @@ def main(argv: list[str] | None = None) -> int:
         result["modes"] = _modes(args)
     result["comparison"] = []
     for space in [s for s in args.spaces.split(",") if s]:
-        r = _compare(space, args)
-        result["comparison"].append(r)
-        gr, nm = r["gradient"], r["nelder_mead"]
-        print(f"[{space}: {r['n_params']} params, {r['n_train']} scenarios × {r['duration_s']} s] best loss "
-              f"{r['best_loss']:.5g}", flush=True)
-        for name, m in (("gradient", gr), ("nelder-mead", nm)):
-            reach = m["to_1pct"]
-            when = (f"{reach['n_sims']} sims, {reach['t_s']:.1f} s" if reach["n_sims"] is not None
-                    else "never within 1 %")
-            print(f"  {name:<12} best {m['best_loss']:.5g}  evals {m['n_evals']:>4}  "
-                  f"{m['s_per_eval']:.3f} s/eval  compile {m['compile_s']:.1f} s  to 1 %: {when}", flush=True)
-        if "speedup_wall_gradient_over_nm" in r:
-            print(f"  wall-time speed-up of gradient over Nelder–Mead to 1 %: "
-                  f"{r['speedup_wall_gradient_over_nm']:.2f}×", flush=True)
+        for seed in [int(v) for v in args.seeds.split(",") if v]:
+            r = _compare(space, seed, args)
+            result["comparison"].append(r)
+            print(f"[{space}: {r['n_params']} params, seed {seed}, {r['n_train']} scenarios × "
+                  f"{r['duration_s']} s] best loss {r['best_loss']:.5g}", flush=True)
+            for name in ("adam", "lbfgs", "nelder_mead"):
+                m = r[name]
+                reach = m["to_1pct"]
+                when = (f"{reach['n_sims']} sims, {reach['t_s']:.1f} s" if reach["n_sims"] is not None
+                        else "never within 1 %")
+                extra = (f"  max |grad| {m['max_grad_norm']:.3g}  stop {m['stop_reason']}"
+                         if "max_grad_norm" in m else "")
+                print(f"  {name:<12} best {m['best_loss']:.5g}  evals {m['n_evals']:>4}  "
+                      f"{m['s_per_eval']:.3f} s/eval  compile {m['compile_s']:.1f} s  to 1 %: {when}{extra}",
+                      flush=True)
+            for method in ("adam", "lbfgs"):
+                if f"speedup_{method}_over_nm" in r:
+                    print(f"  wall-time speed-up of {method} over Nelder–Mead to 1 %: "
+                          f"{r[f'speedup_{method}_over_nm']:.2f}×", flush=True)
+                elif f"speedup_{method}_over_nm_at_least" in r:
+                    print(f"  wall-time speed-up of {method} over Nelder–Mead to 1 %: at least "
+                          f"{r[f'speedup_{method}_over_nm_at_least']:.2f}× (Nelder–Mead never got there)",
+                          flush=True)
     result["load_average_end"] = list(os.getloadavg())
     result["total_s"] = time.perf_counter() - t0
     out = Path(args.out)

@@ -44,6 +44,7 @@ from redpar.tuning import (
     make_problem,
     make_scenarios,
     optimise,
+    optimise_lbfgs,
     pack,
     param_space,
     tune,
@@ -302,6 +303,52 @@ def test_early_stopping_and_best_point():
     assert res.loss == min(h["loss"] for h in res.history)
 
 
+def _ill_conditioned(theta):
+    w = np.array([1.0, 10.0, 100.0])
+    return float(np.sum(w * (theta - 1.0) ** 2)), 2.0 * w * (theta - 1.0), {"diverged": 0}
+
+
+def test_lbfgs_converges_rejects_and_stops():
+    # a condition number of 100: quasi-Newton converges in a few tens of evaluations
+    res = optimise_lbfgs(_ill_conditioned, np.zeros(3), steps=60, progress=False, patience=60)
+    assert res.stop_reason == "converged" and res.n_evals < 40
+    np.testing.assert_allclose(res.theta, 1.0, atol=1e-5)
+    assert res.loss == min(h["loss"] for h in res.history) and res.events == []
+    # a region where the gradient is NaN: reported, never accepted, the search goes on below it
+    def broken(theta):
+        v, g, info = _ill_conditioned(theta)
+        return (v, np.full_like(g, np.nan), info) if theta[0] > 0.35 else (v, g, info)
+
+    res = optimise_lbfgs(broken, np.zeros(3), steps=30, progress=False, patience=100)
+    assert res.events and all("non-finite gradient" in e["reason"] for e in res.events)
+    assert all(e["theta"][0] > 0.35 for e in res.events)
+    assert res.theta[0] <= 0.35 and res.loss < _ill_conditioned(np.zeros(3))[0] / 10
+    for h in res.history:
+        assert h["accepted"] == (h["theta"][0] <= 0.35)
+    # failures and early stopping as with Adam
+    with pytest.raises(TuningError, match="starting point"):
+        optimise_lbfgs(lambda t: (math.nan, np.zeros_like(t), {"diverged": 0}), np.zeros(2), progress=False)
+    with pytest.raises(TuningError, match="consecutive"):
+        optimise_lbfgs(lambda t: (*_ill_conditioned(t)[:2], {"diverged": int(np.any(t != 0))}),
+                       np.zeros(3), steps=20, progress=False, max_rejections=3)
+
+    def flat(theta):  # a loss that never falls although the gradient says it should
+        return 1.0, np.ones_like(theta), {"diverged": 0}
+
+    res = optimise_lbfgs(flat, np.zeros(2), steps=50, progress=False, patience=4)
+    assert res.stop_reason == "early_stopping" and res.n_evals == 5
+    with pytest.raises(InvalidInputError):
+        TuneConfig(method="bfgs")
+
+
+def test_tune_with_lbfgs_is_deterministic(problem):
+    cfg = TuneConfig(budget=4, progress=False, patience=10, method="lbfgs")
+    a, b = tune(problem, cfg), tune(problem, cfg)
+    assert [h["loss"] for h in a.run.history] == [h["loss"] for h in b.run.history]
+    assert a.run.n_evals == 4 and a.run.stop_reason == "budget"
+    assert a.run.loss < a.run.history[0]["loss"]  # the line search found a lower point
+
+
 # --------------------------------------------------------------------------- baselines
 
 
@@ -369,7 +416,16 @@ def test_cli_tune_writes_outputs(tmp_path: Path, problem, monkeypatch):
     assert len(run["history"]) == 2 and run["space"]["names"][0] == "log_lam_x"
     for png in ("loss_curve.png", "trajectories.png", "heldout_errors.png"):
         assert (out / png).stat().st_size > 1000
+    assert run["method"] == "adam"
+    # the L-BFGS tuner through the same command and files
+    rc = cli_main(["tune", "--out", str(out), "--budget", "3", "--seed", "1", "--n-train", "2",
+                   "--n-heldout", "2", "--train-duration", "0.15", "--no-progress", "--method", "lbfgs"])
+    assert rc == 0
+    run = json.loads((out / "tuning.json").read_text())
+    assert run["method"] == "lbfgs" and "L-BFGS" in run["optimiser"] and len(run["history"]) == 3
+    assert run["best_train_loss"] == min(h["loss"] for h in run["history"] if h["accepted"])
     assert cli_main(["tune", "--out", str(out), "--budget", "0"]) == 3
+    assert cli_main(["tune", "--out", str(out), "--method", "newton"]) == 2
 
 
 def test_acceptance_criteria():

@@ -29,6 +29,7 @@ from .objective import make_scenarios as make_scenarios
 from .objective import pack as pack
 from .objective import param_space as param_space
 from .objective import unpack as unpack
+from .tune import METHODS as METHODS
 from .tune import Evaluation as Evaluation
 from .tune import OptimiseResult as OptimiseResult
 from .tune import TuneConfig as TuneConfig
@@ -39,4 +40,5 @@ from .tune import evaluate as evaluate
 from .tune import make_objective as make_objective
 from .tune import make_problem as make_problem
 from .tune import optimise as optimise
+from .tune import optimise_lbfgs as optimise_lbfgs
 from .tune import tune as tune

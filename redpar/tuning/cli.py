@@ -50,6 +50,14 @@ __all__ = ["register", "tune_command"]
     help="Training horizon [s] (held-out runs last 3 s).",
 )
 @click.option(
+    "--method",
+    type=click.Choice(["adam", "lbfgs"]),
+    default="adam",
+    show_default=True,
+    help="Gradient optimiser: adam (optax, clipped, cosine-decayed step) or lbfgs (L-BFGS-B with a "
+    "line search; --budget counts its evaluations).",
+)
+@click.option(
     "--lr", type=float, default=0.08, show_default=True, help="Adam's learning rate (log-gain units)."
 )
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar.")
@@ -63,11 +71,12 @@ def tune_command(
     n_train: int,
     n_heldout: int,
     train_duration: float,
+    method: str,
     lr: float,
     progress: bool,
     json_out: bool,
 ) -> None:
-    """Tune the SMC gains by gradient descent through the closed loop.
+    """Tune the SMC gains by gradient descent (Adam or L-BFGS) through the closed loop.
 
     Writes tuned.json (gains and held-out results, paper vs tuned), tuning.json (the run) and
     loss_curve.png, trajectories.png, heldout_errors.png into --out.
@@ -93,7 +102,7 @@ def tune_command(
     problem = make_problem(
         spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=tune_mod.DEFAULT_EVAL_CONFIG
     )
-    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress))
+    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress, method=method))
     paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
     tuned = evaluate(problem, result.gains, result.cutoff_hz)
     elapsed = time.perf_counter() - t0
@@ -106,6 +115,7 @@ def tune_command(
             {
                 "gains": {n: getattr(result.gains, n) for n in ("lam", "k", "beta")},
                 "velocity_cutoff_hz": result.cutoff_hz,
+                "method": method,
                 "heldout": {"paper": paper.summary, "tuned": tuned.summary},
                 "acceptance": acc,
                 "files": {k: str(v) for k, v in paths.items()},
@@ -115,7 +125,7 @@ def tune_command(
         return
     g = result.gains
     click.echo(
-        f"redpar tune: {result.run.n_evals} steps ({result.run.stop_reason}), "
+        f"redpar tune ({method}): {result.run.n_evals} evaluations ({result.run.stop_reason}), "
         f"{len(result.run.events)} rejected, {elapsed:.1f} s"
     )
     click.echo(

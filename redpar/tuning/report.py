@@ -25,6 +25,13 @@ from .tune import Evaluation, TuneResult, TuningProblem
 __all__ = ["acceptance", "plot_errors", "plot_loss", "plot_trajectories", "tuned_document", "write_outputs"]
 
 
+
+#: What each :data:`redpar.tuning.tune.METHODS` entry runs (``tuning.json`` ``optimiser``).
+OPTIMISERS: dict[str, str] = {
+    "adam": "optax: clip_by_global_norm(1) then adam with a cosine-decayed step",
+    "lbfgs": "scipy.optimize L-BFGS-B (Moré–Thuente line search), exact gradients",
+}
+
 def _gains(g: Any) -> dict[str, list[float]]:
     return {n: [float(v) for v in np.asarray(getattr(g, n)).ravel()] for n in ("lam", "k", "beta")}
 
@@ -120,7 +127,8 @@ def tuning_document(problem: TuningProblem, result: TuneResult, extra: dict[str,
         "train_config": problem.train_config.__dict__,
         "eval_config": problem.eval_config.__dict__,
         "differentiation": "reverse mode through lax.scan with jax.checkpoint on the tick (remat)",
-        "optimiser": "optax: clip_by_global_norm(1) then adam",
+        "method": result.method,
+        "optimiser": OPTIMISERS[result.method],
         "history": result.run.history,
         "events": result.run.events,
         "stop_reason": result.run.stop_reason,
@@ -160,9 +168,10 @@ def plot_loss(result: TuneResult, path: Path) -> Path:
         ys = [v if np.isfinite(v) and v > 0 else top for _, v in rej]  # non-finite: drawn at the top
         ax.plot([s for s, _ in rej], ys, "rx", label="rejected")
     ax.set_yscale("log")
-    ax.set_xlabel("step")
     ax.set_ylabel("training loss")
-    ax.set_title("gradient tuning (Adam, reverse mode with remat)")
+    name = "L-BFGS" if result.method == "lbfgs" else "Adam"
+    ax.set_title(f"gradient tuning ({name}, reverse mode with remat)")
+    ax.set_xlabel("evaluation" if result.method == "lbfgs" else "step")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -1,9 +1,22 @@
 """Gradient-based tuning of the SMC through the differentiable closed loop (optax).
 
-θ = log of (Λ_x, Λ_y, K_x, K_y, β_x, β_y[, f_c]) (:mod:`redpar.tuning.objective`), optimised by
-Adam (``optax.adam`` with a cosine-decayed step, after global-norm clipping) on the training
-scenarios with the smooth friction model, then evaluated on the held-out scenarios with the
-stick–slip plant.
+θ = log of (Λ_x, Λ_y, K_x, K_y, β_x, β_y[, f_c]) (:mod:`redpar.tuning.objective`), optimised on
+the training scenarios with the smooth friction model, then evaluated on the held-out scenarios
+with the stick–slip plant.  Two optimisers (``TuneConfig.method``):
+
+- ``"adam"`` (the default, :func:`optimise`): ``optax.adam`` with a cosine-decayed step, after
+  global-norm clipping.  Slow near the optimum, but the clipping makes it indifferent to the
+  occasional huge gradient (below);
+- ``"lbfgs"`` (:func:`optimise_lbfgs`): L-BFGS-B from ``scipy.optimize`` with the exact gradient
+  and its Moré–Thuente line search.  It converges in far fewer evaluations where the loss is
+  smooth, and stalls where it is not.
+
+Where the gradient is unreliable: with encoder quantisation the loss is piecewise constant in
+the gains at the 1e-4 scale, and a scenario whose loop chatters in a limit cycle has an
+exploding reverse-mode derivative (the linearisation along the limit cycle is unstable; norms
+of 1e3 to 1e41 were measured, ``python -m benchmarks.bench_tuning``).  The gradient through
+the straight-through encoder (:func:`redpar.sim.measure_position`) is the derivative of the
+unquantised loop along the quantised trajectory, not of the quantised loss.
 
 Differentiation mode (chosen by measurement, ``python -m benchmarks.bench_tuning --modes``):
 reverse mode through the simulator's own batched loop (:func:`redpar.sim.make_batch_simulator`
@@ -65,7 +78,9 @@ __all__ = [
     "evaluate",
     "make_objective",
     "make_problem",
+    "METHODS",
     "optimise",
+    "optimise_lbfgs",
     "shard_batch",
     "tune",
 ]
@@ -297,6 +312,7 @@ def optimise(
     schedule = optax.cosine_decay_schedule(learning_rate, decay_steps=steps, alpha=0.1)
     opt = optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(schedule))
     state = opt.init(jnp.asarray(theta))
+    update = jax.jit(opt.update)  # one small compilation instead of eager optax ops at every step
     history: list[dict] = []
     events: list[dict] = []
     best_loss, best_theta, since_best = math.inf, theta.copy(), 0
@@ -308,13 +324,7 @@ def optimise(
     for step in bar:
         loss, grad, info = fun(theta)
         grad = np.asarray(grad, dtype=np.float64)
-        reason = None
-        if not math.isfinite(loss):
-            reason = f"non-finite loss ({loss})"
-        elif not np.all(np.isfinite(grad)):
-            reason = f"non-finite gradient ({int(np.sum(~np.isfinite(grad)))} of {grad.size} entries)"
-        elif int(info.get("diverged", 0)) > 0:
-            reason = f"{int(info['diverged'])} training scenario(s) diverged"
+        reason = _invalid(loss, grad, info)
         gnorm = float(np.linalg.norm(grad)) if np.all(np.isfinite(grad)) else math.nan
         history.append(
             {
@@ -353,7 +363,7 @@ def optimise(
         if since_best >= patience:
             stop_reason = "early_stopping"
             break
-        updates, new_state = opt.update(jnp.asarray(grad), state, jnp.asarray(theta))
+        updates, new_state = update(jnp.asarray(grad), state, jnp.asarray(theta))
         upd = np.asarray(updates)
         prev = (theta.copy(), new_state, upd)
         theta = theta + upd
@@ -368,6 +378,131 @@ def optimise(
         stop_reason=stop_reason,
         wall_s=time.perf_counter() - t0,
     )
+
+
+class _EarlyStop(Exception):
+    """Raised inside the L-BFGS objective to end the run (early stopping or failures)."""
+
+    def __init__(self, reason: str, error: str | None = None) -> None:
+        super().__init__(reason)
+        self.reason, self.error = reason, error
+
+
+def optimise_lbfgs(
+    fun: Callable[[np.ndarray], tuple[float, np.ndarray, dict]],
+    theta0: Any,
+    *,
+    steps: int = 60,
+    patience: int = 12,
+    min_delta: float = 1e-3,
+    max_rejections: int = 6,
+    memory: int = 10,
+    progress: bool = True,
+    desc: str = "tune",
+) -> OptimiseResult:
+    """L-BFGS on ``fun(θ) -> (loss, grad, info)``: scipy's L-BFGS-B (no bounds), exact gradients.
+
+    ``steps`` bounds the evaluations (each one value-and-gradient; the Moré–Thuente line search
+    of L-BFGS-B may spend several per iteration), ``memory`` the stored curvature pairs.
+
+    An invalid evaluation (non-finite value or gradient, a diverged training scenario) is
+    recorded in ``events`` and never accepted.  The line search is told the point is uphill of
+    the last valid one: the value best + max(1, |best|) + 4|gᵀΔθ| with the gradient −g, where g
+    is the last valid gradient and Δθ the trial's distance from that point.  Its interpolation
+    then cuts the step to about a tenth per failure.  (A huge value instead makes the cubic
+    interpolation collapse the step to ~1e-14, and a non-finite one makes it NaN.)  A non-finite
+    start, or more than ``max_rejections`` consecutive invalid evaluations, raise
+    :class:`~redpar.errors.TuningError`.
+
+    Early stopping as in :func:`optimise`, counted in evaluations.  ``stop_reason`` is "budget",
+    "early_stopping", "converged" (L-BFGS-B's own tests: relative reduction of f below 1e-9, or
+    a projected gradient below 1e-7) or "line_search_failed" (no lower point along the last
+    direction: a noisy or non-smooth loss).  The history has one entry per evaluation, in the
+    format of :func:`optimise` (``accepted``: the evaluation was valid).
+    """
+    import scipy.optimize
+
+    if not (isinstance(steps, int) and steps >= 1):
+        raise InvalidInputError(f"steps (the budget) must be an integer >= 1, got {steps!r}")
+    theta = np.asarray(theta0, dtype=np.float64).copy()
+    if theta.ndim != 1 or not np.all(np.isfinite(theta)):
+        raise InvalidInputError(f"theta0 must be a finite vector, got {theta0!r}")
+    history: list[dict] = []
+    events: list[dict] = []
+    best: dict[str, Any] = {"loss": math.inf, "theta": theta.copy(), "since": 0, "consecutive": 0,
+                            "grad": np.zeros_like(theta), "last": theta.copy()}
+    t0 = time.perf_counter()
+    bar = tqdm(total=steps, desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+
+    def counted(th: np.ndarray) -> tuple[float, np.ndarray]:
+        if len(history) >= steps:
+            raise _EarlyStop("budget")
+        th = np.asarray(th, dtype=np.float64).copy()
+        loss, grad, info = fun(th)
+        grad = np.asarray(grad, dtype=np.float64)
+        reason = _invalid(loss, grad, info)
+        step = len(history)
+        history.append({"step": step, "loss": float(loss), "accepted": reason is None,
+                        "grad_norm": float(np.linalg.norm(grad)) if np.all(np.isfinite(grad)) else math.nan,
+                        "theta": th.tolist(), "t_s": time.perf_counter() - t0,
+                        "components": info.get("components", {})})
+        bar.update(1)
+        if reason is not None:
+            events.append({"step": step, "reason": reason, "theta": th.tolist()})
+            bar.write(f"{desc}: evaluation {step} rejected: {reason}; the line search shortens its step")
+            best["consecutive"] += 1
+            if step == 0:
+                raise _EarlyStop("error",
+                                 f"{desc}: the objective is not finite at the starting point: {reason}")
+            if best["consecutive"] > max_rejections:
+                raise _EarlyStop("error", f"{desc}: {best['consecutive']} consecutive rejected evaluations "
+                                          f"(last: {reason})")
+            # uphill of the last valid point by more the farther the trial went along its gradient:
+            # the line search's interpolation then cuts the step to about a tenth per failure
+            rise = max(1.0, abs(best["loss"])) + 4.0 * abs(float(best["grad"] @ (th - best["last"])))
+            return best["loss"] + rise, -best["grad"]
+        best["consecutive"] = 0
+        best["grad"], best["last"] = grad, th
+        if loss < best["loss"] - min_delta * abs(best["loss"]) or not math.isfinite(best["loss"]):
+            best.update(loss=float(loss), theta=th, since=0)
+        else:
+            best["since"] += 1
+            if loss < best["loss"]:
+                best.update(loss=float(loss), theta=th)
+        bar.set_postfix(loss=f"{loss:.5g}", best=f"{best['loss']:.5g}")
+        if best["since"] >= patience:
+            raise _EarlyStop("early_stopping")
+        return float(loss), grad
+
+    stop_reason = "converged"
+    try:
+        res = scipy.optimize.minimize(counted, theta, jac=True, method="L-BFGS-B",
+                                      options={"maxfun": steps, "maxiter": steps, "maxcor": memory,
+                                               "ftol": 1e-9, "gtol": 1e-7})
+        if len(history) >= steps or res.status == 1:
+            stop_reason = "budget"
+        elif res.status != 0:
+            stop_reason = "line_search_failed"
+    except _EarlyStop as stop:
+        if stop.error is not None:
+            bar.close()
+            raise TuningError(stop.error) from None
+        stop_reason = stop.reason
+    bar.close()
+    return OptimiseResult(theta=np.asarray(best["theta"]), loss=float(best["loss"]), history=history,
+                          events=events, n_evals=len(history), stop_reason=stop_reason,
+                          wall_s=time.perf_counter() - t0)
+
+
+def _invalid(loss: float, grad: np.ndarray, info: dict) -> str | None:
+    """Why an evaluation cannot be used (non-finite, diverged), or None."""
+    if not math.isfinite(loss):
+        return f"non-finite loss ({loss})"
+    if not np.all(np.isfinite(grad)):
+        return f"non-finite gradient ({int(np.sum(~np.isfinite(grad)))} of {grad.size} entries)"
+    if int(info.get("diverged", 0)) > 0:
+        return f"{int(info['diverged'])} training scenario(s) diverged"
+    return None
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -494,10 +629,15 @@ def chattering_scale(model: RobotParams, gains: SMCGains, points: Any) -> np.nda
 # --------------------------------------------------------------------------- tune
 
 
+#: Gradient optimisers of :func:`tune`: "adam" (:func:`optimise`) and "lbfgs" (:func:`optimise_lbfgs`).
+METHODS: tuple[str, ...] = ("adam", "lbfgs")
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
-    """Settings of :func:`tune`: ``budget`` value-and-gradient evaluations, Adam's
-    ``learning_rate`` (in log-gain units per step), early stopping (``patience``, ``min_delta``),
+    """Settings of :func:`tune`: ``method`` ("adam" or "lbfgs", :data:`METHODS`), ``budget``
+    value-and-gradient evaluations, Adam's ``learning_rate`` (in log-gain units per step; L-BFGS
+    has none: its line search sets the step), early stopping (``patience``, ``min_delta``),
     ``max_rejections``, ``remat`` (checkpointed tick), ``progress`` (tqdm bar)."""
 
     budget: int = 60
@@ -507,16 +647,19 @@ class TuneConfig:
     max_rejections: int = 6
     remat: bool = True
     progress: bool = True
+    method: str = "adam"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.budget, int) and self.budget >= 1):
             raise InvalidInputError(f"budget must be an integer >= 1, got {self.budget!r}")
+        if self.method not in METHODS:
+            raise InvalidInputError(f"method must be one of {METHODS}, got {self.method!r}")
 
 
 class TuneResult(NamedTuple):
     """Result of :func:`tune`: the tuned ``gains`` and ``cutoff_hz``, the optimiser's
     :class:`OptimiseResult` ``run``, the initial θ, compile time of the first value-and-gradient
-    (``compile_s``) and wall time of the whole call (``wall_s``)."""
+    (``compile_s``), wall time of the whole call (``wall_s``) and the optimiser (``method``)."""
 
     gains: SMCGains
     cutoff_hz: float
@@ -525,10 +668,12 @@ class TuneResult(NamedTuple):
     run: OptimiseResult
     compile_s: float
     wall_s: float
+    method: str = "adam"
 
 
 def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any = None) -> TuneResult:
-    """Optimise θ from the reference gains (or ``theta0``) with :func:`optimise`."""
+    """Optimise θ from the reference gains (or ``theta0``) with :func:`optimise` (Adam) or
+    :func:`optimise_lbfgs` (``config.method``)."""
     t0 = time.perf_counter()
     if theta0 is None:
         theta0 = obj.pack(problem.space, problem.reference, problem.reference_cutoff_hz)
@@ -546,16 +691,12 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
             return cache.pop("first")
         return vg(theta)
 
-    run = optimise(
-        fun,
-        theta0,
-        steps=config.budget,
-        learning_rate=config.learning_rate,
-        patience=config.patience,
-        min_delta=config.min_delta,
-        max_rejections=config.max_rejections,
-        progress=config.progress,
-    )
+    common = {"steps": config.budget, "patience": config.patience, "min_delta": config.min_delta,
+              "max_rejections": config.max_rejections, "progress": config.progress}
+    if config.method == "lbfgs":
+        run = optimise_lbfgs(fun, theta0, **common)
+    else:
+        run = optimise(fun, theta0, learning_rate=config.learning_rate, **common)
     gains, fc = obj.unpack(problem.space, jnp.asarray(run.theta), problem.reference_cutoff_hz)
     gains = SMCGains(lam=np.asarray(gains.lam), k=np.asarray(gains.k), beta=np.asarray(gains.beta))
     return TuneResult(
@@ -566,4 +707,5 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         run=run,
         compile_s=compile_s,
         wall_s=time.perf_counter() - t0,
+        method=config.method,
     )
