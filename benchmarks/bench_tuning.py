@@ -13,11 +13,13 @@ tuning problem shards its scenario batch over them.
 For each method it reports the best training loss, and the wall time (compilation excluded,
 reported apart) and number of objective evaluations ("simulations" of the training batch: one
 value, or one value-and-gradient) until its best-so-far loss came within 1 % of the best loss
-any method found, and the largest gradient norm a gradient method saw.  Where Nelder–Mead never
+any method found, and the largest gradient norm a gradient method saw; and whether the
+gradient predicts the loss, at the reference gains and at L-BFGS's best point (the slope of the
+loss along −∇L at steps h = 1e-4, 1e-3, 1e-2, against −‖∇L‖).  Where Nelder–Mead never
 came within 1 %, the speed-up is reported as a lower bound (its whole run over the gradient
 method's time).  The comparison runs 64 scenarios × 1 s, the tuner's training horizon: with
-few scenarios the objective is rough (encoder quantisation makes the loss piecewise constant
-in the gains; the previous default, 8 × 0.6 s, changed by 0.2 % between gains 1e-4 apart).
+fewer scenarios the loss is rougher (encoder quantisation makes it piecewise constant in the
+gains), and its value-only evaluations cheaper against a gradient.
 Results go to stdout and ``--out`` (JSON).
 """
 
@@ -81,6 +83,10 @@ def _compare(space: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     out["nelder_mead"] = {"best_loss": nm.loss, "n_evals": nm.n_evals, "compile_s": nm.compile_s,
                           "wall_s": nm.wall_s - nm.compile_s, "to_1pct": _reach(nm.history, target, "best"),
                           "s_per_eval": (nm.wall_s - nm.compile_s) / max(1, nm.n_evals)}
+    out["gradient_check"] = {
+        "reference": _slope_check(pb, runs["lbfgs"].theta0),
+        "lbfgs_best": _slope_check(pb, runs["lbfgs"].theta),
+    }
     nm_t = out["nelder_mead"]["to_1pct"]["t_s"]
     for method in runs:
         g_t = out[method]["to_1pct"]["t_s"]
@@ -91,6 +97,19 @@ def _compare(space: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
         else:  # Nelder–Mead never came within 1 %: a lower bound, its whole run over the gradient's time
             out[f"speedup_{method}_over_nm_at_least"] = out["nelder_mead"]["wall_s"] / g_t
     return out
+
+
+def _slope_check(pb: Any, theta: np.ndarray, steps: tuple[float, ...] = (1e-4, 1e-3, 1e-2)) -> dict[str, Any]:
+    """Does the gradient predict the loss?  The slope along d = −∇L/‖∇L‖ is −‖∇L‖ by the gradient;
+    the loss's own slopes (L(θ + h d) − L(θ))/h at a few steps h say what the loss does there."""
+    from redpar.tuning import make_objective
+
+    value, vg = make_objective(pb)
+    v0, g, _ = vg(theta)
+    norm = float(np.linalg.norm(g))
+    d = -g / norm if norm > 0 else np.zeros_like(g)
+    return {"loss": v0, "gradient_slope": -norm,
+            "loss_slopes": {f"{h:g}": (value(theta + h * d)[0] - v0) / h for h in steps}}
 
 
 def _first_and_repeats(fn, th, repeats: int) -> tuple[float, list[float]]:
@@ -220,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {name:<12} best {m['best_loss']:.5g}  evals {m['n_evals']:>4}  "
                       f"{m['s_per_eval']:.3f} s/eval  compile {m['compile_s']:.1f} s  to 1 %: {when}{extra}",
                       flush=True)
+            for where, c in r["gradient_check"].items():
+                slopes = ", ".join(f"{v:.3g} (h = {h})" for h, v in c["loss_slopes"].items())
+                print(f"  slope along -grad at {where} (loss {c['loss']:.4g}): "
+                      f"gradient {c['gradient_slope']:.3g}; loss {slopes}", flush=True)
             for method in ("adam", "lbfgs"):
                 if f"speedup_{method}_over_nm" in r:
                     print(f"  wall-time speed-up of {method} over Nelder–Mead to 1 %: "

@@ -121,10 +121,12 @@ def test_sigint_stops_between_ticks(art, tmp_path):
             signal.raise_signal(signal.SIGINT)
 
     log = TickLog(tmp_path, capacity=1000)
+    # Python's own handler, or SIG_IGN where the test runs as a background job of a shell
+    before = signal.getsignal(signal.SIGINT)
     res = run_loop(art, board, LoopConfig(duration_s=0.5), clock=clock, log=log, on_tick=on_tick)
     assert res.stop_reason == "SIGINT" and res.ticks == 101
     assert board.applied_torque == (0.0, 0.0, 0.0)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is before  # restored
     _assert_log_complete(read_log(tmp_path), 101)
 
 
