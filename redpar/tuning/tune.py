@@ -300,92 +300,111 @@ def optimise(
 
     ``info["diverged"] > 0`` counts as a failed evaluation like a non-finite value or gradient.
     """
-    if not (isinstance(steps, int) and steps >= 1):
-        raise InvalidInputError(f"steps (the budget) must be an integer >= 1, got {steps!r}")
     if not (learning_rate > 0 and math.isfinite(learning_rate)):
         raise InvalidInputError(f"learning_rate must be > 0, got {learning_rate!r}")
-    theta = np.asarray(theta0, dtype=np.float64).copy()
-    if theta.ndim != 1 or not np.all(np.isfinite(theta)):
-        raise InvalidInputError(f"theta0 must be a finite vector, got {theta0!r}")
+    run = _Run(theta0, steps, min_delta, max_rejections, progress, desc, "step",
+               "retrying with half the previous update")
+    theta = run.theta0.copy()
     # cosine decay from the learning rate to a tenth of it over the budget: large steps while far
     # from the optimum, small ones near it (Adam alone oscillates there at a fixed rate)
     schedule = optax.cosine_decay_schedule(learning_rate, decay_steps=steps, alpha=0.1)
     opt = optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(schedule))
     state = opt.init(jnp.asarray(theta))
     update = jax.jit(opt.update)  # one small compilation instead of eager optax ops at every step
-    history: list[dict] = []
-    events: list[dict] = []
-    best_loss, best_theta, since_best = math.inf, theta.copy(), 0
     prev: tuple[np.ndarray, Any, np.ndarray] | None = None
-    consecutive = 0
     stop_reason = "budget"
-    t0 = time.perf_counter()
-    bar = tqdm(range(steps), desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
-    for step in bar:
+    with run:
+        for _ in range(steps):
+            loss, grad, reason = run.evaluate(fun, theta)
+            if reason is not None:
+                assert prev is not None  # a failed first evaluation has raised
+                theta_prev, state_prev, upd = prev
+                upd = 0.5 * upd
+                prev = (theta_prev, state_prev, upd)
+                theta = theta_prev + upd
+                state = state_prev
+                continue
+            if run.since_best >= patience:
+                stop_reason = "early_stopping"
+                break
+            updates, new_state = update(jnp.asarray(grad), state, jnp.asarray(theta))
+            upd = np.asarray(updates)
+            prev = (theta.copy(), new_state, upd)
+            theta = theta + upd
+            state = new_state
+    return run.result(stop_reason)
+
+
+class _Run:
+    """The bookkeeping both optimisers share: argument checks, one history entry per evaluation,
+    rejected evaluations (``events``; a failed start or more than ``max_rejections`` failures in
+    a row raise :class:`~redpar.errors.TuningError`), the best point, the count of evaluations
+    since the last improvement by a relative ``min_delta`` (early stopping) and the progress bar.
+    Used as a context manager: the bar is closed however the run ends."""
+
+    def __init__(self, theta0: Any, steps: int, min_delta: float, max_rejections: int, progress: bool,
+                 desc: str, unit: str, retry: str) -> None:
+        if not (isinstance(steps, int) and steps >= 1):
+            raise InvalidInputError(f"steps (the budget) must be an integer >= 1, got {steps!r}")
+        theta = np.asarray(theta0, dtype=np.float64).copy()
+        if theta.ndim != 1 or not np.all(np.isfinite(theta)):
+            raise InvalidInputError(f"theta0 must be a finite vector, got {theta0!r}")
+        self.theta0, self.steps, self.min_delta, self.max_rejections = theta, steps, min_delta, max_rejections
+        self.desc, self.unit, self.retry = desc, unit, retry
+        self.history: list[dict] = []
+        self.events: list[dict] = []
+        self.best_loss, self.best_theta, self.since_best, self.consecutive = math.inf, theta.copy(), 0, 0
+        self.t0 = time.perf_counter()
+        self.bar = tqdm(total=steps, desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+
+    def __enter__(self) -> _Run:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.close()
+
+    def evaluate(self, fun: Callable[[np.ndarray], tuple[float, np.ndarray, dict]],
+                 theta: np.ndarray) -> tuple[float, np.ndarray, str | None]:
+        """``fun(θ)`` recorded: (loss, gradient, why it is invalid or None)."""
         loss, grad, info = fun(theta)
         grad = np.asarray(grad, dtype=np.float64)
         reason = _invalid(loss, grad, info)
-        gnorm = float(np.linalg.norm(grad)) if np.all(np.isfinite(grad)) else math.nan
-        history.append(
-            {
-                "step": step,
-                "loss": float(loss),
-                "accepted": reason is None,
-                "grad_norm": gnorm,
-                "theta": theta.tolist(),
-                "t_s": time.perf_counter() - t0,
-                "components": info.get("components", {}),
-            }
-        )
+        step = len(self.history)
+        self.history.append({
+            "step": step, "loss": float(loss), "accepted": reason is None,
+            "grad_norm": float(np.linalg.norm(grad)) if np.all(np.isfinite(grad)) else math.nan,
+            "theta": theta.tolist(), "t_s": time.perf_counter() - self.t0,
+            "components": info.get("components", {}),
+        })
+        self.bar.update(1)
         if reason is not None:
-            event = {"step": step, "reason": reason, "theta": theta.tolist()}
-            events.append(event)
-            bar.write(f"{desc}: step {step} rejected: {reason}; retrying with half the previous update")
-            consecutive += 1
-            if prev is None:
-                raise TuningError(f"{desc}: the objective is not finite at the starting point: {reason}")
-            if consecutive > max_rejections:
-                raise TuningError(f"{desc}: {consecutive} consecutive rejected steps (last: {reason})")
-            theta_prev, state_prev, upd = prev
-            upd = 0.5 * upd
-            prev = (theta_prev, state_prev, upd)
-            theta = theta_prev + upd
-            state = state_prev
-            continue
-        consecutive = 0
-        if loss < best_loss - min_delta * abs(best_loss) or not math.isfinite(best_loss):
-            best_loss, best_theta, since_best = float(loss), theta.copy(), 0
+            self.events.append({"step": step, "reason": reason, "theta": theta.tolist()})
+            self.bar.write(f"{self.desc}: {self.unit} {step} rejected: {reason}; {self.retry}")
+            self.consecutive += 1
+            if step == 0:
+                raise TuningError(f"{self.desc}: the objective is not finite at the starting point: {reason}")
+            if self.consecutive > self.max_rejections:
+                raise TuningError(f"{self.desc}: {self.consecutive} consecutive rejected {self.unit}s "
+                                  f"(last: {reason})")
+            return float(loss), grad, reason
+        self.consecutive = 0
+        if loss < self.best_loss - self.min_delta * abs(self.best_loss) or not math.isfinite(self.best_loss):
+            self.best_loss, self.best_theta, self.since_best = float(loss), theta.copy(), 0
         else:
-            since_best += 1
-            if loss < best_loss:
-                best_loss, best_theta = float(loss), theta.copy()
-        bar.set_postfix(loss=f"{loss:.5g}", best=f"{best_loss:.5g}")
-        if since_best >= patience:
-            stop_reason = "early_stopping"
-            break
-        updates, new_state = update(jnp.asarray(grad), state, jnp.asarray(theta))
-        upd = np.asarray(updates)
-        prev = (theta.copy(), new_state, upd)
-        theta = theta + upd
-        state = new_state
-    bar.close()
-    return OptimiseResult(
-        theta=best_theta,
-        loss=best_loss,
-        history=history,
-        events=events,
-        n_evals=len(history),
-        stop_reason=stop_reason,
-        wall_s=time.perf_counter() - t0,
-    )
+            self.since_best += 1
+            if loss < self.best_loss:
+                self.best_loss, self.best_theta = float(loss), theta.copy()
+        self.bar.set_postfix(loss=f"{loss:.5g}", best=f"{self.best_loss:.5g}")
+        return float(loss), grad, None
+
+    def result(self, stop_reason: str) -> OptimiseResult:
+        return OptimiseResult(theta=self.best_theta, loss=self.best_loss, history=self.history,
+                              events=self.events, n_evals=len(self.history), stop_reason=stop_reason,
+                              wall_s=time.perf_counter() - self.t0)
 
 
-class _EarlyStop(Exception):
-    """Raised inside the L-BFGS objective to end the run (early stopping or failures)."""
-
-    def __init__(self, reason: str, error: str | None = None) -> None:
-        super().__init__(reason)
-        self.reason, self.error = reason, error
+class _Stop(Exception):
+    """Raised inside the L-BFGS objective to end the run: ``reason`` is the stop reason."""
 
 
 def optimise_lbfgs(
@@ -422,76 +441,38 @@ def optimise_lbfgs(
     """
     import scipy.optimize
 
-    if not (isinstance(steps, int) and steps >= 1):
-        raise InvalidInputError(f"steps (the budget) must be an integer >= 1, got {steps!r}")
-    theta = np.asarray(theta0, dtype=np.float64).copy()
-    if theta.ndim != 1 or not np.all(np.isfinite(theta)):
-        raise InvalidInputError(f"theta0 must be a finite vector, got {theta0!r}")
-    history: list[dict] = []
-    events: list[dict] = []
-    best: dict[str, Any] = {"loss": math.inf, "theta": theta.copy(), "since": 0, "consecutive": 0,
-                            "grad": np.zeros_like(theta), "last": theta.copy()}
-    t0 = time.perf_counter()
-    bar = tqdm(total=steps, desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+    run = _Run(theta0, steps, min_delta, max_rejections, progress, desc, "evaluation",
+               "the line search shortens its step")
+    last = {"theta": run.theta0, "grad": np.zeros_like(run.theta0)}  # the last valid evaluation
 
     def counted(th: np.ndarray) -> tuple[float, np.ndarray]:
-        if len(history) >= steps:
-            raise _EarlyStop("budget")
+        if len(run.history) >= steps:
+            raise _Stop("budget")
         th = np.asarray(th, dtype=np.float64).copy()
-        loss, grad, info = fun(th)
-        grad = np.asarray(grad, dtype=np.float64)
-        reason = _invalid(loss, grad, info)
-        step = len(history)
-        history.append({"step": step, "loss": float(loss), "accepted": reason is None,
-                        "grad_norm": float(np.linalg.norm(grad)) if np.all(np.isfinite(grad)) else math.nan,
-                        "theta": th.tolist(), "t_s": time.perf_counter() - t0,
-                        "components": info.get("components", {})})
-        bar.update(1)
+        loss, grad, reason = run.evaluate(fun, th)
         if reason is not None:
-            events.append({"step": step, "reason": reason, "theta": th.tolist()})
-            bar.write(f"{desc}: evaluation {step} rejected: {reason}; the line search shortens its step")
-            best["consecutive"] += 1
-            if step == 0:
-                raise _EarlyStop("error",
-                                 f"{desc}: the objective is not finite at the starting point: {reason}")
-            if best["consecutive"] > max_rejections:
-                raise _EarlyStop("error", f"{desc}: {best['consecutive']} consecutive rejected evaluations "
-                                          f"(last: {reason})")
             # uphill of the last valid point by more the farther the trial went along its gradient:
             # the line search's interpolation then cuts the step to about a tenth per failure
-            rise = max(1.0, abs(best["loss"])) + 4.0 * abs(float(best["grad"] @ (th - best["last"])))
-            return best["loss"] + rise, -best["grad"]
-        best["consecutive"] = 0
-        best["grad"], best["last"] = grad, th
-        if loss < best["loss"] - min_delta * abs(best["loss"]) or not math.isfinite(best["loss"]):
-            best.update(loss=float(loss), theta=th, since=0)
-        else:
-            best["since"] += 1
-            if loss < best["loss"]:
-                best.update(loss=float(loss), theta=th)
-        bar.set_postfix(loss=f"{loss:.5g}", best=f"{best['loss']:.5g}")
-        if best["since"] >= patience:
-            raise _EarlyStop("early_stopping")
-        return float(loss), grad
+            rise = max(1.0, abs(run.best_loss)) + 4.0 * abs(float(last["grad"] @ (th - last["theta"])))
+            return run.best_loss + rise, -last["grad"]
+        last.update(theta=th, grad=grad)
+        if run.since_best >= patience:
+            raise _Stop("early_stopping")
+        return loss, grad
 
     stop_reason = "converged"
-    try:
-        res = scipy.optimize.minimize(counted, theta, jac=True, method="L-BFGS-B",
-                                      options={"maxfun": steps, "maxiter": steps, "maxcor": memory,
-                                               "ftol": 1e-9, "gtol": 1e-7})
-        if len(history) >= steps or res.status == 1:
-            stop_reason = "budget"
-        elif res.status != 0:
-            stop_reason = "line_search_failed"
-    except _EarlyStop as stop:
-        if stop.error is not None:
-            bar.close()
-            raise TuningError(stop.error) from None
-        stop_reason = stop.reason
-    bar.close()
-    return OptimiseResult(theta=np.asarray(best["theta"]), loss=float(best["loss"]), history=history,
-                          events=events, n_evals=len(history), stop_reason=stop_reason,
-                          wall_s=time.perf_counter() - t0)
+    with run:
+        try:
+            res = scipy.optimize.minimize(counted, run.theta0, jac=True, method="L-BFGS-B",
+                                          options={"maxfun": steps, "maxiter": steps, "maxcor": memory,
+                                                   "ftol": 1e-9, "gtol": 1e-7})
+            if len(run.history) >= steps or res.status == 1:
+                stop_reason = "budget"
+            elif res.status != 0:
+                stop_reason = "line_search_failed"
+        except _Stop as stop:
+            stop_reason = str(stop)
+    return run.result(stop_reason)
 
 
 def _invalid(loss: float, grad: np.ndarray, info: dict) -> str | None:
