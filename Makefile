@@ -30,3 +30,29 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis
+
+# Mutation check of redpar/deploy/ (docs/mutation.md): mutmut 3 ([tool.mutmut] in pyproject.toml) with the
+# deploy tests only; slow (hours on one worker), so not in CI and not part of `make test`.
+# MUTANTS='redpar.deploy.safety.*' restricts the run to the matching mutant names; JOBS=N runs N workers;
+# SAMPLE=200 (SEED=12) runs a uniform random sample of that many mutants instead (a first `mutmut run` that
+# matches no mutant generates them and collects the per-test coverage).  Summary and survivors at the end.
+MUTMUT_VERSION ?= 3.10.0
+MUTANTS ?=
+JOBS ?= 1
+SAMPLE ?=
+SEED ?= 12
+MUTMUT_ENV = JAX_COMPILATION_CACHE_DIR=$(CURDIR)/out/jax-cache JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
+  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0 MPLBACKEND=Agg HYPOTHESIS_PROFILE=ci
+.PHONY: mutate-deploy
+mutate-deploy: $(STAMP)
+	$(PY) -m pip install --quiet mutmut==$(MUTMUT_VERSION)
+ifneq ($(SAMPLE),)
+	$(MUTMUT_ENV) $(VENV)/bin/mutmut run 'redpar.deploy.no-such-mutant' > /dev/null || true
+	$(VENV)/bin/mutmut results --all true | $(PY) scripts/mutation_sample.py sample $(SAMPLE) $(SEED) \
+	  > out/mutants/sample.txt
+	$(MUTMUT_ENV) $(VENV)/bin/mutmut run --max-children $(JOBS) $$(cat out/mutants/sample.txt) || true
+	$(VENV)/bin/mutmut results --all true | $(PY) scripts/mutation_sample.py summary out/mutants/sample.txt
+else
+	$(MUTMUT_ENV) $(VENV)/bin/mutmut run --max-children $(JOBS) $(MUTANTS) || true
+	$(VENV)/bin/mutmut results --all true | $(PY) scripts/mutation_sample.py summary
+endif

@@ -1,4 +1,5 @@
-"""Run the benchmarks: ``python -m benchmarks`` (all) or ``python -m benchmarks model sim``.
+"""Run the benchmarks: ``python -m benchmarks`` (all), ``python -m benchmarks model sim``, or
+``python -m benchmarks compare REV`` (a previous revision against the working tree: benchmarks/compare.py).
 
 Each benchmark module ``benchmarks/bench_NAME.py`` exposes ``main(argv: list[str]) -> int``;
 arguments after ``--`` are passed to every selected benchmark.
@@ -11,6 +12,9 @@ import pkgutil
 import sys
 from pathlib import Path
 
+#: Benchmarks run only when named (``python -m benchmarks soak``): the soak takes ten minutes.
+ON_REQUEST = frozenset({"soak"})
+
 
 def available() -> list[str]:
     here = Path(__file__).parent
@@ -19,8 +23,13 @@ def available() -> list[str]:
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["compare"]:  # python -m benchmarks compare REV [options]: benchmarks/compare.py
+        return importlib.import_module("benchmarks.compare").main(argv[1:])
     names, extra = (argv[: argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
-    names = names or available()
+    if "--" not in argv:  # `python -m benchmarks soak --duration 60`: options start at the first "-"
+        cut = next((i for i, a in enumerate(argv) if a.startswith("-")), len(argv))
+        names, extra = argv[:cut], argv[cut:]
+    names = names or [n for n in available() if n not in ON_REQUEST]
     unknown = sorted(set(names) - set(available()))
     if unknown:
         print(f"unknown benchmark(s) {unknown}; available: {available()}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Deploy timing benchmark (issue 6): the controller tick, the real-time loop, and the OS floor.
+"""Deploy timing benchmark: the controller tick, the real-time loop, and the OS floor.
 
 1. ``tick``: ≥ 100,000 calls of :meth:`redpar.deploy.TickController.step` (counts → angles → FK → velocity
    → SMC → min-norm → limits → DAC codes) on encoder readings of a moving pose, each timed with
@@ -53,7 +53,10 @@ def _artifact():
         source="bench_deploy",
     )
     limits = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), watchdog_s=1.0, stale_after_s=0.5, max_stale_reads=1000)
-    return build_artifact(region=region, limits=limits)
+    # the relaxed watchdog and SafetyLimits' default min|sin α| (0.2 < the disc's 0.3) are outside the
+    # safe envelope: allowed explicitly
+    unsafe = ("limits.watchdog_s", "limits.min_sin_alpha")
+    return build_artifact(region=region, limits=limits, allow_unsafe=unsafe)
 
 
 def bench_tick(art, n_ticks: int) -> dict[str, float]:
@@ -161,8 +164,9 @@ class ReplayBoard:
         self.counts[:] = self._raws[int((t - self.t0) * 1000.0) % 2000]
         return t
 
-    def write(self, codes) -> None:
+    def write(self, codes) -> list[int]:
         self.writes += 1
+        return codes
 
     def zero_outputs(self) -> None:
         self.writes += 1

@@ -8,8 +8,8 @@ velocity estimator, saturation and one sample of delay (the default :class:`~red
 Printed: the compile time (first call minus a run), the best and the median wall time of
 ``repeats`` runs, the aggregated control steps per second (scenarios × ticks / wall time) of
 both, the same per CPU-second (robust on a shared machine), and the model evaluations per second
-this implies.  Target (issue 4): ≥ 2e6 control steps/s on 2 cores after compilation, judged on
-the median run.
+this implies.  Target: ≥ 2e6 control steps/s on 2 cores after compilation, judged on
+the median run.  The figures, dated, go to ``--out`` (default ``out/bench_sim.json``).
 
 Set-up, as the ``redpar`` command has it (``benchmarks/_cores.py``): the closed loop's XLA:CPU
 options (:func:`redpar.configure_xla`; ``REDPAR_XLA_DEFAULTS=0`` measures without them) and one
@@ -28,7 +28,7 @@ import sys
 import time
 from typing import Any
 
-from benchmarks import _cores
+from benchmarks import _cores, _record
 
 _cores.setup()  # one XLA host device per core, before JAX starts (see benchmarks/_cores.py)
 
@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--friction", choices=sim.FRICTION_MODES, default="smooth")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--devices", type=int, default=None, help="XLA devices to shard over (default: all)")
+    ap.add_argument("--out", default="out/bench_sim.json", help="JSON record (default %(default)s)")
     args = ap.parse_args([] if argv is None else argv)
     rc = _cores.rerun_if_needed("benchmarks.bench_sim", argv, args.devices)
     if rc is not None:
@@ -123,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     ok = r["steps_per_s_median"] >= TARGET_STEPS_PER_S
     print(f"  target {TARGET_STEPS_PER_S:.0e} steps/s (median run): {'met' if ok else 'NOT met'}; "
           f"diverged: {r['diverged']}")
+    out = _record.write(args.out, {**_record.stamp("sim"), **r, "repeats": args.repeats,
+                                   "target_steps_per_s": TARGET_STEPS_PER_S, "target_met": ok})
+    print(f"  written {out}")
     return 0
 
 

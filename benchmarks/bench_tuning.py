@@ -26,7 +26,6 @@ Results go to stdout and ``--out`` (JSON).
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import sys
@@ -150,8 +149,7 @@ def _modes(args: argparse.Namespace) -> dict[str, Any]:
 
     from redpar import sim
     from redpar.tuning import ScenarioSpec, embedding, make_problem, pack
-
-    tune_mod = importlib.import_module("redpar.tuning.tune")  # the module (``tune`` is also a function)
+    from redpar.tuning import tuner as tune_mod
     cfg = sim.SimConfig(duration=args.duration, substeps=2, friction="smooth")
     pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=args.seed), space="full",
                       train_config=cfg)

@@ -1,8 +1,9 @@
 """``redpar verify`` end to end, cold (a fresh process: imports and JAX compilation included).
 
-Target (issue 3): under 60 s of wall time on 2 cores.  Prints the wall and CPU time of the
-command and the per-stage timings that ``report.json`` records; returns 0 (the numbers are
-the result; CI does not time-gate).
+Target: under 60 s of wall time on 2 cores.  Prints the wall and CPU time of the
+command and the per-stage timings that ``report.json`` records, and writes them with the date to
+``--out`` (default ``out/bench_verify.json``); returns 0 (the numbers are the result; CI does not
+time-gate).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from benchmarks import _record
 
 TARGET_S = 60.0
 
@@ -37,8 +40,10 @@ def measure() -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command-line entry (``benchmarks/__main__.py`` protocol): prints, returns 0."""
-    argparse.ArgumentParser(prog="bench_verify").parse_args(argv or [])
+    """Command-line entry (``benchmarks/__main__.py`` protocol): prints, writes ``--out``, returns 0."""
+    ap = argparse.ArgumentParser(prog="bench_verify")
+    ap.add_argument("--out", default="out/bench_verify.json", help="JSON record (default %(default)s)")
+    args = ap.parse_args(argv or [])
     r = measure()
     print(f"redpar verify (cold process): {r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU "
           f"on {os.cpu_count()} cores")
@@ -46,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
         if k.startswith("stage_"):
             print(f"  {k[6:-2]:<12}{v:8.2f} s")
     print(f"  target {TARGET_S:.0f} s: {'met' if r['wall_s'] < TARGET_S else 'NOT met'}")
+    out = _record.write(args.out, {**_record.stamp("verify"), **r, "target_s": TARGET_S,
+                                   "target_met": r["wall_s"] < TARGET_S})
+    print(f"  written {out}")
     return 0
 
 

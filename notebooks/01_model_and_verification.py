@@ -13,7 +13,7 @@
 # %% [markdown]
 # # 01 — The model and its verification
 #
-# The 3-RR redundantly actuated planar robot of the paper (SPEC.md), its singularity margins, the
+# The 3-RR redundantly actuated planar robot of the paper (docs/model.md), its singularity margins, the
 # **certified** singularity-free region, what the third arm buys (redundancy vs two-arm subsets),
 # the property checks (skew-symmetry, Lyapunov (27), the erratum (28)), and the chattering limit
 # β_max of the 1 kHz SMC loop.  Everything here is computed by `redpar.verify`, the same functions

@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -48,8 +50,10 @@ from redpar.deploy import (
 log_dir = os.environ.get("REDPAR_DEPLOY_LOG")
 if log_dir is None:
     robot = redpar.RobotParams.paper()
-    # timing limits relaxed for a shared notebook machine (the lab PC keeps the defaults: 50 ms, 3 ms)
-    limits = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), watchdog_s=0.25, stale_after_s=0.2, max_stale_reads=50)
+    # timing limits relaxed for a shared notebook machine, to the edge of the artifact's safe envelope (the
+    # lab PC keeps the defaults: 50 ms, 3 ms); the singularity guard at the region's certified margin
+    limits = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), watchdog_s=0.2, stale_after_s=0.2, max_stale_reads=50,
+                          min_sin_alpha=0.3)
     art = build_artifact(robot, region=conservative_disc(robot, 0.3, 0.3, n_radii=60, n_angles=72),
                          limits=limits)
     base = os.environ.get("REDPAR_NOTEBOOK_OUT")

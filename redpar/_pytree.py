@@ -14,6 +14,8 @@ from typing import Any, TypeVar
 
 import jax
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 T = TypeVar("T")
 
 __all__ = ["pytree_dataclass", "static_field"]

@@ -13,7 +13,7 @@ by side, ``python -m benchmarks sim`` with and without ``REDPAR_XLA_DEFAULTS=0``
 
 Neither changes a value (fusion and vector width only).  They are not set by ``import redpar``:
 a sweep of 10⁶ poses in one kernel (``model_terms_batch``, ``python -m benchmarks model``) is
-about 20 % faster without multi-output fusion, because there XLA's recomputation saves memory
+faster without multi-output fusion, because there XLA's recomputation saves memory
 traffic.  They must be in ``XLA_FLAGS`` before JAX starts its CPU backend; :func:`configure`
 adds them unless the backend is already running, the user's ``XLA_FLAGS`` already sets
 ``xla_backend_extra_options`` (theirs wins), or ``REDPAR_XLA_DEFAULTS=0``.

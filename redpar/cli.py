@@ -3,28 +3,30 @@
 Exit codes (:data:`redpar.errors.EXIT_CODES`): 0 success; 1 a verification check failed;
 2 bad command-line usage; 3 invalid input (parameters, poses, files); 4 bad artifact;
 5 board error; 6 safety trip; 7 simulation diverged or tuning failed; 70 internal error.
-Errors are printed as one line on stderr, never a traceback (set ``REDPAR_DEBUG=1`` for one).
+Errors are printed as one line on stderr, never a traceback (set ``REDPAR_DEBUG=1`` for one);
+SIGINT/SIGTERM end the command with 130/143 and one line (:mod:`redpar._signals`).  The console
+script is :func:`redpar._entry.main`; :func:`main` / :func:`run` run the command in-process.
 """
 
 from __future__ import annotations
 
 import importlib
-import os
+import signal
 import sys
 from pathlib import Path
 
 import click
 import numpy as np
 
-from . import __version__, _xla
+from . import __version__, _signals
 from . import model_jax as mj
 from ._cli_common import emit_json, json_option, mode_option, params_option, robot_from_options
-from .errors import EXIT_CODES, RedparError, exit_code_for
+from .errors import EXIT_CODES, one_line, report_error
 from .params import RobotParams
 
 #: Modules defining further subcommands; each exposes ``register(group: click.Group) -> None``.
 _COMMAND_MODULES: list[str] = ["redpar.demo", "redpar.verify.cli", "redpar.deploy.cli", "redpar.reproduce",
-                                 "redpar.tuning.cli"]
+                                 "redpar.tuning.cli", "redpar.identify.cli"]
 
 #: The paper's two targets (Section IV): PD to (0.3, 0.15), SMC to (0.3, 0.1) [m].
 PAPER_TARGETS: dict[str, tuple[float, float]] = {"pd": (0.3, 0.15), "smc": (0.3, 0.1)}
@@ -100,31 +102,59 @@ def _register_subcommands() -> None:
 _register_subcommands()
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``redpar`` console script; returns (and exits with) the exit code."""
-    args = sys.argv[1:] if argv is None else list(argv)
-    _xla.configure()  # XLA:CPU options for the closed loop (no-op once JAX has started)
-    if args[:1] in (["tune"], ["demo"]):
-        _xla.use_all_cores()  # the tuning batch is sharded over the devices: one per core
+#: click >= 8.2 raises this for a group called without a command (older click prints the help itself).
+_NO_ARGS: type = getattr(click.exceptions, "NoArgsIsHelpError", ())  # type: ignore[assignment]
+
+
+def _usage_line(exc: click.UsageError) -> str:
+    where = exc.ctx.command_path if exc.ctx is not None else "redpar"
+    return f"redpar: usage error: {one_line(exc.format_message())} (see '{where} --help')"
+
+
+def run(args: list[str]) -> int:
+    """Run the click application on ``args`` and return its exit code, never raising.
+
+    Every failure is one line on stderr (:func:`redpar.errors.report_error`): usage errors 2,
+    :class:`~redpar.errors.RedparError` by class (:data:`~redpar.errors.EXIT_CODES`), a file or
+    folder that cannot be read or written 3, anything unexpected 70 (``REDPAR_DEBUG=1`` adds the
+    traceback).  A SIGINT/SIGTERM recorded during the command (:mod:`redpar._signals`) makes the
+    result ``128 + signum`` with the one line ``redpar: interrupted by SIGINT``.
+    """
+    if not _signals.process_mode():
+        _signals.clear()  # in-process use: a request belongs to one command
     try:
         rv = app.main(args=args, prog_name="redpar", standalone_mode=False)
         code = rv if isinstance(rv, int) else EXIT_CODES["ok"]
     except click.exceptions.Exit as exc:
         code = exc.exit_code
-    except click.ClickException as exc:
-        exc.show()
-        code = exc.exit_code
-    except click.exceptions.Abort:
-        click.echo("redpar: aborted", err=True)
-        code = 130
-    except RedparError as exc:
-        if os.environ.get("REDPAR_DEBUG"):
-            raise
-        click.echo(f"redpar: error: {exc}", err=True)
-        code = exit_code_for(exc)
-    except KeyboardInterrupt:
-        click.echo("redpar: interrupted", err=True)
-        code = 130
+    except click.UsageError as exc:
+        if isinstance(exc, _NO_ARGS) and exc.ctx is not None:  # `redpar` (or a group) alone: the help
+            click.echo(exc.ctx.get_help())
+        else:
+            click.echo(_usage_line(exc), err=True)
+        code = EXIT_CODES["usage"]
+    except click.ClickException as exc:  # e.g. click.FileError: a path the user named
+        click.echo(f"redpar: error: {one_line(exc.format_message())}", err=True)
+        code = exc.exit_code if exc.exit_code not in (0, 1) else EXIT_CODES["invalid_input"]
+    except (click.exceptions.Abort, KeyboardInterrupt):  # library mode only (process mode blocks SIGINT)
+        _signals.announce(signal.SIGINT)
+        return _signals.exit_code(signal.SIGINT)
+    except SystemExit as exc:  # sys.exit() somewhere below: its code (None is success)
+        code = exc.code if isinstance(exc.code, int) else EXIT_CODES["ok" if exc.code is None else "internal"]
+    except Exception as exc:  # noqa: BLE001 - the CLI's outermost handler (see the docstring)
+        code = report_error(exc)
+    sig = _signals.requested()
+    if sig is not None:
+        _signals.announce(sig)
+        code = _signals.exit_code(sig)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``redpar`` command in this process (tests, scripts): :func:`run` on ``argv``
+    (default ``sys.argv[1:]``, then exiting with the code).  The console script is
+    :func:`redpar._entry.main`, which handles signals from its first instruction."""
+    code = run(sys.argv[1:] if argv is None else list(argv))
     if argv is None:
         sys.exit(code)
     return code

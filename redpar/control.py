@@ -9,7 +9,7 @@
   and V = ½sᵀM̂s has V̇ = −sᵀK tanh(βs) (27).  Departures from the paper, both vanishing for
   its experiments: the tracking terms (q̇_d, q̈_d) and N̂ (zero for the horizontal robot).
 - :func:`smc_force_printed_eq28` is the law as *printed* in (28), whose Ĉ term has the wrong
-  sign (SPEC.md §7).  It exists only so that the verification can show the erratum caught.
+  sign (docs/model.md §7).  It exists only so that the verification can show the erratum caught.
 
 Gains are PyTrees (:class:`~redpar.params.PDGains`, :class:`~redpar.params.SMCGains`), so
 ``jax.grad`` differentiates through every law.  :func:`pd_controller` and
@@ -31,6 +31,8 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
+
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from . import _xla
 from . import distribution as dist
@@ -116,7 +118,7 @@ def smc_force_printed_eq28(p: RobotParams, gains: SMCGains, q: Vec2, qd: Vec2, q
     """ERRATUM — the law as printed in eq. (28): −K tanh(βs) − Λ(M̂q̇ − Ĉe).
 
     Its Ĉ term has the opposite sign to (26), so V̇ = −sᵀK tanh(βs) no longer holds.  Kept
-    only to demonstrate that the Lyapunov check catches it (SPEC.md §7).  Do not deploy.
+    only to demonstrate that the Lyapunov check catches it (docs/model.md §7).  Do not deploy.
     """
     dyn = mj.task_dynamics(p, q, qd) if dyn is None else dyn
     e = q - q_des

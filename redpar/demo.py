@@ -18,9 +18,13 @@ from typing import Any
 
 import click
 
-from ._cli_common import out_option, seed_option, write_json
+from ._cli_common import check_output_dir, closed_loop_xla, in_range, out_option, seed_option, write_json
+from .tuning.cli import MAX_BUDGET
 
-__all__ = ["Stage", "register", "run_demo"]
+__all__ = ["MAX_DEPLOY_S", "MIN_DEPLOY_S", "Stage", "register", "run_demo"]
+
+#: The range of ``redpar demo --duration`` (the deploy stage's run on the simulated board) [s].
+MIN_DEPLOY_S, MAX_DEPLOY_S = 0.1, 3600.0
 
 
 @dataclass
@@ -69,7 +73,7 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
     tune = ["tune", "--out", str(out / "tune"), "--seed", str(seed)]
     if budget is not None:
         tune += ["--budget", str(budget)]
-    return [
+    return _with_identification(out, [
         Stage("verify", ["verify", "--out", str(out / "verify")], out / "verify"),
         Stage("reproduce", ["reproduce", "--out", str(out / "reproduce")], out / "reproduce"),
         Stage("tune", tune, out / "tune"),
@@ -77,7 +81,18 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
                          "--out", str(out / "controller.json")], out),
         Stage("deploy", ["deploy", "--artifact", str(out / "controller.json"), "--board", "sim",
                          "--duration", f"{duration:g}", "--out", str(out / "deploy")], out / "deploy"),
-    ]
+    ])
+
+
+def _with_identification(out: Path, stages: list[Stage]) -> list[Stage]:
+    """The identification stages (:func:`redpar.identify.stages.demo_stages`: excite a simulated plant whose
+    friction differs per joint from the nominal, identify it) inserted before tuning, which then tunes
+    against the identified parameter file (``--params``)."""
+    from .identify.stages import LAB_TOML, demo_stages
+
+    k = next(i for i, st in enumerate(stages) if st.name == "tune")
+    stages[k].args[1:1] = ["--params", str(out / LAB_TOML)]
+    return stages[:k] + [Stage(n, a, d) for n, a, d in demo_stages(out)] + stages[k:]
 
 
 def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: float = 10.0,
@@ -239,18 +254,24 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
               f"{_fmt(d.get('final_error_m'), '.3g', 1e3, ' mm')}. Summary: "
               "[deploy/summary.json](deploy/summary.json).", "",
               *_figures(out / "deploy", out), ""]
-    return "\n".join(lines)
+    from .identify.stages import report_lines
+
+    return "\n".join(lines + report_lines(out))
 
 
 def register(group: click.Group) -> None:
     @group.command("demo")
     @out_option("out")
     @seed_option
-    @click.option("--budget", type=click.IntRange(min=1), default=None,
+    @click.option("--budget", type=int, default=None, callback=in_range(1, MAX_BUDGET),
                   help="Tuning budget (optimiser steps); default: tune's own default.")
-    @click.option("--duration", type=click.FloatRange(min=0.1, max=3600), default=10.0, show_default=True,
-                  help="Seconds of the real-time deploy run on the simulated board.")
+    @click.option("--duration", type=float, default=10.0, show_default=True,
+                  callback=in_range(MIN_DEPLOY_S, MAX_DEPLOY_S, unit="s"),
+                  help=f"Seconds of the real-time deploy run on the simulated board "
+                       f"({MIN_DEPLOY_S:g} to {MAX_DEPLOY_S:g}).")
     def demo(out: Path, seed: int, budget: int | None, duration: float) -> int:
         """Run the whole pipeline (verify → reproduce → tune → export → deploy) and write OUT/report.md."""
+        closed_loop_xla(all_cores=True)  # before JAX starts: the stages run in this process
+        check_output_dir(out)  # before any stage: nothing is created when --out cannot be written
         code, _ = run_demo(out, seed=seed, budget=budget, duration=duration)
         return code

@@ -34,6 +34,8 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 from . import model_jax as mj
 from ._pytree import is_concrete
 from ._types import Array, Mask, Mat32, Scalar, Vec2, Vec3

@@ -7,6 +7,10 @@ traceback.
 
 from __future__ import annotations
 
+import os
+import sys
+import traceback
+
 __all__ = [
     "EXIT_CODES",
     "ArtifactError",
@@ -21,6 +25,8 @@ __all__ = [
     "TuningError",
     "UnreachablePoseError",
     "exit_code_for",
+    "one_line",
+    "report_error",
 ]
 
 
@@ -97,4 +103,50 @@ def exit_code_for(err: BaseException) -> int:
         return EXIT_CODES["simulation"]
     if isinstance(err, RedparError):
         return EXIT_CODES["invalid_input"]
+    if isinstance(err, OSError):  # a file or folder the user named cannot be read or written
+        return EXIT_CODES["invalid_input"]
     return EXIT_CODES["internal"]
+
+
+#: Longest message :func:`one_line` keeps (a 400-digit number stays readable, a megabyte does not).
+MAX_MESSAGE_CHARS = 600
+
+
+def one_line(text: str) -> str:
+    """``text`` with every run of whitespace (newlines included) made one space, cut at
+    :data:`MAX_MESSAGE_CHARS`."""
+    flat = " ".join(str(text).split())
+    return flat if len(flat) <= MAX_MESSAGE_CHARS else flat[: MAX_MESSAGE_CHARS - 1] + "…"
+
+
+def _os_error_text(err: OSError) -> str:
+    what = err.strerror or type(err).__name__
+    return f"{err.filename}: {what}" if err.filename is not None else one_line(str(err)) or what
+
+
+def report_error(err: BaseException, *, debug: bool | None = None) -> int:
+    """Print the CLI's one stderr line for ``err`` and return its exit code (:data:`EXIT_CODES`).
+
+    A :class:`RedparError` or :class:`OSError` is ``redpar: error: <message>``; anything else is
+    an internal error, ``redpar: internal error: <Type>: <message> (set REDPAR_DEBUG=1 for the
+    traceback)``, exit 70.  With ``REDPAR_DEBUG`` set (or ``debug``) the traceback is printed
+    first.  Standard library only: the console script uses it even when redpar's CLI cannot be
+    imported.
+    """
+    if debug is None:
+        debug = os.environ.get("REDPAR_DEBUG", "") not in ("", "0")
+    if debug:
+        traceback.print_exception(err, file=sys.stderr)
+    code = exit_code_for(err)
+    if isinstance(err, RedparError):
+        line = f"redpar: error: {one_line(str(err))}"
+    elif isinstance(err, OSError):
+        line = f"redpar: error: {one_line(_os_error_text(err))}"
+    else:
+        line = (f"redpar: internal error: {type(err).__name__}: {one_line(str(err))}"
+                + ("" if debug else " (set REDPAR_DEBUG=1 for the traceback)"))
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except (OSError, ValueError):  # stderr closed: the exit code still says it
+        pass
+    return code

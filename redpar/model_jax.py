@@ -1,6 +1,6 @@
 """The differentiable model of the 3-RR redundantly actuated planar parallel robot.
 
-The single source of truth for kinematics, Jacobians and dynamics (SPEC.md §2–§4; paper
+The single source of truth for kinematics, Jacobians and dynamics (docs/model.md §2–§4; paper
 eqs. (1)–(18)).  Every function is pure JAX in float64, takes one pose (``q`` of shape (2,))
 and is ``jit``-, ``vmap``- and ``grad``-able, including in the parameters ``p``.
 
@@ -15,7 +15,7 @@ Conventions
 Closed forms and where they depart from the paper
 -------------------------------------------------
 The paper's link lengths are equal (L = 0.2 m); redpar allows l1 ≠ l2 (proximal, distal) so a
-variant can be modelled.  With l1 = l2 = L every formula below reduces to SPEC.md's:
+variant can be modelled.  With l1 = l2 = L every formula below reduces to docs/model.md's:
 
 - IK (6)–(9): cos γ_i = (d_i² + l1² − l2²)/(2 l1 d_i), θ_i = φ_i + s_i γ_i.  The unit vectors
   are computed algebraically (no trigonometry): v_i = cos γ e_i + s_i sin γ e_i⊥ and
@@ -49,6 +49,8 @@ from typing import NamedTuple, TypeVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from ._pytree import is_concrete
 from ._types import Array, Bool, Float, Mask, Mat2, Mat32, Mat62, Scalar, Vec2, Vec3
@@ -130,8 +132,8 @@ def _arms(x: Array) -> Array:
     broadcasting, for reverse mode: the tangent is a stack, which transposes into a sum of
     three slices (elementwise); a broadcast transposes into a reduction, which XLA:CPU fuses
     into the elementwise kernels that use it and re-evaluates per element (the closed loop's
-    gradient ran 20× slower, ``python -m benchmarks.bench_tuning``).  The value is a plain
-    broadcast (a stack here costs the forward pass 4×).  Same values either way.
+    gradient runs an order of magnitude slower, ``python -m benchmarks.bench_tuning``).  The
+    value is a plain broadcast (a stack here slows the forward pass).  Same values either way.
     """
     return jnp.broadcast_to(x, (3, *jnp.shape(x)))
 
@@ -362,8 +364,8 @@ def _arm_geometry(p: RobotParams, q: Vec2, split: bool = False) -> ArmGeometry:
 def inverse_kinematics(p: RobotParams, q: Vec2) -> tuple[Vec3, Vec3]:
     """Joint angles for the end point ``q`` in the working mode ``p.working_mode``.
 
-    Eqs. (6)–(9) (SPEC.md §2): θ_i = φ_i + s_i γ_i, α_i = −2 s_i γ_i for equal links, with
-    atan2 so the working mode is kept (the trap of eq. (7) alone, SPEC.md §7).
+    Eqs. (6)–(9) (docs/model.md §2): θ_i = φ_i + s_i γ_i, α_i = −2 s_i γ_i for equal links, with
+    atan2 so the working mode is kept (the trap of eq. (7) alone, docs/model.md §7).
 
     Args:
         p: robot parameters.
@@ -434,7 +436,7 @@ def forward_kinematics(p: RobotParams, theta: Vec3) -> Vec2:
 
 def closure_residuals(p: RobotParams, theta: Vec3) -> Vec3:
     """‖C − B_i‖ − l2 for C = :func:`forward_kinematics` (3,) [m]: zero for a consistent
-    reading of the three encoders; non-zero flags an encoder fault or slip (SPEC.md §2)."""
+    reading of the three encoders; non-zero flags an encoder fault or slip (docs/model.md §2)."""
     b = elbow_positions(p, theta)
     c, _ = _circumcentre(b)
     return jnp.sqrt(jnp.sum((c[None, :] - b) ** 2, axis=-1)) - p.distal_length
@@ -488,7 +490,7 @@ def jacobian_all_dot(p: RobotParams, q: Vec2, qd: Vec2) -> Mat62:
 
 
 class SingularityMargins(NamedTuple):
-    """Distances from the singularities at a pose (SPEC.md §3); larger is safer."""
+    """Distances from the singularities at a pose (docs/model.md §3); larger is safer."""
 
     sin_alpha: Vec3  #: |sin α_i|: 0 at a serial (type I) singularity of arm i
     sigma_min_u: Scalar  #: σ_min(U), U = [u1 u2 u3]ᵀ: 0 at a parallel (type II) singularity
@@ -510,7 +512,7 @@ def _margins(g: ArmGeometry, j: _Jac) -> SingularityMargins:
 
 
 def singularity_margins(p: RobotParams, q: Vec2) -> SingularityMargins:
-    """|sin α_i|, σ_min(U), σ_min(J) and cond(J) at ``q`` (SPEC.md §3).
+    """|sin α_i|, σ_min(U), σ_min(J) and cond(J) at ``q`` (docs/model.md §3).
 
     Defined at every reachable pose (a singular pose is allowed here: its margin is 0).
     """
@@ -608,7 +610,7 @@ def _mass_coriolis_entries(p: RobotParams, g: ArmGeometry, j: _Jac, jd: _Jac, th
     Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), Ŵ_i = [J_i; J_α,i] (2×2): the block structure of W, M and
     C over the arms, written out entry by entry (eq. (2))."""
     m_xx, m_xy, m_yy = _mass_entries(p, j, m11, m12, m22)
-    # C_i = [[h α̇, h(θ̇+α̇)], [−h θ̇, 0]], h = −m2 l1 lc2 sin α (Christoffel form, SPEC.md §4)
+    # C_i = [[h α̇, h(θ̇+α̇)], [−h θ̇, 0]], h = −m2 l1 lc2 sin α (Christoffel form, docs/model.md §4)
     h = -p.distal_mass * p.proximal_length * p.distal_com * g.sin_alpha
     ha, hp, ht = h * al_d, h * (th_d + al_d), h * th_d
     c0x = m11 * jd.jx + m12 * jd.ax + ha * j.jx + hp * j.ax
@@ -916,7 +918,7 @@ def model_terms_batch(p: RobotParams, q: Float[Array, "n 2"], qd: Float[Array, "
     The same closed forms as the single-pose functions, vmapped.  The result is a structure of
     arrays (:class:`WorkspaceTerms`) rather than stacked matrices: XLA:CPU would otherwise
     recompute the model inside each kernel that interleaves entries into (n, 6, 2) and (n, 2, 2)
-    outputs, which measured 2–3× slower (``benchmarks/bench_model.py``).  No per-pose
+    outputs, which measured slower (``benchmarks/bench_model.py``).  No per-pose
     validation (use ``valid``); wrap in ``jax.jit`` for repeated use.
     """
     _check_params(p)
@@ -940,7 +942,7 @@ def mass_matrix_task(p: RobotParams, q: Vec2) -> Mat2:
 
 
 def coriolis_task(p: RobotParams, q: Vec2, qd: Vec2) -> Mat2:
-    """Ĉ = WᵀMẆ + WᵀCW, (2, 2) [kg/s], eq. (2), with C in Christoffel form (SPEC.md §4), so
+    """Ĉ = WᵀMẆ + WᵀCW, (2, 2) [kg/s], eq. (2), with C in Christoffel form (docs/model.md §4), so
     that dM̂/dt − 2Ĉ is skew-symmetric."""
     q = _check_pose(p, q, nonsingular=True)
     qd = _check_shape("qd", qd, (2,))
@@ -963,7 +965,7 @@ def kinetic_energy(p: RobotParams, q: Vec2, qd: Vec2) -> Scalar:
 def null_space_vector(jac: Mat32) -> Vec3:
     """Unit n with Jᵀn = 0 (3,): the cross product of J's columns, normalised.
 
-    Every τ = τ_mn + λ n gives the same task force Jᵀτ (SPEC.md §6, redundancy).
+    Every τ = τ_mn + λ n gives the same task force Jᵀτ (docs/model.md §6, redundancy).
     """
     n = jnp.cross(jac[:, 0], jac[:, 1])
     return _safe_div(n, jnp.sqrt(jnp.sum(n * n)))

@@ -14,6 +14,7 @@ JAX transformations, objects are rebuilt without it.
 from __future__ import annotations
 
 import math
+import sys
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -50,12 +51,49 @@ def _paper_bases() -> np.ndarray:
 # --------------------------------------------------------------------------- helpers
 
 
+#: Nesting depth beyond which a value cannot be a parameter (the deepest field is (3, 2)).
+_MAX_DEPTH = 4
+
+
+def _check_numbers(name: str, value: Any, depth: int = 0) -> None:
+    """Raise ParameterError unless ``value`` is a real number or a (nested) sequence/array of them.
+
+    Strict: a boolean, a string, None or a mapping is not a number (NumPy would read ``True`` as 1.0
+    and ``"2"`` as 2.0), and an integer beyond float64's range is refused rather than overflowing.
+    """
+    if isinstance(value, bool | np.bool_):
+        raise ParameterError(f"{name}: expected a number, got the boolean {value!r}")
+    if isinstance(value, str | bytes):
+        raise ParameterError(f"{name}: expected a number, got the string {value!r:.60}")
+    if isinstance(value, int):
+        if abs(value) > sys.float_info.max:
+            raise ParameterError(f"{name}: the integer of about {int(value.bit_length() * 0.30103)} digits "
+                                 f"is beyond float64's range")
+        return
+    if isinstance(value, float | np.integer | np.floating):
+        return
+    if isinstance(value, list | tuple):
+        if depth >= _MAX_DEPTH:
+            raise ParameterError(f"{name}: nested too deeply to be a parameter")
+        for v in value:
+            _check_numbers(name, v, depth + 1)
+        return
+    dtype = getattr(value, "dtype", None)
+    if dtype is not None and getattr(value, "shape", None) is not None:
+        if np.dtype(dtype).kind not in "iuf":
+            raise ParameterError(f"{name}: expected numbers, got an array of dtype {dtype}")
+        return
+    raise ParameterError(f"{name}: expected a number, got {type(value).__name__} {value!r:.60}")
+
+
 def _as_array(name: str, value: Any, shape: tuple[int, ...], broadcast: bool = True) -> np.ndarray:
-    """Coerce ``value`` to a float64 array of ``shape`` (scalars broadcast), or raise."""
+    """Coerce ``value`` to a float64 array of ``shape`` (scalars broadcast), or raise ParameterError
+    (see :func:`_check_numbers` for what counts as a number)."""
+    _check_numbers(name, value)
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name}: expected numbers of shape {shape}, got {value!r}") from exc
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ParameterError(f"{name}: expected numbers of shape {shape}, got {value!r:.100}") from exc
     if arr.shape != shape:
         if broadcast and arr.ndim == 0:
             arr = np.full(shape, float(arr))
@@ -447,6 +485,10 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ParameterError(f"{path}: cannot read: {exc}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from exc
+    except RecursionError as exc:
+        raise ParameterError(f"{path}: not a parameter file: arrays or tables nested too deeply") from exc
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts (sys.int_info)
+        raise ParameterError(f"{path}: not a usable TOML file: {exc}") from exc
     unknown = sorted(set(raw) - set(_TOML_TYPES))
     if unknown:
         raise ParameterError(f"{path}: unknown table(s) {unknown}; allowed: {sorted(_TOML_TYPES)}")

@@ -1,7 +1,7 @@
 """``redpar reproduce``: the paper's two experiments (Section IV) in the simulated plant.
 
-What is run (SPEC.md §8; issue 4)
----------------------------------
+What is run (docs/model.md §8)
+------------------------------
 - PD (16)–(18), K_p = 110 I, K_v = 5 I, to X_d = (0.3, 0.15) m, and SMC (26) with tanh(β·),
   Λ = 7.5 I, K = 8 I, to X_d = (0.3, 0.1) m, at 1 kHz, each from ``n_poses`` (default 8) fixed
   start poses q0 = X_d + r(cos φ_k, sin φ_k), φ_k = 2πk/n, r = 0.05 m, at rest.
@@ -50,9 +50,19 @@ import numpy as np
 import scipy.linalg
 import scipy.spatial
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 from . import control, sim
 from . import model_jax as mj
-from ._cli_common import emit_json, json_option, out_option, write_json
+from ._cli_common import (
+    check_number,
+    check_output_dir,
+    closed_loop_xla,
+    emit_json,
+    json_option,
+    out_option,
+    write_json,
+)
 from .errors import InvalidInputError
 from .params import PDGains, PlantParams, RobotParams, SMCGains
 
@@ -76,6 +86,9 @@ PD_TARGET: tuple[float, float] = (0.3, 0.15)
 SMC_TARGET: tuple[float, float] = (0.3, 0.1)
 #: β used for the reproduction [s/m] (see the module docstring for the analysis).
 REPRO_BETA: float = 40.0
+#: Largest ``redpar reproduce --beta`` [s/m]: the boundary layer 1/β is then 0.1 mm/s, far past the
+#: 1 kHz stability limit (``beta_limit`` in reproduce.json), so a larger value only asks for divergence.
+MAX_BETA: float = 1e4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -517,6 +530,10 @@ def register(group: click.Group) -> None:
     @json_option
     def reproduce_cmd(out: Path, beta: float | None, quick: bool, json_out: bool) -> None:
         """The paper's PD and SMC experiments (Section IV) with friction; figures and reproduce.json."""
+        closed_loop_xla()
+        if beta is not None:
+            check_number("--beta", beta, 0.0, MAX_BETA, lo_open=True, unit="s/m")
+        check_output_dir(out)
         kw = {} if beta is None else {"beta": beta}
         settings = ReproSettings.quick(**kw) if quick else ReproSettings(**kw)
         js = reproduce(out, settings)

@@ -1,4 +1,4 @@
-"""The simulated plant and the closed loop at 1 kHz (SPEC.md §5; paper Section IV).
+"""The simulated plant and the closed loop at 1 kHz (docs/model.md §5; paper Section IV).
 
 The plant is the paper's reduced model (eq. (15), :mod:`redpar.model_jax`, the single source of
 truth) plus what the paper does not model: viscous + Coulomb friction at the actuated joints
@@ -97,6 +97,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 from . import _xla
 from . import model_jax as mj
 from ._pytree import is_concrete, pytree_dataclass
@@ -142,12 +144,12 @@ FRICTION_MODES: tuple[str, ...] = ("smooth", "stick_slip", "none")
 #: paper's PD and the SMC inside their sampled-loop stability margins.
 DEFAULT_VELOCITY_CUTOFF_HZ: float = 100.0
 
-#: Divergence test: |sin α_i| and σ_min(U) must stay above this (SPEC.md §3 margins).
+#: Divergence test: |sin α_i| and σ_min(U) must stay above this (docs/model.md §3 margins).
 _DIVERGENCE_EPS = 1e-6
 
 
-#: The loop unrolls up to this many RK4 substeps per tick (XLA then fuses across them: ≈ 3 %
-#: faster at 4, +0.6 s compile, ``python -m benchmarks sim``); more stay a rolled loop.
+#: The loop unrolls up to this many RK4 substeps per tick (XLA then fuses across them: a little
+#: faster at 4, at some compile time, ``python -m benchmarks sim``); more stay a rolled loop.
 _UNROLL_SUBSTEPS = 4
 
 
@@ -517,10 +519,10 @@ def _plant_step(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau:
     Rolled by default (one copy of the RK4 body in the compiled program: compile time);
     ``unroll`` for the closed loop's few substeps, and always for the rematerialised tick of
     reverse mode, where a rolled loop would store its per-substep residuals in an inner loop
-    (≈ 2× the gradient's run time, ``python -m benchmarks.bench_tuning``).  The robot's
+    (a slower gradient, ``python -m benchmarks.bench_tuning``).  The robot's
     :func:`redpar.model_jax._arm_constants` are computed once here for the 4·``substeps``
     model evaluations (``k``: given); hoisted out of the closed loop instead, they made the
-    reverse pass of the rematerialised tick 15 % slower (``bench_tuning``).  ``gravity`` False:
+    reverse pass of the rematerialised tick slower (``bench_tuning``).  ``gravity`` False:
     the robot is known to be horizontal (no N̂ terms)."""
     h = dt / substeps
     k = mj._arm_constants(rob) if k is None else k
@@ -670,7 +672,7 @@ def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
     The loop gets shared leaves (the model, the gains) at the full batch size: reverse mode then
     accumulates their cotangents elementwise in the loop carry and sums over the batch once,
     after the loop.  Broadcast inside the loop, every tick's backward pass would reduce over the
-    batch inside its elementwise kernels, which XLA:CPU fuses with quadratic cost (a 10× slower
+    batch inside its elementwise kernels, which XLA:CPU fuses with quadratic cost (a far slower
     gradient, ``python -m benchmarks.bench_tuning``)."""
     if batched:
         return jax.tree_util.tree_map(lambda x: jnp.moveaxis(jnp.asarray(x), 0, -1), tree)

@@ -24,3 +24,12 @@ settings.register_profile("ci", max_examples=30, derandomize=True, print_blob=Tr
 settings.register_profile("dev", max_examples=60, **_common)
 settings.register_profile("thorough", max_examples=500, **_common)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Print how many generated CLI cases tests/test_cli_fuzz.py ran (by test), when it ran."""
+    counts = getattr(config, "redpar_cli_fuzz_cases", None)
+    if counts:
+        terminalreporter.write_sep("-", f"CLI fuzz: {sum(counts.values())} generated cases")
+        for kind, n in sorted(counts.items()):
+            terminalreporter.write_line(f"  {n:4d}  {kind}")

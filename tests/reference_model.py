@@ -1,6 +1,6 @@
 """An independent route to the robot's kinematics and energy, for cross-checking model_jax.
 
-Nothing here is shared with redpar.model_jax: angles come from SPEC.md's trigonometric
+Nothing here is shared with redpar.model_jax: angles come from docs/model.md's trigonometric
 formulas (eqs. (6)–(9) with acos/atan2, equal links only), link centres of mass and angular
 rates are written directly from the angles, and dynamics come from autodiff of the energy.
 """
@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 
 def ik_spec(p, q):
-    """θ_i = φ_i + s_i acos(d_i/2L), α_i = −2 s_i acos(d_i/2L)  (SPEC.md §2, l1 = l2 = L)."""
+    """θ_i = φ_i + s_i acos(d_i/2L), α_i = −2 s_i acos(d_i/2L)  (docs/model.md §2, l1 = l2 = L)."""
     L = p.proximal_length
     r = q[None, :] - p.base_positions
     d = jnp.sqrt(jnp.sum(r**2, axis=-1))

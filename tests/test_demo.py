@@ -54,10 +54,13 @@ def test_demo_runs_stages_in_order_and_summarises(tmp_path):
     code, summary = run_demo(tmp_path / "out", seed=3, budget=7, duration=2.0, runner=runner,
                              echo=lines.append)
     assert code == 0
-    assert [c[0] for c in calls] == ["verify", "reproduce", "tune", "export", "deploy"]
-    assert calls[2][-4:] == ["--seed", "3", "--budget", "7"]
-    assert calls[4][calls[4].index("--duration") + 1] == "2"
-    assert calls[3][calls[3].index("--gains") + 1].endswith("tune/tuned.json")
+    assert [c[0] for c in calls] == ["verify", "reproduce", "excite", "excite", "identify", "tune", "export",
+                                     "deploy"]
+    assert calls[5][-4:] == ["--seed", "3", "--budget", "7"]
+    # the tuning stage tunes against the identified plant
+    assert calls[5][1:3] == ["--params", str(tmp_path / "out" / "identify" / "lab.toml")]
+    assert calls[7][calls[7].index("--duration") + 1] == "2"
+    assert calls[6][calls[6].index("--gains") + 1].endswith("tune/tuned.json")
     assert summary["verify"]["checks_passed"] == 2 and summary["verify"]["checks_total"] == 2
     assert summary["reproduce"]["pd_steady_state_error_m"] == 3.6e-3
     assert summary["tune"]["tuned_loss"] == 0.5
@@ -75,7 +78,8 @@ def test_demo_reports_first_failure_and_carries_on(tmp_path):
     code, summary = run_demo(tmp_path / "out", runner=runner, echo=lines.append)
     assert code == 1
     # no tuned.json: export falls back to the paper's gains, and deploy still runs
-    assert [c[0] for c in calls] == ["verify", "reproduce", "tune", "export", "deploy"]
-    assert "--gains" not in calls[3]
+    assert [c[0] for c in calls] == ["verify", "reproduce", "excite", "excite", "identify", "tune", "export",
+                                     "deploy"]
+    assert "--gains" not in calls[6]
     assert summary["stages"]["tune"]["exit_code"] == 1
     assert any("FAILED(1)" in line for line in lines)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import jax.numpy as jnp
 import numpy as np
@@ -17,15 +18,18 @@ from redpar.deploy import (
     SCHEMA_VERSION,
     HardwareProfile,
     Region,
+    SafetyLimits,
     build_artifact,
     certified_cells,
     conservative_disc,
     content_hash,
     gains_from_file,
     load_artifact,
+    read_log,
     save_artifact,
 )
-from redpar.errors import EXIT_CODES, ArtifactError
+from redpar.deploy.artifact import BETA_MARGIN, UNSAFE_FIELDS, envelope_bounds
+from redpar.errors import EXIT_CODES, ArtifactError, InvalidInputError
 from redpar.params import DriveParams, RobotParams, SMCGains
 from tests.deploy_helpers import CENTROID, TEST_DISC
 
@@ -159,12 +163,25 @@ def test_regions_contain():
         Region(shape="disc", params={"centre_m": [0, 0], "radius_m": -1.0})
     with pytest.raises(ArtifactError, match="not one of"):
         Region(shape="ellipse", params={})
+    # an inverted cell in x, in y, and a cell off the grid
+    for bad in ([[0.002, 0, 0.001, 0.001]], [[0, 0.001, 0.001, 0.0]], [[0, 0, 0.0015, 0.001]]):
+        with pytest.raises(ArtifactError, match="invalid parameters"):
+            Region(shape="cells", params={"cells_m": bad, "grid_m": 0.001})
 
 
 def test_conservative_disc_margins_hold_inside():
     reg = conservative_disc(PAPER, 0.3, 0.3, n_radii=80, n_angles=90)
     r = reg.params["radius_m"]
     assert 0.1 < r < 0.2
+    # the radius lies on the polar grid: a whole number of radial steps (l1 + l2)/n_radii = 5 mm
+    step = (PAPER.proximal_length + PAPER.distal_length) / 80
+    assert abs(r / step - round(r / step)) < 1e-9
+    assert reg.params["centre_m"] == pytest.approx(list(CENTROID), abs=1e-15)
+    # about another centre: centred there, and smaller (the centroid is the best-conditioned pose)
+    off = conservative_disc(PAPER, 0.3, 0.3, centre=(CENTROID[0] + 0.02, CENTROID[1]), n_radii=80,
+                            n_angles=90)
+    assert off.params["centre_m"] == [CENTROID[0] + 0.02, CENTROID[1]]
+    assert off.params["radius_m"] < r
     rng = np.random.default_rng(1)
     for _ in range(200):
         a, rr = rng.uniform(0, 2 * math.pi), r * math.sqrt(rng.uniform())
@@ -186,13 +203,394 @@ def test_certified_cells_agree_with_verify():
 
 def test_cli_export_and_refusal_exit_code(tmp_path):
     gains = tmp_path / "tuned.json"
-    gains.write_text(json.dumps({"gains": {"lam": [7.5, 7.5], "k": [8.0, 8.0], "beta": [50.0, 50.0]}}))
+    gains.write_text(json.dumps({"gains": {"lam": [7.5, 7.5], "k": [8.0, 8.0], "beta": [45.0, 45.0]}}))
     out = tmp_path / "controller.json"
     assert main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out)]) == 0
     art = load_artifact(out)
-    assert art.gains_source == "file:tuned.json" and np.asarray(art.gains.beta).tolist() == [50.0, 50.0]
+    assert art.gains_source == "file:tuned.json" and np.asarray(art.gains.beta).tolist() == [45.0, 45.0]
     assert art.region.shape == "disc"
     _rewrite(out, lambda d: d["limits"].__setitem__("task_speed_m_s", 100.0))
     code = main(["deploy", "--artifact", str(out), "--duration", "0.1", "--out", str(tmp_path / "run")])
     assert code == EXIT_CODES["artifact"] == 4
     assert not (tmp_path / "run" / "summary.json").exists()  # refused before anything ran
+
+
+# --------------------------------------------------------------------------- the safe envelope
+
+#: Gains well inside every gain bound on the test disc (β bound ≈ 75 s/m at K = 5 N, K bound ≈ 9.1 N, Λ bound
+#: 100 /s), so that moving one field across its bound moves no other field across its own.
+ENV_GAINS = SMCGains(lam=7.5, k=5.0, beta=20.0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    art = build_artifact(gains=ENV_GAINS, region=DISC, created_utc="2026-01-01T00:00:00Z",
+                         gains_source="test")
+    return json.loads(json.dumps(art.doc)), envelope_bounds(art.doc)
+
+
+def _edited(base, edits, path):
+    """``base`` with dotted-path ``edits`` applied, validly re-hashed, written to ``path``."""
+    doc = json.loads(json.dumps(base))
+    for dotted, value in edits.items():
+        *head, last = dotted.split(".")
+        node = doc
+        for h in head:
+            node = node[h]
+        node[last] = value
+    doc["content_hash"]["value"] = content_hash(doc)
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def _axes(v):
+    return [float(x) for x in np.broadcast_to(np.asarray(v, float), (2,))]
+
+
+def _certified_plus_one_cell():
+    """The certified cells (margins 0.3) and the same cells with one 1 mm cell added just left of the
+    leftmost one: inside, and outside by one finest cell."""
+    reg = certified_cells(PAPER, 0.3, 0.3)
+    cells = np.asarray(reg.params["cells_m"])
+    h = reg.params["grid_m"]
+    c = cells[np.argmin(cells[:, 0])]
+    extra = [c[0] - h, c[1], c[0], c[1] + h]
+    out = reg.to_dict()
+    out["params"] = {"cells_m": cells.tolist() + [extra], "grid_m": h}
+    return reg.to_dict(), out
+
+
+_TARGET_EDGE = 0.15  # the test disc's radius
+
+
+# (field, edits just outside the bound, edits just inside), edits computed from the base's bounds
+ENVELOPE_CASES = {
+    "beta": (
+        lambda b: {"controller.gains.beta": _axes(b["beta"][1] * 1.001)},
+        lambda b: {"controller.gains.beta": _axes(b["beta"][1] * 0.999)},
+    ),
+    "lam": (
+        lambda b: {"controller.gains.lam": _axes(b["lam"][1] * 1.001)},
+        lambda b: {"controller.gains.lam": _axes(b["lam"][1])},
+    ),
+    "k": (
+        lambda b: {"controller.gains.k": _axes(b["k"][1] * 1.001)},
+        lambda b: {"controller.gains.k": _axes(b["k"][1] * 0.999)},
+    ),
+    "estimator.cutoff_hz": (
+        lambda b: {"estimator.cutoff_hz": 500.5},
+        lambda b: {"estimator.cutoff_hz": 500.0},
+    ),
+    "limits.task_speed_m_s": (
+        lambda b: {"limits.task_speed_m_s": 2.002},
+        lambda b: {"limits.task_speed_m_s": 2.0},
+    ),
+    "limits.closure_residual_m/upper": (
+        lambda b: {"limits.closure_residual_m": 5.01e-3},
+        lambda b: {"limits.closure_residual_m": 5.0e-3},
+    ),
+    "limits.closure_residual_m/lower": (
+        lambda b: {"limits.closure_residual_m": b["limits.closure_residual_m"][0] * 0.99},
+        lambda b: {"limits.closure_residual_m": b["limits.closure_residual_m"][0] * 1.01},
+    ),
+    "limits.min_sin_alpha": (
+        lambda b: {"limits.min_sin_alpha": 0.299},
+        lambda b: {"limits.min_sin_alpha": 0.3},
+    ),
+    "limits.stale_after_s/lower": (
+        lambda b: {"limits.stale_after_s": 0.99e-3},
+        lambda b: {"limits.stale_after_s": 1.0e-3},
+    ),
+    "limits.stale_after_s/upper": (
+        lambda b: {"limits.stale_after_s": 0.0501},
+        lambda b: {"limits.stale_after_s": 0.05},
+    ),
+    "limits.max_stale_reads": (
+        lambda b: {"limits.max_stale_reads": 51},
+        lambda b: {"limits.max_stale_reads": 50},
+    ),
+    "limits.watchdog_s/upper": (
+        lambda b: {"limits.watchdog_s": 0.2002},
+        lambda b: {"limits.watchdog_s": 0.2},
+    ),
+    "limits.watchdog_s/lower": (  # 3 periods; staleness and stale reads moved inside the shorter timeout
+        lambda b: {"limits.watchdog_s": 2.99e-3, "limits.stale_after_s": 1e-3, "limits.max_stale_reads": 2},
+        lambda b: {"limits.watchdog_s": 3.0e-3, "limits.stale_after_s": 1e-3, "limits.max_stale_reads": 2},
+    ),
+    "region": (
+        lambda b: {"region": _certified_plus_one_cell()[1]},
+        lambda b: {"region": _certified_plus_one_cell()[0]},
+    ),
+    "target": (
+        lambda b: {"controller.target_m": [CENTROID[0] + _TARGET_EDGE + 1e-6, CENTROID[1]]},
+        lambda b: {"controller.target_m": [CENTROID[0] + _TARGET_EDGE - 1e-6, CENTROID[1]]},
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(ENVELOPE_CASES))
+def test_envelope_bound_refuses_outside_accepts_inside(env, tmp_path, case):
+    """Just outside a bound: refused naming that field (and no other); allowed with ``allow_unsafe`` and
+    recorded; just inside: accepted without warning."""
+    field = case.split("/")[0]
+    base, bounds = env
+    outside, inside = ENVELOPE_CASES[case]
+    bad = _edited(base, outside(bounds), tmp_path / "outside.json")
+    with pytest.raises(ArtifactError, match="outside the safe envelope") as err:
+        load_artifact(bad)
+    assert re.findall(r"--allow-unsafe (\S+)", str(err.value)) == [field]
+    assert f"; {field}: " in str(err.value) or f"envelope: {field}: " in str(err.value)
+    allowed = load_artifact(bad, allow_unsafe=[field])
+    assert allowed.allowed_unsafe == (field,)
+    assert len(allowed.envelope_warnings) == 1
+    assert f"unsafe (allowed): {field}: " in allowed.envelope_warnings[0]
+    good = load_artifact(_edited(base, inside(bounds), tmp_path / "inside.json"))
+    assert good.envelope_warnings == () and good.allowed_unsafe == ()
+
+
+def test_every_guard_disabled_is_refused_naming_each(env, tmp_path):
+    """The issue's case: speed and closure 1e100, min|sin α| 0, staleness and watchdog 1e100 s, a ±1e9 m
+    region — validly re-hashed."""
+    base, _ = env
+    edits = {
+        "limits.task_speed_m_s": 1e100,
+        "limits.closure_residual_m": 1e100,
+        "limits.min_sin_alpha": 0.0,
+        "limits.stale_after_s": 1e100,
+        "limits.watchdog_s": 1e100,
+        "region": {"shape": "box", "description": "", "params": {"lo_m": [-1e9, -1e9], "hi_m": [1e9, 1e9]},
+                   "margins": {"min_sin_alpha": 0.3}, "source": ""},
+    }
+    path = _edited(base, edits, tmp_path / "open.json")
+    with pytest.raises(ArtifactError) as err:
+        load_artifact(path)
+    named = set(re.findall(r"--allow-unsafe (\S+)", str(err.value)))
+    assert named == {"limits.task_speed_m_s", "limits.closure_residual_m", "limits.min_sin_alpha",
+                     "limits.stale_after_s", "limits.watchdog_s", "region"}
+    assert "beyond the certified region" in str(err.value)
+    code = main(["deploy", "--artifact", str(path), "--duration", "0.1", "--out", str(tmp_path / "run")])
+    assert code == EXIT_CODES["artifact"]
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+@pytest.mark.parametrize("margin", [0.05, 1.0])
+def test_region_claiming_margins_outside_verify_range_is_refused(env, tmp_path, margin):
+    """A region may not claim margins below ``redpar verify``'s 0.1 (the certificate would mean little)
+    nor of 1 or more (no pose has them): refused naming the region and the range."""
+    base, _ = env
+    region = dict(base["region"], margins={"min_sin_alpha": margin})
+    path = _edited(base, {"region": region, "limits.min_sin_alpha": max(margin, 0.3) if margin < 1 else 0.3},
+                   tmp_path / "m.json")
+    with pytest.raises(ArtifactError, match=r"region: its margins .* outside \[0\.1, 1\)"):
+        load_artifact(path)
+    art = load_artifact(path, allow_unsafe=["region", "beta", "k", "limits.min_sin_alpha"])
+    assert "region" in art.allowed_unsafe
+
+
+def test_unknown_allow_unsafe_field_is_invalid_input(path):
+    with pytest.raises(InvalidInputError, match="unknown field 'limits.bogus'"):
+        load_artifact(path, allow_unsafe=["limits.bogus"])
+    with pytest.raises(InvalidInputError, match="unknown field"):
+        build_artifact(region=DISC, allow_unsafe=["betta"])
+    assert set(UNSAFE_FIELDS) >= {"beta", "lam", "k", "region", "target", "limits.watchdog_s"}
+
+
+def test_build_artifact_checks_the_envelope_and_records_allowed():
+    with pytest.raises(ArtifactError, match="envelope: beta: "):
+        build_artifact(gains=SMCGains.paper(beta=1e6), region=DISC)
+    art = build_artifact(gains=SMCGains.paper(beta=60.0), region=DISC, allow_unsafe=["beta", "beta"])
+    assert art.allowed_unsafe == ("beta",) and art.doc["allowed_unsafe"] == ["beta"]
+    assert "β = [60, 60] s/m > (1 − 0.1)·β_max" in art.envelope_warnings[0]
+    # the record is part of the hashed content, but it grants nothing at load time
+    assert content_hash(art.doc) == art.content_hash
+
+
+def test_beta_margin_is_the_tuners():
+    from redpar.tuning.objective import LossWeights
+
+    assert BETA_MARGIN == LossWeights().beta_margin
+
+
+def test_beta_bound_is_verify_beta_max_with_the_margin(env):
+    """With equal axes the bound is (1 − margin) × the least :func:`beta_max_map` (no delay) over the
+    region's 0.02 m grid and the target, computed here directly with the gains (not the K·β equivalence the
+    artifact uses for unequal axes); and at most (1 − margin) × β_max at the target, the value ``redpar
+    verify`` reports."""
+    from redpar.verify.linear import beta_max, beta_max_map
+
+    base, bounds = env
+    pts = np.concatenate([[[0.3, 0.1]], DISC.sample_points(0.02, boundary=False)])
+    direct = beta_max_map(PAPER, ENV_GAINS, pts, delay_samples=0, rtol=1e-6)
+    np.testing.assert_allclose(bounds["beta"][1], (1 - BETA_MARGIN) * direct.min(), rtol=5e-5)  # both bisect
+    at_target = beta_max(PAPER, ENV_GAINS, (0.3, 0.1), delay_samples=0)
+    assert bounds["beta"][1][0] <= (1 - BETA_MARGIN) * at_target * (1 + 1e-5)
+    # K·β_max is independent of K: the paper's K = 8 gives 5/8 of this K = 5 bound, still above β = 40
+    assert 40.0 < bounds["beta"][1][0] * 5.0 / 8.0
+
+
+def test_k_bound_is_the_torque_reserve_of_the_region(env):
+    """At K = the bound, a task force of size K in any of 72 directions at any of 720 poses on the region's
+    boundary (where the reserve is least) needs at most the torque limit through the minimum-norm law; 2 %
+    more needs more on some pose and joint."""
+    import jax
+
+    _, bounds = env
+    kmax = float(bounds["k"][1][0])
+    ang = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    poses = np.array(CENTROID) + (0.15 - 1e-9) * np.stack([np.cos(ang), np.sin(ang)], -1)
+    dirs = np.stack([np.cos(ang[::10]), np.sin(ang[::10])], -1)
+
+    def worst(q):
+        jac = mj.jacobian_active(PAPER, q)
+        tau = jax.vmap(lambda f: mj.min_norm_distribution(jac, f))(jnp.asarray(dirs))
+        return jnp.max(jnp.abs(tau))
+
+    need = np.asarray(jax.jit(jax.vmap(worst))(jnp.asarray(poses)))  # N·m per N of task force
+    assert kmax * need.max() <= 2.0 * (1 + 1e-6)  # 72 directions undersample the worst one slightly
+    assert 1.02 * kmax * need.max() > 2.0
+    assert 8.0 < kmax  # the paper's K = 8 N is inside
+
+
+def test_cli_export_refuses_unsafe_beta_and_allow_unsafe_records_it(tmp_path, capsys):
+    gains = tmp_path / "g.json"
+    gains.write_text(json.dumps({"gains": {"lam": [7.5, 7.5], "k": [8.0, 8.0], "beta": [1e9, 1e9]}}))
+    out = tmp_path / "c.json"
+    code = main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == EXIT_CODES["artifact"] and "envelope: beta: β = [1e+09, 1e+09] s/m" in err
+    assert not out.exists()
+    code = main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out),
+                 "--allow-unsafe", "bogus"])
+    assert code == EXIT_CODES["invalid_input"] and "unknown field 'bogus'" in capsys.readouterr().err
+    # β = 60 s/m: outside the envelope (bound ≈ 46 s/m at K = 8 N) but below the delay-free limit ≈ 62 s/m
+    gains.write_text(json.dumps({"gains": {"lam": [7.5, 7.5], "k": [8.0, 8.0], "beta": [60.0, 60.0]}}))
+    assert main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out), "--allow-unsafe",
+                 "beta"]) == 0
+    assert "warning: export: unsafe (allowed): beta: " in capsys.readouterr().err
+    assert json.loads(out.read_text())["allowed_unsafe"] == ["beta"]
+    run = tmp_path / "run"
+    assert main(["deploy", "--artifact", str(out), "--duration", "0.1", "--out", str(run)]) == 4
+    assert "--allow-unsafe beta overrides" in capsys.readouterr().err
+
+
+def _timing_trip_only(code, summary):
+    """Exit 0, or a stop by a timing guard only (stale reads, watchdog: a loaded test machine descheduling
+    the loop), never by the controller's own guards."""
+    if code == 0:
+        return summary["stop_reason"] == "completed"
+    kinds = {e["kind"] for e in summary["safety_events"]}
+    return code == EXIT_CODES["safety"] and kinds <= {"stale_read", "watchdog"}
+
+
+def test_cli_deploy_allow_unsafe_is_recorded_in_the_summary(tmp_path, capsys):
+    # a 250 ms watchdog (outside the envelope's 200 ms) and loose staleness: robust on a loaded machine
+    limits = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), min_sin_alpha=0.3, stale_after_s=0.2, max_stale_reads=50,
+                          watchdog_s=0.25)
+    art = build_artifact(region=DISC, limits=limits, allow_unsafe=["limits.watchdog_s"])
+    out = save_artifact(art, tmp_path / "c.json")
+    run = tmp_path / "run"
+    assert main(["deploy", "--artifact", str(out), "--duration", "0.1", "--out", str(run)]) == 4
+    assert "envelope: limits.watchdog_s: 0.25 s is outside [0.003, 0.2] s" in capsys.readouterr().err
+    assert not run.exists() or not any(run.iterdir())  # refused before anything was written
+    code = main(["deploy", "--artifact", str(out), "--duration", "0.1", "--out", str(run), "--no-plots",
+                 "--allow-unsafe", "limits.watchdog_s"])
+    assert "warning: " in capsys.readouterr().err
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["allowed_unsafe"] == ["limits.watchdog_s"] and summary["ticks"] > 0
+    assert _timing_trip_only(code, summary)
+    assert read_log(run)["n"] == summary["ticks"] + 1  # the run was logged: every tick and the shutdown
+
+
+def test_paper_and_tuned_gains_export_and_deploy(tmp_path):
+    """The paper's gains on the default certified region, and the tuner's documented results (Λ, K, β, f_c
+    of the README's two runs), export without --allow-unsafe; the tuned one deploys."""
+    out = tmp_path / "paper.json"
+    assert main(["export", "--out", str(out)]) == 0
+    assert load_artifact(out).envelope_warnings == ()
+    for i, (lam, k, beta, fc) in enumerate([((56, 59), (4.8, 5.2), (41, 36), 31.0),
+                                            ((62, 54), (5.6, 5.6), (39, 38), 68.0)]):
+        g = tmp_path / f"tuned{i}.json"
+        g.write_text(json.dumps({"gains": {"lam": lam, "k": k, "beta": beta}}))
+        out = tmp_path / f"tuned{i}_controller.json"
+        assert main(["export", "--gains", str(g), "--velocity-cutoff-hz", str(fc), "--out", str(out)]) == 0
+    run = tmp_path / "run"
+    code = main(["deploy", "--artifact", str(out), "--duration", "0.1", "--out", str(run), "--no-plots"])
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["allowed_unsafe"] == [] and _timing_trip_only(code, summary)
+
+
+# ------------------------------------------------------------------- region sampling (export/load time)
+
+_SHAPES = {
+    "disc": (Region(shape="disc", params={"centre_m": [0.2, 0.1], "radius_m": 0.05}), 2e-3),
+    "box": (Region(shape="box", params={"lo_m": [0.1, 0.05], "hi_m": [0.2, 0.12]}), 2e-3),
+    "polygon": (Region(shape="polygon", params={"vertices_m": [[0, 0], [0.1, 0], [0.1, 0.04], [0.04, 0.04],
+                                                               [0.04, 0.1], [0, 0.1]]}), 2e-3),  # an L
+    "cells": (Region(shape="cells", params={"cells_m": [[0, 0, 0.002, 0.001], [0.002, 0, 0.003, 0.003]],
+                                            "grid_m": 0.001}), 2.5e-4),
+}
+
+
+@pytest.mark.parametrize("name", list(_SHAPES))
+def test_contains_many_bounds_and_samples_agree_with_contains(name):
+    region, step = _SHAPES[name]
+    x0, y0, x1, y1 = region.bounds()
+    pad = 0.1 * (x1 - x0)
+    pts = np.random.default_rng(3).uniform([x0 - pad, y0 - pad], [x1 + pad, y1 + pad], size=(3000, 2))
+    many = region.contains_many(pts)
+    np.testing.assert_array_equal(many, [region.contains(*p) for p in pts])
+    assert 0.1 < many.mean() < 0.9  # both answers are exercised
+    inside = pts[many]
+    assert np.all((inside >= [x0, y0]) & (inside <= [x1, y1]))  # the bounds hold every inside point
+    samples = region.sample_points(step)
+    assert region.contains_many(samples).all()  # boundary samples are moved inside the closed region
+    # the bounds are tight to one step, and the samples cover the region: every inside point has a
+    # sample within 1.5 steps (a grid cell's half-diagonal is 0.71 steps; next to the boundary the
+    # boundary samples, one step apart, are the nearest)
+    np.testing.assert_allclose([*samples.min(axis=0), *samples.max(axis=0)], [x0, y0, x1, y1], atol=step)
+    d = np.sqrt(((inside[:, None, :] - samples[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    assert d.max() <= 1.5 * step
+    grid_only = region.sample_points(step, boundary=False)
+    assert len(grid_only) < len(samples) and region.contains_many(grid_only).all()
+    if name != "cells":  # the boundary samples lie on the boundary (1 nm inside), about one step apart
+        edge = samples[len(grid_only):]
+        dist = _distance_to_boundary(region, edge)
+        assert np.all(dist < 1e-8)
+        assert len(edge) >= 0.9 * _perimeter(region) / step
+
+
+def _polygon_vertices(region):
+    if region.shape == "box":
+        (x0, y0), (x1, y1) = region.params["lo_m"], region.params["hi_m"]
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
+    return np.asarray(region.params["vertices_m"], float)
+
+
+def _distance_to_boundary(region, pts):
+    if region.shape == "disc":
+        c, r = np.asarray(region.params["centre_m"]), region.params["radius_m"]
+        return np.abs(np.hypot(*(pts - c).T) - r)
+    v = _polygon_vertices(region)
+    a, b = v, np.roll(v, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("nkc,kc->nk", pts[:, None, :] - a[None], ab) / np.sum(ab * ab, axis=1), 0.0, 1.0)
+    near = a[None] + t[..., None] * ab[None]
+    return np.min(np.hypot(*(pts[:, None, :] - near).transpose(2, 0, 1)), axis=1)
+
+
+def _perimeter(region):
+    if region.shape == "disc":
+        return 2 * math.pi * region.params["radius_m"]
+    v = _polygon_vertices(region)
+    return float(np.sum(np.hypot(*(np.roll(v, -1, axis=0) - v).T)))
+
+
+def test_sample_points_refuses_bad_steps_and_huge_regions():
+    region, _ = _SHAPES["disc"]
+    for bad in (0.0, -1e-3, math.inf, math.nan):
+        with pytest.raises(InvalidInputError, match="sample step"):
+            region.sample_points(bad)
+    huge = Region(shape="box", params={"lo_m": [-1e9, -1e9], "hi_m": [1e9, 1e9]})
+    with pytest.raises(InvalidInputError, match="too large to sample"):
+        huge.sample_points(1e-3)
+    assert huge.bounds() == (-1e9, -1e9, 1e9, 1e9)

@@ -1,4 +1,5 @@
-"""ComediBoard against a fake of the comedilib Python module that checks the call sequence (no board here)."""
+"""ComediBoard against the fake comedilib module of tests/fake_comedi.py, which checks the call sequence
+(no board here); the watchdog's fault cases with it are in test_deploy_watchdog.py."""
 
 from __future__ import annotations
 
@@ -15,130 +16,7 @@ from redpar.deploy import (
 )
 from redpar.errors import BoardError
 from tests.deploy_helpers import TEST_DISC
-
-MASK24 = (1 << 24) - 1
-
-
-class _Arr(list):
-    """SWIG's %array_class: indexable, ``cast()`` gives the pointer (here: itself)."""
-
-    def __init__(self, n):
-        super().__init__([0] * n)
-
-    def cast(self):
-        return self
-
-
-class _Insn:
-    insn = n = subdev = chanspec = 0
-    data = None
-
-
-class _InsnList:
-    n_insns = 0
-    insns = None
-
-
-class FakeComedi:
-    """The parts of comedilib's bindings ComediBoard uses, recording every call; a Sensoray 626 layout."""
-
-    INSN_READ = 0x04000000
-    INSN_CONFIG = 0x0C000000 | 0x10
-    AREF_GROUND = 0
-    AREF_OTHER = 3
-    SUBD_AO = 2
-    SUBD_COUNTER = 6
-    _TYPES = {0: 1, 1: 2, 2: 5, 3: 5, 4: 5, 5: 6}
-    _NCHAN = {0: 16, 1: 4, 2: 16, 3: 16, 4: 16, 5: 6}
-    _MAXDATA = {0: 0x3FFF, 1: 0x3FFF, 5: MASK24}
-
-    def __init__(self, prefixed=False):
-        self.calls: list[tuple] = []
-        self.counter = [0] * 6  # true (unwrapped) hardware counts
-        self.configured = [False] * 6
-        self.ao = [None] * 4
-        self.is_open = False
-        self.fail_reads = False
-        if prefixed:  # the older bindings: comedi_open, comedi_data_write, ...
-            for name in (
-                "open",
-                "close",
-                "data_write",
-                "do_insnlist",
-                "get_n_subdevices",
-                "get_subdevice_type",
-                "get_n_channels",
-                "get_maxdata",
-            ):
-                setattr(self, "comedi_" + name, getattr(self, name))
-                setattr(self, name, None)
-
-    insn_struct = _Insn
-    insnlist_struct = _InsnList
-
-    @staticmethod
-    def insn_array(n):
-        return _Arr(n)
-
-    @staticmethod
-    def lsampl_array(n):
-        return _Arr(n)
-
-    @staticmethod
-    def cr_pack(chan, rng, aref):
-        return ((aref & 3) << 24) | ((rng & 0xFF) << 16) | (chan & 0xFFFF)
-
-    def errno(self):
-        return 5
-
-    def strerror(self, e):
-        return "Input/output error"
-
-    def open(self, path):
-        self.calls.append(("open", path))
-        self.is_open = True
-        return object()
-
-    def close(self, dev):
-        self.calls.append(("close",))
-        self.is_open = False
-        return 0
-
-    def get_n_subdevices(self, dev):
-        return 6
-
-    def get_subdevice_type(self, dev, sub):
-        return self._TYPES[sub]
-
-    def get_n_channels(self, dev, sub):
-        return self._NCHAN[sub]
-
-    def get_maxdata(self, dev, sub, chan):
-        return self._MAXDATA.get(sub, 1)
-
-    def data_write(self, dev, sub, chan, rng, aref, data):
-        assert self.is_open and sub == 1 and aref == self.AREF_GROUND and 0 <= data <= 0x3FFF
-        self.calls.append(("write", chan, data))
-        self.ao[chan] = data
-        return 1
-
-    def do_insnlist(self, dev, il):
-        assert self.is_open
-        for ins in il.insns[: il.n_insns]:
-            chan = ins.chanspec & 0xFFFF
-            assert ins.subdev == 5 and ins.n == 1 and (ins.chanspec >> 24) & 3 == self.AREF_OTHER
-            if ins.insn == self.INSN_CONFIG:
-                self.calls.append(("config", chan, ins.data[0]))
-                self.counter[chan] = ins.data[0]
-                self.configured[chan] = True
-            elif ins.insn == self.INSN_READ:
-                if not self.configured[chan] or self.fail_reads:
-                    return -1  # the s626: every channel must be configured before reading
-                self.calls.append(("read", chan))
-                ins.data[0] = self.counter[chan] & MASK24
-            else:
-                return -1
-        return il.n_insns
+from tests.fake_comedi import MASK24, FakeComedi
 
 
 @pytest.fixture(scope="module")
@@ -161,23 +39,26 @@ def test_configure_sequence_and_24bit_reads(art, dev, prefixed):
     b = ComediBoard(device=dev, preload=preload, comedi_module=fake)
     b.configure(art)
     kinds = [c[0] for c in fake.calls]
-    assert kinds[0] == "open"
-    assert fake.calls[1:4] == [("write", 0, 8192), ("write", 1, 8192), ("write", 2, 8192)]
-    assert fake.calls[4:7] == [("config", 0, preload[0]), ("config", 1, 7), ("config", 2, 0)]
+    assert kinds[:2] == ["open", "open"]  # the loop's handle and the zero path's
+    assert fake.calls[2:5] == [("write", 0, 8192), ("write", 1, 8192), ("write", 2, 8192)]
+    assert fake.calls[5:8] == [("config", 0, preload[0]), ("config", 1, 7), ("config", 2, 0)]
     assert "read" not in kinds
+    # 0 V at configure goes through the zero handle; the counters' configuration through the loop's
+    assert {h for _, h, _, _ in fake.ao_history} == {1}
     b.activate()
     fake.counter[0] += 9  # counter 1 wraps past 2^24
     fake.counter[1] -= 10  # counter 2 goes below zero
     b.read(0.0)
     assert b.counts == [3, MASK24 - 2, 0]
-    b.write([9000, 100, 16383])
+    assert b.write([9000, 100, 16383]) == [9000, 100, 16383]
     assert fake.ao[:3] == [9000, 100, 16383]
     b.zero_outputs()
     assert fake.ao[:3] == [8192] * 3
-    b.write([9000, 100, 16383])  # latched until activate()
+    assert b.write([9000, 100, 16383]) == [8192] * 3  # latched until activate(): reports what it wrote
     assert fake.ao[:3] == [8192] * 3
     b.deactivate()
-    assert fake.calls[-1] == ("close",) and fake.ao[:3] == [8192] * 3 and not b.configured
+    assert fake.calls[-2:] == [("close",), ("close",)] and fake.ao[:3] == [8192] * 3 and not b.configured
+    assert not fake.is_open
 
 
 def test_loop_on_comedi_board_and_dry_run(art, dev):
@@ -192,10 +73,11 @@ def test_loop_on_comedi_board_and_dry_run(art, dev):
         assert res.stop_reason == "completed" and res.ticks == 50
         writes = [c for c in fake.calls if c[0] == "write"]
         reads = [c for c in fake.calls if c[0] == "read"]
-        assert len(reads) == 150 and reads[:3] == [("read", 0), ("read", 1), ("read", 2)]
+        # one read of the three counters per tick, plus the warm-up's
+        assert len(reads) == 3 * (50 + 1) and reads[:3] == [("read", 0), ("read", 1), ("read", 2)]
         commanded = [w for w in writes if w[2] != 8192]
         assert (len(commanded) == 0) == dry  # dry run: 0 V only; otherwise the SMC pushes towards the target
-        assert fake.calls[-1] == ("close",)
+        assert fake.calls[-1] == ("close",) and not fake.is_open
         assert [w[2] for w in writes[-3:]] == [8192] * 3
 
 

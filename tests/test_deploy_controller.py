@@ -1,4 +1,4 @@
-"""The per-tick NumPy/scalar controller against the JAX model and SMC law (issue 6, item 2 and 3)."""
+"""The per-tick NumPy/scalar controller against the JAX model and SMC law."""
 
 from __future__ import annotations
 

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 
 import numpy as np
 import pytest
 
 import redpar  # noqa: F401
+from redpar import _signals
 from redpar.deploy import (
     SHUTDOWN,
     LoopConfig,
@@ -26,8 +28,9 @@ from redpar.deploy import (
     run_loop,
 )
 from redpar.deploy.loop import RealtimeSettings, percentiles
-from redpar.deploy.safety import CLOSURE, DRY_RUN, OVERRUN, STALE
-from redpar.errors import BoardError
+from redpar.deploy.safety import CLOSURE, DRY_RUN, OVERRUN, SIGNAL, STALE
+from redpar.errors import BoardError, InvalidInputError
+from redpar.params import DriveParams
 from tests.deploy_helpers import TEST_DISC
 
 ZERO = [8192, 8192, 8192]
@@ -41,10 +44,11 @@ def art():
 
 class FakeBoard:
     """Encoders of the pose ``pose(t)``; records every write; optional read cost, glitch, exception,
-    staleness."""
+    staleness.  The loop's warm-up (one read, then one zero write, before the first deadline) is not
+    counted: read ``i`` and ``writes[i]`` are tick ``i``'s."""
 
     def __init__(self, art, clock, pose=lambda t: (0.25, 0.12), read_cost=2e-4, slow=None, glitch_at=None,
-                 raise_at=None, stale_from=None):
+                 raise_at=None, stale_from=None, on=None):
         self.name = "fake"
         self.clock = clock
         self.pose = pose
@@ -53,30 +57,41 @@ class FakeBoard:
         self.glitch_at = glitch_at
         self.raise_at = raise_at
         self.stale_from = stale_from
+        self.on = on or {}  # phase ("configure", "activate", "warm-up", "tick", "deactivate") -> callable
         self.counts = [0, 0, 0]
         self.configured = False
         self.active = False
         self.latched = True
         self.reads = 0
+        self.warm = True  # until the warm-up's write
         self.writes: list[list[int]] = []
         self.zeroed = 0
         self.calls: list[str] = []
         self.ctrl = TickController(art)  # only for its encoder model
 
+    def _hook(self, phase):
+        if phase in self.on:
+            self.on[phase]()
+
     def configure(self, art):
         self.calls.append("configure")
+        self._hook("configure")
         self.configured = True
 
     def activate(self):
         self.calls.append("activate")
         self.active = True
         self.latched = False
+        self._hook("activate")
 
     def read(self, now):
         i = self.reads
-        self.reads += 1
-        if self.raise_at is not None and i == self.raise_at:
+        if not self.warm:
+            self.reads += 1
+        if self.raise_at is not None and i == self.raise_at and not self.warm:
             raise BoardError("injected board failure")
+        if i == 10 and not self.warm:
+            self._hook("tick")
         t = self.clock.now()
         x, y = self.pose(t)
         r = list(self.ctrl.decoder.counts_for_angles(self.ctrl.model.inverse_kinematics(x, y)))
@@ -89,7 +104,13 @@ class FakeBoard:
         return t
 
     def write(self, codes):
-        self.writes.append(list(ZERO) if self.latched else list(codes))
+        out = list(ZERO) if self.latched else list(codes)
+        if self.warm:
+            self.warm = False
+            self._hook("warm-up")
+        else:
+            self.writes.append(out)
+        return out
 
     def zero_outputs(self):
         self.calls.append("zero")
@@ -99,6 +120,7 @@ class FakeBoard:
     def deactivate(self):
         self.calls.append("deactivate")
         self.active = False
+        self._hook("deactivate")
 
 
 def _run(art, tmp_path, duration=0.2, **kw):
@@ -148,7 +170,7 @@ def test_encoder_glitch_trips_on_that_tick(art, tmp_path):
 
 def test_board_exception_is_a_fault_with_zero_outputs(art, tmp_path):
     res, board, log = _run(art, tmp_path, raise_at=40)
-    assert res.stop_reason == "fault" and isinstance(res.error, BoardError)
+    assert res.stop_reason == "fault" and isinstance(res.error, BoardError) and res.fault_source == "board"
     assert res.ticks == 40 and log["n"] == 41
     assert "injected board failure" in res.safety_events[-1]["detail"]
     assert board.calls[-2:] == ["zero", "deactivate"]
@@ -165,7 +187,9 @@ def test_stale_reads_trip_after_the_limit(art, tmp_path):
     assert board.writes[-1] == ZERO
 
 
-def test_dry_run_writes_zero_but_logs_the_command(art, tmp_path):
+def test_dry_run_writes_zero_and_logs_what_was_written(art, tmp_path):
+    """Dry run: zero reaches the board; the log's codes are those written (zero, flagged DRY_RUN) and the
+    law's command is kept in tau_cmd1..3."""
     clock = VirtualClock()
     board = FakeBoard(art, clock)
     log = TickLog(tmp_path, capacity=100)
@@ -174,7 +198,11 @@ def test_dry_run_writes_zero_but_logs_the_command(art, tmp_path):
     data = read_log(tmp_path)
     assert res.ticks == 20 and all(w == ZERO for w in board.writes)
     assert np.all(data["flags"][:20].astype(int) & DRY_RUN)
-    assert np.any(data["code1"][:20] != 8192)  # the computed (not written) codes
+    for i in (1, 2, 3):
+        np.testing.assert_array_equal(data[f"code{i}"], 8192.0)
+        np.testing.assert_array_equal(data[f"tau{i}"], 0.0)
+    # the pose is 5 cm off target: the law commands a torque of at least 0.01 N·m on some joint
+    assert np.max(np.abs(data["tau_cmd1"][:20])) + np.max(np.abs(data["tau_cmd2"][:20])) > 0.01
 
 
 def test_closed_loop_on_simboard_virtual_clock(art, tmp_path):
@@ -186,7 +214,7 @@ def test_closed_loop_on_simboard_virtual_clock(art, tmp_path):
     res = run_loop(art, board, LoopConfig(duration_s=2.0, handle_signals=False), clock=clock, log=log)
     assert res.stop_reason == "completed" and res.ticks == 2000
     err = math.hypot(board.q[0] - 0.3, board.q[1] - 0.1)
-    # within the friction band: error ≈ friction / (KβΛ) is sub-millimetre (SPEC.md §8)
+    # within the friction band: error ≈ friction / (KβΛ) is sub-millimetre (docs/model.md §8)
     assert err < 1e-3
     assert board.applied_torque == (0.0, 0.0, 0.0) and board.latched
     data = read_log(tmp_path)
@@ -206,3 +234,144 @@ def test_percentiles_and_realtime_settings():
         rt.undo()
     assert os.sched_getaffinity(0) == before
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+class _FailingLaw(TickController):
+    """The SMC controller whose law raises at tick ``at``."""
+
+    def __init__(self, art, at):
+        super().__init__(art)
+        self.at, self.k = at, 0
+
+    def reset(self):
+        super().reset()
+        self.k = 0
+
+    def step(self, r1, r2, r3, dt):
+        self.k += 1
+        if self.k == self.at + 1:
+            raise ZeroDivisionError("injected law failure")
+        return super().step(r1, r2, r3, dt)
+
+
+def test_a_law_exception_is_a_controller_fault(art, tmp_path):
+    clock = VirtualClock()
+    board = FakeBoard(art, clock)
+    log = TickLog(tmp_path, capacity=100)
+    res = run_loop(art, board, LoopConfig(duration_s=0.05, handle_signals=False), clock=clock, log=log,
+                   controller=_FailingLaw(art, at=20))
+    assert res.stop_reason == "fault" and res.fault_source == "controller"
+    assert isinstance(res.error, ZeroDivisionError) and res.ticks == 20
+    assert board.latched and board.calls[-2:] == ["zero", "deactivate"]
+    assert read_log(tmp_path)["n"] == 21
+
+
+@pytest.mark.parametrize("phase, ticks", [("configure", 0), ("activate", 0), ("warm-up", 0), ("tick", 11),
+                                          ("deactivate", 50)])
+def test_a_signal_at_any_phase_ends_at_zero_with_its_name(art, tmp_path, phase, ticks):
+    """SIGTERM (library mode: the run's handlers) during configure, activate, the warm-up, a tick's read or
+    the teardown: the outputs are zeroed at once, the run ends there with stop reason SIGTERM and its final
+    record flagged SIGNAL."""
+    clock = VirtualClock()
+    board = FakeBoard(art, clock, on={phase: lambda: signal.raise_signal(signal.SIGTERM)})
+    log = TickLog(tmp_path, capacity=100)
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        res = run_loop(art, board, LoopConfig(duration_s=0.05), clock=clock, log=log)
+        assert _signals.requested() == signal.SIGTERM
+    finally:
+        _signals.clear()
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert res.stop_reason == "SIGTERM" and res.ticks == ticks and res.error is None
+    calls = board.calls
+    assert board.latched and "deactivate" in calls and "zero" in calls
+    if "activate" in calls:  # zeroed after the outputs went live
+        assert len(calls) - 1 - calls[::-1].index("zero") > calls.index("activate")
+    else:
+        assert phase == "configure"  # a signal during configure: never activated
+    data = read_log(tmp_path)
+    assert data["n"] == ticks + 1
+    assert int(data["flags"][-1]) & (SHUTDOWN | SIGNAL) == SHUTDOWN | SIGNAL
+    if phase == "tick":  # the tick the signal arrived in wrote zero and says why
+        assert int(data["flags"][10]) & SIGNAL and board.writes[10] == ZERO
+        assert [data[f"code{i}"][10] for i in (1, 2, 3)] == ZERO and board.writes[9] != ZERO
+
+
+@pytest.mark.parametrize("bad", [math.inf, math.nan, 1e308, -1.0, 0.0, True, "10"])
+def test_loop_config_refuses_a_bad_duration(bad):
+    with pytest.raises(InvalidInputError, match="duration_s"):
+        LoopConfig(duration_s=bad)
+
+
+def test_simboard_true_plant_drive_keeps_the_artifacts_conversions(art):
+    """SimBoard(drive=...): the plant's drive (here: a 1 N·m torque limit) for the dynamics, the artifact's
+    DAC calibration for what a code means."""
+    clock = VirtualClock()
+    board = SimBoard(clock=clock, drive=DriveParams(torque_limit=1.0, rotor_inertia=2e-6))
+    board.configure(art)
+    assert float(board.plant.drive.rotor_inertia) == 2e-6 and board.tau_limit == (1.0, 1.0, 1.0)
+    assert board.dac.tpv == TickController(art).dac.tpv == (0.2, 0.2, 0.2)
+    board.activate()
+    # 16383 is +10 V: 2 N·m by the artifact's calibration, clipped at the plant's 1 N·m
+    assert board.write([16383, 8192 + 4096, 8192]) == [16383, 12288, 8192]
+    assert board.applied_torque == pytest.approx((1.0, 0.2 * 5.0, 0.0), abs=1e-12)
+    board.zero_outputs()
+    assert board.applied_torque == (0.0, 0.0, 0.0) and board.write([16383] * 3) == ZERO
+    board.deactivate()
+
+
+class _LeanBoard:
+    """A board that allocates nothing per call: the counts of one pose, a fixed reply to writes."""
+
+    name = "lean"
+
+    def __init__(self, art, clock):
+        c = TickController(art)
+        self.raw = list(c.decoder.counts_for_angles(c.model.inverse_kinematics(0.29, 0.1)))
+        self.counts = list(self.raw)
+        self.clock, self.configured, self.latched = clock, False, True
+        self.out = list(ZERO)
+
+    def configure(self, art):
+        self.configured = True
+
+    def activate(self):
+        self.latched = False
+
+    def read(self, now):
+        self.clock.advance(1e-4)
+        return self.clock.now()
+
+    def write(self, codes):
+        self.out[0], self.out[1], self.out[2] = codes[0], codes[1], codes[2]
+        return self.out
+
+    def zero_outputs(self):
+        self.latched = True
+
+    def deactivate(self):
+        self.latched = True
+
+
+def test_no_memory_growth_per_tick(art, tmp_path):
+    """Traced Python memory after tick 5000 is within 2 KiB of that after tick 500 (the timing arrays and
+    the log are preallocated; a per-tick allocation that is kept would add ≥ 4500 objects)."""
+    import tracemalloc
+
+    clock = VirtualClock()
+    board = _LeanBoard(art, clock)
+    seen = {}
+
+    def on_tick(k):
+        if k in (500, 5000):
+            seen[k] = tracemalloc.get_traced_memory()[0]
+
+    log = TickLog(tmp_path, capacity=6000)
+    tracemalloc.start()
+    try:
+        res = run_loop(art, board, LoopConfig(duration_s=5.01, handle_signals=False), clock=clock, log=log,
+                       on_tick=on_tick)
+    finally:
+        tracemalloc.stop()
+    assert res.stop_reason == "completed", res.safety_events
+    assert abs(seen[5000] - seen[500]) < 2048, seen

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import redpar  # noqa: F401
+from redpar import _signals
 from redpar.deploy import (
     SHUTDOWN,
     LoopConfig,
@@ -27,6 +28,7 @@ from redpar.deploy import (
     run_loop,
     save_artifact,
 )
+from redpar.deploy.safety import SIGNAL, WATCHDOG
 from tests.deploy_helpers import CENTROID, TEST_DISC
 
 TARGET = (0.3, 0.1)
@@ -35,14 +37,20 @@ TARGET = (0.3, 0.1)
 #: Timing limits loose enough for a shared 2-core test machine, where the process is sometimes descheduled
 #: for ~100 ms (the default 50 ms watchdog and 3 ms staleness are for the lab PC's isolated real-time core).
 #: These tests assert behaviour; the timing guards are tested on the virtual clock and by the stall below.
-WATCHDOG_S = 0.25
-LIMITS = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), stale_after_s=0.2, max_stale_reads=50, watchdog_s=WATCHDOG_S)
+#: (0.2 s is the safe envelope's longest watchdog; the test disc's certified margin is min|sin α| ≥ 0.3.)
+WATCHDOG_S = 0.2
+LIMITS = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), stale_after_s=0.2, max_stale_reads=50, watchdog_s=WATCHDOG_S,
+                      min_sin_alpha=0.3)
+#: The 250 ms watchdog and the SafetyLimits default min|sin α| 0.2 (below the disc's 0.3) are outside the
+#: artifact's safe envelope: allowed explicitly, as an experiment would.
+UNSAFE = ("limits.watchdog_s", "limits.min_sin_alpha")
 
 
 @pytest.fixture(scope="module")
 def art():
     region = TEST_DISC
-    return build_artifact(region=region, limits=LIMITS, created_utc="2026-01-01T00:00:00Z")
+    return build_artifact(region=region, limits=LIMITS, created_utc="2026-01-01T00:00:00Z",
+                          allow_unsafe=UNSAFE)
 
 
 def _assert_log_complete(data, ticks):
@@ -85,9 +93,10 @@ def test_realtime_run_reaches_target_and_stops_at_zero(art, tmp_path):
 
 
 def test_stall_beyond_the_watchdog_zeroes_outputs_during_the_stall(art, tmp_path):
-    """The loop thread hangs 1 s at tick 300 (limit 0.25 s): the watchdog thread zeroes the outputs during
-    the hang.  (Up to three attempts: an attempt that the shared machine itself stalls before tick 300 is
-    retried, after checking that it too ended at zero torque with a complete log.)"""
+    """The loop thread hangs 0.8 s after tick 300 (limit 0.2 s): the watchdog thread zeroes the outputs
+    during the hang; the tick that follows is logged with the zero codes and WATCHDOG.  (Up to three
+    attempts: an attempt that the shared machine itself stalls before tick 300 is retried, after checking
+    that it too ended at zero torque with a complete log.)"""
     for attempt in range(3):
         board = SimBoard(q0=(0.28, 0.1))  # 2 cm from the target: a small move, then holding
         stall: dict[str, float] = {}
@@ -105,36 +114,55 @@ def test_stall_beyond_the_watchdog_zeroes_outputs_during_the_stall(art, tmp_path
         _assert_log_complete(read_log(out), res.ticks)
         if "t0" in stall:
             break
-    assert res.stop_reason == "watchdog" and res.ticks == 301, res.safety_events
-    assert [e["kind"] for e in res.safety_events] == ["watchdog"]
-    # zeroed *during* the stall, by the watchdog thread, one timeout after the last tick (+ its polling)
+    assert res.stop_reason == "watchdog", res.safety_events
+    # the stall holds the last torque for 0.2 s, so the coasting robot may leave the reachable workspace
+    # and the read after the stall fail (ticks == 301); otherwise tick 301 runs and is logged (302)
+    assert res.ticks in (301, 302), res.safety_events
+    assert sum("watchdog" in e["kind"] for e in res.safety_events) == 1, res.safety_events
+    # zeroed *during* the stall, by the watchdog thread, one timeout after the last tick (+ its latency)
     during = [t for t in board.zero_times if stall["t0"] < t < stall["t1"]]
     assert during and WATCHDOG_S - 0.01 <= during[0] - stall["t0"] < WATCHDOG_S + 0.2
+    assert WATCHDOG_S <= res.watchdog_stall_age_s < res.watchdog_zero_after_beat_s < WATCHDOG_S + 0.2
+    data = read_log(out)
+    if res.ticks == 302:
+        assert int(data["flags"][301]) & WATCHDOG
+        assert [data[f"code{i}"][301] for i in (1, 2, 3)] == [8192.0] * 3
 
 
 def test_sigint_stops_between_ticks(art, tmp_path):
+    """SIGINT after tick 100 (library mode: the run's own handler): zero at once, and tick 101 is logged
+    with the zero codes it wrote and the SIGNAL flag."""
     clock = VirtualClock()
     board = SimBoard(clock=clock)
 
     def on_tick(k):
         if k == 100:
             signal.raise_signal(signal.SIGINT)
+            assert board.latched  # the handler zeroed the outputs before the loop saw the request
 
     log = TickLog(tmp_path, capacity=1000)
     # Python's own handler, or SIG_IGN where the test runs as a background job of a shell
     before = signal.getsignal(signal.SIGINT)
-    res = run_loop(art, board, LoopConfig(duration_s=0.5), clock=clock, log=log, on_tick=on_tick)
-    assert res.stop_reason == "SIGINT" and res.ticks == 101
+    try:
+        res = run_loop(art, board, LoopConfig(duration_s=0.5), clock=clock, log=log, on_tick=on_tick)
+    finally:
+        _signals.clear()
+    assert res.stop_reason == "SIGINT" and res.ticks == 102
     assert board.applied_torque == (0.0, 0.0, 0.0)
     assert signal.getsignal(signal.SIGINT) is before  # restored
-    _assert_log_complete(read_log(tmp_path), 101)
+    data = read_log(tmp_path)
+    _assert_log_complete(data, 102)
+    assert int(data["flags"][101]) & SIGNAL and not int(data["flags"][100]) & SIGNAL
+    assert [data[f"code{i}"][101] for i in (1, 2, 3)] == [8192.0] * 3
+    assert any(data[f"code{i}"][100] != 8192.0 for i in (1, 2, 3))  # the law was pushing before
 
 
 def test_sigterm_mid_run_in_a_subprocess(art, tmp_path):
     path = save_artifact(art, tmp_path / "controller.json")
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "redpar.cli", "deploy", "--artifact", str(path),
-                             "--duration", "60", "--out", str(out), "--no-plots", "--start", "0.29,0.1"],
+                             "--duration", "60", "--out", str(out), "--no-plots", "--start", "0.29,0.1",
+                             *[a for f in UNSAFE for a in ("--allow-unsafe", f)]],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
@@ -152,7 +180,7 @@ def test_sigterm_mid_run_in_a_subprocess(art, tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 143, stderr
-    assert "stopped by SIGTERM" in stderr
+    assert "Traceback" not in stderr and "SIGTERM" in stderr.strip().splitlines()[-1]  # one line says why
     s = json.loads((out / "summary.json").read_text())
     assert s["stop_reason"] == "SIGTERM" and s["sim_final_torque_nm"] == [0.0, 0.0, 0.0]
     assert s["ticks"] > 300

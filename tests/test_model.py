@@ -57,7 +57,7 @@ def test_centroid_is_isotropic_in_default_mode():
     ev = np.linalg.eigvalsh(np.asarray(mj.mass_matrix_task(P, CENTROID)))
     assert sv[0] == pytest.approx(sv[1], rel=1e-12)
     assert ev[0] == pytest.approx(ev[1], rel=1e-12)
-    # SPEC.md §6 quotes m̂ ≈ 0.31 kg there.
+    # docs/model.md §6 quotes m̂ ≈ 0.31 kg there.
     assert ev[0] == pytest.approx(0.3074, abs=5e-4)
 
 

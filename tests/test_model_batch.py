@@ -6,8 +6,8 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from benchmarks.bench_model import workspace_points
-from benchmarks.numpy_model import full_model_numpy
+from benchmarks.bench_model import max_relative_difference, workspace_points
+from benchmarks.numpy_model import FIELDS, model_terms_numpy
 from redpar import RobotParams
 from redpar import model_jax as mj
 
@@ -30,11 +30,33 @@ def test_batch_equals_single_pose_functions_and_numpy():
         np.testing.assert_allclose(out.alpha[i], al, atol=1e-14)
         mg = mj.singularity_margins(P, q[i])
         np.testing.assert_allclose(out.cond_j[i], mg.cond_j, rtol=1e-12)
-    ref = full_model_numpy(P, q, qd)
-    np.testing.assert_allclose(out.mass, ref["M"], rtol=1e-11)
-    np.testing.assert_allclose(out.coriolis, ref["C"], rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(out.jacobian_all_dot, ref["Wdot"], rtol=1e-10, atol=1e-10)
-    np.testing.assert_allclose(out.sigma_min_u, ref["sigma_min_u"], rtol=1e-11)
+
+
+def test_numpy_baseline_equals_the_jax_batch():
+    """The benchmark's NumPy baseline computes what model_terms_batch computes, field by field.
+
+    Same closed forms in float64, evaluated in a different order: the differences are rounding,
+    ≈ 1e-13 relative at most for the rates (Ẇ, Ĉ: products of up to five rounded factors); 1e-11
+    leaves two orders of margin and still catches any wrong term (those are O(1) relative)."""
+    q, qd = workspace_points(512, seed=5)
+    out = batch(P, q, qd)
+    for chunk in (0, 100):  # all at once, and chunks that do not divide the batch
+        ref = model_terms_numpy(P, q, qd, chunk=chunk)
+        assert set(ref) == set(FIELDS) == set(out._fields)
+        for name in FIELDS:
+            got, want = np.asarray(getattr(out, name)), ref[name]
+            assert got.shape == want.shape, name
+            if name == "valid":
+                np.testing.assert_array_equal(got, want)
+            else:
+                np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11, err_msg=name)
+    assert max_relative_difference(out, ref) < 1e-11
+    # the validity mask: an unreachable pose is marked, and a mismatch of masks counts as infinite
+    bad = np.vstack([q[:3], [[1.0, 1.0]]])
+    ref_bad = model_terms_numpy(P, bad, np.zeros_like(bad))
+    np.testing.assert_array_equal(ref_bad["valid"], [True, True, True, False])
+    good = model_terms_numpy(P, q[:4], np.zeros_like(bad))
+    assert max_relative_difference(batch(P, bad, np.zeros_like(bad)), good) == float("inf")
 
 
 def test_batch_marks_invalid_poses_without_nan():

@@ -42,7 +42,7 @@ def test_paper_robot_matches_table_one():
         ({"end_effector_mass": -1.0}, "end_effector_mass"),
         ({"gravity": (0.0, np.nan)}, "finite"),
         ({"proximal_mass": [0.1, 0.1]}, "shape"),
-        ({"distal_com": "heavy"}, "expected numbers"),
+        ({"distal_com": "heavy"}, "expected a number, got the string"),
     ],
 )
 def test_invalid_robot_params_raise(changes, match):
@@ -84,8 +84,12 @@ def test_plant_adds_reflected_rotor_inertia():
 
 def test_toml_round_trip(tmp_path):
     robot = RobotParams.paper((1, -1, 1)).replace(end_effector_mass=0.2)
-    path = save_toml(tmp_path / "p.toml", robot=robot, smc=SMCGains(lam=5.0, k=6.0, beta=30.0),
-                     friction=FrictionParams(coulomb=0.1))
+    path = save_toml(
+        tmp_path / "p.toml",
+        robot=robot,
+        smc=SMCGains(lam=5.0, k=6.0, beta=30.0),
+        friction=FrictionParams(coulomb=0.1),
+    )
     loaded = load_toml(path)
     np.testing.assert_array_equal(loaded["robot"].working_mode, [1, -1, 1])
     assert float(loaded["robot"].end_effector_mass) == 0.2
@@ -122,3 +126,54 @@ def test_malformed_toml_raises(tmp_path, text, match):
 def test_missing_toml_raises(tmp_path):
     with pytest.raises(ParameterError, match="no such"):
         load_toml(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        (True, "the boolean True"),  # NumPy would read it as 1.0
+        ([1.0, False, 1.0], "the boolean False"),
+        (np.array([True, True, True]), "dtype bool"),
+        ("0.1", "the string '0.1'"),  # NumPy would read it as 0.1
+        (10**400, "about 400 digits"),  # NumPy raises OverflowError
+        (None, "got NoneType"),
+        ({"a": 1.0}, "got dict"),
+        ([[[0.1]]], "shape"),
+    ],
+)
+def test_strict_parameter_types(value, match):
+    with pytest.raises(ParameterError, match=match) as exc:
+        RobotParams.paper().replace(proximal_mass=value)
+    assert "proximal_mass" in str(exc.value)
+
+
+def test_strict_types_accept_every_numeric_kind():
+    """Python ints and floats, NumPy integer/float scalars and arrays, JAX arrays: all numbers."""
+    g = SMCGains(lam=np.int64(7), k=jax.numpy.asarray([8.0, 9.0]), beta=np.array([40, 41], dtype=np.int32))
+    np.testing.assert_array_equal(g.lam, [7.0, 7.0])
+    np.testing.assert_array_equal(g.k, [8.0, 9.0])
+    assert g.beta.dtype == np.float64 and g.beta.tolist() == [40.0, 41.0]
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        (
+            "[robot]\nproximal_mass = true\n",
+            r"\[robot\]: RobotParams.proximal_mass: expected a number, got the boolean",
+        ),
+        ("[smc]\nbeta = " + "9" * 400 + "\n", r"\[smc\]: SMCGains.beta: the integer of about 400 digits"),
+        ("[smc]\nbeta = " + "9" * 5000 + "\n", "not a usable TOML file"),  # beyond Python's int parsing
+        ("[smc]\nbeta = " + "[" * 100_000 + "]" * 100_000 + "\n", "nested too deeply"),
+        (
+            '[drive]\ngear_ratio = "50"\n',
+            r"\[drive\]: DriveParams.gear_ratio: expected a number, got the string",
+        ),
+        ("[friction]\nviscous = nan\n", "must be finite"),
+    ],
+)
+def test_toml_values_that_are_not_numbers(tmp_path, text, match):
+    f = tmp_path / "p.toml"
+    f.write_text(text)
+    with pytest.raises(ParameterError, match=match):
+        load_toml(f)

@@ -1,4 +1,4 @@
-"""``redpar reproduce`` (reduced run, same code path): the acceptance physics of issue 4, the
+"""``redpar reproduce`` (reduced run, same code path): the acceptance physics of the reproduction, the
 friction bands, the β sweep and its stability limit, the JSON contract and the CLI."""
 
 from __future__ import annotations
@@ -111,7 +111,7 @@ def test_beta_limit_matches_the_simulated_loop():
     assert late[0] < 1e-2 * early[0]  # stable: the oscillation dies out
     # unstable: it grows until tanh saturates and then alternates by ≈ 2K·|J⁺| per tick for good
     assert late[1] > 0.5 and late[1] > 1e3 * late[0]
-    # and the closed form of SPEC.md §6 is the right order: 2 m̂ / (K T) with the plant's m̂
+    # and the closed form of docs/model.md §6 is the right order: 2 m̂ / (K T) with the plant's m̂
     m_hat = np.linalg.eigvalsh(np.asarray(mj.mass_matrix_task(PlantParams.default().robot(robot),
                                                                 jnp.asarray(rp.SMC_TARGET))))[0]
     assert lim == pytest.approx(2 * m_hat / (8.0 * 1e-3), rel=0.1)

@@ -3,13 +3,12 @@ against finite differences, step rejection, early stopping, determinism, the sce
 the chattering-limit surrogate, the robust aggregations, the baselines and ``redpar tune``.
 
 Kept small (2 scenarios, 0.15 s horizons): the compiled value-and-gradient is shared through
-``redpar.tuning.tune``'s cache by every test that uses the module's problem.
+``redpar.tuning.tuner``'s cache by every test that uses the module's problem.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 import math
 import os
@@ -26,7 +25,7 @@ import pytest
 from redpar import control, sim
 from redpar.cli import main as cli_main
 from redpar.errors import InvalidInputError, TuningError
-from redpar.params import RobotParams, SMCGains
+from redpar.params import DriveParams, FrictionParams, PlantParams, RobotParams, SMCGains
 from redpar.tuning import (
     LossWeights,
     ScenarioSpec,
@@ -50,25 +49,23 @@ from redpar.tuning import (
     tune,
     unpack,
 )
+from redpar.tuning import tuner as tune_mod
 from redpar.tuning.baselines import beta_grid, nelder_mead
 from redpar.verify.linear import beta_max_map
 from redpar.verify.singularity import certify_region, region_contains
-
-#: the module redpar.tuning.tune (the package attribute ``tune`` is the function)
-tune_mod = importlib.import_module("redpar.tuning.tune")
 
 #: Training: smooth friction, no quantisation (so that finite differences see the same smooth
 #: function the gradient differentiates), 0.15 s.
 TRAIN = sim.SimConfig(duration=0.15, substeps=2, friction="smooth", quantize=False)
 EVAL = sim.SimConfig(duration=0.4, substeps=4, friction="stick_slip")
-SPEC = ScenarioSpec(n_train=2, n_heldout=2, seed=3)
+SCENARIO_SPEC = ScenarioSpec(n_train=2, n_heldout=2, seed=3)
 #: the simulator's own loop, for the agreement checks (quantised encoders, as in deployment)
 SIM_CHECK = sim.SimConfig(duration=0.1, substeps=2, friction="smooth", quantize=True)
 
 
 @pytest.fixture(scope="module")
 def problem():
-    return make_problem(SPEC, space="full", train_config=TRAIN, eval_config=EVAL)
+    return make_problem(SCENARIO_SPEC, space="full", train_config=TRAIN, eval_config=EVAL)
 
 
 # --------------------------------------------------------------------------- scenarios
@@ -365,6 +362,40 @@ def test_baselines_improve_on_reference(problem):
     assert grid.losses[i40] == pytest.approx(v0, rel=1e-12)  # β = 40 is the reference point
 
 
+def test_make_problem_perturbs_the_given_robot_and_plant(problem):
+    """The nominal robot and plant of make_problem reach the scenarios and the controller model."""
+    paper = RobotParams.paper()
+    robot = paper.replace(distal_mass=np.asarray(paper.distal_mass) * 1.5, end_effector_mass=0.1)
+    plant = PlantParams(drive=DriveParams().replace(rotor_inertia=2e-6),
+                        friction=FrictionParams().scaled(2.0))
+    pb = make_problem(SCENARIO_SPEC, space="full", train_config=TRAIN, eval_config=EVAL, robot=robot,
+                      plant=plant)
+    assert pb.robot is robot and pb.plant is plant and problem.robot.to_dict() == paper.to_dict()
+    # the controller's model: the given robot plus the given drive's reflected inertia N²J_m
+    np.testing.assert_allclose(np.asarray(pb.model.distal_mass), np.asarray(robot.distal_mass), rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(pb.model.actuator_inertia),
+                               np.asarray(robot.actuator_inertia) + 50.0 ** 2 * 2e-6, rtol=1e-12)
+    # every scenario scales the nominal values by its recorded draws (products of floats: 1e-12)
+    d = pb.scenarios.draws
+    n_tr = SCENARIO_SPEC.n_train
+    np.testing.assert_allclose(np.asarray(pb.scenarios.train.robot.distal_mass),
+                               np.asarray(robot.distal_mass)[None, :] * d["link_mass_scale"][:n_tr, 1],
+                               rtol=1e-12)
+    # the payload draw is added to the nominal (e.g. identified) payload
+    np.testing.assert_allclose(np.asarray(pb.scenarios.train.robot.end_effector_mass),
+                               0.1 + d["end_effector_mass"][:n_tr], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(pb.scenarios.heldout.plant.friction.coulomb),
+                               2.0 * 0.05 * d["friction_scale"][n_tr:, None] * np.ones(3), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(pb.scenarios.train.plant.drive.rotor_inertia),
+                               2e-6 * d["rotor_inertia_scale"][:n_tr], rtol=1e-12)
+    # the same seed draws the same poses: only the nominal values changed
+    np.testing.assert_array_equal(d["target"], problem.scenarios.draws["target"])
+    with pytest.raises(InvalidInputError):
+        make_problem(SCENARIO_SPEC, train_config=TRAIN, eval_config=EVAL, robot="paper")  # type: ignore[arg-type]
+    with pytest.raises(InvalidInputError):
+        make_problem(SCENARIO_SPEC, train_config=TRAIN, eval_config=EVAL, plant=FrictionParams())  # type: ignore[arg-type]
+
+
 # --------------------------------------------------------------------------- sharding
 
 
@@ -417,13 +448,23 @@ def test_cli_tune_writes_outputs(tmp_path: Path, problem, monkeypatch):
     for png in ("loss_curve.png", "trajectories.png", "heldout_errors.png"):
         assert (out / png).stat().st_size > 1000
     assert run["method"] == "adam"
-    # the L-BFGS tuner through the same command and files
+    assert run["nominal"]["friction"]["coulomb"] == pytest.approx([0.05] * 3, rel=1e-12)  # the default plant
+    # the L-BFGS tuner through the same command and files, on the plant of a parameter file
+    lab = tmp_path / "lab.toml"
+    lab.write_text("[friction]\ncoulomb = [0.07, 0.06, 0.08]\nviscous = [0.02, 0.02, 0.02]\n"
+                   "[drive]\nrotor_inertia = 1.5e-6\n")
     rc = cli_main(["tune", "--out", str(out), "--budget", "3", "--seed", "1", "--n-train", "2",
-                   "--n-heldout", "2", "--train-duration", "0.15", "--no-progress", "--method", "lbfgs"])
+                   "--n-heldout", "2", "--train-duration", "0.15", "--no-progress", "--method", "lbfgs",
+                   "--params", str(lab)])
     assert rc == 0
     run = json.loads((out / "tuning.json").read_text())
     assert run["method"] == "lbfgs" and "L-BFGS" in run["optimiser"] and len(run["history"]) == 3
     assert run["best_train_loss"] == min(h["loss"] for h in run["history"] if h["accepted"])
+    # the file's friction is the nominal the scenarios scale (exact: a product of two floats)
+    assert run["nominal"]["friction"]["coulomb"] == pytest.approx([0.07, 0.06, 0.08], rel=1e-12)
+    assert run["nominal"]["drive"]["rotor_inertia"] == pytest.approx(1.5e-6, rel=1e-12)
+    assert cli_main(["tune", "--out", str(out), "--params", str(tmp_path / "missing.toml")]) == 3
+    assert cli_main(["tune", "--out", str(out), "--mode", "1,2,1"]) == 3  # not a working mode
     assert cli_main(["tune", "--out", str(out), "--budget", "0"]) == 3
     assert cli_main(["tune", "--out", str(out), "--method", "newton"]) == 2
 

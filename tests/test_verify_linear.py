@@ -1,4 +1,4 @@
-"""Linear analysis of the sampled loops and the chattering limit β_max (issue 3, SPEC.md §6)."""
+"""Linear analysis of the sampled loops and the chattering limit β_max (docs/model.md §6)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Singularity margins, the certified region (soundness), sharding and redundancy (issue 3)."""
+"""Singularity margins, the certified region (soundness), sharding and redundancy."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Deployment: the exported controller artifact and the 1 kHz loop for the lab PC (issue 6).
+"""Deployment: the exported controller artifact and the 1 kHz loop for the lab PC.
 
 - :mod:`~redpar.deploy.artifact`: versioned, schema-validated, hashed JSON artifact (``redpar export``).
 - :mod:`~redpar.deploy.model_np`, :mod:`~redpar.deploy.estimator`, :mod:`~redpar.deploy.controller`: the
@@ -6,9 +6,10 @@
   :mod:`redpar.model_jax`.
 - :mod:`~redpar.deploy.board`: the ``Board`` protocol; :mod:`~redpar.deploy.sim_board` (``SimBoard``) and
   :mod:`~redpar.deploy.comedi_board` (``ComediBoard``, Sensoray 626 via Comedi).
-- :mod:`~redpar.deploy.loop`: the real-time loop with safety, watchdog and logging;
-  :mod:`~redpar.deploy.log` the memory-mapped per-tick log; :mod:`~redpar.deploy.runner` one run with
-  ``summary.json`` and plots (``redpar deploy``).
+- :mod:`~redpar.deploy.loop`: the real-time loop (start, arm, tick, stop) with safety, watchdog and
+  logging; :mod:`~redpar.deploy.log` the memory-mapped per-tick log; :mod:`~redpar.deploy.runner` one run
+  with ``summary.json`` and plots (``redpar deploy``), under the output folder's
+  :mod:`~redpar.deploy.runlock` lock.
 """
 
 from __future__ import annotations
@@ -29,12 +30,14 @@ from .clock import RealClock as RealClock
 from .clock import VirtualClock as VirtualClock
 from .comedi_board import ComediBoard as ComediBoard
 from .controller import DacCodec as DacCodec
+from .controller import LoopController as LoopController
 from .controller import TickController as TickController
 from .estimator import EncoderDecoder as EncoderDecoder
 from .estimator import VelocityFilter as VelocityFilter
 from .estimator import unwrap_delta as unwrap_delta
 from .log import COLUMNS as COLUMNS
 from .log import TickLog as TickLog
+from .log import TickRecord as TickRecord
 from .log import read_log as read_log
 from .loop import SHUTDOWN as SHUTDOWN
 from .loop import LoopConfig as LoopConfig
@@ -44,6 +47,8 @@ from .model_np import ScalarModel as ScalarModel
 from .region import Region as Region
 from .region import certified_cells as certified_cells
 from .region import conservative_disc as conservative_disc
+from .runlock import RunLock as RunLock
+from .runlock import RunLocked as RunLocked
 from .runner import deploy as deploy
 from .runner import summarize as summarize
 from .safety import FLAG_NAMES as FLAG_NAMES
@@ -66,14 +71,18 @@ __all__ = [
     "EncoderDecoder",
     "HardwareProfile",
     "LoopConfig",
+    "LoopController",
     "LoopResult",
     "RealClock",
     "Region",
+    "RunLock",
+    "RunLocked",
     "SafetyLimits",
     "ScalarModel",
     "SimBoard",
     "TickController",
     "TickLog",
+    "TickRecord",
     "VelocityFilter",
     "VirtualClock",
     "Watchdog",

@@ -22,10 +22,51 @@ Layout (``schema_version`` 1; :data:`ARTIFACT_SCHEMA` is the JSON Schema, valida
   every other field (``json.dumps(sort_keys=True, separators=(",", ":"), ensure_ascii=True,
   allow_nan=False)``; Python's float repr round-trips exactly, so the hash survives a load/save cycle).
 
+- ``allowed_unsafe`` (optional): the envelope fields the export was told to accept (below).
+
 :func:`load_artifact` refuses — with :class:`~redpar.errors.ArtifactError` (CLI exit 4) — a file that is
 not JSON, fails the schema, has another ``schema_version``, whose hash does not match (tampered), whose
-parameters are invalid, whose target lies outside its region, or whose geometry/calibration differs from
+parameters are invalid, that lies outside the safe envelope, or whose geometry/calibration differs from
 the hardware profile.
+
+The safe envelope
+-----------------
+A valid hash says the file is what was exported, not that its values are safe to run.
+:func:`load_artifact` and :func:`build_artifact` (``redpar export``) check every value below; outside its
+bound the artifact is refused naming the field and the bound, unless the field is named in
+``allow_unsafe`` (``--allow-unsafe FIELD``, repeatable), which turns the refusal into a warning recorded
+in :attr:`ControllerArtifact.allowed_unsafe` (and the run's ``summary.json``).  T is ``sample_period_s``,
+f_c the estimator's ``cutoff_hz``, τ̄_i = min(``limits.torque_nm``_i, ``dac_range_v``·``torque_per_volt``_i)
+the torque the controller may command.  Each entry: field — bound — reason.
+
+- ``beta`` — β_a ≤ (1 − 0.1)·β_max,a, β_max the sampled SMC loop's stability (chattering) limit of
+  :func:`redpar.verify.linear.beta_max_map` with the tuner's margin 0.1, least over a 0.02 m grid of the
+  region and the target, no computation delay, the artifact's model and T — inside its boundary layer
+  tanh(βs) is a high-gain loop that chatters above β_max; the deploy loop writes in the tick it reads, and
+  the model without rotor inertia is the conservative plant (inertia raises the limit).
+- ``lam`` — Λ_a ≤ min(½·2π·f_c, 0.1/T) — the surface s = Λe + ė is built from the filtered velocity: Λ
+  well below the filter's bandwidth (≤ 27° of lag at Λ) and a surface time constant of ≥ 10 samples.
+- ``k`` — K_a ≤ min over the region (2 mm grid and its boundary) of min_i τ̄_i / ‖P_i(q)‖, P(q) (3, 2) the
+  minimum-norm distribution (17)–(18) — a switching force of size K is then deliverable in every direction
+  at every pose of the region: the torque limit clips transients, never the switching term itself.
+- ``estimator.cutoff_hz`` — f_c ≤ 1/(2T) — a filter above the Nyquist frequency does not filter.
+- ``limits.task_speed_m_s`` — ≤ 2 mm / T (2 m/s at 1 kHz) — the guards run once per tick; at the limit the
+  end point moves at most 2 mm (two finest certified cells) between two checks.
+- ``limits.closure_residual_m`` — l1·2π/(cpr·N) ≤ r ≤ 5 mm — below one encoder count at the elbow it
+  trips on quantisation; above 5 mm a slipped encoder moves the believed pose that far unnoticed.
+- ``limits.min_sin_alpha`` — ≥ the region's certified margin min|sin α| — the singularity trip backs up
+  the region guard exactly where the certificate ends.
+- ``limits.stale_after_s`` — T ≤ s ≤ min(``limits.watchdog_s``, 200 ms) — below one period every sample
+  is stale; above the watchdog timeout the watchdog acts first.
+- ``limits.max_stale_reads`` — n·T ≤ ``limits.watchdog_s`` — more stale ticks than fit in one watchdog
+  timeout never trip before the watchdog.
+- ``limits.watchdog_s`` — max(2 ms, 3 T) ≤ w ≤ 200 ms — shorter fires on scheduler jitter and the
+  watchdog's own polling (timeout/5); longer is slower than a person at the emergency stop.
+- ``region`` — inside the certified singularity-free region of the robot
+  (:func:`~redpar.deploy.region.certified_cells`) at the margins the region states (defaults 0.3, at
+  least ``redpar verify``'s 0.1), checked every half finest cell (0.5 mm) and along its boundary — the
+  model, the distribution and every bound above hold only there.
+- ``target`` — inside the region — otherwise the loop trips when it arrives.
 """
 
 from __future__ import annotations
@@ -33,6 +74,7 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +84,7 @@ import jsonschema
 import numpy as np
 
 from .. import __version__
-from ..errors import ArtifactError, ParameterError, RedparError
+from ..errors import ArtifactError, InvalidInputError, ParameterError, RedparError
 from ..params import DriveParams, RobotParams, SMCGains
 from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
 from .estimator import COUNTER_BITS
@@ -51,12 +93,19 @@ from .safety import SafetyLimits
 
 __all__ = [
     "ARTIFACT_SCHEMA",
+    "BETA_MARGIN",
     "SCHEMA_VERSION",
+    "UNSAFE_FIELDS",
     "ControllerArtifact",
+    "EnvelopeViolation",
     "HardwareProfile",
+    "apply_envelope",
     "build_artifact",
     "canonical_json",
+    "check_allow_unsafe",
     "content_hash",
+    "envelope_bounds",
+    "envelope_violations",
     "gains_from_file",
     "load_artifact",
     "save_artifact",
@@ -64,6 +113,44 @@ __all__ = [
 
 #: Version of the artifact layout; loading any other version is refused.
 SCHEMA_VERSION = 1
+
+#: The guarded fields of the safe envelope, as named by ``allow_unsafe`` / ``--allow-unsafe FIELD``.
+UNSAFE_FIELDS: tuple[str, ...] = (
+    "beta",
+    "lam",
+    "k",
+    "estimator.cutoff_hz",
+    "limits.task_speed_m_s",
+    "limits.closure_residual_m",
+    "limits.min_sin_alpha",
+    "limits.stale_after_s",
+    "limits.max_stale_reads",
+    "limits.watchdog_s",
+    "region",
+    "target",
+)
+#: Relative margin kept below the sampled loop's chattering limit: β ≤ (1 − margin)·β_max.  It is the tuner's
+#: (:attr:`redpar.tuning.objective.LossWeights.beta_margin`); a test keeps the two equal.
+BETA_MARGIN: float = 0.1
+#: β_max is evaluated on the nodes of a grid of this side over the region (the grid of ``redpar verify``'s
+#: β_max map) and at the target [m].
+BETA_GRID_M: float = 0.02
+#: The torque reserve behind K is evaluated on a grid of this side and along the region's boundary [m].
+FORCE_GRID_M: float = 2.0e-3
+#: Λ·T at most this: the sliding surface's time constant 1/Λ spans at least ten samples.
+LAM_T_MAX: float = 0.1
+#: Λ at most this fraction of the velocity estimator's bandwidth 2π·f_c (≤ 27° of filter lag at Λ).
+LAM_CUTOFF_FRACTION: float = 0.5
+#: The end point moves at most this far between two guard checks at the speed limit [m].
+SPEED_STEP_MAX_M: float = 2.0e-3
+#: Largest closure-residual limit [m]: a slipped encoder may not move the believed pose further unnoticed.
+CLOSURE_MAX_M: float = 5.0e-3
+#: Watchdog timeout range [s] and its least number of sample periods.
+WATCHDOG_MIN_S: float = 2.0e-3
+WATCHDOG_MAX_S: float = 0.2
+WATCHDOG_MIN_PERIODS: int = 3
+#: Margins assumed for a region that states none (those of :func:`default_region`).
+DEFAULT_REGION_MARGINS: dict[str, float] = {"min_sin_alpha": 0.3, "min_sigma_min_u": 0.3}
 
 _NUM = {"type": "number"}
 _POS = {"type": "number", "exclusiveMinimum": 0}
@@ -162,10 +249,25 @@ ARTIFACT_SCHEMA: dict[str, Any] = {
                     "source": {"type": "string"},
                 }
             ),
+            "allowed_unsafe": {"type": "array", "items": {"enum": list(UNSAFE_FIELDS)}, "uniqueItems": True},
             "content_hash": _obj(
                 {"algorithm": {"const": "sha256"}, "value": {"type": "string", "pattern": "^[0-9a-f]{64}$"}}
             ),
-        }
+        },
+        required=[
+            "schema_version",
+            "artifact",
+            "redpar_version",
+            "created_utc",
+            "controller",
+            "robot",
+            "sample_period_s",
+            "calibration",
+            "estimator",
+            "limits",
+            "region",
+            "content_hash",
+        ],
     ),
 }
 
@@ -212,6 +314,10 @@ class ControllerArtifact:
     counter_bits: int
     gains_source: str
     doc: Mapping[str, Any]
+    #: Envelope fields whose refusal this load/build downgraded to a warning (``allow_unsafe``), sorted.
+    allowed_unsafe: tuple[str, ...] = ()
+    #: One line per downgraded refusal (the field, its value and the bound).
+    envelope_warnings: tuple[str, ...] = ()
 
     @property
     def content_hash(self) -> str:
@@ -220,6 +326,343 @@ class ControllerArtifact:
     @property
     def sample_period(self) -> float:
         return float(self.drive.sample_period)
+
+
+# --------------------------------------------------------------------------- the safe envelope
+
+
+@dataclass(frozen=True)
+class EnvelopeViolation:
+    """A value outside the safe envelope: the field (one of :data:`UNSAFE_FIELDS`) and why."""
+
+    field: str
+    message: str
+
+
+def check_allow_unsafe(fields: Any) -> tuple[str, ...]:
+    """The sorted, de-duplicated ``allow_unsafe`` names; an unknown name raises
+    :class:`~redpar.errors.InvalidInputError` (CLI exit 3) listing the known ones."""
+    if isinstance(fields, str):
+        fields = (fields,)
+    out = set()
+    for f in fields:
+        if f not in UNSAFE_FIELDS:
+            raise InvalidInputError(f"--allow-unsafe: unknown field {f!r}; one of {', '.join(UNSAFE_FIELDS)}")
+        out.add(str(f))
+    return tuple(sorted(out))
+
+
+def _fmt(v: Any) -> str:
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    text = ", ".join(f"{x:.4g}" for x in a)
+    return text if a.size == 1 else f"[{text}]"
+
+
+def _region_margins(region: Region) -> tuple[float, float]:
+    m = {**DEFAULT_REGION_MARGINS, **{k: float(v) for k, v in region.margins.items()}}
+    return float(m["min_sin_alpha"]), float(m["min_sigma_min_u"])
+
+
+def _certified(robot: RobotParams, eps_sin: float, eps_u: float) -> Region:
+    from .region import certified_cells
+
+    return certified_cells(robot, eps_sin, eps_u)
+
+
+_MIN_NORM_COLUMNS: Any = None
+
+
+def _min_norm_columns(robot: RobotParams, points: np.ndarray) -> np.ndarray:
+    """The minimum-norm distribution (17)–(18) as a matrix at each of ``points`` (n, 2) [m]: (n, 3, 2),
+    column a the joint torques [N·m] that deliver a unit task force [N] along axis a
+    (:func:`redpar.model_jax.min_norm_distribution`).  Padded to a power of two so that the jitted map
+    compiles for few shapes."""
+    global _MIN_NORM_COLUMNS
+    import jax
+    import jax.numpy as jnp
+
+    from .. import model_jax as mj
+
+    if _MIN_NORM_COLUMNS is None:
+
+        def cols(p: RobotParams, q: Any) -> Any:
+            jac = mj.jacobian_active(p, q)
+            return jnp.stack(
+                [
+                    mj.min_norm_distribution(jac, jnp.array([1.0, 0.0])),
+                    mj.min_norm_distribution(jac, jnp.array([0.0, 1.0])),
+                ],
+                axis=-1,
+            )
+
+        _MIN_NORM_COLUMNS = jax.jit(jax.vmap(cols, in_axes=(None, 0)))
+    n = len(points)
+    size = 1 << max(6, (n - 1).bit_length())
+    padded = np.concatenate([points, np.repeat(points[:1], size - n, axis=0)])
+    return np.asarray(_MIN_NORM_COLUMNS(robot, jnp.asarray(padded)))[:n]
+
+
+def _beta_limit(robot: RobotParams, gains: SMCGains, points: np.ndarray, sample_period: float) -> np.ndarray:
+    """The per-axis chattering limit (2,) [s/m]: the slopes β_a·s with s the least factor over ``points`` by
+    which β may be scaled before the sampled SMC loop loses stability.
+
+    The loop depends on K and β only through K_aβ_a inside the boundary layer, so the gain set
+    (Λ, K_aβ_a, β = 1) has the same linearisation and :func:`redpar.verify.linear.beta_max_map` on it
+    returns s directly (the definition ``redpar verify`` reports as ``beta_max``).  No computation delay:
+    the deploy loop writes the torque in the tick it reads the encoders; the plant is the artifact's own
+    model (no extra rotor inertia, which would only raise the limit)."""
+    from ..verify.linear import beta_max_map
+
+    kb = np.asarray(gains.k, float) * np.asarray(gains.beta, float)
+    equiv = SMCGains(lam=np.asarray(gains.lam, float), k=kb, beta=1.0)
+    s = beta_max_map(
+        robot,
+        equiv,
+        points,
+        plant=robot,
+        delay_samples=0,
+        sample_period=sample_period,
+        rtol=1e-5,
+        beta_lo=1e-3,
+        beta_hi=1e3,
+    )
+    return float(np.min(s)) * np.asarray(gains.beta, float)
+
+
+_ENVELOPE_CACHE: dict[str, tuple[list[EnvelopeViolation], dict[str, tuple[Any, Any]]]] = {}
+
+
+def envelope_violations(doc: Mapping[str, Any]) -> list[EnvelopeViolation]:
+    """Every value of a (schema-valid, parameter-valid) artifact document outside the safe envelope.
+
+    The envelope (the table in the module docstring and ``docs/artifact.md``): β below the sampled
+    loop's chattering limit with :data:`BETA_MARGIN`; Λ below the estimator's bandwidth and the
+    sampling rate; K within the force the torque limits deliver through the minimum-norm distribution
+    everywhere in the region; the estimator's cutoff below Nyquist; the speed, closure, singularity,
+    staleness and watchdog limits in their ranges; the region inside the certified singularity-free
+    region of the artifact's robot at the margins it states; the target inside the region.  Runs JAX
+    and the linear analysis (export/load time only); cached by content."""
+    return list(_envelope_cached(doc)[0])
+
+
+def envelope_bounds(doc: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """The bounds (lower, upper) of each field of :data:`UNSAFE_FIELDS` with a numeric bound, for the document
+    ``doc`` (per-axis (2,) arrays for ``beta``, ``lam``, ``k``; ``None`` where a side is unbounded)."""
+    return dict(_envelope_cached(doc)[1])
+
+
+def _envelope_cached(doc: Mapping[str, Any]) -> tuple[list[EnvelopeViolation], dict[str, tuple[Any, Any]]]:
+    key = hashlib.sha256(
+        canonical_json(
+            {
+                k: doc[k]
+                for k in (
+                    "controller",
+                    "robot",
+                    "sample_period_s",
+                    "calibration",
+                    "estimator",
+                    "limits",
+                    "region",
+                )
+            }
+        ).encode("ascii")
+    ).hexdigest()
+    if key not in _ENVELOPE_CACHE:
+        if len(_ENVELOPE_CACHE) >= 64:
+            _ENVELOPE_CACHE.pop(next(iter(_ENVELOPE_CACHE)))
+        _ENVELOPE_CACHE[key] = _envelope(doc)
+    return _ENVELOPE_CACHE[key]
+
+
+def _envelope(doc: Mapping[str, Any]) -> tuple[list[EnvelopeViolation], dict[str, tuple[Any, Any]]]:
+    robot = RobotParams.from_dict(doc["robot"])
+    drive = _drive_from_doc(doc)
+    gains = _as_gains(doc["controller"]["gains"], "controller.gains")
+    limits = SafetyLimits.from_dict(doc["limits"])
+    region = Region.from_dict(doc["region"])
+    tx, ty = (float(v) for v in doc["controller"]["target_m"])
+    period = float(doc["sample_period_s"])
+    cutoff = float(doc["estimator"]["cutoff_hz"])
+    lam, k = np.asarray(gains.lam, float), np.asarray(gains.k, float)
+    bad: list[EnvelopeViolation] = []
+    bounds: dict[str, tuple[Any, Any]] = {}
+
+    def refuse(field: str, msg: str) -> None:
+        bad.append(EnvelopeViolation(field, f"{field}: {msg}"))
+
+    # -- timing and estimator limits (closed form)
+    wd_lo = max(WATCHDOG_MIN_S, WATCHDOG_MIN_PERIODS * period)
+    bounds["limits.watchdog_s"] = (wd_lo, WATCHDOG_MAX_S)
+    stale_hi = min(limits.watchdog_s, WATCHDOG_MAX_S)
+    bounds["limits.stale_after_s"] = (period, stale_hi)
+    bounds["limits.max_stale_reads"] = (1, int(limits.watchdog_s / period * (1 + 1e-12)))
+    if not (wd_lo <= limits.watchdog_s <= WATCHDOG_MAX_S):
+        refuse(
+            "limits.watchdog_s",
+            f"{_fmt(limits.watchdog_s)} s is outside [{_fmt(wd_lo)}, {_fmt(WATCHDOG_MAX_S)}] s "
+            f"(at least {WATCHDOG_MIN_S * 1e3:g} ms and {WATCHDOG_MIN_PERIODS} sample periods, at most "
+            f"{WATCHDOG_MAX_S * 1e3:g} ms)",
+        )
+    if not (period <= limits.stale_after_s <= stale_hi):
+        refuse(
+            "limits.stale_after_s",
+            f"{_fmt(limits.stale_after_s)} s is outside [{_fmt(period)}, "
+            f"{_fmt(stale_hi)}] s (one sample period to the watchdog timeout, at most "
+            f"{WATCHDOG_MAX_S * 1e3:g} ms)",
+        )
+    if limits.max_stale_reads * period > limits.watchdog_s * (1 + 1e-12):
+        refuse(
+            "limits.max_stale_reads",
+            f"{limits.max_stale_reads} stale reads span "
+            f"{_fmt(limits.max_stale_reads * period)} s > the watchdog timeout {_fmt(limits.watchdog_s)} s "
+            f"(at most {int(limits.watchdog_s / period + 1e-9)} at T = {_fmt(period)} s)",
+        )
+    v_max = SPEED_STEP_MAX_M / period
+    bounds["limits.task_speed_m_s"] = (None, v_max)
+    if limits.task_speed_m_s > v_max:
+        refuse(
+            "limits.task_speed_m_s",
+            f"{_fmt(limits.task_speed_m_s)} m/s > {_fmt(v_max)} m/s "
+            f"({SPEED_STEP_MAX_M * 1e3:g} mm per sample period)",
+        )
+    enc_step = 2.0 * math.pi / (float(drive.encoder_cpr) * float(drive.gear_ratio))
+    res_lo = float(robot.proximal_length) * enc_step
+    bounds["limits.closure_residual_m"] = (res_lo, CLOSURE_MAX_M)
+    if not (res_lo <= limits.closure_residual_m <= CLOSURE_MAX_M):
+        refuse(
+            "limits.closure_residual_m",
+            f"{_fmt(limits.closure_residual_m)} m is outside "
+            f"[{_fmt(res_lo)}, {_fmt(CLOSURE_MAX_M)}] m (one encoder count at the elbow, l1·2π/(cpr·N), "
+            f"to {CLOSURE_MAX_M * 1e3:g} mm)",
+        )
+    nyquist = 0.5 / period
+    bounds["estimator.cutoff_hz"] = (None, nyquist)
+    if cutoff > nyquist:
+        refuse("estimator.cutoff_hz", f"{_fmt(cutoff)} Hz > the Nyquist frequency {_fmt(nyquist)} Hz")
+    lam_max = min(LAM_CUTOFF_FRACTION * 2.0 * math.pi * cutoff, LAM_T_MAX / period)
+    bounds["lam"] = (None, np.full(2, lam_max))
+    if np.any(lam > lam_max):
+        refuse(
+            "lam",
+            f"Λ = {_fmt(lam)} 1/s > {_fmt(lam_max)} 1/s = min({LAM_CUTOFF_FRACTION:g}·2π·f_c, "
+            f"{LAM_T_MAX:g}/T) (f_c = {_fmt(cutoff)} Hz, T = {_fmt(period)} s)",
+        )
+
+    # -- region, target and the certified region's margin
+    eps_sin, eps_u = _region_margins(region)
+    bounds["limits.min_sin_alpha"] = (eps_sin, None)
+    if limits.min_sin_alpha < eps_sin:
+        refuse(
+            "limits.min_sin_alpha",
+            f"{_fmt(limits.min_sin_alpha)} < the region's certified margin min|sin α| ≥ {_fmt(eps_sin)}",
+        )
+    from ..verify.singularity import DEFAULT_EPS_SIN, DEFAULT_EPS_U
+
+    cert: Region | None = None
+    if not (DEFAULT_EPS_SIN <= eps_sin < 1.0 and DEFAULT_EPS_U <= eps_u < 1.0):
+        refuse(
+            "region",
+            f"its margins min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)} are outside "
+            f"[{_fmt(DEFAULT_EPS_SIN)}, 1) × [{_fmt(DEFAULT_EPS_U)}, 1) (redpar verify's thresholds)",
+        )
+    else:
+        try:
+            cert = _certified(robot, eps_sin, eps_u)
+        except RedparError as exc:
+            refuse("region", f"no certified region at its margins ({exc})")
+    region_ok = cert is not None
+    rb = region.bounds()
+    cb = cert.bounds() if cert is not None else rb
+    tol = 1e-9
+    if cert is None:
+        pass
+    elif rb[0] < cb[0] - tol or rb[1] < cb[1] - tol or rb[2] > cb[2] + tol or rb[3] > cb[3] + tol:
+        region_ok = False
+        refuse(
+            "region",
+            f"{region.shape} region spans x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, "
+            f"{_fmt(rb[3])}] m, beyond the certified region (x [{_fmt(cb[0])}, {_fmt(cb[2])}], "
+            f"y [{_fmt(cb[1])}, {_fmt(cb[3])}] m; min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)})",
+        )
+    elif cert is not None:
+        step = 0.5 * float(cert.params["grid_m"])
+        pts = region.sample_points(step)
+        out = pts[~cert.contains_many(pts)]
+        if len(out):
+            region_ok = False
+            refuse(
+                "region",
+                f"{len(out)} of {len(pts)} points sampled every {_fmt(step)} m leave the certified "
+                f"region (min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)}), e.g. {_fmt(out[0])} m",
+            )
+    if not region.contains(tx, ty):
+        refuse("target", f"{_fmt([tx, ty])} m lies outside the artifact's region ({region.shape})")
+
+    # -- gains against the region's poses (inside the certified region only: elsewhere the model is singular)
+    if cert is None:
+        force_pts = beta_pts = np.zeros((0, 2))
+    elif region_ok:
+        force_pts = region.sample_points(FORCE_GRID_M)
+        beta_pts = region.sample_points(BETA_GRID_M, boundary=False)
+    else:
+        force_pts = cert.sample_points(FORCE_GRID_M)
+        force_pts = force_pts[region.contains_many(force_pts)] if len(force_pts) else force_pts
+        beta_pts = force_pts[:: max(1, len(force_pts) // 256)]
+    target_ok = cert is not None and cert.contains(tx, ty)
+    if target_ok:
+        beta_pts = np.concatenate([np.array([[tx, ty]]), beta_pts.reshape(-1, 2)])
+        force_pts = np.concatenate([np.array([[tx, ty]]), force_pts.reshape(-1, 2)])
+    if len(force_pts):
+        full_scale = float(drive.dac_range_v) * np.asarray(drive.torque_per_volt, float)
+        tau = np.minimum(np.asarray(limits.torque_nm, float), full_scale)
+        cols = _min_norm_columns(robot, force_pts)  # (n, 3, 2)
+        reserve = float(np.min(tau[None, :] / np.linalg.norm(cols, axis=-1)))
+        bounds["k"] = (None, np.full(2, reserve))
+        if np.any(k > reserve):
+            refuse(
+                "k",
+                f"K = {_fmt(k)} N > {_fmt(reserve)} N, the task force the torque limits "
+                f"{_fmt(tau)} N·m deliver in every direction through the minimum-norm distribution at the "
+                f"worst of {len(force_pts)} poses of the region",
+            )
+        margin = BETA_MARGIN
+        limit = _beta_limit(robot, gains, beta_pts, period)
+        beta = np.asarray(gains.beta, float)
+        bounds["beta"] = (None, (1.0 - margin) * limit)
+        if np.any(beta > (1.0 - margin) * limit):
+            refuse(
+                "beta",
+                f"β = {_fmt(beta)} s/m > (1 − {margin:g})·β_max = {_fmt((1.0 - margin) * limit)} s/m "
+                f"(β_max = {_fmt(limit)} s/m: the sampled loop's chattering limit, least over "
+                f"{len(beta_pts)} poses of the region, no computation delay, T = {_fmt(period)} s)",
+            )
+    else:
+        refuse(
+            "beta", "no pose of the region lies in the certified region: the chattering limit is undefined"
+        )
+        refuse("k", "no pose of the region lies in the certified region: the torque reserve is undefined")
+    return bad, bounds
+
+
+def apply_envelope(
+    doc: Mapping[str, Any], allow_unsafe: Any = (), source: str = "artifact"
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Check ``doc`` against the safe envelope (:func:`envelope_violations`).  A violation of a field in
+    ``allow_unsafe`` becomes a warning; any other raises :class:`~redpar.errors.ArtifactError` (CLI exit 4)
+    naming every refused field and its bound.  Returns (the allowed fields, the warnings)."""
+    allowed = check_allow_unsafe(allow_unsafe)
+    found = envelope_violations(doc)
+    refused = [v for v in found if v.field not in allowed]
+    if refused:
+        raise ArtifactError(
+            f"{source}: outside the safe envelope: "
+            + "; ".join(v.message for v in refused)
+            + " (--allow-unsafe "
+            + " --allow-unsafe ".join(dict.fromkeys(v.field for v in refused))
+            + " overrides, for experiments)"
+        )
+    return allowed, tuple(f"{source}: unsafe (allowed): {v.message}" for v in found)
 
 
 def _drive_from_doc(doc: Mapping[str, Any]) -> DriveParams:
@@ -276,23 +719,27 @@ def build_artifact(
     velocity_cutoff_hz: float = DEFAULT_VELOCITY_CUTOFF_HZ,
     gains_source: str = "paper",
     created_utc: str | None = None,
+    allow_unsafe: Any = (),
 ) -> ControllerArtifact:
     """Assemble, hash and validate an artifact (the paper's robot, default drives and paper gains by default).
 
     ``region`` defaults to :func:`default_region` (the verification package's certified region when it
     provides one, else :func:`~redpar.deploy.region.conservative_disc`); ``limits`` defaults to the drive's
-    torque limits and :class:`SafetyLimits`' defaults with ``min_sin_alpha`` two thirds of the region's
-    margin.
+    torque limits and :class:`SafetyLimits`' defaults with ``min_sin_alpha`` the region's certified margin
+    and ``stale_after_s`` three sample periods.  The artifact must lie in the safe envelope (module
+    docstring) except for the fields named in ``allow_unsafe`` (:data:`UNSAFE_FIELDS`; recorded in the
+    document as ``allowed_unsafe``).  Raises ArtifactError (outside the envelope) or InvalidInputError (an
+    unknown field name).
     """
+    allowed = check_allow_unsafe(allow_unsafe)
     robot = RobotParams.paper() if robot is None else robot
     drive = DriveParams() if drive is None else drive
     gains = SMCGains.paper() if gains is None else gains
     region = default_region(robot) if region is None else region
     if limits is None:
-        margin = float(region.margins.get("min_sin_alpha", 0.3))
         limits = SafetyLimits(
             torque_nm=tuple(np.asarray(drive.torque_limit, float).tolist()),
-            min_sin_alpha=round(2.0 * margin / 3.0, 6),
+            min_sin_alpha=_region_margins(region)[0],
             stale_after_s=3.0 * float(drive.sample_period),
         )
     created = created_utc or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
@@ -328,8 +775,10 @@ def build_artifact(
         "limits": limits.to_dict(),
         "region": region.to_dict(),
     }
+    if allowed:
+        doc["allowed_unsafe"] = list(allowed)
     doc["content_hash"] = {"algorithm": "sha256", "value": content_hash(doc)}
-    return artifact_from_doc(doc)
+    return artifact_from_doc(doc, allow_unsafe=allowed, source="export")
 
 
 def default_region(robot: RobotParams, eps_sin: float = 0.3, eps_u: float = 0.3) -> Region:
@@ -346,11 +795,17 @@ def default_region(robot: RobotParams, eps_sin: float = 0.3, eps_u: float = 0.3)
 
 
 def artifact_from_doc(
-    doc: Mapping[str, Any], hardware: HardwareProfile | None = None, source: str = "artifact"
+    doc: Mapping[str, Any],
+    hardware: HardwareProfile | None = None,
+    source: str = "artifact",
+    allow_unsafe: Any = (),
 ) -> ControllerArtifact:
-    """Validate a parsed document (schema version, schema, hash, parameters, region, hardware) and build the
-    :class:`ControllerArtifact`.  Raises :class:`~redpar.errors.ArtifactError` naming ``source`` and the
-    reason."""
+    """Validate a parsed document (schema version, schema, hash, parameters, safe envelope, hardware) and
+    build the :class:`ControllerArtifact`.  Raises :class:`~redpar.errors.ArtifactError` naming ``source``
+    and the reason; ``allow_unsafe`` (:data:`UNSAFE_FIELDS`) turns those fields' envelope refusals into
+    :attr:`ControllerArtifact.envelope_warnings`.  The document's own ``allowed_unsafe`` list (what the export
+    allowed) grants nothing here: the hash is no signature."""
+    allowed = check_allow_unsafe(allow_unsafe)
     if not isinstance(doc, Mapping):
         raise ArtifactError(f"{source}: not a JSON object")
     ver = doc.get("schema_version")
@@ -378,11 +833,7 @@ def artifact_from_doc(
     except (ParameterError, ArtifactError, TypeError, KeyError) as exc:
         raise ArtifactError(f"{source}: invalid parameters: {exc}") from exc
     target = (float(doc["controller"]["target_m"][0]), float(doc["controller"]["target_m"][1]))
-    if not region.contains(*target):
-        raise ArtifactError(
-            f"{source}: target {list(target)} m lies outside the artifact's region "
-            f"({region.shape} {dict(region.params)})"
-        )
+    allowed, warns = apply_envelope(doc, allowed, source)
     art = ControllerArtifact(
         robot=robot,
         drive=drive,
@@ -394,6 +845,8 @@ def artifact_from_doc(
         counter_bits=int(doc["calibration"]["encoder"]["counter_bits"]),
         gains_source=str(doc["controller"]["gains_source"]),
         doc=dict(doc),
+        allowed_unsafe=allowed,
+        envelope_warnings=warns,
     )
     if hardware is not None:
         check_hardware(art, hardware, source)
@@ -456,8 +909,13 @@ def _reject_constant(name: str) -> Any:
     raise ValueError(f"non-finite number {name} is not allowed")
 
 
-def load_artifact(path: str | Path, hardware: HardwareProfile | None = None) -> ControllerArtifact:
-    """Read and validate an artifact file (see the module docstring).  Raises ArtifactError."""
+def load_artifact(
+    path: str | Path, hardware: HardwareProfile | None = None, allow_unsafe: Any = ()
+) -> ControllerArtifact:
+    """Read and validate an artifact file (see the module docstring); ``allow_unsafe`` as in
+    :func:`artifact_from_doc`.  Raises ArtifactError, or InvalidInputError for an unknown
+    ``allow_unsafe`` name."""
+    allowed = check_allow_unsafe(allow_unsafe)
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -470,7 +928,7 @@ def load_artifact(path: str | Path, hardware: HardwareProfile | None = None) -> 
     except ValueError as exc:
         raise ArtifactError(f"{path}: not valid JSON: {exc}") from exc
     try:
-        return artifact_from_doc(doc, hardware, str(path))
+        return artifact_from_doc(doc, hardware, str(path), allowed)
     except ArtifactError:
         raise
     except RedparError as exc:

@@ -2,25 +2,66 @@
 
 from __future__ import annotations
 
+import math
+import os
+import shutil
+import signal
 from pathlib import Path
 
 import click
 
-from .._cli_common import emit_json, load_sections, mode_option, params_option, parse_mode
-from ..errors import BoardError, InvalidInputError, SafetyTrip
+from .. import _signals
+from .._cli_common import (
+    check_number,
+    check_output_dir,
+    check_output_file,
+    closed_loop_xla,
+    emit_json,
+    load_sections,
+    mode_option,
+    params_option,
+    parse_mode,
+    parse_point,
+)
+from ..errors import EXIT_CODES, ArtifactError, BoardError, InvalidInputError, SafetyTrip, one_line
 from ..params import DriveParams, RobotParams, SMCGains
 
 __all__ = ["register"]
 
 
-def _parse_xy(text: str) -> tuple[float, float]:
+def _parse_channels(text: str, name: str) -> tuple[int, int, int]:
     try:
-        vals = tuple(float(t) for t in text.split(","))
+        vals = tuple(int(t) for t in text.split(","))
     except ValueError:
         vals = ()
-    if len(vals) != 2:
-        raise InvalidInputError(f"expected two comma-separated numbers x,y in metres, got {text!r}")
+    if len(vals) != 3 or not all(0 <= v <= 255 for v in vals):
+        raise InvalidInputError(f"{name}: expected three comma-separated channel numbers 0..255, got "
+                                f"{text!r:.80}")
     return vals  # type: ignore[return-value]
+
+
+def _gains_file(path: Path) -> SMCGains:
+    """``--gains FILE``: an input file like ``--params`` (errors are exit 3, naming the option)."""
+    from .artifact import gains_from_file
+
+    try:
+        return gains_from_file(path)
+    except RecursionError:
+        raise InvalidInputError(f"--gains {path}: not a gains file: JSON nested too deeply") from None
+    except ArtifactError as exc:
+        raise InvalidInputError(f"--gains: {exc}") from exc
+    except ValueError as exc:  # e.g. a number of more digits than Python converts
+        msg = one_line(str(exc))
+        raise InvalidInputError(f"--gains {path}: not a usable JSON gains file: {msg}") from exc
+
+
+def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) -> object:
+    from .artifact import load_artifact
+
+    try:
+        return load_artifact(path, hardware, allow_unsafe=allow_unsafe)  # type: ignore[arg-type]
+    except RecursionError:
+        raise ArtifactError(f"{path}: not an artifact: JSON nested too deeply") from None
 
 
 def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, DriveParams]:
@@ -29,6 +70,22 @@ def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, Drive
     if mode is not None:
         robot = robot.replace(working_mode=parse_mode(mode))
     return robot, sec.get("drive", DriveParams())
+
+
+#: ``--allow-unsafe FIELD`` (repeatable): downgrade that field's safe-envelope refusal to a warning.
+allow_unsafe_option = click.option(
+    "--allow-unsafe",
+    "allow_unsafe",
+    multiple=True,
+    metavar="FIELD",
+    help="Accept a value outside the artifact's safe envelope for FIELD (e.g. beta, limits.watchdog_s; "
+    "repeatable; for experiments: warned about and recorded).",
+)
+
+
+def _warn_unsafe(art: object) -> None:
+    for line in getattr(art, "envelope_warnings", ()):
+        click.echo(f"redpar: warning: {line}", err=True)
 
 
 @click.command("export")
@@ -65,6 +122,7 @@ def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, Drive
 )
 @params_option
 @mode_option
+@allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print a JSON summary of the artifact.")
 def export_cmd(
     gains_path: Path | None,
@@ -74,28 +132,43 @@ def export_cmd(
     region_kind: str,
     params: Path | None,
     mode: str | None,
+    allow_unsafe: tuple[str, ...],
     json_out: bool,
 ) -> None:
     """Export the SMC controller as a versioned, hashed JSON artifact for `redpar deploy`."""
+    closed_loop_xla()
     from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
-    from .artifact import build_artifact, gains_from_file, save_artifact
+    from .artifact import build_artifact, check_allow_unsafe, save_artifact
     from .region import certified_cells, conservative_disc
 
+    # every input is checked before any work, and nothing is written before all of them passed
+    check_allow_unsafe(allow_unsafe)  # an unknown FIELD is exit 3 before any work
+    xy = parse_point(target, "--target")
+    check_output_file(out)
     robot, drive = _hardware(params, mode)
     sec = load_sections(params)
+    cutoff = DEFAULT_VELOCITY_CUTOFF_HZ if velocity_cutoff_hz is None else velocity_cutoff_hz
+    nyquist = 0.5 / float(drive.sample_period)
+    check_number("--velocity-cutoff-hz", cutoff, 0.0, nyquist, lo_open=True, hi_open=True,
+                 unit="Hz (below the Nyquist frequency of the drive's sample period)")
     if gains_path is not None:
-        gains, source = gains_from_file(gains_path), f"file:{gains_path.name}"
+        gains, source = _gains_file(gains_path), f"file:{gains_path.name}"
     elif "smc" in sec:
         gains, source = sec["smc"], f"params:{params.name if params else ''}[smc]"
     else:
         gains, source = SMCGains.paper(), "paper (Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA)"
     region = certified_cells(robot) if region_kind == "certified" else conservative_disc(robot)
-    cutoff = DEFAULT_VELOCITY_CUTOFF_HZ if velocity_cutoff_hz is None else velocity_cutoff_hz
-    if not cutoff > 0:
-        raise InvalidInputError(f"--velocity-cutoff-hz must be > 0, got {cutoff}")
     art = build_artifact(
-        robot, drive, gains, _parse_xy(target), region=region, velocity_cutoff_hz=cutoff, gains_source=source
+        robot,
+        drive,
+        gains,
+        xy,
+        region=region,
+        velocity_cutoff_hz=cutoff,
+        gains_source=source,
+        allow_unsafe=allow_unsafe,
     )
+    _warn_unsafe(art)
     save_artifact(art, out)
     info = {
         "artifact": str(out),
@@ -162,6 +235,7 @@ def export_cmd(
 )
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @params_option
+@allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print the summary as JSON.")
 def deploy_cmd(
     artifact_path: Path,
@@ -180,67 +254,125 @@ def deploy_cmd(
     start: str | None,
     no_plots: bool,
     params: Path | None,
+    allow_unsafe: tuple[str, ...],
     json_out: bool,
 ) -> int:
     """Run the exported controller at 1 kHz on the simulated board or the Sensoray 626 (Comedi)."""
-    from .artifact import HardwareProfile, load_artifact
-    from .loop import LoopConfig
+    closed_loop_xla()
+    from .artifact import HardwareProfile
+    from .log import RECORD_BYTES
+    from .loop import MAX_DURATION_S, LoopConfig
     from .runner import deploy
 
-    if not (duration > 0):
-        raise InvalidInputError(f"--duration must be > 0 s, got {duration}")
+    # every input is checked before any file is created and before the board is touched
+    check_number("--duration", duration, 0.0, MAX_DURATION_S, lo_open=True, unit="s")
+    check_number("--spin-us", spin_us, 0.0, None, unit="µs")
+    if cpu is not None:
+        check_number("--cpu", cpu, 0, (os.cpu_count() or 1) - 1)
+    check_number("--ao-subdevice", ao_subdevice, 0, 255)
+    check_number("--enc-subdevice", enc_subdevice, 0, 255)
+    ao = _parse_channels(ao_channels, "--ao-channels")
+    enc = _parse_channels(enc_channels, "--enc-channels")
+    q0 = None if start is None else parse_point(start, "--start")
+    check_output_dir(out)
     robot, drive = _hardware(params, None)
-    art = load_artifact(artifact_path, HardwareProfile(robot, drive))
+    art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
+    if not spin_us <= 1e6 * art.sample_period:
+        raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")
+    _check_disk(out, duration, art.sample_period, RECORD_BYTES)
+    _warn_unsafe(art)
     if board == "sim":
         from .sim_board import SimBoard
 
-        b = SimBoard(q0=None if start is None else _parse_xy(start))
+        b = SimBoard(q0=q0)
     else:
         from .comedi_board import ComediBoard
-
-        def chans(text: str, name: str) -> tuple[int, ...]:
-            try:
-                vals = tuple(int(t) for t in text.split(","))
-            except ValueError:
-                vals = ()
-            if len(vals) != 3:
-                raise InvalidInputError(
-                    f"{name}: expected three comma-separated channel numbers, got {text!r}"
-                )
-            return vals
 
         b = ComediBoard(
             device=device,
             ao_subdevice=ao_subdevice,
-            ao_channels=chans(ao_channels, "--ao-channels"),
+            ao_channels=ao,
             enc_subdevice=enc_subdevice,
-            enc_channels=chans(enc_channels, "--enc-channels"),
+            enc_channels=enc,
             dry_run=dry_run,
         )
     rt = (board == "comedi") if realtime is None else realtime
-    if not (0.0 <= spin_us <= 1e6 * art.sample_period):
-        raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")
     cfg = LoopConfig(duration_s=duration, dry_run=dry_run, realtime=rt, cpu=cpu, spin_s=spin_us * 1e-6)
     click.echo(
         f"redpar deploy: {artifact_path} (sha256 {art.content_hash[:12]}…) on {b.name} for {duration:g} s"
         + (" — DRY RUN, outputs disabled" if dry_run else ""),
         err=True,
     )
-    b.configure(art)  # a missing library or device fails here, before anything is written or logged
-    summary = deploy(art, b, cfg, out_dir=out, plots=not no_plots, raise_on_stop=False)
+    # a missing library or device fails here, before anything is written or logged; from here on a
+    # SIGINT/SIGTERM zeroes whatever the board has (nothing before it opens the device) and stops the
+    # run at its first tick, with the stop in summary.json, instead of ending the process at once
+    # the folder's run lock first: a second deploy into the same --out is refused (exit 3) before it
+    # opens the device (its configure would write 0 V on the first run's channels)
+    from .runlock import RunLock
+
+    created = [p for p in (out, *out.parents) if not p.exists()]  # the folders the lock will create
+    with RunLock(out) as lock:
+        try:
+            with _signals.live_outputs(b.zero_outputs):
+                b.configure(art)
+        except BaseException:
+            _remove_if_only_lock(out, created)  # while still holding the lock: no run can slip in between
+            lock.release()
+            raise
+        summary = deploy(art, b, cfg, out_dir=out, plots=not no_plots, raise_on_stop=False, lock=lock)
     if json_out:
         emit_json(summary)
     else:
         _print_summary(summary, out)
     reason = summary["stop_reason"]
     if reason in ("SIGINT", "SIGTERM"):
-        click.echo(f"redpar deploy: stopped by {reason}; outputs zeroed", err=True)
-        return 130 if reason == "SIGINT" else 143
+        sig = signal.Signals[reason]
+        _signals.announce(sig)  # the one line (the CLI prints it once, whoever recorded the signal)
+        return _signals.exit_code(sig)
     if reason in ("safety", "watchdog", "fault"):
         ev = summary["safety_events"][-1] if summary["safety_events"] else {"kind": reason, "detail": ""}
         msg = f"{reason} stop: {ev['kind']}: {ev['detail']} (outputs zeroed; {out / 'summary.json'})"
+        if reason == "fault" and summary.get("fault_source") not in (None, "board"):
+            # the control law (or redpar itself) raised: a bug, not the board's fault
+            click.echo(f"redpar: internal error: {one_line(msg)} (fault source: {summary['fault_source']})",
+                       err=True)
+            return EXIT_CODES["internal"]
         raise BoardError(msg) if reason == "fault" else SafetyTrip(msg)
     return 0
+
+
+def _remove_if_only_lock(out: Path, created: list[Path]) -> None:
+    """After a failed board configuration, leave the file system as it was: remove the lock file, and the
+    folders this run created (innermost first) while they are empty."""
+    from .runlock import LOCK_NAME
+
+    try:
+        (out / LOCK_NAME).unlink(missing_ok=True)
+        for folder in created:
+            if any(folder.iterdir()):
+                break
+            folder.rmdir()
+    except OSError:  # best effort: the error that matters is the configure failure being raised
+        pass
+
+
+#: Free space kept beyond a deploy's log (the summary, plots, the file system's own margin), bytes.
+_DISK_MARGIN_BYTES = 64 * 2**20
+
+
+def _check_disk(out: Path, duration: float, sample_period: float, record_bytes: int) -> None:
+    """Refuse (exit 3) a ``--duration`` whose log would not fit on ``out``'s file system: the log
+    grows as the run goes, so a full disk would otherwise stop the run part-way."""
+    anc = Path(os.path.abspath(out))
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    need = (math.ceil(duration / sample_period) + 16) * record_bytes + _DISK_MARGIN_BYTES
+    free = shutil.disk_usage(anc).free
+    if need > free:
+        raise InvalidInputError(
+            f"--duration {duration:g} s needs {need / 1e9:.3g} GB for the log in {out}, but only "
+            f"{free / 1e9:.3g} GB are free there"
+        )
 
 
 def _print_summary(s: dict, out: Path) -> None:

@@ -1,7 +1,7 @@
 """The Sensoray 626 through Comedi's ``s626`` driver and the comedilib Python bindings
 (``python3-comedilib``).
 
-Subdevices (SPEC.md §9; configurable): analog outputs on subdevice 1 (4 channels, 14 bit, ±10 V; code 8192
+Subdevices (configurable): analog outputs on subdevice 1 (4 channels, 14 bit, ±10 V; code 8192
 is 0 V), encoder counters on subdevice 5 (6 channels, 24 bit, counting 1×).  The sequence:
 
 - ``configure``: ``comedi.open(device)``; check the subdevices' types, channel counts and maxdata (16383 on
@@ -9,12 +9,21 @@ is 0 V), encoder counters on subdevice 5 (6 channels, 24 bit, counting 1×).  Th
   ``INSN_CONFIG`` instruction (``n = 1``, ``data[0]`` the preload value, chanspec
   ``cr_pack(chan, 0, AREF_OTHER)``, as the s626 driver documents — *every channel must be configured before
   reading*), all in one ``do_insnlist``; and build the read list (one ``INSN_READ`` per counter) once.
+- ``configure`` also opens a *second handle* of the same device, used only to write zero.
 - ``read``: one ``do_insnlist`` (one ioctl for the three counters); the values are masked to 24 bits — the
   wrap-around is unwrapped by :class:`~redpar.deploy.estimator.EncoderDecoder`.
 - ``write``: ``comedi.data_write(dev, ao_subdevice, chan, range, AREF_GROUND, code)`` per channel; with
   ``dry_run`` the zero code is written instead of the command (outputs disabled, everything else live).
-- ``zero_outputs`` (watchdog thread, exit paths) and ``deactivate``: 0 V on every AO channel; then
-  ``close``.
+  The latch is checked immediately before each channel's write, and again after it: a channel whose write
+  was under way when the latch was set is written zero again at once.  Returns the codes written.
+- ``zero_outputs`` (watchdog and signal threads, exit paths): sets the latch, then writes 0 V on every AO
+  channel through the zero handle.  Read and write take no lock, so nothing in this process makes the zero
+  write wait for a tick's I/O (the loop thread is the only one that reads and writes).  Two assumptions
+  bound what this achieves (docs/deploy.md): the Comedi core serialises the instruction ioctls of one
+  device (``dev->mutex``), so a zero write still waits for an ioctl that is *inside the kernel* on the
+  other handle — the s626's instructions are short register accesses with bounded waits; and the SWIG
+  bindings keep the GIL during a call, so no Python thread runs while a comedilib call is blocked.
+- ``deactivate``: zero, then ``close`` both handles.
 
 Both naming styles of the bindings are accepted (``comedi.open`` and the older ``comedi.comedi_open``).  A
 missing library or device gives :class:`~redpar.errors.BoardError` saying what to install or check.
@@ -90,9 +99,13 @@ class ComediBoard:
         self.dry_run = bool(dry_run)
         self._mod = comedi_module
         self._dev: Any = None
-        self._lock = threading.Lock()
+        self._zdev: Any = None  # the handle used only by the zero path
+        # zero writes against the zero handle's close; never held by read/write; re-entrant for a signal
+        # handler that zeroes in the main thread while it is inside a zero write
+        self._zlock = threading.RLock()
         self.counts = [0, 0, 0]
         self.zero_code = 8192
+        self.written = [self.zero_code] * 3
         self.active = False
         self.latched = True  # outputs held at zero until activate()
         self.zero_writes = 0
@@ -142,9 +155,14 @@ class ComediBoard:
             raise self._err(f"comedi.open({self.device!r})")
         self._dev = dev
         try:
+            zdev = self._open(self.device)
+            if not zdev:
+                raise self._err(f"comedi.open({self.device!r}) of the zero handle")
+            self._zdev = zdev
             self._check_subdevices(c, art)
             self.zero_code = 1 << (int(art.drive.dac_bits) - 1)
-            self._write_zero_locked()
+            self.written = [self.zero_code] * 3
+            self._write_zero()
             self._mask = (1 << art.counter_bits) - 1
             cfg, self._cfg_bufs = self._insnlist(c, int(_fn(c, "INSN_CONFIG")), aref_other, self.preload)
             ret = self._do_insnlist(dev, cfg)
@@ -214,64 +232,66 @@ class ComediBoard:
     def activate(self) -> None:
         if self._dev is None:
             raise BoardError(f"{self.name}: activate() before configure()")
-        with self._lock:
-            self._write_zero_locked()
-            self.latched = False
-            self.active = True
+        self._write_zero()
+        self.latched = False
+        self.active = True
 
     def read(self, now: float) -> float:
         stamp = time.perf_counter()
-        with self._lock:
-            ret = self._do_insnlist(self._dev, self._read_list)
-            if ret != 3:
-                raise self._err(f"reading the encoder counters (do_insnlist returned {ret})")
-            b = self._read_bufs
-            m = self._mask
-            cnt = self.counts
-            cnt[0] = b[1][0] & m
-            cnt[1] = b[2][0] & m
-            cnt[2] = b[3][0] & m
+        ret = self._do_insnlist(self._dev, self._read_list)
+        if ret != 3:
+            raise self._err(f"reading the encoder counters (do_insnlist returned {ret})")
+        b = self._read_bufs
+        m = self._mask
+        cnt = self.counts
+        cnt[0] = b[1][0] & m
+        cnt[1] = b[2][0] & m
+        cnt[2] = b[3][0] & m
         return stamp
 
-    def write(self, codes: list[int]) -> None:
+    def write(self, codes: list[int]) -> list[int]:
         if not self.active:
             raise BoardError(f"{self.name}: write() while not active")
-        with self._lock:
-            for ch, code in zip(self.ao_channels, codes, strict=True):
-                out = self.zero_code if (self.dry_run or self.latched) else code
-                if (
-                    self._data_write(self._dev, self.ao_subdevice, ch, self.ao_range, self._aref_ground, out)
-                    < 0
-                ):
-                    raise self._err(f"data_write(AO channel {ch}, code {out})")
+        out = self.written
+        zero = self.zero_code
+        dw, dev, sub, rng = self._data_write, self._dev, self.ao_subdevice, self.ao_range
+        aref = self._aref_ground
+        for i, ch in enumerate(self.ao_channels):
+            code = zero if (self.dry_run or self.latched) else codes[i]
+            if dw(dev, sub, ch, rng, aref, code) < 0:
+                raise self._err(f"data_write(AO channel {ch}, code {code})")
+            if code != zero and self.latched:  # latched while this write was under way: undo it now
+                if dw(dev, sub, ch, rng, aref, zero) < 0:
+                    raise self._err(f"data_write(AO channel {ch}, code {zero}) undoing code {code}")
+                code = zero
+            out[i] = code
+        return out
 
-    def _write_zero_locked(self) -> None:
-        failed = []
-        for ch in self.ao_channels:
-            if (
-                self._data_write(
-                    self._dev, self.ao_subdevice, ch, self.ao_range, self._aref_ground, self.zero_code
-                )
-                < 0
-            ):
-                failed.append(ch)
-        self.zero_writes += 1
+    def _write_zero(self) -> None:
+        """0 V on every AO channel through the zero handle."""
+        with self._zlock:
+            zdev = self._zdev
+            if zdev is None:
+                return
+            dw, sub, rng, aref = self._data_write, self.ao_subdevice, self.ao_range, self._aref_ground
+            failed = [ch for ch in self.ao_channels if dw(zdev, sub, ch, rng, aref, self.zero_code) < 0]
+            self.zero_writes += 1
         if failed:
             raise self._err(f"writing 0 V on AO channels {failed}")
 
     def zero_outputs(self) -> None:
         if self._dev is None:
             return
-        with self._lock:
-            self.latched = True
-            self._write_zero_locked()
+        self.latched = True  # first: any write from now on writes zero
+        self._write_zero()
 
     def _release(self) -> None:
-        if self._dev is not None:
-            try:
-                self._close(self._dev)
-            finally:
-                self._dev = None
+        dev, self._dev = self._dev, None
+        with self._zlock:
+            zdev, self._zdev = self._zdev, None
+        for handle in (dev, zdev):
+            if handle is not None:
+                self._close(handle)
 
     def deactivate(self) -> None:
         if self._dev is None:
@@ -280,5 +300,4 @@ class ComediBoard:
             self.zero_outputs()
         finally:
             self.active = False
-            with self._lock:
-                self._release()
+            self._release()

@@ -21,15 +21,60 @@ stops.
 from __future__ import annotations
 
 import math
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..params import DriveParams
 from .artifact import ControllerArtifact
 from .estimator import EncoderDecoder, VelocityFilter
 from .model_np import ScalarModel
 from .safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRIP_MASK, VELOCITY, WORKSPACE
 
-__all__ = ["DacCodec", "TickController"]
+__all__ = ["DacCodec", "LoopController", "TickController"]
+
+
+@runtime_checkable
+class LoopController(Protocol):
+    """What :func:`redpar.deploy.loop.run_loop` needs from a per-tick controller (the SMC's
+    :class:`TickController`, or e.g. an identification or trajectory-tracking one).
+
+    :meth:`step` runs on the real-time path: plain Python floats and ints, no JAX, no arrays allocated per
+    call.  After each call the attributes below hold that tick's values; the loop logs them (floats; NaN
+    where a controller has no such quantity) and writes :attr:`codes` unless a flag in
+    :data:`~redpar.deploy.safety.TRIP_MASK` is set.
+
+    Attributes:
+        codes: the 3 DAC codes to write (a list the controller owns and updates in place).
+        zero_codes: the zero-torque codes (2^(bits−1) each).
+        theta1, theta2, theta3: joint angles [rad]; x, y: end point [m]; vx, vy: its velocity [m/s].
+        residual: closure residual [m]; s1, s2: sliding variables [m/s] (or the tracking error's);
+        min_sin: min_i |sin α_i|; tau_cmd1..3: the commanded torques before limits [N·m].
+    """
+
+    codes: list[int]
+    zero_codes: list[int]
+    theta1: float
+    theta2: float
+    theta3: float
+    x: float
+    y: float
+    vx: float
+    vy: float
+    residual: float
+    s1: float
+    s2: float
+    min_sin: float
+    tau_cmd1: float
+    tau_cmd2: float
+    tau_cmd3: float
+
+    def reset(self) -> None:
+        """Forget the history (the loop calls it after its warm-up, before the first tick)."""
+
+    def step(self, r1: int, r2: int, r3: int, dt: float) -> int:
+        """One tick from the raw counter readings and the time since the previous sample [s]; returns the
+        tick's :mod:`~redpar.deploy.safety` flags and leaves the codes to write in :attr:`codes`."""
 
 
 class DacCodec:
@@ -50,6 +95,14 @@ class DacCodec:
         self.k = tuple(self.half / (self.range_v * t) for t in self.tpv)
         #: N·m per code, per joint
         self.kinv = tuple(self.range_v * t / self.half for t in self.tpv)
+
+    @classmethod
+    def from_drive(cls, drive: DriveParams) -> DacCodec:
+        """The codec of ``drive``'s amplifier calibration (``torque_per_volt``, ``dac_range_v``,
+        ``dac_bits``)."""
+        tpv = np.asarray(drive.torque_per_volt, float)
+        tpv3 = (float(tpv[0]), float(tpv[1]), float(tpv[2]))
+        return cls(tpv3, float(drive.dac_range_v), int(drive.dac_bits))
 
     def code(self, i: int, tau: float) -> int:
         c = self.half + round(tau * self.k[i])
@@ -77,10 +130,7 @@ class TickController:
         self.model = ScalarModel(art.robot)
         self.decoder = EncoderDecoder(art.drive, bits=art.counter_bits)
         self.filter = VelocityFilter(art.velocity_cutoff_hz)
-        d = art.drive
-        self.dac = DacCodec(
-            tuple(np.asarray(d.torque_per_volt, float).tolist()), float(d.dac_range_v), int(d.dac_bits)
-        )
+        self.dac = DacCodec.from_drive(art.drive)
         full_scale = [self.dac.range_v * t for t in self.dac.tpv]
         self.tau_max = tuple(min(float(a), b) for a, b in zip(art.limits.torque_nm, full_scale, strict=True))
         g = art.gains

@@ -1,4 +1,4 @@
-"""State estimation from the encoders: counts → joint angles → end point (FK) → velocity (SPEC.md §2, §9).
+"""State estimation from the encoders: counts → joint angles → end point (FK) → velocity (see docs/model.md).
 
 - :class:`EncoderDecoder`: the s626 counters are 24-bit and wrap around; each reading is unwrapped against
   the previous one (the difference taken modulo 2²⁴ into [−2²³, 2²³)), accumulated, and converted with the
@@ -29,7 +29,7 @@ from ..params import DriveParams
 
 __all__ = ["COUNTER_BITS", "EncoderDecoder", "VelocityFilter", "unwrap_delta"]
 
-#: Width of the s626 encoder counters (SPEC.md §9).
+#: Width of the s626 encoder counters.
 COUNTER_BITS = 24
 
 

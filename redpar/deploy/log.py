@@ -14,12 +14,13 @@ Layout of a log directory:
 - Unwritten records are all zero; the first column ``seq`` is the tick number + 1, so the reader keeps the
   records with ``seq > 0`` — the log is complete up to the last tick that ran.
 
-Columns (:data:`COLUMNS`): ``seq``; ``t_s`` (wake time since the loop's start), ``deadline_s``,
-``lateness_us``
-(wake − deadline), ``compute_us`` (the controller's tick: counts → codes), ``cycle_us`` (wake → write
-done); ``count1..3`` (raw counter readings); ``theta1..3`` [rad]; ``x, y`` [m]; ``vx, vy`` [m/s];
-``residual_m``; ``s1, s2``; ``tau_cmd1..3`` (before limits) and ``tau1..3`` (written, quantised) [N·m];
-``code1..3``; ``min_sin_alpha``; ``flags`` (:mod:`redpar.deploy.safety` bits).
+Columns (:data:`COLUMNS`, one :class:`TickRecord` per tick): ``seq``; ``t_s`` (wake time since the first
+deadline), ``deadline_s``, ``lateness_us`` (wake − deadline), ``compute_us`` (the controller's tick:
+counts → codes), ``cycle_us`` (wake → write done); ``count1..3`` (raw counter readings); ``theta1..3``
+[rad]; ``x, y`` [m]; ``vx, vy`` [m/s]; ``residual_m``; ``s1, s2``; ``tau_cmd1..3`` (the law's torque before
+limits) [N·m]; ``tau1..3`` (the torque the written codes stand for) [N·m]; ``code1..3`` (the DAC codes the
+board actually put on the outputs that tick: zero on a trip, a signal, after a watchdog latch and in a dry
+run); ``min_sin_alpha``; ``flags`` (:mod:`redpar.deploy.safety` bits: why the codes are what they are).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import mmap
+import operator
 import os
 import struct
 from collections.abc import Mapping
@@ -37,7 +39,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["COLUMNS", "LOG_FORMAT", "TickLog", "read_log"]
+__all__ = ["COLUMNS", "LOG_FORMAT", "TickLog", "TickRecord", "read_log"]
 
 LOG_FORMAT = "redpar.ticklog"
 LOG_VERSION = 1
@@ -76,6 +78,23 @@ COLUMNS: tuple[str, ...] = (
 )
 _FMT = "<" + "d" * len(COLUMNS)
 RECORD_BYTES = struct.calcsize(_FMT)
+#: The record's values in :data:`COLUMNS` order (the one place that order is spelled out).
+_VALUES = operator.attrgetter(*COLUMNS)
+
+
+class TickRecord:
+    """One log record, mutable and reused: one attribute per column of :data:`COLUMNS` (all floats; ``seq``,
+    counts, codes and flags are exact in float64)."""
+
+    __slots__ = COLUMNS
+
+    def __init__(self) -> None:
+        for name in COLUMNS:
+            setattr(self, name, 0.0)
+
+    def values(self) -> tuple[float, ...]:
+        """The values in :data:`COLUMNS` order."""
+        return _VALUES(self)  # type: ignore[no-any-return]
 
 
 class TickLog:
@@ -121,8 +140,15 @@ class TickLog:
         )
         self.buf = self._mm
 
+    def write(self, rec: TickRecord) -> None:
+        """Append ``rec`` (one ``struct.pack_into`` into the mapping)."""
+        if self.n >= self.capacity:
+            self._grow()
+        self.pack(self.buf, self.n * RECORD_BYTES, *_VALUES(rec))
+        self.n += 1
+
     def append(self, *values: float) -> None:
-        """Write one record (``len(COLUMNS)`` numbers, ``seq`` first)."""
+        """Append one record given as ``len(COLUMNS)`` numbers in column order, ``seq`` first."""
         if self.n >= self.capacity:
             self._grow()
         self.pack(self.buf, self.n * RECORD_BYTES, *values)

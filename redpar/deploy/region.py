@@ -106,6 +106,111 @@ class Region:
             x0, y0 = x1, y1
         return inside
 
+    def bounds(self) -> tuple[float, float, float, float]:
+        """The bounding box (x_min, y_min, x_max, y_max) [m] of the region."""
+        f = self._fast  # type: ignore[attr-defined]
+        if self.shape == "disc":
+            r = math.sqrt(f[2])
+            return (f[0] - r, f[1] - r, f[0] + r, f[1] + r)
+        if self.shape == "box":
+            return (f[0], f[1], f[2], f[3])
+        if self.shape == "cells":
+            ox, oy, inv_h, nx, ny, _ = f
+            return (ox, oy, ox + nx / inv_h, oy + ny / inv_h)
+        xs = [v[0] for v in f]
+        ys = [v[1] for v in f]
+        return (min(xs), min(ys), max(xs), max(ys))
+
+    def contains_many(self, points: Any) -> np.ndarray:
+        """:meth:`contains` for many points (n, 2) [m] at once (NumPy, for export/load time); returns (n,)
+        bool."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        x, y = pts[:, 0], pts[:, 1]
+        f = self._fast  # type: ignore[attr-defined]
+        if self.shape == "disc":
+            return (x - f[0]) ** 2 + (y - f[1]) ** 2 <= f[2]
+        if self.shape == "box":
+            return (f[0] <= x) & (x <= f[2]) & (f[1] <= y) & (y <= f[3])
+        if self.shape == "cells":
+            ox, oy, inv_h, nx, ny, bits = f
+            u = (x - ox) * inv_h
+            v = (y - oy) * inv_h
+            ok = (u >= 0.0) & (u < nx) & (v >= 0.0) & (v < ny)
+            idx = np.where(ok, np.floor(v).clip(0, ny - 1) * nx + np.floor(u).clip(0, nx - 1), 0).astype(
+                np.int64
+            )
+            return ok & (np.frombuffer(bits, dtype=np.uint8)[idx] == 1)
+        inside = np.zeros(len(pts), dtype=bool)  # even–odd rule, as contains()
+        n = len(f)
+        x0, y0 = f[n - 1]
+        for x1, y1 in f:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cross = (y1 > y) != (y0 > y)
+                xi = (x0 - x1) * (y - y1) / (y0 - y1) + x1 if y0 != y1 else np.full_like(x, np.inf)
+            inside ^= cross & (x < xi)
+            x0, y0 = x1, y1
+        return inside
+
+    def sample_points(self, step: float, boundary: bool = True) -> np.ndarray:
+        """Points (n, 2) [m] covering the region: the nodes of a grid of side ``step`` that lie inside,
+        and (``boundary``) points every ``step`` along the boundary (disc: the circle; box and polygon: the
+        edges, moved 1 nm along the inward normal; cells: every cell's corners, 1 nm inside, and centre),
+        so that each belongs to the closed region.  Used at export/load time to check the region against
+        bounds that hold pointwise (the certified region, the torque reserve)."""
+        if not (step > 0 and math.isfinite(step)):
+            raise InvalidInputError(f"sample step must be > 0, got {step}")
+        x0, y0, x1, y1 = self.bounds()
+        nx = int(math.floor((x1 - x0) / step)) + 1
+        ny = int(math.floor((y1 - y0) / step)) + 1
+        if nx * ny > 4_000_000:
+            raise InvalidInputError(
+                f"region {self.shape!r} spans {x1 - x0:.3g} × {y1 - y0:.3g} m: too large to sample "
+                f"at {step} m"
+            )
+        gx, gy = np.meshgrid(x0 + step * np.arange(nx), y0 + step * np.arange(ny))
+        grid = np.stack([gx.ravel(), gy.ravel()], axis=-1)
+        grid = grid[self.contains_many(grid)]
+        if not boundary:
+            return grid
+        f = self._fast  # type: ignore[attr-defined]
+        eps = 1e-9
+        if self.shape == "disc":
+            r = math.sqrt(f[2])
+            n = max(8, int(math.ceil(2 * math.pi * r / step)))
+            a = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+            edge = np.stack([f[0] + (r - eps) * np.cos(a), f[1] + (r - eps) * np.sin(a)], axis=-1)
+        elif self.shape == "cells":
+            c = np.asarray(self.params["cells_m"], dtype=float)
+            edge = np.concatenate(
+                [
+                    np.stack([c[:, 0] + eps, c[:, 1] + eps], -1),
+                    np.stack([c[:, 2] - eps, c[:, 1] + eps], -1),
+                    np.stack([c[:, 0] + eps, c[:, 3] - eps], -1),
+                    np.stack([c[:, 2] - eps, c[:, 3] - eps], -1),
+                    0.5 * (c[:, :2] + c[:, 2:]),
+                ]
+            )
+        else:
+            if self.shape == "box":
+                verts = np.array([[f[0], f[1]], [f[2], f[1]], [f[2], f[3]], [f[0], f[3]]])
+            else:
+                verts = np.asarray(f, dtype=float)
+            pieces = []
+            for a, b in zip(verts, np.roll(verts, -1, axis=0), strict=True):
+                length = float(np.hypot(*(b - a)))
+                if length == 0.0:
+                    continue
+                normal = np.array([a[1] - b[1], b[0] - a[0]]) / length  # turned left; flipped if outside
+                mid = 0.5 * (a + b)
+                if not self.contains(*(mid + 1e-7 * normal)):
+                    normal = -normal
+                n = max(2, int(math.ceil(length / step)) + 1)
+                t = np.linspace(1e-6, 1.0 - 1e-6, n)[:, None]  # off the vertices by a µm-fraction
+                pieces.append(a + t * (b - a) + eps * normal)
+            edge = np.concatenate(pieces) if pieces else np.zeros((0, 2))
+            edge = edge[self.contains_many(edge)]  # a sharp corner may still put a point outside
+        return np.concatenate([grid, edge]) if len(edge) else grid
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "shape": self.shape,

@@ -1,12 +1,22 @@
-"""One deploy run end to end: board → loop → log → ``summary.json`` and plots (what ``redpar deploy`` calls).
+"""One deploy run end to end: run lock → board → loop → log → ``summary.json`` and plots (what ``redpar
+deploy`` calls).
+
+The output folder is locked for the run (:class:`~redpar.deploy.runlock.RunLock`: a second run into it is
+refused with exit code 3; an earlier run's files are moved aside into ``previous-<UTC stamp>/``) before
+any file is written there.
 
 ``summary.json`` keys: ``ticks``, ``overruns``, ``missed_deadlines``, ``lateness_us``, ``compute_us`` and
 ``cycle_us`` (each ``{p50, p99, p999, max}``), ``final_error_m`` (‖q̂ − q_d‖ of the last estimate),
 ``safety_events`` (list of ``{kind, tick, t_s, detail}``), ``stop_reason`` (``completed``, ``safety``,
-``watchdog``, ``fault``, ``SIGINT``, ``SIGTERM``), ``saturated_ticks``, ``stale_reads``,
-``final_output_codes``, ``board``, ``dry_run``, ``duration_s``, ``sample_period_s``, ``artifact_hash``,
-``target_m``, ``q_final_m``, ``realtime`` (messages), ``error``; for the simulated board also
-``sim_true_final_error_m`` and ``sim_final_torque_nm`` (the torque the plant feels after the stop: zero).
+``watchdog``, ``fault``, ``SIGINT``, ``SIGTERM``), ``fault_source`` (``board``, ``controller``,
+``internal`` or null), ``saturated_ticks``, ``stale_reads``, ``final_output_codes``, ``board``,
+``dry_run``, ``duration_s``, ``wall_s`` (measured, first deadline → last tick), ``startup_s``,
+``realtime_apply_s``, ``watchdog_zeroed_at_s`` (when the watchdog's zero write had returned, relative to
+the first deadline), ``watchdog_stall_age_s``, ``watchdog_zero_after_beat_s`` (last heartbeat → zero
+written; these three null unless the watchdog fired), ``sample_period_s``, ``artifact_hash``,
+``target_m``, ``q_final_m``, ``realtime`` (messages), ``error``, ``previous_run_moved_to`` (null, or
+where an earlier run's files went); for the simulated board also ``sim_true_final_error_m`` and
+``sim_final_torque_nm`` (the torque the plant feels after the stop: zero).
 """
 
 from __future__ import annotations
@@ -20,8 +30,14 @@ from ..errors import BoardError, SafetyTrip
 from .artifact import ControllerArtifact
 from .board import Board
 from .clock import Clock
+from .controller import LoopController
 from .log import TickLog, read_log
 from .loop import LoopConfig, LoopResult, percentiles, run_loop
+from .runlock import RunLock
+
+#: Log records preallocated at most (the log grows by this many when a longer run fills it): 2 minutes at
+#: 1 kHz, 29 MB — under ``mlockall(MCL_FUTURE)`` the whole mapping is resident.
+LOG_SEGMENT_MAX = 120_000
 
 __all__ = ["deploy", "summarize"]
 
@@ -40,14 +56,22 @@ def summarize(art: ControllerArtifact, board: Board, cfg: LoopConfig, res: LoopR
         "final_error_m": math.hypot(qx - xd, qy - yd) if math.isfinite(qx + qy) else None,
         "safety_events": res.safety_events,
         "stop_reason": res.stop_reason,
+        "fault_source": res.fault_source,
         "saturated_ticks": res.saturated,
         "stale_reads": res.stale_reads,
         "final_output_codes": res.final_codes,
         "board": board.name,
         "dry_run": cfg.dry_run,
         "duration_s": cfg.duration_s,
+        "wall_s": res.wall_s,
+        "startup_s": res.startup_s,
+        "realtime_apply_s": res.realtime_apply_s,
+        "watchdog_zeroed_at_s": res.watchdog_zeroed_at_s,
+        "watchdog_stall_age_s": res.watchdog_stall_age_s,
+        "watchdog_zero_after_beat_s": res.watchdog_zero_after_beat_s,
         "sample_period_s": art.sample_period,
         "artifact_hash": art.content_hash,
+        "allowed_unsafe": list(getattr(art, "allowed_unsafe", ())),
         "target_m": [xd, yd],
         "q_final_m": [qx, qy],
         "realtime": res.realtime_messages,
@@ -68,21 +92,31 @@ def deploy(
     clock: Clock | None = None,
     plots: bool = True,
     raise_on_stop: bool = False,
+    lock: RunLock | None = None,
+    controller: LoopController | None = None,
 ) -> dict[str, Any]:
     """Run the loop on ``board``; with ``out_dir`` write ``log.bin``/``log.json``, ``summary.json`` and the
     plots ``timing.png``/``tracking.png``.  Returns the summary.
 
-    With ``raise_on_stop`` (the CLI), after everything is written a safety or watchdog stop raises
+    ``lock``: the folder's :class:`~redpar.deploy.runlock.RunLock` when the caller already holds it (the
+    CLI takes it before configuring the board); otherwise it is taken here and released at the end.
+    ``controller``: the per-tick controller (default: the artifact's SMC), e.g. the excitation's tracker.
+
+    With ``raise_on_stop``, after everything is written a safety or watchdog stop raises
     :class:`~redpar.errors.SafetyTrip` and a fault raises :class:`~redpar.errors.BoardError` (the original
     exception when it is a RedparError)."""
-    log = None
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+    if out_dir is None:
+        res = run_loop(art, board, config, clock=clock, controller=controller)
+        return _finish(art, board, config, res=res, out=None, plots=False, raise_on_stop=raise_on_stop,
+                       moved=None)
+    out = Path(out_dir)
+    own = lock is None
+    held = RunLock(out).acquire() if lock is None else lock.acquire()
+    try:
         n = int(round((config.duration_s or 60.0) / art.sample_period)) + 16
         log = TickLog(
             out,
-            capacity=n,
+            capacity=min(n, LOG_SEGMENT_MAX),
             meta={
                 "sample_period_s": art.sample_period,
                 "artifact_hash": art.content_hash,
@@ -91,10 +125,27 @@ def deploy(
                 "dry_run": config.dry_run,
             },
         )
-    res = run_loop(art, board, config, clock=clock, log=log)
+        res = run_loop(art, board, config, clock=clock, log=log, controller=controller)
+        return _finish(art, board, config, res, out, plots, raise_on_stop, held.moved_to)
+    finally:
+        if own:
+            held.release()
+
+
+def _finish(
+    art: ControllerArtifact,
+    board: Board,
+    config: LoopConfig,
+    res: LoopResult,
+    out: Path | None,
+    plots: bool,
+    raise_on_stop: bool,
+    moved: Path | None,
+) -> dict[str, Any]:
+    """The summary (written with the plots into ``out``), then the exception of ``raise_on_stop``."""
     summary = summarize(art, board, config, res)
-    if out_dir is not None:
-        out = Path(out_dir)
+    summary["previous_run_moved_to"] = None if moved is None else str(moved)
+    if out is not None:
         write_json(out / "summary.json", summary)
         if plots:
             from .plots import plot_timing, plot_tracking

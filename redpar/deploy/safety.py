@@ -1,33 +1,43 @@
 """Safety limits, per-tick flags and the software watchdog of the deploy loop.
 
-The s626's hardware watchdog is disabled by the Comedi driver and has no interface (SPEC.md §9), so the
-watchdog is a separate thread: the loop stamps a heartbeat after every tick; if the heartbeat is older than
-``watchdog_s`` the thread writes zero torque to the board (through the board's thread-safe
-:meth:`~redpar.deploy.board.Board.zero_outputs`), records the event and tells the loop to stop.  A Python
-thread runs while the loop thread is stuck in Python code or a blocking call that releases the GIL (sleep,
-I/O, a ``comedi`` ioctl); it cannot preempt a C extension that holds the GIL forever — for that case the
-lab's amplifier enable line should be wired to a hardware watchdog (see the README's lab-PC guide).
+The s626's hardware watchdog is disabled by the Comedi driver and has no interface, so the watchdog is a
+separate thread (:class:`Watchdog`).  It is armed when the loop's first deadline is set (after start-up:
+real-time settings, board configuration and the warm-up), then the loop stamps a heartbeat after every
+tick.  The thread sleeps until shortly before the heartbeat would be ``timeout_s`` old, spins to that
+deadline, and if no newer heartbeat came it calls the loop's stall handler once, which latches and writes
+zero torque through the board's lock-free :meth:`~redpar.deploy.board.Board.zero_outputs`.  The time
+from the last heartbeat to zero is therefore ``timeout_s`` + the part of the thread's wake-up latency
+beyond its spin lead + the zero write (see docs/deploy.md).  A Python
+thread runs while the loop thread is stuck in Python code or in a blocking call that releases the GIL
+(sleep, file I/O); it cannot run while a C extension holds the GIL (the comedilib bindings do during each
+call) — for that case the amplifiers' enable line should be wired to a hardware watchdog.
 
 Flags (bit field, logged per tick) and which ones trip the loop (zero torque, stop):
 
-======================  ====  ======================================================  ======
-flag                    bit   meaning                                                 trips
-======================  ====  ======================================================  ======
-``SATURATED``           1     a joint torque was clipped at its limit (counted)       no ``STALE``
-2     the board's sample is older than ``stale_after_s``      after ``max_stale_reads`` in a row
-``OVERRUN``             4     the previous tick ended after its next deadline         no (counted)
-``WORKSPACE``           8     the end point left the certified region                 yes ``VELOCITY``
-16    ‖q̇‖ above ``task_speed_m_s``                            yes ``CLOSURE``             32    encoder
-closure residual above ``closure_residual_m``   yes ``SINGULAR``            64    min_i |sin α_i| below
-``min_sin_alpha``                 yes ``WATCHDOG``            128   the watchdog zeroed the outputs
-yes ``FAULT``               256   an exception (board, controller)                        yes ``DRY_RUN``
-512   outputs disabled: zero written instead of the command   no
-======================  ====  ======================================================  ======
+==============  =====  ======================================================  ===================
+flag            bit    meaning                                                 trips
+==============  =====  ======================================================  ===================
+``SATURATED``   1      a joint torque was clipped at its limit (counted)       no
+``STALE``       2      the board's sample is older than ``stale_after_s``      after
+                                                                               ``max_stale_reads``
+                                                                               in a row
+``OVERRUN``     4      the previous tick ended after its next deadline         no (counted)
+``WORKSPACE``   8      the end point left the certified region                 yes
+``VELOCITY``    16     ‖q̇‖ above ``task_speed_m_s``                            yes
+``CLOSURE``     32     encoder closure residual above ``closure_residual_m``   yes
+``SINGULAR``    64     min_i |sin α_i| below ``min_sin_alpha``                 yes
+``WATCHDOG``    128    the watchdog latched the outputs at zero                yes
+``FAULT``       256    non-finite torque or an exception (board, controller)   yes
+``DRY_RUN``     512    outputs disabled: zero written instead of the command   no
+``SHUTDOWN``    1024   the final record: outputs zeroed, board deactivated     (end)
+``SIGNAL``      2048   SIGINT/SIGTERM requested the stop: zero written         yes
+==============  =====  ======================================================  ===================
 """
 
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -43,6 +53,8 @@ __all__ = [
     "FLAG_NAMES",
     "OVERRUN",
     "SATURATED",
+    "SHUTDOWN",
+    "SIGNAL",
     "SINGULAR",
     "STALE",
     "TRIP_MASK",
@@ -64,6 +76,8 @@ SINGULAR = 64
 WATCHDOG = 128
 FAULT = 256
 DRY_RUN = 512
+SHUTDOWN = 1024
+SIGNAL = 2048
 
 FLAG_NAMES: dict[int, str] = {
     SATURATED: "saturated",
@@ -76,8 +90,11 @@ FLAG_NAMES: dict[int, str] = {
     WATCHDOG: "watchdog",
     FAULT: "fault",
     DRY_RUN: "dry_run",
+    SHUTDOWN: "shutdown",
+    SIGNAL: "signal",
 }
-#: Flags that stop the loop on the tick they appear.
+#: Flags of a safety trip: zero torque on the tick they appear, and the loop stops (``SIGNAL`` also stops
+#: the loop with zero torque, but it is a request, not a trip).
 TRIP_MASK = WORKSPACE | VELOCITY | CLOSURE | SINGULAR | WATCHDOG | FAULT
 
 
@@ -138,8 +155,20 @@ class SafetyLimits:
 class Watchdog:
     """A thread that calls ``on_stall(age_s)`` once when the heartbeat is older than ``timeout_s``.
 
+    Created and started idle (:meth:`start`); :meth:`arm` sets the first heartbeat (the loop's first
+    deadline).  From then on the thread sleeps until ``lead_s`` before the heartbeat would be
+    ``timeout_s`` old, re-reading the heartbeat each time it wakes (no periodic polling); if no beat came,
+    it spins for the last ``lead_s`` — which absorbs a late wake-up of up to ``lead_s`` — and fires at the
+    deadline.  The spin only happens when the loop has already been silent for ``timeout_s − lead_s``.
+    With ``priority`` the thread asks for ``SCHED_FIFO`` at that priority for itself (above the loop's:
+    it preempts it only to zero); :attr:`sched_message` says whether it got it.
+
     The loop calls :meth:`beat` after every tick (one float store: no lock, no allocation).  ``clock`` is
     the time source shared with the loop (``time.perf_counter`` in real time).
+
+    After firing: ``fired`` is true, ``fired_age_s`` is the heartbeat's age when the stall was seen,
+    ``fired_at`` the clock time ``on_stall`` was called and ``done_at`` the time it returned (the outputs
+    were zero by then).
     """
 
     def __init__(
@@ -147,15 +176,21 @@ class Watchdog:
         timeout_s: float,
         on_stall: Callable[[float], None],
         clock: Callable[[], float] = time.perf_counter,
-        poll_s: float | None = None,
+        lead_s: float = 5.0e-3,
+        priority: int | None = None,
     ) -> None:
         self.timeout_s = float(timeout_s)
         self.on_stall = on_stall
         self.clock = clock
-        self.poll_s = float(poll_s) if poll_s is not None else max(min(self.timeout_s / 5.0, 0.01), 5e-4)
-        self.last = clock()
+        self.lead_s = min(float(lead_s), self.timeout_s / 4.0)
+        self.priority = priority
+        self.sched_message = ""
+        self.last = math.inf
         self.fired = False
-        self.fired_age_s = 0.0
+        self.fired_age_s = math.nan
+        self.fired_at = math.nan
+        self.done_at = math.nan
+        self._armed = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="redpar-watchdog", daemon=True)
 
@@ -163,18 +198,51 @@ class Watchdog:
         self.last = now
 
     def start(self) -> None:
-        self.last = self.clock()
+        """Start the thread (idle until :meth:`arm`)."""
         self._thread.start()
+
+    def arm(self, first_beat: float) -> None:
+        """Start watching: the heartbeat is ``first_beat`` (may lie in the future: the first deadline)."""
+        self.last = float(first_beat)
+        self._armed.set()
 
     def stop(self) -> None:
         self._stop.set()
+        self._armed.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
 
+    def _set_priority(self) -> None:
+        if self.priority is None or not hasattr(os, "sched_setscheduler"):
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.priority)))
+            self.sched_message = f"watchdog: SCHED_FIFO priority {self.priority}"
+        except OSError as exc:
+            self.sched_message = f"watchdog: SCHED_FIFO not permitted ({exc}); normal priority"
+
     def _run(self) -> None:
-        while not self._stop.wait(self.poll_s):
-            age = self.clock() - self.last
-            if age > self.timeout_s and not self.fired:
-                self.fired = True
-                self.fired_age_s = age
-                self.on_stall(age)
+        self._set_priority()
+        self._armed.wait()
+        clock = self.clock
+        while not self._stop.is_set():
+            last = self.last
+            due = last + self.timeout_s
+            wait = due - self.lead_s - clock()
+            if wait > 0.0:
+                if self._stop.wait(wait):
+                    return
+                continue
+            now = clock()
+            while now <= due and self.last == last:  # the last lead_s: spin to the deadline
+                now = clock()
+            if self.last != last or self._stop.is_set():
+                continue  # a beat came (or the run ended) meanwhile
+            self.fired = True
+            self.fired_age_s = now - last
+            self.fired_at = now
+            try:
+                self.on_stall(now - last)
+            finally:
+                self.done_at = clock()
+            return

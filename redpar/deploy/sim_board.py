@@ -9,7 +9,13 @@ included); the loop only calls the compiled function, never JAX tracing or compi
 Sensing and actuation go through the same conversions as the hardware: the joint angles of the true pose
 (inverse kinematics in the working mode) are quantised to encoder counts (the sim's mid-count rounding),
 wrapped to the counters' 24 bits; the DAC codes become volts (14 bit, ±10 V) and torques by the amplifier
-calibration, clipped at the drive's torque limit (:func:`redpar.sim.saturate_torque`'s rule).
+calibration (:class:`~redpar.deploy.controller.DacCodec` of the artifact's drive), clipped at the plant
+drive's torque limit (:func:`redpar.sim.saturate_torque`'s rule).
+
+Zeroing (:meth:`SimBoard.zero_outputs`) takes no lock and integrates nothing: it notes the latch time and
+sets the latch, and the plant feels zero torque from that time on — the next integration (by a read or a
+write, which hold the plant's lock) runs the old torque up to the latch time and zero after it.  A write
+that finds the latch set changes nothing and reports the zero code.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import BoardError
-from ..params import FrictionParams, PlantParams, RobotParams
+from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
 from .artifact import ControllerArtifact
 from .clock import Clock, RealClock
 from .controller import DacCodec
@@ -81,6 +87,9 @@ class SimBoard:
         q0, qd0: the true initial end point [m] (default: the base centroid) and velocity [m/s].
         robot: the true robot (default: the artifact's model robot); the plant adds the rotor inertia.
         friction: joint friction of the plant (default :class:`~redpar.params.FrictionParams` defaults).
+        drive: the true plant's drive (rotor inertia, torque limit; default: the artifact's drive).  The
+            conversions — DAC codes → torque and angles → encoder counts — stay the artifact's, as on the
+            real board where the artifact's calibration is what the codes mean.
         friction_mode: ``"stick_slip"`` (default), ``"smooth"`` or ``"none"`` (see :mod:`redpar.sim`).
         substeps: RK4 substeps per plant step (2, of at most ``max_step_s``: h ≤ 0.5 ms at 1 kHz; the
             closed-loop simulation uses 4 of 0.25 ms — the board's plant step runs on the loop's thread every
@@ -108,8 +117,10 @@ class SimBoard:
         max_step_s: float = 1e-3,
         hold_s: float = 1e-3,
         clock: Clock | None = None,
+        drive: DriveParams | None = None,
     ) -> None:
         self.name = "sim"
+        self._drive = drive
         self.q0 = None if q0 is None else (float(q0[0]), float(q0[1]))
         self.qd0 = (float(qd0[0]), float(qd0[1]))
         self._robot = robot
@@ -123,6 +134,8 @@ class SimBoard:
         self._lock = threading.Lock()
         self.active = False
         self.latched = True
+        self._zero_at = -math.inf  # the latch time
+        self._zero_pending = False  # latched, but the plant has not been switched to zero yet
         self.configured = False
         #: (time, τ (3,)) of every change of the applied torque, and the times outputs were zeroed.
         self.torque_events: list[tuple[float, tuple[float, float, float]]] = []
@@ -133,18 +146,17 @@ class SimBoard:
     def configure(self, art: ControllerArtifact) -> None:
         robot = art.robot if self._robot is None else self._robot
         self.robot = robot
-        self.plant = PlantParams(drive=art.drive, friction=self.friction)
+        plant_drive = art.drive if self._drive is None else self._drive
+        self.plant = PlantParams(drive=plant_drive, friction=self.friction)
         self._step = _compiled_step(robot, self.plant, self.friction_mode, self.substeps)
         self._step_coarse = _compiled_step(
             robot, self.plant, self.friction_mode, self.substeps * COARSE_FACTOR
         )
         self.model = ScalarModel(robot)
         self.decoder = EncoderDecoder(art.drive, bits=art.counter_bits)
-        d = art.drive
-        self.dac = DacCodec(
-            tuple(np.asarray(d.torque_per_volt, float).tolist()), float(d.dac_range_v), int(d.dac_bits)
-        )
-        self.tau_limit = tuple(float(v) for v in np.asarray(d.torque_limit, float))
+        self.dac = DacCodec.from_drive(art.drive)
+        self.written = [self.dac.zero_code] * 3
+        self.tau_limit = tuple(float(v) for v in np.asarray(plant_drive.torque_limit, float))
         q0 = self.q0 if self.q0 is not None else tuple(np.asarray(robot.base_positions).mean(axis=0).tolist())
         if not self.model.reachable(q0[0], q0[1]):
             raise BoardError(f"sim: start pose {list(q0)} m is out of reach")
@@ -164,11 +176,22 @@ class SimBoard:
         with self._lock:
             self.t_last = self.clock.now()
             self.tau = np.zeros(3)
+            self._zero_pending = False
             self.latched = False
             self.active = True
             self.torque_events.append((self.t_last, (0.0, 0.0, 0.0)))
 
     def _advance(self, t: float) -> None:
+        """Integrate the plant to ``t`` (lock held), switching to zero torque at a pending latch time."""
+        if self._zero_pending and self._zero_at <= t:
+            self._integrate(self._zero_at)
+            self.tau = np.zeros(3)
+            self._zero_pending = False
+            if self.torque_events[-1][1] != (0.0, 0.0, 0.0):  # a write in flight at the latch
+                self.torque_events.append((self._zero_at, (0.0, 0.0, 0.0)))
+        self._integrate(t)
+
+    def _integrate(self, t: float) -> None:
         dt = t - self.t_last
         st = self.state
         long_s = COARSE_FACTOR * self.max_step_s
@@ -204,39 +227,42 @@ class SimBoard:
             self._sense()
         return t
 
-    def write(self, codes: list[int]) -> None:
+    def write(self, codes: list[int]) -> list[int]:
         if not self.active:
             raise BoardError("sim: write() while not active")
+        out = self.written
         with self._lock:
             t = self.clock.now()
             if t - self.t_last > self.hold_s:  # a slow tick: the old torque was held meanwhile
                 self._advance(t)
             if self.latched:
-                return
+                z = self.dac.zero_code
+                out[0] = out[1] = out[2] = z
+                return out
+            dac = self.dac
             vals = []
             for i in range(3):
-                v = self.dac.torque(i, int(codes[i]))
+                v = dac.torque(i, int(codes[i]))
                 lim = self.tau_limit[i]
                 vals.append(lim if v > lim else (-lim if v < -lim else v))
             new = (vals[0], vals[1], vals[2])
             if new != self.torque_events[-1][1]:
                 self.torque_events.append((t, new))
                 self.tau = np.array(new)
+            out[0], out[1], out[2] = int(codes[0]), int(codes[1]), int(codes[2])
+        return out
 
     def zero_outputs(self) -> None:
         if not self.configured:
             return
-        with self._lock:
-            t = self.clock.now()
-            if self.active:
-                try:
-                    self._advance(t)
-                except BoardError:
-                    pass  # zeroing must not fail; the divergence shows on the next read
-            self.tau = np.zeros(3)
-            self.latched = True
-            self.zero_times.append(t)
-            self.torque_events.append((t, (0.0, 0.0, 0.0)))
+        t = self.clock.now()
+        if not self.latched:
+            self._zero_at = t
+            self._zero_pending = self.active
+            self.latched = True  # from here on no write changes the torque
+            if self.torque_events and self.torque_events[-1][1] != (0.0, 0.0, 0.0):
+                self.torque_events.append((t, (0.0, 0.0, 0.0)))
+        self.zero_times.append(t)
 
     def deactivate(self) -> None:
         if not self.configured:
@@ -252,5 +278,7 @@ class SimBoard:
 
     @property
     def applied_torque(self) -> tuple[float, float, float]:
-        """The torque the plant feels now [N·m]."""
+        """The torque the plant feels now [N·m] (zero from the latch on)."""
+        if self.latched:
+            return (0.0, 0.0, 0.0)
         return float(self.tau[0]), float(self.tau[1]), float(self.tau[2])

@@ -2,7 +2,7 @@
 
 - :mod:`~redpar.tuning.objective`: the seeded scenario batch, the loss and its weights, the
   parameter spaces (log gains), the robust (CVaR / worst-case) aggregation.
-- :mod:`~redpar.tuning.tune`: the optax loop (step rejection, early stopping, sharding), and
+- :mod:`~redpar.tuning.tuner`: the optax loop (step rejection, early stopping, sharding), and
   the held-out evaluation.
 - :mod:`~redpar.tuning.baselines`: Nelder–Mead on the same objective, and a grid over β.
 - :mod:`~redpar.tuning.report`: ``tuned.json`` / ``tuning.json`` and the figures.
@@ -29,16 +29,16 @@ from .objective import make_scenarios as make_scenarios
 from .objective import pack as pack
 from .objective import param_space as param_space
 from .objective import unpack as unpack
-from .tune import METHODS as METHODS
-from .tune import Evaluation as Evaluation
-from .tune import OptimiseResult as OptimiseResult
-from .tune import TuneConfig as TuneConfig
-from .tune import TuneResult as TuneResult
-from .tune import TuningProblem as TuningProblem
-from .tune import chattering_scale as chattering_scale
-from .tune import evaluate as evaluate
-from .tune import make_objective as make_objective
-from .tune import make_problem as make_problem
-from .tune import optimise as optimise
-from .tune import optimise_lbfgs as optimise_lbfgs
-from .tune import tune as tune
+from .tuner import METHODS as METHODS
+from .tuner import Evaluation as Evaluation
+from .tuner import OptimiseResult as OptimiseResult
+from .tuner import TuneConfig as TuneConfig
+from .tuner import TuneResult as TuneResult
+from .tuner import TuningProblem as TuningProblem
+from .tuner import chattering_scale as chattering_scale
+from .tuner import evaluate as evaluate
+from .tuner import make_objective as make_objective
+from .tuner import make_problem as make_problem
+from .tuner import optimise as optimise
+from .tuner import optimise_lbfgs as optimise_lbfgs
+from .tuner import tune as tune

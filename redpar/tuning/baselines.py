@@ -22,7 +22,7 @@ import scipy.optimize
 from ..errors import InvalidInputError
 from ..params import SMCGains
 from . import objective as obj
-from .tune import TuningProblem, make_objective
+from .tuner import TuningProblem, make_objective
 
 __all__ = ["BaselineResult", "BetaGridResult", "beta_grid", "nelder_mead"]
 

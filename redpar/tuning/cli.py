@@ -3,16 +3,32 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import time
 from pathlib import Path
 
 import click
 
-from .._cli_common import emit_json, json_option, out_option, seed_option
-from ..errors import InvalidInputError
+from .._cli_common import (
+    check_number,
+    check_output_dir,
+    closed_loop_xla,
+    emit_json,
+    json_option,
+    load_sections,
+    mode_option,
+    out_option,
+    params_option,
+    parse_mode,
+    seed_option,
+)
+from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
 
-__all__ = ["register", "tune_command"]
+__all__ = ["MAX_BUDGET", "MAX_SCENARIOS", "register", "tune_command"]
+
+#: Largest ``--budget`` (evaluations; each is a batch of closed-loop simulations).
+MAX_BUDGET = 100_000
+#: Largest ``--n-train`` / ``--n-heldout`` (scenarios simulated side by side).
+MAX_SCENARIOS = 4096
 
 
 @click.command("tune")
@@ -61,6 +77,8 @@ __all__ = ["register", "tune_command"]
     "--lr", type=float, default=0.08, show_default=True, help="Adam's learning rate (log-gain units)."
 )
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar.")
+@params_option
+@mode_option
 @json_option
 def tune_command(
     out: Path,
@@ -74,33 +92,43 @@ def tune_command(
     method: str,
     lr: float,
     progress: bool,
+    params: Path | None,
+    mode: str | None,
     json_out: bool,
 ) -> None:
     """Tune the SMC gains by gradient descent (Adam or L-BFGS) through the closed loop.
 
     Writes tuned.json (gains and held-out results, paper vs tuned), tuning.json (the run) and
-    loss_curve.png, trajectories.png, heldout_errors.png into --out.
+    loss_curve.png, trajectories.png, heldout_errors.png into --out.  With --params the
+    scenarios perturb that file's [robot], [drive] and [friction] (e.g. an identified plant)
+    instead of the paper's robot and the default plant.
     """
+    closed_loop_xla(all_cores=True)  # the scenario batch is sharded over one XLA device per core
     from . import objective as obj
-
-    tune_mod = importlib.import_module("redpar.tuning.tune")  # the module; ``tune`` is also a function
+    from . import tuner as tune_mod
     from .report import write_outputs
-    from .tune import TuneConfig, evaluate, make_problem, tune
+    from .tuner import TuneConfig, evaluate, make_problem, tune
 
-    if budget < 1:
-        raise InvalidInputError(f"--budget must be >= 1, got {budget}")
-    if n_train < 1 or n_heldout < 1:
-        raise InvalidInputError(f"--n-train and --n-heldout must be >= 1, got {n_train}, {n_heldout}")
-    if not (0.05 <= train_duration <= 10.0):
-        raise InvalidInputError(f"--train-duration must be in [0.05, 10] s, got {train_duration}")
-    if not lr > 0:
-        raise InvalidInputError(f"--lr must be > 0, got {lr}")
+    # every input is checked before the (long) tuning starts
+    check_number("--budget", budget, 1, MAX_BUDGET)
+    check_number("--n-train", n_train, 1, MAX_SCENARIOS)
+    check_number("--n-heldout", n_heldout, 1, MAX_SCENARIOS)
+    check_number("--train-duration", train_duration, 0.05, 10.0, unit="s")
+    check_number("--lr", lr, 0.0, 10.0, lo_open=True)
+    check_output_dir(out)
+    sections = load_sections(params)
+    robot = sections.get("robot", RobotParams.paper())
+    if mode is not None:
+        robot = robot.replace(working_mode=parse_mode(mode))
+    plant = PlantParams(drive=sections.get("drive", DriveParams()),
+                        friction=sections.get("friction", FrictionParams()))
     t0 = time.perf_counter()
     spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
     # the module's defaults, read at call time: the training horizon is the only override
     train_cfg = dataclasses.replace(tune_mod.DEFAULT_TRAIN_CONFIG, duration=train_duration)
     problem = make_problem(
-        spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=tune_mod.DEFAULT_EVAL_CONFIG
+        spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=tune_mod.DEFAULT_EVAL_CONFIG,
+        robot=robot, plant=plant,
     )
     result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress, method=method))
     paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)

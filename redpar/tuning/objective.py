@@ -10,15 +10,17 @@ Each scenario draws, independently:
   start pose q0 = target + r·(cos φ, sin φ) with r uniform in ``start_offset`` (5–20 mm) and φ
   uniform, also inside the region; q̇0 = 0;
 - the plant: Coulomb and viscous friction scaled by a factor uniform in ``friction_scale``
-  (0–3× the defaults of :class:`~redpar.params.FrictionParams`), rotor inertia J_m scaled
-  uniformly in ``rotor_inertia_scale`` (0.7–1.3× 1e-6 kg·m²), encoder resolution drawn from
-  ``encoder_cpr`` (250, 500, 1000 counts per motor turn);
-- the true robot: an end-effector mass uniform in ``end_effector_mass`` (0–0.3 kg) and every
+  (0–3× the nominal plant's, by default :class:`~redpar.params.FrictionParams`), rotor inertia J_m
+  scaled uniformly in ``rotor_inertia_scale`` (0.7–1.3× the nominal, by default 1e-6 kg·m²),
+  encoder resolution drawn from ``encoder_cpr`` (250, 500, 1000 counts per motor turn);
+- the true robot: an end-effector mass uniform in ``end_effector_mass`` (0–0.3 kg, added to the nominal
+  robot's own, e.g. an identified payload) and every
   link mass (with its inertia) scaled by an independent factor in 1 ± ``link_mass_rel`` (±20 %).
 
-The controller does not know these draws: it uses the *model* robot (the paper's Table I plus
-the nominal reflected rotor inertia N²J_m, :func:`controller_model`).  ``n_train`` and
-``n_heldout`` scenarios come from one generator, training first, so the split is fixed.
+The controller does not know these draws: it uses the *model* robot (the nominal robot, by default
+the paper's Table I, plus the nominal reflected rotor inertia N²J_m, :func:`controller_model`).
+``n_train`` and ``n_heldout`` scenarios come from one generator, training first, so the split is
+fixed.
 
 Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, dt = 1 ms)
 --------------------------------------------------------------------------------------
@@ -40,14 +42,14 @@ steady-state error says little about the stick–slip plant.  There, at rest (q�
 and q̈_r = 0) the law (26) gives the task force F = −K tanh(βΛe), and the joints' static
 friction holds the end point wherever |F_a| ≤ h_a = Σ_i τ_c,i |J_ia| (the friction zonotope's
 extent along axis a, :func:`friction_capacity`).  The end point can therefore stop anywhere in
-the band |e_a| ≤ e_band,a = atanh(min(h_a/K_a, 1 − 1e-3)) / (β_a Λ_a) — SPEC.md §8's
+the band |e_a| ≤ e_band,a = atanh(min(h_a/K_a, 1 − 1e-3)) / (β_a Λ_a) — docs/model.md §8's
 "error ≈ friction/(KβΛ)", exactly for the law at rest.  The term penalises the band's size
 ‖e_band‖, differentiable in the gains; h is computed once per scenario at its target.
 
 The chattering limit (a differentiable surrogate of :func:`redpar.verify.linear.beta_max`)
 -----------------------------------------------------------------------------------------
 Inside the boundary layer M̂ṡ ≈ −Kβs, and the sampled loop with one sample of delay is stable
-while KβT/m̂ < 1 (SPEC.md §6), so β_max ≈ C/K with C ∝ m̂/T depending on the pose and on Λ.
+while KβT/m̂ < 1 (docs/model.md §6), so β_max ≈ C/K with C ∝ m̂/T depending on the pose and on Λ.
 Measured with the exact linear analysis (python-control / NumPy, :func:`beta_max_map`), the
 product K·β_max is independent of K and falls linearly in Λ:
 
@@ -58,7 +60,7 @@ the gradient loop, at every drawn target and on a polar grid covering the target
 problem keeps the smallest value: the bound must hold wherever the robot may be sent, not only
 at the training targets.  The penalty keeps β_a K_a ≤ (1 − margin)·C₀(1 − 1.5 Λ_a T) per axis.
 The tuned gains are re-checked with the exact β_max at every held-out target afterwards
-(:func:`redpar.tuning.tune.evaluate`).
+(:func:`redpar.tuning.tuner.evaluate`).
 
 Aggregation over the batch (:func:`aggregate`): ``"mean"``; ``"cvar"`` — the conditional value
 at risk, the mean of the worst ⌈(1 − α)B⌉ scenario losses (α = ``cvar_alpha``, default 0.75),
@@ -74,6 +76,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from .. import sim
 from .._types import Array
@@ -321,7 +325,10 @@ def certified_region(robot: RobotParams) -> Any:
 
 
 def make_scenarios(
-    spec: ScenarioSpec = ScenarioSpec(), robot: RobotParams | None = None, region: Any = None
+    spec: ScenarioSpec = ScenarioSpec(),
+    robot: RobotParams | None = None,
+    region: Any = None,
+    plant: PlantParams | None = None,
 ) -> ScenarioSet:
     """Draw the training and held-out scenarios (deterministic for ``spec.seed``).
 
@@ -329,15 +336,18 @@ def make_scenarios(
         robot: the nominal robot (default the paper's); the true robots perturb it.
         region: a :class:`~redpar.verify.singularity.CertifiedRegion` for targets and starts
             (default: certified for ``robot`` with ε = 0.1, computed once and cached).
+        plant: the nominal drives and friction (default :meth:`PlantParams.default`); each
+            scenario scales its friction, rotor inertia and encoder resolution.
     """
     from ..verify.singularity import region_contains
 
     robot = RobotParams.paper() if robot is None else robot
+    plant = PlantParams.default() if plant is None else plant
     region = certified_region(robot) if region is None else region
     rng = np.random.default_rng(spec.seed)
     centre = np.asarray(robot.base_positions).mean(axis=0)
-    base_fr = FrictionParams()
-    base_drive = DriveParams()
+    base_fr = plant.friction
+    base_drive = plant.drive
     n = spec.n_train + spec.n_heldout
     scs: list[sim.Scenario] = []
     draws: dict[str, list[Any]] = {
@@ -377,7 +387,7 @@ def make_scenarios(
             proximal_inertia=robot.proximal_inertia * ms[0],
             distal_mass=robot.distal_mass * ms[1],
             distal_inertia=robot.distal_inertia * ms[1],
-            end_effector_mass=mee,
+            end_effector_mass=robot.end_effector_mass + mee,  # added to the nominal (identified) payload
         )
         plant = PlantParams(
             drive=base_drive.replace(rotor_inertia=base_drive.rotor_inertia * js, encoder_cpr=cpr),

@@ -3,10 +3,10 @@ the figures (loss curve, before/after trajectories, held-out error distribution)
 
 ``tuned.json`` keys: ``gains`` = {"lam": [x, y], "k": [x, y], "beta": [x, y]} (1/s, N, s/m);
 ``velocity_cutoff_hz``; ``reference`` (the paper's gains and β used as the baseline);
-``heldout.paper`` and ``heldout.tuned`` (the :class:`~redpar.tuning.tune.Evaluation` summaries:
+``heldout.paper`` and ``heldout.tuned`` (the :class:`~redpar.tuning.tuner.Evaluation` summaries:
 ``loss``, ``steady_state_error_m``, ``max_torque_ratio``, ``chattering_ok``, ...);
 ``heldout.improvement`` (paper / tuned ratios of the loss and the steady-state error);
-``acceptance`` (the issue's criteria, each a bool); ``seed``, ``budget``, ``space``.
+``acceptance`` (the acceptance criteria, each a bool); ``seed``, ``budget``, ``space``.
 """
 
 from __future__ import annotations
@@ -19,14 +19,16 @@ from typing import Any
 import jax
 import numpy as np
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 from .._cli_common import write_json
-from .tune import Evaluation, TuneResult, TuningProblem
+from .tuner import Evaluation, TuneResult, TuningProblem
 
 __all__ = ["acceptance", "plot_errors", "plot_loss", "plot_trajectories", "tuned_document", "write_outputs"]
 
 
 
-#: What each :data:`redpar.tuning.tune.METHODS` entry runs (``tuning.json`` ``optimiser``).
+#: What each :data:`redpar.tuning.tuner.METHODS` entry runs (``tuning.json`` ``optimiser``).
 OPTIMISERS: dict[str, str] = {
     "adam": "optax: clip_by_global_norm(1) then adam with a cosine-decayed step",
     "lbfgs": "scipy.optimize L-BFGS-B (Moré–Thuente line search), exact gradients",
@@ -37,7 +39,7 @@ def _gains(g: Any) -> dict[str, list[float]]:
 
 
 def acceptance(paper: Evaluation, tuned: Evaluation, factor: float = 2.0) -> dict[str, Any]:
-    """The issue's criteria on held-out scenarios: tuned ≥ ``factor``× better than the paper on
+    """The acceptance criteria on held-out scenarios: tuned ≥ ``factor``× better than the paper on
     the objective and on the mean steady-state error, within the torque limits (max |τ_cmd| ≤
     τ_lim) and the chattering limit (β ≤ β_max at every target), nothing diverged — and, as a
     check that the chattering limit is not met on paper only, no more torque variation than the
@@ -120,6 +122,8 @@ def tuning_document(problem: TuningProblem, result: TuneResult, extra: dict[str,
         "theta": result.theta.tolist(),
         "weights": problem.weights.__dict__,
         "aggregate": problem.aggregate,
+        "nominal": {"robot": problem.robot.to_dict(), "drive": problem.plant.drive.to_dict(),
+                    "friction": problem.plant.friction.to_dict()},
         "scenarios": {
             "spec": {k: (list(v) if isinstance(v, tuple) else v) for k, v in spec.__dict__.items()},
             "draws": {k: np.asarray(v).tolist() for k, v in draws.items()},

@@ -1,4 +1,4 @@
-"""Verification of the model and the controllers (issue 3).
+"""Verification of the model and the controllers.
 
 - :mod:`~redpar.verify.strategies`: hypothesis strategies (poses with margins, velocities,
   targets, parameter perturbations).

@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 __all__ = ["CHUNK", "map_poses"]
 
 #: Poses per compiled call (a multiple of any plausible device count).

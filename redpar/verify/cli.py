@@ -8,6 +8,8 @@ from pathlib import Path
 import click
 
 from .._cli_common import (
+    check_output_dir,
+    closed_loop_xla,
     emit_json,
     json_option,
     load_sections,
@@ -34,9 +36,11 @@ def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out
 
     Exits with status 1 (check failed) if any check fails.
     """
+    closed_loop_xla()
     from .report import run_verification, write_report
 
     t0 = time.perf_counter()
+    check_output_dir(out)  # before the work: a folder that cannot be written fails at once (exit 3)
     robot = robot_from_options(params, mode)
     sections = load_sections(params)
     default = PlantParams.default()

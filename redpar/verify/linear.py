@@ -2,11 +2,11 @@
 
 The loop at a pose q₀ (the target, so that (q₀, q̇ = 0) is the equilibrium):
 
-- **Plant** (continuous, task space; SPEC.md §4, eq. (15)): the model of ``plant`` (default:
+- **Plant** (continuous, task space; docs/model.md §4, eq. (15)): the model of ``plant`` (default:
   the controller's own model ``p``; pass e.g. ``PlantParams.robot(p)`` to add the reflected rotor
   inertia) linearised at rest, state x = (q − q₀, q̇) ∈ R⁴ [m, m/s], input the task force F ∈ R²
   [N] distributed by the minimum-norm law (17)–(18).  Optional viscous friction b [N·m·s/rad]
-  at the actuated joints (the linear part of SPEC.md §5's friction; Coulomb friction has no
+  at the actuated joints (the linear part of docs/model.md §5's friction; Coulomb friction has no
   linearisation at rest).  At rest Ĉ = 0, so the plant is M̂_p q̈ = F − JᵀbJ q̇ (+ gravity terms
   when gravity ≠ 0).
 - **Controller**: PD (16), F = K_p e + K_v ė, or SMC (26) with tanh(βs) in its boundary layer,
@@ -27,8 +27,8 @@ sampled s-dynamics are s⁺ = s − a s (no delay, stable for a = KβT/m̂ < 2) 
 s⁺ = s − a s⁻ (one sample of delay, z² − z + a = 0, stable for a < 1), m̂ the smallest eigenvalue
 of M̂.  With the paper's gains (K = 8 N, Λ = 7.5 /s) and model at (0.3, 0.1) m, where
 λ_min(M̂) = 0.251 kg, the exact computation gives **β_max ≈ 31 s/m with one sample of delay and
-≈ 62.5 s/m without** (the "≈ 60" quoted in SPEC.md §6 and issue 4 is the delay-free value).  The
-default here is one sample of delay, the issue's analysis; both are reported by ``redpar verify``.
+≈ 62.5 s/m without** (the "≈ 60" of the rough estimate in docs/model.md §6 is the delay-free value).  The
+default here is one sample of delay; both are reported by ``redpar verify``.
 
 β_max is found per pose by a logarithmic sweep of β from ``beta_lo`` up to the first unstable
 value, then bisection to relative tolerance ``rtol``: it is the supremum of the β for which the
@@ -48,6 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
+
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from .. import control as ctl
 from .. import model_jax as mj

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -113,16 +114,15 @@ def _scatter_map(points: np.ndarray, values: dict[str, np.ndarray], base: np.nda
     return path
 
 
-def write_figures(figs: dict[str, Any], result: dict[str, Any], out: Path) -> list[Path]:
-    """All PNGs of the report into ``out``."""
-    from .report import PAPER_TARGETS
-
+def write_figures(figs: dict[str, Any], result: dict[str, Any], out: Path,
+                  targets: Mapping[str, tuple[float, float]]) -> list[Path]:
+    """All PNGs of the report into ``out``; ``targets`` ({name: (x, y)} [m]) are marked on the region."""
     base = np.asarray(result["robot"]["params"]["base_positions"])
     mode = tuple(result["robot"]["working_mode"])
     grid = figs["maps"][mode]
     paths = [plot_margin_maps(figs["maps"], base, out / "margins_modes.png"),
              plot_certified_region(figs["regions"]["1-2-3"], grid, base, out / "certified_region.png",
-                                   PAPER_TARGETS),
+                                   targets),
              plot_redundancy(figs["regions"], figs["rows"], base, out / "redundancy.png"),
              _scatter_map(figs["force_points"], {f"arms {k}": v for k, v in figs["force"].items()}, base,
                           "largest force in every direction [N]", out / "force_map.png",

@@ -7,7 +7,7 @@ terms that cancel, so that a residual of 1e-10 means "agrees to 1e-10 of the com
 size" (float64 rounding is ~1e-16 times the condition of the pose, below 1e3 at the margins
 used).
 
-Checked properties (SPEC.md §4, §6, §7):
+Checked properties (docs/model.md §4, §6, §7):
 
 - M̂ symmetric positive definite, with a *sound* lower bound on λ_min(M̂) over any set on which
   σ_min(U) ≥ σ (:func:`mass_matrix_lower_bound`).
@@ -28,6 +28,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from .. import control as ctl
 from .. import model_jax as mj
@@ -55,10 +57,10 @@ __all__ = [
     "skew_symmetry_residuals",
 ]
 
-#: Skew-symmetry of dM̂/dt − 2Ĉ, relative (issue 3): exact in exact arithmetic, so any
+#: Skew-symmetry of dM̂/dt − 2Ĉ, relative: exact in exact arithmetic, so any
 #: residual above rounding (≈1e-15 at the margins used) is a modelling error.
 DEFAULT_SKEW_RTOL: float = 1e-10
-#: Lyapunov identity (27), relative (issue 3); same reasoning.
+#: Lyapunov identity (27), relative; same reasoning.
 DEFAULT_LYAPUNOV_RTOL: float = 1e-10
 #: Energy balance, relative to the energy scale: RK4 at h = 1e-4 s over 0.2 s has a global error
 #: of ~1e-12 here (measured by step halving in the tests), so 1e-9 leaves a wide margin and

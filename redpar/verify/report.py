@@ -114,7 +114,7 @@ def _grid_in_region(region: singularity.CertifiedRegion, step: float) -> np.ndar
 def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None = None,
                      smc: SMCGains | None = None, pd: PDGains | None = None,
                      settings: VerifySettings | None = None, seed: int = 0) -> dict[str, Any]:
-    """Run every check of issue 3 on robot ``p`` in its working mode; returns report.json's content.
+    """Run every verification check on robot ``p`` in its working mode; returns report.json's content.
 
     ``plant`` supplies the friction (friction-gain bound), the torque limit (force maps) and the
     rotor inertia (β_max with the plant's inertia, reported besides the nominal one).
@@ -373,7 +373,7 @@ def _markdown(r: dict[str, Any]) -> str:
 
 def write_report(result: dict[str, Any], out: Path) -> list[Path]:
     """Write report.json, report.md and the PNG figures into ``out``; returns the paths."""
-    from . import plots
+    from . import plots  # here, not at the top: matplotlib loads only when figures are written
 
     out = Path(out)
     try:
@@ -381,7 +381,7 @@ def write_report(result: dict[str, Any], out: Path) -> list[Path]:
     except OSError as exc:
         raise InvalidInputError(f"--out {out}: cannot create directory: {exc}") from exc
     figs = result["_figures"]
-    paths = plots.write_figures(figs, result, out)
+    paths = plots.write_figures(figs, result, out, PAPER_TARGETS)
     data = {k: v for k, v in result.items() if k != "_figures"}
     paths.append(write_json(out / "report.json", data))
     md = out / "report.md"

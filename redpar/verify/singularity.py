@@ -1,6 +1,6 @@
 """Singularity margins over the workspace, certified singularity-free regions, and redundancy.
 
-Margins (SPEC.md §3) on a grid are computed by :func:`redpar.model_jax.singularity_margins`
+Margins (docs/model.md §3) on a grid are computed by :func:`redpar.model_jax.singularity_margins`
 (``vmap``, float64), sharded across every JAX device when there are several
 (:func:`margins_grid`).
 
@@ -51,6 +51,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 from .. import model_jax as mj
 from ..errors import InvalidInputError
 from ..params import RobotParams
@@ -94,7 +96,7 @@ DEFAULT_H0: float = 0.016
 DEFAULT_LEVELS: int = 4
 #: Subtracted from every certified lower bound (float64 rounding of the quantities, ~1e-15).
 ROUNDING_SLACK: float = 1e-12
-#: All 2³ working modes s ∈ {+1, −1}³ (SPEC.md §2).
+#: All 2³ working modes s ∈ {+1, −1}³ (docs/model.md §2).
 WORKING_MODES: tuple[tuple[int, int, int], ...] = tuple(
     (a, b, c) for a in (1, -1) for b in (1, -1) for c in (1, -1))
 #: The arm sets compared (0-based arm indices).

@@ -4,7 +4,7 @@ Every strategy draws plain floats and builds NumPy arrays or :class:`~redpar.par
 so examples shrink well and print readably.  Poses are drawn in the bounding box of the bases
 (the workspace lies inside it) and kept only where :func:`redpar.model_jax.pose_valid` holds with
 the requested singularity margins: |sin α_i| ≥ ``eps_sin`` for every arm and σ_min(U) ≥ ``eps_u``
-(SPEC.md §3).  The default margins 0.15 keep about half of the box (mode (+1, +1, +1)) and keep the
+(docs/model.md §3).  The default margins 0.15 keep about half of the box (mode (+1, +1, +1)) and keep the
 model's condition numbers below ~50, where float64 residuals of 1e-10 relative are meaningful.
 """
 
@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from hypothesis import strategies as st
+
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from .. import model_jax as mj
 from ..params import RobotParams, SMCGains

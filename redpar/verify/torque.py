@@ -29,6 +29,8 @@ import cvxpy as cp
 import jax
 import numpy as np
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 from .. import model_jax as mj
 from ..errors import CheckFailed, InvalidInputError
 from ..params import RobotParams

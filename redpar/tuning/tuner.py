@@ -21,13 +21,12 @@ unquantised loop along the quantised trajectory, not of the quantised loss.
 Differentiation mode (chosen by measurement, ``python -m benchmarks.bench_tuning --modes``):
 reverse mode through the simulator's own batched loop (:func:`redpar.sim.make_batch_simulator`
 with ``SimConfig(remat=True)``: each tick wrapped in ``jax.checkpoint``, its RK4 substeps
-unrolled).  Measured on this project's 2-core machine, 64 scenarios × 1 s (2 RK4 substeps,
-7 parameters, one device, :func:`redpar.configure_xla`): 0.25 s per value-and-gradient with
-remat (8.9 s compile), 0.78 s in plain reverse mode (it stores every intermediate of every tick,
-9.6 s compile) and 1.59 s in forward mode (``jax.jacfwd``: one tangent per parameter through
-the whole model, 11.5 s compile); a value alone took 0.03 s.  Without the closed loop's XLA
-options the simulator's hand-materialised intermediates make the reverse pass about 40× slower
-to run and 15× slower to compile: :func:`make_objective` warns then.
+unrolled).  The benchmark times the three candidates on the same batch: rematerialised reverse
+mode, plain reverse mode (it stores every intermediate of every tick) and forward mode
+(``jax.jacfwd``: one tangent per parameter through the whole model); the first runs and
+compiles fastest.  Without the closed loop's XLA options the simulator's hand-materialised
+intermediates make the reverse pass run and compile many times slower: :func:`make_objective`
+warns then.
 
 The loop (:func:`optimise`, generic so that it is testable on synthetic objectives):
 
@@ -61,9 +60,11 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
 from .. import _xla, control, sim
 from ..errors import InvalidInputError, TuningError
-from ..params import RobotParams, SMCGains
+from ..params import PlantParams, RobotParams, SMCGains
 from . import objective as obj
 
 __all__ = [
@@ -102,7 +103,8 @@ class TuningProblem:
     ``train`` is the training batch already placed (sharded) on the devices; ``beta_c0`` [N·s/m]
     is the chattering-limit constant C₀ (the smallest over the drawn targets and a grid of the
     target disc, :func:`redpar.tuning.objective.beta_limit_constants`);
-    ``capacity_train``/``capacity_heldout`` (B, 2) N the friction capacities h of the band term.
+    ``capacity_train``/``capacity_heldout`` (B, 2) N the friction capacities h of the band term;
+    ``robot`` and ``plant`` the nominal robot and plant the scenarios perturb.
     """
 
     model: RobotParams
@@ -119,6 +121,8 @@ class TuningProblem:
     capacity_train: Any
     capacity_heldout: np.ndarray
     mesh: Mesh
+    robot: RobotParams
+    plant: PlantParams
 
 
 def shard_batch(tree: Any, mesh: Mesh) -> Any:
@@ -137,13 +141,26 @@ def make_problem(
     reference: SMCGains | None = None,
     model: RobotParams | None = None,
     devices: Sequence[Any] | None = None,
+    robot: RobotParams | None = None,
+    plant: PlantParams | None = None,
 ) -> TuningProblem:
     """Draw the scenarios, compute the chattering-limit constants and shard the training batch.
 
+    ``robot`` (default the paper's, :meth:`RobotParams.paper`) and ``plant`` (drives and
+    friction, default :meth:`PlantParams.default`) are the nominal robot and plant: the
+    scenarios perturb them (:func:`redpar.tuning.objective.make_scenarios`), the targets lie in
+    ``robot``'s certified region, and the controller's ``model`` defaults to ``robot`` with
+    ``plant``'s reflected rotor inertia (:func:`redpar.tuning.objective.controller_model`).
     ``spec.n_train`` is rounded up to a multiple of the device count (each device gets the
     same number of scenarios).  ``reference`` defaults to the paper's gains
     (:meth:`SMCGains.paper`, Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA = 40 s/m).
     """
+    robot = RobotParams.paper() if robot is None else robot
+    plant = PlantParams.default() if plant is None else plant
+    if not isinstance(robot, RobotParams):
+        raise InvalidInputError(f"robot must be RobotParams, got {type(robot).__name__}")
+    if not isinstance(plant, PlantParams):
+        raise InvalidInputError(f"plant must be PlantParams, got {type(plant).__name__}")
     if aggregate not in obj.AGGREGATES:
         raise InvalidInputError(f"aggregate must be one of {obj.AGGREGATES}, got {aggregate!r}")
     for name, cfg in (("train_config", train_config), ("eval_config", eval_config)):
@@ -157,13 +174,13 @@ def make_problem(
     n_dev = len(devs)
     n_train = int(math.ceil(spec.n_train / n_dev) * n_dev)
     spec = dataclasses.replace(spec, n_train=n_train)
-    model = obj.controller_model() if model is None else model
+    model = obj.controller_model(robot, plant.drive) if model is None else model
     reference = SMCGains.paper() if reference is None else reference
-    scen = obj.make_scenarios(spec)
+    scen = obj.make_scenarios(spec, robot=robot, plant=plant)
     from ..verify.singularity import region_contains
 
     grid = obj.target_disc_grid(scen.centre, spec.target_radius)
-    grid = grid[region_contains(obj.certified_region(RobotParams.paper()), grid)]
+    grid = grid[region_contains(obj.certified_region(robot), grid)]
     pts = np.vstack([scen.draws["target"], grid])
     c0 = float(np.min(obj.beta_limit_constants(model, reference, pts, sample_period=train_config.dt)))
     mesh = Mesh(np.asarray(devs), ("batch",))
@@ -184,6 +201,8 @@ def make_problem(
         capacity_train=cap_train,
         capacity_heldout=obj.friction_capacity(scen.heldout),
         mesh=mesh,
+        robot=robot,
+        plant=plant,
     )
 
 

@@ -1,0 +1,5 @@
+"""``python -m redpar``: the ``redpar`` command (:func:`redpar._entry.main`)."""
+
+from redpar._entry import main
+
+main()

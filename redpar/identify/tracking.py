@@ -1,0 +1,169 @@
+"""The per-tick trajectory-tracking controller of ``redpar excite``: PD + model feedforward, no JAX per tick.
+
+Law (task space, distributed by minimum norm like the SMC, eqs. (17)–(18)):
+
+    τ_k = τ_ff,k + G_k [K_p (q_d,k − q̂_k) + K_v (q̇_d,k − q̂̇_k)],
+
+- τ_ff,k = J(JᵀJ)⁻¹ [M̂ q̈_d + Ĉ q̇_d + N̂ + Jᵀ f(J q̇_d)] at the reference (q_d, q̇_d, q̈_d) of tick k: the
+  computed-torque feedforward of the *prior* model (the artifact's robot plus the drive's reflected rotor
+  inertia, and the prior friction with the smooth sign tanh(ω/ω₀)) —
+  :func:`redpar.model_jax.inverse_dynamics`'s terms, evaluated by :func:`redpar.identify.regressor.task_force`
+  of the prior standard parameters;
+- G_k = J(JᵀJ)⁻¹ at q_d,k (3×2): the feedback force is distributed at the reference pose, which the end point
+  follows to a fraction of a millimetre (the Jacobian changes by ≈ ‖∂J/∂q‖·‖e‖, 1e-3 relative).
+
+Both are precomputed for every tick before the run (``jax`` vmapped, once) and stored as tuples of Python
+floats, so the tick is a lookup and a dozen multiplications.  Estimation (counts → θ → q, the filtered
+velocity), the guards (closure residual, region, speed, singularity margin, finiteness), the torque limits and
+the DAC codes are those of :class:`~redpar.deploy.controller.TickController`, which this class extends.
+After the trajectory's end the reference holds its last sample (at rest at the start pose).
+
+Logged fields as the SMC's, except ``s1, s2``: the tracking error e = q_d − q̂ [m].
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import redpar._jaxcfg  # noqa: F401  (float64 before any array)
+
+from .. import model_jax as mj
+from ..deploy.artifact import ControllerArtifact
+from ..deploy.controller import TickController
+from ..deploy.safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRIP_MASK, VELOCITY, WORKSPACE
+from ..errors import InvalidInputError
+from ..params import FrictionParams, PlantParams
+from . import regressor as reg
+from .excitation import Excitation
+
+__all__ = ["DEFAULT_KP", "DEFAULT_KV", "TrackingController", "reference_table"]
+
+#: Task-space PD gains [N/m], [N·s/m]: with the moving mass m̂ ≈ 0.3–0.5 kg a natural frequency of ≈ 30 rad/s
+#: and a damping ratio ≈ 0.8, far inside the 1 kHz loop's limits with the 100 Hz velocity filter.
+DEFAULT_KP = 400.0
+DEFAULT_KV = 20.0
+
+
+def reference_table(art: ControllerArtifact, exc: Excitation, friction: FrictionParams) -> list[tuple]:
+    """Per tick k = 0..N (N = duration / period): (x_d, y_d, ẋ_d, ẏ_d, τ_ff1..3, G (3×2) row-major).
+
+    The prior model: ``art.robot`` with the reflected rotor inertia of ``art.drive`` and ``friction``.
+    """
+    period = art.sample_period
+    n = int(round(exc.duration_s / period))
+    t = np.arange(n + 1) * period
+    q, qd, qdd = exc.sample(t)
+    pi0 = reg.standard_parameters(art.robot, art.drive, friction)
+    force = reg.task_force_batch(art.robot, pi0, q, qd, qdd, float(friction.smoothing_velocity))
+
+    def one(r: object, x: jax.Array, f: jax.Array) -> tuple[jax.Array, jax.Array]:
+        jac = mj.jacobian_active(r, x)  # type: ignore[arg-type]
+        g = jac @ jnp.linalg.inv(jac.T @ jac)
+        return g @ f, g
+
+    tau, g = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))(art.robot, jnp.asarray(q), jnp.asarray(force))
+    tau, g = np.asarray(tau), np.asarray(g).reshape(-1, 6)
+    table = np.column_stack([q, qd, tau, g])
+    if not np.all(np.isfinite(table)):
+        raise InvalidInputError("the excitation's reference passes a singular pose (non-finite feedforward)")
+    return [tuple(float(v) for v in row) for row in table]
+
+
+class TrackingController(TickController):
+    """PD + feedforward tracking of an :class:`~redpar.identify.excitation.Excitation` (module docstring).
+
+    Args:
+        art: the artifact (robot model, drive calibration, limits, region, velocity filter).
+        exc: the trajectory; its start pose should be where the robot is when the loop starts.
+        friction: the prior friction for the feedforward (default :class:`~redpar.params.FrictionParams`).
+        kp, kv: task-space PD gains [N/m], [N·s/m].
+    """
+
+    def __init__(self, art: ControllerArtifact, exc: Excitation, friction: FrictionParams | None = None,
+                 kp: float = DEFAULT_KP, kv: float = DEFAULT_KV) -> None:
+        if not (kp > 0 and kv >= 0 and math.isfinite(kp) and math.isfinite(kv)):
+            raise InvalidInputError(f"tracking gains must be kp > 0, kv >= 0, got {kp}, {kv}")
+        self.excitation = exc
+        self.kp = float(kp)
+        self.kv = float(kv)
+        self.prior_friction = FrictionParams() if friction is None else friction
+        self.prior_model = PlantParams(art.drive, self.prior_friction).robot(art.robot)
+        self.table = reference_table(art, exc, self.prior_friction)
+        self.n_ref = len(self.table) - 1
+        self.period = art.sample_period
+        super().__init__(art)
+
+    def reset(self) -> None:
+        super().reset()
+        self.t = -self.period  # the loop's first dt is one period: the first tick is t = 0
+        self.k_ref = 0
+
+    def step(self, r1: int, r2: int, r3: int, dt: float) -> int:
+        """One tick (see :meth:`TickController.step`): the reference sample is the one of the time elapsed
+        since the first tick (the sum of ``dt``), so a late tick tracks the reference of its real time."""
+        t1, t2, t3 = self.decoder.update(r1, r2, r3)
+        self.theta1, self.theta2, self.theta3 = t1, t2, t3
+        x, y, _den, res = self.model.forward_kinematics(t1, t2, t3)
+        self.x, self.y, self.residual = x, y, res
+        vx, vy = self.filter.update(x, y, dt)
+        self.vx, self.vy = vx, vy
+        self.t += dt
+        k = int(self.t / self.period + 0.5)
+        k = 0 if k < 0 else (self.n_ref if k > self.n_ref else k)
+        self.k_ref = k
+        xd, yd, vxd, vyd, f1, f2, f3, g11, g12, g21, g22, g31, g32 = self.table[k]
+        flags = 0
+        if not (res <= self.res_max):
+            flags |= CLOSURE
+        if not self.region.contains(x, y):
+            flags |= WORKSPACE
+        if vx * vx + vy * vy > self.v2_max:
+            flags |= VELOCITY
+        # serial-singularity margin at the measured pose: sin α_i = v_i × u_i, u_i = (C − B_i)/l2
+        m = self.model
+        l1, il2 = m.l1, m.il2
+        msin = math.inf
+        for th, axi, ayi in ((t1, m.ax[0], m.ay[0]), (t2, m.ax[1], m.ay[1]), (t3, m.ax[2], m.ay[2])):
+            c, s = math.cos(th), math.sin(th)
+            sa = (c * (y - ayi - l1 * s) - s * (x - axi - l1 * c)) * il2
+            sa = -sa if sa < 0.0 else sa
+            if sa < msin:
+                msin = sa
+        self.min_sin = msin
+        if not (msin >= self.sin_min):
+            flags |= SINGULAR
+        ex, ey = xd - x, yd - y
+        self.s1, self.s2 = ex, ey
+        fx = self.kp * ex + self.kv * (vxd - vx)
+        fy = self.kp * ey + self.kv * (vyd - vy)
+        tc1 = f1 + g11 * fx + g12 * fy
+        tc2 = f2 + g21 * fx + g22 * fy
+        tc3 = f3 + g31 * fx + g32 * fy
+        self.tau_cmd1, self.tau_cmd2, self.tau_cmd3 = tc1, tc2, tc3
+        if not (math.isfinite(tc1) and math.isfinite(tc2) and math.isfinite(tc3)):
+            flags |= FAULT
+        if flags & TRIP_MASK:
+            self.flags = flags
+            self._zero()
+            return flags
+        m1, m2, m3 = self.tau_max
+        c1 = m1 if tc1 > m1 else (-m1 if tc1 < -m1 else tc1)
+        c2 = m2 if tc2 > m2 else (-m2 if tc2 < -m2 else tc2)
+        c3 = m3 if tc3 > m3 else (-m3 if tc3 < -m3 else tc3)
+        if c1 != tc1 or c2 != tc2 or c3 != tc3:
+            flags |= SATURATED
+            self.saturation_count += 1
+        dac = self.dac
+        codes = self.codes
+        codes[0] = dac.code(0, c1)
+        codes[1] = dac.code(1, c2)
+        codes[2] = dac.code(2, c3)
+        self.tau1 = dac.torque(0, codes[0])
+        self.tau2 = dac.torque(1, codes[1])
+        self.tau3 = dac.torque(2, codes[2])
+        self.flags = flags
+        return flags
