@@ -2,7 +2,7 @@
 unmodelled plant effects, and controller gains.  Validated on construction; TOML at the edge.
 
 All quantities are SI: metres, kilograms, seconds, radians, newton-metres.  The frame is
-redpar's (SPEC.md §1): A1 = (0, 0), A2 = (0.41, 0), A3 = (0.205, 0.41·√3/2), +x along A1→A2,
+redpar's (docs/model.md §1): A1 = (0, 0), A2 = (0.41, 0), A3 = (0.205, 0.41·√3/2), +x along A1→A2,
 angles measured from +x, counter-clockwise positive.
 
 Every field is a PyTree leaf (a float64 array), so a parameter set can be ``vmap``-ed over
@@ -37,9 +37,9 @@ __all__ = [
     "save_toml",
 ]
 
-#: Side of the equilateral base triangle (SPEC.md §1), m.
+#: Side of the equilateral base triangle (docs/model.md §1), m.
 PAPER_BASE_SIDE = 0.410
-#: Both link lengths (SPEC.md §1), m.
+#: Both link lengths (docs/model.md §1), m.
 PAPER_LINK_LENGTH = 0.2
 
 
@@ -161,7 +161,7 @@ class _Params:
 
 @pytree_dataclass
 class RobotParams(_Params):
-    """The mechanism: three RR arms whose distal links meet at the end point C (SPEC.md §1).
+    """The mechanism: three RR arms whose distal links meet at the end point C (docs/model.md §1).
 
     Fields (per-arm quantities have shape (3,); a scalar given to the constructor broadcasts):
 
@@ -170,11 +170,11 @@ class RobotParams(_Params):
     - ``proximal_mass`` kg, ``proximal_com`` m (from A_i), ``proximal_inertia`` kg·m² (about the
       link's centre of mass) — Table I "Arm i1"; ``distal_*`` likewise, the com measured from B_i.
     - ``actuator_inertia`` (3,) kg·m²: inertia added at each actuated joint (a rotor's N²·J_m).
-      0 in the paper's model; the simulated plant sets it (SPEC.md §5).
+      0 in the paper's model; the simulated plant sets it (docs/model.md §5).
     - ``end_effector_mass`` () kg: a point mass at C (paper: none, 0).
     - ``gravity`` (2,) m/s²: in-plane gravity (paper: horizontal robot, 0).
     - ``working_mode`` (3,) ∈ {+1, −1}: s_i of eq. (6)–(8), which of the two elbow solutions each
-      arm takes (SPEC.md §2).  Default (+1, +1, +1).
+      arm takes (docs/model.md §2).  Default (+1, +1, +1).
     """
 
     base_positions: Any
@@ -210,7 +210,7 @@ class RobotParams(_Params):
 
     @classmethod
     def paper(cls, working_mode: Sequence[int] = (1, 1, 1)) -> RobotParams:
-        """The paper's robot (Table I, SPEC.md §1) in the given working mode."""
+        """The paper's robot (Table I, docs/model.md §1) in the given working mode."""
         return cls(
             base_positions=_paper_bases(),
             proximal_length=PAPER_LINK_LENGTH,
@@ -262,7 +262,7 @@ class RobotParams(_Params):
 
 @pytree_dataclass
 class DriveParams(_Params):
-    """The drives and the I/O chain (SPEC.md §1; the paper gives only N = 50 and 1 ms).
+    """The drives and the I/O chain (docs/model.md §1; the paper gives only N = 50 and 1 ms).
 
     - ``gear_ratio`` () : N, motor turns per joint turn (paper: 50).
     - ``encoder_cpr`` () : encoder counts per *motor* revolution as the board counts them
@@ -330,22 +330,20 @@ class DriveParams(_Params):
 
 @pytree_dataclass
 class FrictionParams(_Params):
-    """Actuator friction at the joint, f_j(ω) = b·ω + τ_c·sgn(ω) (SPEC.md §5; paper eq. (29)).
+    """Actuator friction at the joint, f_j(ω) = b·ω + τ_c·sgn(ω) (docs/model.md §5; paper eq. (29)).
 
     - ``viscous`` (3,) N·m·s/rad: b.
     - ``coulomb`` (3,) N·m: τ_c.
     - ``smoothing_velocity`` () rad/s: ω₀ of the smooth sgn, tanh(ω/ω₀), used where gradients
       are needed; the evaluation plant uses stick–slip (exact sticking) instead.
 
-    Defaults (the paper gives none; SPEC.md §5 asks that PD at the paper's gains shows a visible
-    steady-state error): τ_c = 0.05 N·m, b = 0.01 N·m·s/rad, ω₀ = 0.01 rad/s.  The PD band's
-    radius is about ‖Jᵀ‖·τ_c / K_p, a few millimetres at K_p = 110 N/m.  Checked by
-    ``redpar reproduce`` (stick–slip plant, 8 start poses): PD band radius 6.5 mm at (0.3, 0.15),
-    mean PD stop error 3.6 mm (≥ 1 mm: visible, as SPEC.md §5 asks); SMC at β = 40 sticks at
-    0.18 mm, inside its 0.28 mm band.  τ_c = 0.05 N·m at the joint is ≈ 1 mN·m at the motor
-    through N = 50, a typical no-load friction of a small DC motor with planetary gearhead, and
+    Defaults (the paper gives none; chosen so that PD at the paper's gains shows a visible steady-state
+    error, docs/model.md §5): τ_c = 0.05 N·m, b = 0.01 N·m·s/rad, ω₀ = 0.01 rad/s.  The PD band's
+    radius is about ‖Jᵀ‖·τ_c / K_p, a few millimetres at K_p = 110 N/m; ``redpar reproduce`` reports
+    the friction bands and stop errors they give.  τ_c = 0.05 N·m at the joint is ≈ 1 mN·m at the
+    motor through N = 50, a typical no-load friction of a small DC motor with planetary gearhead, and
     ω₀ = 0.01 rad/s keeps the smooth model's stiffness (τ_c/ω₀ through JᵀJ/m̂ ≈ 1.6e3 /s) well
-    inside RK4's stability at the 0.25 ms substep.  So the defaults are kept.
+    inside RK4's stability at the 0.25 ms substep.
     """
 
     viscous: Any = 0.01
@@ -378,7 +376,7 @@ class FrictionParams(_Params):
 
 @pytree_dataclass
 class PlantParams:
-    """What the simulated plant adds to the paper's model: drives and friction (SPEC.md §5)."""
+    """What the simulated plant adds to the paper's model: drives and friction (docs/model.md §5)."""
 
     drive: DriveParams
     friction: FrictionParams
@@ -435,7 +433,7 @@ class SMCGains(_Params):
     torque written in the same tick as the read (as the deploy loop does), is stable up to
     β ≈ 62 for the paper's model and ≈ 78 with the rotor inertia, so β = 40 keeps a gain
     margin of about 2.  With a full sample of computation delay (the conservative case that
-    ``redpar verify`` reports as ``beta_max``) the limit drops to ≈ 31 (SPEC.md §6).
+    ``redpar verify`` reports as ``beta_max``) the limit drops to ≈ 31 (docs/model.md §6).
     """
 
     lam: Any

@@ -526,6 +526,9 @@ _SHAPES = {
     "box": (Region(shape="box", params={"lo_m": [0.1, 0.05], "hi_m": [0.2, 0.12]}), 2e-3),
     "polygon": (Region(shape="polygon", params={"vertices_m": [[0, 0], [0.1, 0], [0.1, 0.04], [0.04, 0.04],
                                                                [0.04, 0.1], [0, 0.1]]}), 2e-3),  # an L
+    # slanted edges: the crossing abscissa x0 + (y − y0)(x1 − x0)/(y1 − y0) matters (an axis-aligned polygon
+    # has x1 = x0 on every edge it can cross, which hides a wrong formula)
+    "triangle": (Region(shape="polygon", params={"vertices_m": [[0, 0], [0.1, 0.02], [0.03, 0.09]]}), 2e-3),
     "cells": (Region(shape="cells", params={"cells_m": [[0, 0, 0.002, 0.001], [0.002, 0, 0.003, 0.003]],
                                             "grid_m": 0.001}), 2.5e-4),
 }
@@ -594,3 +597,26 @@ def test_sample_points_refuses_bad_steps_and_huge_regions():
     with pytest.raises(InvalidInputError, match="too large to sample"):
         huge.sample_points(1e-3)
     assert huge.bounds() == (-1e9, -1e9, 1e9, 1e9)
+
+
+@pytest.mark.parametrize("side", ["x_lo", "x_hi", "y_lo", "y_hi"])
+def test_box_region_out_of_the_certified_region_on_one_side_only_is_refused(env, tmp_path, side):
+    """A box inside the certified cells but for one side pushed 5 cm out is refused naming ``region``
+    (each side alone: the containment must check every side, not any)."""
+    base, _ = env
+    cert = certified_cells(PAPER, 0.3, 0.3)
+    x0, y0, x1, y1 = cert.bounds()
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    lo, hi = [cx - 0.01, cy - 0.01], [cx + 0.01, cy + 0.01]
+    assert cert.contains_many(np.asarray([lo, hi, [lo[0], hi[1]], [hi[0], lo[1]]])).all()
+    axis, end = {"x_lo": (0, "lo"), "x_hi": (0, "hi"), "y_lo": (1, "lo"), "y_hi": (1, "hi")}[side]
+    if end == "lo":
+        lo[axis] = (x0, y0)[axis] - 0.05
+    else:
+        hi[axis] = (x1, y1)[axis] + 0.05
+    box = {"shape": "box", "description": "test box", "params": {"lo_m": lo, "hi_m": hi},
+           "margins": base["region"]["margins"], "source": "test"}
+    bad = _edited(base, {"region": box, "controller.target_m": [cx, cy]}, tmp_path / "box.json")
+    with pytest.raises(ArtifactError, match="outside the safe envelope") as err:
+        load_artifact(bad)
+    assert re.findall(r"--allow-unsafe (\S+)", str(err.value)) == ["region"]

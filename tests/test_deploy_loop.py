@@ -375,3 +375,32 @@ def test_no_memory_growth_per_tick(art, tmp_path):
         tracemalloc.stop()
     assert res.stop_reason == "completed", res.safety_events
     assert abs(seen[5000] - seen[500]) < 2048, seen
+
+
+def test_log_flush_is_asynchronous_and_close_writes_everything(tmp_path):
+    """``flush()`` only wakes the log's flusher thread (fdatasync there, GIL released): it returns within
+    microseconds however slow the disk; close() joins the thread, syncs and trims, and every record reads
+    back in order."""
+    import time
+
+    from redpar.deploy.log import COLUMNS, TickLog, read_log
+
+    log = TickLog(tmp_path, capacity=64)
+    vals = [0.0] * len(COLUMNS)
+    worst = 0.0
+    for n in range(200):  # grows past the capacity three times
+        vals[0], vals[1] = n + 1, 1e-3 * n
+        log.append(*vals)
+        if n % 50 == 49:
+            t = time.perf_counter()
+            log.flush()
+            worst = max(worst, time.perf_counter() - t)
+    time.sleep(0.05)  # let the flusher run once
+    assert log._flusher.is_alive() and log.flush_error is None
+    log.close()
+    assert not log._flusher.is_alive()
+    # 5 ms: two orders above an Event.set, far below one fdatasync on a loaded disk (measured 0.4–8 ms)
+    assert worst < 5e-3
+    data = read_log(tmp_path)
+    assert data["n"] == 200 and list(data["seq"]) == [float(i + 1) for i in range(200)]
+    assert (tmp_path / "log.bin").stat().st_size == 200 * 8 * len(COLUMNS)

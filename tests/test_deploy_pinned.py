@@ -36,11 +36,14 @@ from redpar.deploy import (
     ComediBoard,
     HardwareProfile,
     LoopConfig,
+    SimBoard,
+    TickController,
     TickLog,
     VirtualClock,
     Watchdog,
     build_artifact,
     content_hash,
+    default_region,
     load_artifact,
     read_log,
     run_loop,
@@ -48,9 +51,12 @@ from redpar.deploy import (
 )
 from redpar.deploy.artifact import canonical_json
 from redpar.deploy.estimator import EncoderDecoder
+from redpar.deploy.log import COLUMNS as LOG_COLUMNS
 from redpar.deploy.loop import RealtimeSettings
 from redpar.deploy.model_np import ScalarModel
-from redpar.deploy.safety import CLOSURE, SINGULAR, TRIP_MASK, VELOCITY, SafetyLimits
+from redpar.deploy.runlock import LOCK_NAME, RunLock, RunLocked
+from redpar.deploy.runner import deploy, summarize
+from redpar.deploy.safety import CLOSURE, SHUTDOWN, SINGULAR, TRIP_MASK, VELOCITY, SafetyLimits
 from redpar.errors import ArtifactError, BoardError, InvalidInputError
 from redpar.params import DriveParams, RobotParams, SMCGains
 from tests.deploy_helpers import CENTROID, TEST_CREATED_UTC, TEST_DISC
@@ -393,6 +399,9 @@ def _smc_tau_jax(p, gains, q, qd, q_des):
     return mj.min_norm_distribution(dyn.jacobian, force)
 
 
+_SMC_JAX = jax.jit(_smc_tau_jax)  # one trace for every gravity below (the parameters are traced leaves)
+
+
 @pytest.mark.parametrize("gravity", [(2.0, 0.0), (0.0, -9.81), (0.3, -9.81)])
 def test_scalar_mirror_gravity_matches_jax(gravity):
     """Held at rest on target (s = 0) the SMC torque is the gravity load alone: the scalar mirror built
@@ -401,7 +410,7 @@ def test_scalar_mirror_gravity_matches_jax(gravity):
     p = PAPER.replace(end_effector_mass=0.05, gravity=gravity)
     gains = SMCGains.paper()
     q = (0.26, 0.14)
-    tau_j = np.asarray(jax.jit(_smc_tau_jax)(p, gains, jnp.asarray(q), jnp.zeros(2), jnp.asarray(q)))
+    tau_j = np.asarray(_SMC_JAX(p, gains, jnp.asarray(q), jnp.zeros(2), jnp.asarray(q)))
     out = ScalarModel(p).smc_torque(q[0], q[1], 0.0, 0.0, q[0], q[1], *gains.lam, *gains.k, *gains.beta)
     np.testing.assert_allclose(out[:3], tau_j, rtol=1e-9, atol=1e-9)
     assert np.max(np.abs(tau_j)) > 1e-3
@@ -423,7 +432,7 @@ def test_watchdog_that_never_fires_reports_no_stall():
         wd.beat(time.perf_counter())
         time.sleep(5e-3)
     wd.stop()
-    assert stalls == [] and not wd.fired
+    assert stalls == [] and wd.fired is False  # a bool, as after a stall (True)
     assert all(isinstance(v, float) and math.isnan(v) for v in (wd.fired_age_s, wd.fired_at, wd.done_at))
 
 
@@ -436,6 +445,7 @@ def test_log_flushed_every_tick(art_plain, tmp_path):
     cfg = LoopConfig(duration_s=0.02, handle_signals=False, watchdog=False, flush_every=1)
     res = run_loop(art_plain, board, cfg, clock=clock, log=log)
     assert res.stop_reason == "completed" and res.ticks == 20
+    assert res.realtime_messages == []  # realtime=False (the default): no affinity/scheduler change tried
     assert len(read_log(tmp_path)["code1"]) >= 20
     with pytest.raises(InvalidInputError, match="flush_every"):
         LoopConfig(flush_every=0)
@@ -518,3 +528,240 @@ def test_realtime_settings_without_the_os_calls(monkeypatch):
     msgs = rt.apply()
     assert msgs == ["affinity: not available on this OS", "scheduler: SCHED_FIFO not available on this OS"]
     rt.undo()
+
+
+# ------------------------------------------------------------------------- TickLog.append, the lock's holder
+
+
+def test_ticklog_append_round_trips_through_read_log(tmp_path):
+    """Records appended one by one (past the initial capacity: the file grows) into a folder that does not
+    exist yet (created with its parents) read back exactly, in order; records are float64, so integers and
+    binary fractions are exact."""
+    ncol = len(LOG_COLUMNS)
+    rows = [[float(k + 1)] + [k * 0.5 + j for j in range(1, ncol)] for k in range(3)]
+    out = tmp_path / "runs" / "first"
+    with TickLog(out, capacity=1) as log:
+        for r in rows:
+            log.append(*r)
+        assert log.n == 3
+    data = read_log(out)
+    assert data["n"] == 3
+    got = np.c_[tuple(data[c] for c in LOG_COLUMNS)]
+    np.testing.assert_array_equal(got, np.asarray(rows))
+
+
+@pytest.mark.parametrize("content, shown", [("4242\n", "PID 4242"), ("garbage", "PID unknown")])
+def test_locked_folder_names_the_holder_pid_or_unknown(tmp_path, content, shown):
+    """A second run into a locked folder is refused naming the holder's PID as its lock file says, or
+    ``unknown`` when the file holds no PID (a holder between creating and writing it)."""
+    import fcntl
+
+    lock_path = tmp_path / LOCK_NAME
+    lock_path.write_text(content)
+    fd = os.open(lock_path, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # another open file description: a separate holder
+        with pytest.raises(RunLocked) as exc:
+            RunLock(tmp_path).acquire()
+        assert f"({shown})" in str(exc.value)
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------- default region without verify
+
+
+def test_default_region_without_the_verification_package_is_a_checked_disc(monkeypatch):
+    """Without redpar.verify the default region is the conservative disc at the margins asked for: every
+    sample point inside it (boundary included) is reachable with min|sin α| ≥ 0.3 and σ_min(U) ≥ 0.35 by
+    model_jax, and the region records those margins."""
+    monkeypatch.setitem(__import__("sys").modules, "redpar.verify.singularity", None)  # import fails
+    region = default_region(PAPER, 0.3, 0.35)
+    assert region.shape == "disc" and region.margins == {"min_sin_alpha": 0.3, "min_sigma_min_u": 0.35}
+    assert 0.02 < region.params["radius_m"] < 0.5  # a usable disc, not a point (the links are 0.2 m)
+    pts = region.sample_points(5e-3)
+    m = jax.vmap(lambda q: mj.singularity_margins(PAPER, q))(jnp.asarray(pts))
+    assert bool(jnp.all(jax.vmap(lambda q: mj.reachable(PAPER, q))(jnp.asarray(pts))))
+    assert float(jnp.min(m.sin_alpha)) >= 0.3 and float(jnp.min(m.sigma_min_u)) >= 0.35
+
+
+# --------------------------------------------------------------------------- run summary, sim plant override
+
+
+def test_summary_final_error_is_null_without_a_final_pose(art_plain, tmp_path):
+    """The summary's ``final_error_m`` is the distance to the target, and null (not NaN, which is not JSON)
+    when the run has no final pose (no tick completed)."""
+    res, board, _ = _run(art_plain, tmp_path, lambda t: (0.25, 0.12), 0.005)
+    cfg = LoopConfig(duration_s=0.005)
+    xd, yd = art_plain.target
+    s = summarize(art_plain, board, cfg, res)
+    err = math.hypot(res.final_q[0] - xd, res.final_q[1] - yd)
+    assert s["final_error_m"] == pytest.approx(err, abs=1e-12)
+    res.final_q = (math.nan, math.nan)
+    s = summarize(art_plain, board, cfg, res)
+    assert s["final_error_m"] is None
+    json.dumps(s["final_error_m"], allow_nan=False)
+
+
+def test_sim_board_plant_is_the_robot_it_was_given(art_plain):
+    """SimBoard(robot=...) simulates that robot, not the artifact's: activated (zero torque, logged as a
+    torque event) at rest at q0, its encoders read that robot's inverse kinematics of q0, which differ from
+    the artifact robot's by far more than one count."""
+    plant = PAPER.replace(distal_length=0.21)
+    q0 = (0.21, 0.12)
+    board = SimBoard(q0=q0, robot=plant, clock=VirtualClock(0.0))
+    board.configure(art_plain)
+    board.activate()
+    assert board.torque_events == [(0.0, (0.0, 0.0, 0.0))]  # activated at t = 0 with zero torque
+    board.read(0.0)
+    dec = EncoderDecoder(art_plain.drive, bits=art_plain.counter_bits)
+    want = dec.counts_for_angles(ScalarModel(plant).inverse_kinematics(*q0))
+    other = dec.counts_for_angles(ScalarModel(art_plain.robot).inverse_kinematics(*q0))
+    assert list(board.counts) == list(want)
+    assert max(abs(a - b) for a, b in zip(want, other, strict=True)) > 100
+    board.deactivate()
+
+
+def test_deploy_without_an_output_folder_returns_the_summary(art_plain):
+    """deploy(out_dir=None): the loop runs, nothing is written, and the summary says no earlier run was
+    moved aside."""
+    clock = VirtualClock(10.0)
+    board = KinematicBoard(art_plain, clock, lambda t: (0.25, 0.12))
+    cfg = LoopConfig(duration_s=0.01, handle_signals=False, watchdog=False)
+    s = deploy(art_plain, board, cfg, out_dir=None, clock=clock)
+    assert s["ticks"] == 10 and s["stop_reason"] == "completed"
+    assert s["previous_run_moved_to"] is None
+
+
+@pytest.mark.parametrize("bad", [0, 1, 2, 3])
+def test_sim_board_refuses_a_non_finite_state_component(art_plain, bad):
+    """The divergence guard looks at every state component (x, y, ẋ, ẏ): one non-finite value, the others
+    finite, is a BoardError and the state is not taken over."""
+    board = SimBoard(q0=(0.21, 0.12), clock=VirtualClock(0.0))
+    board.configure(art_plain)
+    board.activate()
+    before = board.state.copy()
+    st = np.array([0.21, 0.12, 0.0, 0.0])
+    st[bad] = math.nan
+    board._step = board._step_coarse = lambda state, tau, h: st  # an integrator that returns that state
+    board.clock.advance(1e-3)
+    with pytest.raises(BoardError, match="diverged"):
+        board.read(0.0)
+    np.testing.assert_array_equal(board.state, before)
+
+
+class _StallThenFailBoard(SimBoard):
+    """A real-time SimBoard whose read number ``at`` stalls ``stall_s`` (past the watchdog), then fails."""
+
+    def __init__(self, at, stall_s, **kw):
+        super().__init__(**kw)
+        self.at, self.stall_s, self.reads = at, stall_s, 0
+
+    def read(self, now):
+        self.reads += 1
+        if self.reads == self.at:
+            time.sleep(self.stall_s)
+            raise BoardError("sim: encoder read failed after a stall")
+        return super().read(now)
+
+
+def test_a_stall_the_watchdog_caught_is_reported_as_watchdog_even_if_the_board_then_fails(art_plain):
+    """The read of tick 20 stalls 0.3 s (watchdog 50 ms) and then raises: the watchdog zeroed the outputs
+    first, so the run's stop reason is the watchdog (its account in the events), with the board's error
+    kept as the fault."""
+    board = _StallThenFailBoard(21, 0.3, q0=(0.21, 0.12))
+    cfg = LoopConfig(duration_s=0.5, handle_signals=False)
+    res = run_loop(art_plain, board, cfg)
+    assert res.stop_reason == "watchdog", (res.stop_reason, res.safety_events)
+    assert any("watchdog" in e["kind"].split("+") for e in res.safety_events)
+    assert isinstance(res.error, BoardError)
+    assert board.latched and res.final_codes == ZERO
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.005])
+def test_scalar_reachable_matches_jax_near_the_workspace_edges(margin):
+    """ScalarModel.reachable(x, y, margin) agrees with model_jax.reachable at points whose distance to base
+    1 lies inside, between and beyond both margins.  Unequal links (0.2 m, 0.21 m) give an inner edge
+    10 mm from the base, where the other two arms still reach: the inner bound is tested, not masked."""
+    p = PAPER.replace(distal_length=0.21)
+    model = ScalarModel(p)
+    base = np.asarray(p.base_positions, float)[0]
+    inner, outer = abs(p.proximal_length - p.distal_length), p.proximal_length + p.distal_length
+    u = (np.asarray(CENTROID) - base) / np.linalg.norm(np.asarray(CENTROID) - base)
+    answers = []
+    for d in (inner - 1e-3, inner + 0.5 * margin + 1e-4, inner + margin + 1e-3, 0.1, outer - margin - 1e-3,
+              outer - 0.5 * margin + 1e-4):
+        x, y = (base + d * u).tolist()
+        want = bool(mj.reachable(p, jnp.asarray([x, y]), margin))
+        assert model.reachable(x, y, margin) == want, (d, margin, want)
+        answers.append(want)
+    assert answers[0] is False and answers[2] is True  # both sides of the inner edge occur
+    assert answers[1] is (margin == 0.0)  # inside the margin band: reachable only without a margin
+
+
+def test_compute_time_is_reported_in_microseconds_and_the_shutdown_record_is_clean(art_plain, tmp_path):
+    """A controller whose step takes at least 2 ms: every tick's compute time, in the result and in the
+    log, is ≥ 2000 µs (and below 1 s on any machine); a completed run's last record is the shutdown record
+    with no other flag set."""
+
+    class SlowController(TickController):
+        def step(self, *a):
+            time.sleep(2e-3)
+            return super().step(*a)
+
+    clock = VirtualClock(10.0)
+    board = KinematicBoard(art_plain, clock, lambda t: (0.25, 0.12))
+    log = TickLog(tmp_path, capacity=64)
+    cfg = LoopConfig(duration_s=0.01, handle_signals=False, watchdog=False)
+    res = run_loop(art_plain, board, cfg, clock=clock, log=log, controller=SlowController(art_plain))
+    assert res.stop_reason == "completed" and res.ticks == 10
+    assert np.all(res.compute_us[:10] >= 2000.0) and np.all(res.compute_us[:10] < 1e6)
+    data = read_log(tmp_path)
+    np.testing.assert_allclose(data["compute_us"][:10], res.compute_us[:10], rtol=1e-12)
+    assert int(data["flags"][-1]) == SHUTDOWN
+
+
+# --------------------------------------------------------------------------- the output stage's limits
+
+
+class _FixedLaw:
+    """A TickController whose law returns a prescribed torque (sensing, guards, limits, codes unchanged)."""
+
+    @staticmethod
+    def make(art, tau):
+        from redpar.deploy.controller import TickController
+
+        class Fixed(TickController):
+            def command(self):
+                self.min_sin = 1.0
+                return tau
+
+        return Fixed(art)
+
+
+@pytest.mark.parametrize("joint", [0, 1, 2])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_output_clamps_each_joint_at_its_own_limit_and_flags_it(art_tpv, joint, sign):
+    """τ beyond a joint's limit is clipped to exactly ±limit (code of ±limit) with SATURATED; exactly at the
+    limit is not saturated; the other joints keep their own codes.  Limits: min(2 N·m, 10 V × tpv), i.e.
+    (2, 1, 2) N·m with torque_per_volt (0.2, 0.1, 0.2)."""
+    from redpar.deploy.controller import DacCodec
+    from redpar.deploy.safety import SATURATED
+
+    dac = DacCodec.from_drive(art_tpv.drive)
+    limit = [2.0, 1.0, 2.0]
+    x, y = 0.25, 0.12
+    counts = EncoderDecoder(art_tpv.drive, bits=art_tpv.counter_bits).counts_for_angles(
+        ScalarModel(art_tpv.robot).inverse_kinematics(x, y))
+    inside = [0.3, -0.2, 0.1]
+    for scale, saturated in ((1.5, True), (1.0, False), (0.5, False)):
+        tau = list(inside)
+        tau[joint] = sign * scale * limit[joint]
+        ctrl = _FixedLaw.make(art_tpv, tuple(tau))
+        flags = ctrl.step(*counts, 1e-3)
+        assert bool(flags & SATURATED) is saturated, (scale, flags)
+        assert ctrl.saturation_count == int(saturated)
+        want = [dac.code(i, max(-limit[i], min(limit[i], tau[i]))) for i in range(3)]
+        assert ctrl.codes == want, (scale, ctrl.codes, want)
+        assert ctrl.codes[joint] == dac.code(joint, sign * min(scale, 1.0) * limit[joint])
+        assert [ctrl.tau_cmd1, ctrl.tau_cmd2, ctrl.tau_cmd3] == tau  # the command before limits is logged

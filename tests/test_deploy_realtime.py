@@ -66,13 +66,15 @@ def test_realtime_run_reaches_target_and_stops_at_zero(art, tmp_path):
     On this shared 2-core machine the process is sometimes descheduled for ~100 ms; the simulated plant
     then really coasts with the held torque and the safety layer may (rightly) stop the run.  Every attempt
     must end with zero torque and a complete log; at least one of three attempts must run to the end and
-    reach the target (on time, the error is sub-millimetre)."""
+    reach the target (on time, the error is sub-millimetre).  The runs ask for real time (SCHED_FIFO,
+    mlockall, affinity — granted to root, as in CI), as the lab PC does; where it is refused they run at
+    normal priority and the retries absorb the machine's load."""
     start_err = math.hypot(CENTROID[0] - TARGET[0], CENTROID[1] - TARGET[1])
     attempts = []
     for attempt in range(3):
         out = tmp_path / f"run{attempt}"
         board = SimBoard()
-        s = deploy(art, board, LoopConfig(duration_s=4.0, handle_signals=False), out_dir=out)
+        s = deploy(art, board, LoopConfig(duration_s=4.0, handle_signals=False, realtime=True), out_dir=out)
         keys = ("stop_reason", "ticks", "overruns", "safety_events", "final_error_m")
         attempts.append({k: s[k] for k in keys})
         # on every exit path: zero torque at the plant, latched, and the log complete with its SHUTDOWN record

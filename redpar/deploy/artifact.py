@@ -152,6 +152,12 @@ WATCHDOG_MIN_PERIODS: int = 3
 #: Margins assumed for a region that states none (those of :func:`default_region`).
 DEFAULT_REGION_MARGINS: dict[str, float] = {"min_sin_alpha": 0.3, "min_sigma_min_u": 0.3}
 
+#: The sections of an artifact that decide what the controller does (the safe envelope is a function of
+#: these alone: its cache is keyed by their canonical JSON).
+_SEMANTIC_SECTIONS = (
+    "controller", "robot", "sample_period_s", "calibration", "estimator", "limits", "region",
+)
+
 _NUM = {"type": "number"}
 _POS = {"type": "number", "exclusiveMinimum": 0}
 
@@ -254,20 +260,8 @@ ARTIFACT_SCHEMA: dict[str, Any] = {
                 {"algorithm": {"const": "sha256"}, "value": {"type": "string", "pattern": "^[0-9a-f]{64}$"}}
             ),
         },
-        required=[
-            "schema_version",
-            "artifact",
-            "redpar_version",
-            "created_utc",
-            "controller",
-            "robot",
-            "sample_period_s",
-            "calibration",
-            "estimator",
-            "limits",
-            "region",
-            "content_hash",
-        ],
+        required=["schema_version", "artifact", "redpar_version", "created_utc", *_SEMANTIC_SECTIONS,
+                  "content_hash"],
     ),
 }
 
@@ -454,18 +448,7 @@ def envelope_bounds(doc: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
 def _envelope_cached(doc: Mapping[str, Any]) -> tuple[list[EnvelopeViolation], dict[str, tuple[Any, Any]]]:
     key = hashlib.sha256(
         canonical_json(
-            {
-                k: doc[k]
-                for k in (
-                    "controller",
-                    "robot",
-                    "sample_period_s",
-                    "calibration",
-                    "estimator",
-                    "limits",
-                    "region",
-                )
-            }
+            {k: doc[k] for k in _SEMANTIC_SECTIONS}
         ).encode("ascii")
     ).hexdigest()
     if key not in _ENVELOPE_CACHE:

@@ -165,7 +165,20 @@ class TickController:
         """One tick from raw counter readings; ``dt`` [s] is the time since the previous sample.
 
         Returns the tick's safety flags (see :mod:`redpar.deploy.safety`); ``self.codes`` holds the DAC
-        codes to write (the zero code when a trip flag is set)."""
+        codes to write (the zero code when a trip flag is set).  The tick is :meth:`sense` (estimation and
+        the pose guards), :meth:`command` (the law: here the SMC) and :meth:`output` (the torque guards,
+        limits and codes); a subclass with another law overrides :meth:`command` only."""
+        flags = self.sense(r1, r2, r3, dt)
+        if flags:  # closure, region or speed: no law at a pose that cannot be trusted
+            self.flags = flags
+            self._zero()
+            return flags
+        tc1, tc2, tc3 = self.command()
+        return self.output(tc1, tc2, tc3)
+
+    def sense(self, r1: int, r2: int, r3: int, dt: float) -> int:
+        """Counts → θ (unwrapped) → q̂ (forward kinematics) → q̂̇ (the filter); returns the pose guards'
+        flags (``CLOSURE``, ``WORKSPACE``, ``VELOCITY``)."""
         t1, t2, t3 = self.decoder.update(r1, r2, r3)
         self.theta1 = t1
         self.theta2 = t2
@@ -184,23 +197,29 @@ class TickController:
             flags |= WORKSPACE
         if vx * vx + vy * vy > self.v2_max:
             flags |= VELOCITY
-        codes = self.codes
-        if flags:
-            self.flags = flags
-            self._zero()
-            return flags
+        return flags
+
+    def command(self) -> tuple[float, float, float]:
+        """The law at the estimate: SMC (26) with tanh(β·), min-norm distribution (17)–(18).  Sets ``s1, s2``
+        and ``min_sin`` (the serial-singularity margin at the estimated pose); returns τ (3,) [N·m]."""
         lam1, lam2, k1, k2, b1, b2 = self.gains
         xd, yd = self.target
         tc1, tc2, tc3, _, _, s1, s2, msin = self.model.smc_torque(
-            x, y, vx, vy, xd, yd, lam1, lam2, k1, k2, b1, b2
+            self.x, self.y, self.vx, self.vy, xd, yd, lam1, lam2, k1, k2, b1, b2
         )
         self.s1 = s1
         self.s2 = s2
         self.min_sin = msin
+        return tc1, tc2, tc3
+
+    def output(self, tc1: float, tc2: float, tc3: float) -> int:
+        """The commanded torque τ (3,) [N·m] → guards (``SINGULAR`` on ``min_sin``, ``FAULT`` on a
+        non-finite τ: both trip, zero codes), the per-joint limits (``SATURATED``) and the DAC codes."""
         self.tau_cmd1 = tc1
         self.tau_cmd2 = tc2
         self.tau_cmd3 = tc3
-        if not (msin >= self.sin_min):
+        flags = 0
+        if not (self.min_sin >= self.sin_min):
             flags |= SINGULAR
         if not (math.isfinite(tc1) and math.isfinite(tc2) and math.isfinite(tc3)):
             flags |= FAULT
@@ -208,6 +227,7 @@ class TickController:
             self.flags = flags
             self._zero()
             return flags
+        codes = self.codes
         m1, m2, m3 = self.tau_max
         if tc1 > m1:
             tc1 = m1

@@ -10,7 +10,8 @@ Layout of a log directory:
   into the kernel's page cache, with no system call and no allocation on the tick.  A crash or a kill of
   the process (even SIGKILL) therefore loses nothing that was recorded — the kernel owns those pages — and
   a power cut loses at most what the kernel had not yet written back, bounded by :meth:`TickLog.flush`
-  (called by the loop every ``flush_every`` ticks off the tick's critical path, and at the end).
+  (requested by the loop every ``flush_every`` ticks and done by the log's flusher thread with
+  ``fdatasync``, which releases the GIL: a slow disk never stalls a tick; synchronously at the end).
 - Unwritten records are all zero; the first column ``seq`` is the tick number + 1, so the reader keeps the
   records with ``seq > 0`` — the log is complete up to the last tick that ran.
 
@@ -31,6 +32,7 @@ import mmap
 import operator
 import os
 import struct
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -127,7 +129,14 @@ class TickLog:
         (self.dir / "log.json").write_text(json.dumps(header, indent=2) + "\n", encoding="utf-8")
         self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
         self._mm: mmap.mmap | None = None
+        self._want_flush = threading.Event()
+        self._closing = False
+        #: an error of the flusher thread's fdatasync (the run goes on; the caller may report it)
+        self.flush_error: OSError | None = None
         self._grow()
+        # started here, before the loop's real-time settings: normal priority, and no thread start on a tick
+        self._flusher = threading.Thread(target=self._flush_loop, name="redpar-log-flush", daemon=True)
+        self._flusher.start()
         self.pack = struct.Struct(_FMT).pack_into
 
     def _grow(self) -> None:
@@ -155,15 +164,32 @@ class TickLog:
         self.n += 1
 
     def flush(self) -> None:
-        """Ask the kernel to write the mapped pages back to the disk (msync)."""
+        """Request a write-back of the records so far and return at once: the log's flusher thread runs
+        ``fdatasync`` on the file (the mapped pages are the file's page cache).  ``mmap.flush`` (msync)
+        would run on the caller's thread holding the GIL, for milliseconds on a busy disk — a stalled tick."""
         if self._mm is not None:
-            self._mm.flush()
+            self._want_flush.set()
+
+    def _flush_loop(self) -> None:
+        while True:
+            self._want_flush.wait()
+            self._want_flush.clear()
+            if self._closing:
+                return
+            try:
+                os.fdatasync(self._fd)
+            except OSError as exc:  # kept for close(), which reports it: the tick must not see it
+                self.flush_error = exc
 
     def close(self) -> None:
         """Flush, trim the file to the records written, and unmap."""
         if self._mm is None:
             return
-        self._mm.flush()
+        self._closing = True
+        self._want_flush.set()
+        self._flusher.join(timeout=5.0)
+        self._mm.flush()  # every page of the mapping (and of earlier ones: the file's page cache) on disk
+        os.fdatasync(self._fd)
         self._mm.close()
         self._mm = None
         os.ftruncate(self._fd, self.n * RECORD_BYTES)

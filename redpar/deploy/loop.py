@@ -93,7 +93,8 @@ class LoopConfig:
             the zero code (logged as ``code1..3``, with ``DRY_RUN``).
         realtime: try SCHED_FIFO, mlockall and CPU affinity; ``priority`` (1–99) and ``cpu`` (None: the
             last CPU).
-        flush_every: ticks between two msync of the log (off the tick's critical path: after the write).
+        flush_every: ticks between two write-back requests of the log (the log's flusher thread runs
+            ``fdatasync``; the tick only sets an event).
         handle_signals: take SIGINT/SIGTERM as stop requests (:mod:`redpar._signals`: the process handlers
             of the ``redpar`` command, else handlers installed for the run in the main thread).
         watchdog: run the watchdog thread (timeout from the artifact's ``limits.watchdog_s``).

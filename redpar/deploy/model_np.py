@@ -11,7 +11,7 @@ Frames and units are those of :mod:`redpar.model_jax`: q = (x, y) [m] in the wor
 +x, α_i relative elbow angles, torques [N·m] at the joints.
 
 - :meth:`ScalarModel.forward_kinematics` — eqs. (3)–(5): C is the circumcentre of B1 B2 B3, plus the
-  closure residuals ‖C − B_i‖ − l2 (SPEC.md §2) that detect an encoder fault.
+  closure residuals ‖C − B_i‖ − l2 (docs/model.md §2) that detect an encoder fault.
 - :meth:`ScalarModel.inverse_kinematics` — eqs. (6)–(9), algebraic (as ``model_jax._arm_geometry``).
 - :meth:`ScalarModel.smc_torque` — the SMC law (26) with tanh(β·) for a fixed target, Jᵀτ = M̂ q̈_r + Ĉ
   q̇_r + N̂ − K tanh(βs), q̇_r = −Λe, q̈_r = −Λq̇, e = q − q_d, s = Λe + q̇, then the minimum-norm
@@ -125,6 +125,19 @@ class ScalarModel:
             if not (lo < d < hi):
                 return False
         return True
+
+    def min_sin_alpha(self, t1: float, t2: float, t3: float, x: float, y: float) -> float:
+        """The serial-singularity margin min_i |sin α_i| from the measured joint angles θ (3,) [rad] and the
+        end point (x, y) [m]: sin α_i = v_i × u_i with v_i = (cos θ_i, sin θ_i), u_i = (C − B_i)/l2."""
+        l1, il2 = self.l1, self.il2
+        msin = math.inf
+        for th, axi, ayi in zip((t1, t2, t3), self.ax, self.ay, strict=True):
+            c, s = math.cos(th), math.sin(th)
+            sa = (c * (y - ayi - l1 * s) - s * (x - axi - l1 * c)) * il2
+            sa = -sa if sa < 0.0 else sa
+            if sa < msin:
+                msin = sa
+        return msin
 
     # ------------------------------------------------------------------ control
     def smc_torque(

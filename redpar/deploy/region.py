@@ -295,7 +295,7 @@ def conservative_disc(
     n_angles: int = 256,
 ) -> Region:
     """The largest disc about ``centre`` (default: the base centroid) on which every grid pose is reachable
-    with min_i |sin α_i| ≥ ``min_sin_alpha`` and σ_min(U) ≥ ``min_sigma_u`` (SPEC.md §3), shrunk by one
+    with min_i |sin α_i| ≥ ``min_sin_alpha`` and σ_min(U) ≥ ``min_sigma_u`` (docs/model.md §3), shrunk by one
     radial step.
 
     Uses :func:`redpar.model_jax.singularity_margins` (vmapped once, at export).  Raises

@@ -93,8 +93,8 @@ class SimBoard:
         friction_mode: ``"stick_slip"`` (default), ``"smooth"`` or ``"none"`` (see :mod:`redpar.sim`).
         substeps: RK4 substeps per plant step (2, of at most ``max_step_s``: h ≤ 0.5 ms at 1 kHz; the
             closed-loop simulation uses 4 of 0.25 ms — the board's plant step runs on the loop's thread every
-            tick, and on a 2-core machine its cost, about 60 µs for 2 substeps against 100 µs for 4, matters
-            more than the last digits of the integration).
+            tick, and on a 2-core machine its cost (``python -m benchmarks deploy``) matters more than the
+            last digits of the integration).
         max_step_s: the nominal step [s]: an interval up to twice this is one call of the compiled step
             (normally one per tick); longer ones are integrated ``COARSE_FACTOR`` steps per call.
         hold_s: a write later than this after the last read first integrates the plant with the old torque

@@ -34,7 +34,6 @@ import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 from .. import model_jax as mj
 from ..deploy.artifact import ControllerArtifact
 from ..deploy.controller import TickController
-from ..deploy.safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRIP_MASK, VELOCITY, WORKSPACE
 from ..errors import InvalidInputError
 from ..params import FrictionParams, PlantParams
 from . import regressor as reg
@@ -105,65 +104,19 @@ class TrackingController(TickController):
     def step(self, r1: int, r2: int, r3: int, dt: float) -> int:
         """One tick (see :meth:`TickController.step`): the reference sample is the one of the time elapsed
         since the first tick (the sum of ``dt``), so a late tick tracks the reference of its real time."""
-        t1, t2, t3 = self.decoder.update(r1, r2, r3)
-        self.theta1, self.theta2, self.theta3 = t1, t2, t3
-        x, y, _den, res = self.model.forward_kinematics(t1, t2, t3)
-        self.x, self.y, self.residual = x, y, res
-        vx, vy = self.filter.update(x, y, dt)
-        self.vx, self.vy = vx, vy
         self.t += dt
         k = int(self.t / self.period + 0.5)
-        k = 0 if k < 0 else (self.n_ref if k > self.n_ref else k)
-        self.k_ref = k
-        xd, yd, vxd, vyd, f1, f2, f3, g11, g12, g21, g22, g31, g32 = self.table[k]
-        flags = 0
-        if not (res <= self.res_max):
-            flags |= CLOSURE
-        if not self.region.contains(x, y):
-            flags |= WORKSPACE
-        if vx * vx + vy * vy > self.v2_max:
-            flags |= VELOCITY
-        # serial-singularity margin at the measured pose: sin α_i = v_i × u_i, u_i = (C − B_i)/l2
-        m = self.model
-        l1, il2 = m.l1, m.il2
-        msin = math.inf
-        for th, axi, ayi in ((t1, m.ax[0], m.ay[0]), (t2, m.ax[1], m.ay[1]), (t3, m.ax[2], m.ay[2])):
-            c, s = math.cos(th), math.sin(th)
-            sa = (c * (y - ayi - l1 * s) - s * (x - axi - l1 * c)) * il2
-            sa = -sa if sa < 0.0 else sa
-            if sa < msin:
-                msin = sa
-        self.min_sin = msin
-        if not (msin >= self.sin_min):
-            flags |= SINGULAR
+        self.k_ref = 0 if k < 0 else (self.n_ref if k > self.n_ref else k)
+        return super().step(r1, r2, r3, dt)
+
+    def command(self) -> tuple[float, float, float]:
+        """PD + feedforward at the reference sample of this tick (module docstring); ``s1, s2`` hold the
+        tracking error q_d − q̂ [m], ``min_sin`` the serial-singularity margin at the measured pose."""
+        x, y, vx, vy = self.x, self.y, self.vx, self.vy
+        xd, yd, vxd, vyd, f1, f2, f3, g11, g12, g21, g22, g31, g32 = self.table[self.k_ref]
+        self.min_sin = self.model.min_sin_alpha(self.theta1, self.theta2, self.theta3, x, y)
         ex, ey = xd - x, yd - y
         self.s1, self.s2 = ex, ey
         fx = self.kp * ex + self.kv * (vxd - vx)
         fy = self.kp * ey + self.kv * (vyd - vy)
-        tc1 = f1 + g11 * fx + g12 * fy
-        tc2 = f2 + g21 * fx + g22 * fy
-        tc3 = f3 + g31 * fx + g32 * fy
-        self.tau_cmd1, self.tau_cmd2, self.tau_cmd3 = tc1, tc2, tc3
-        if not (math.isfinite(tc1) and math.isfinite(tc2) and math.isfinite(tc3)):
-            flags |= FAULT
-        if flags & TRIP_MASK:
-            self.flags = flags
-            self._zero()
-            return flags
-        m1, m2, m3 = self.tau_max
-        c1 = m1 if tc1 > m1 else (-m1 if tc1 < -m1 else tc1)
-        c2 = m2 if tc2 > m2 else (-m2 if tc2 < -m2 else tc2)
-        c3 = m3 if tc3 > m3 else (-m3 if tc3 < -m3 else tc3)
-        if c1 != tc1 or c2 != tc2 or c3 != tc3:
-            flags |= SATURATED
-            self.saturation_count += 1
-        dac = self.dac
-        codes = self.codes
-        codes[0] = dac.code(0, c1)
-        codes[1] = dac.code(1, c2)
-        codes[2] = dac.code(2, c3)
-        self.tau1 = dac.torque(0, codes[0])
-        self.tau2 = dac.torque(1, codes[1])
-        self.tau3 = dac.torque(2, codes[2])
-        self.flags = flags
-        return flags
+        return f1 + g11 * fx + g12 * fy, f2 + g21 * fx + g22 * fy, f3 + g31 * fx + g32 * fy
