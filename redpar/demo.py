@@ -217,8 +217,10 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
     v, r, t, d = s["verify"], s["reproduce"], s["tune"], s["deploy"]
     lines = ["# redpar demo report", "",
              "The whole pipeline on defaults: verification of the model and the paper's claims, the",
-             "reproduction of the paper's two experiments, gradient tuning of the SMC, export of the tuned",
-             "controller and a 10 s run of the 1 kHz deploy loop on the simulated board.", "",
+             "reproduction of the paper's two experiments, identification of a simulated plant whose",
+             "friction, rotor inertia and payload differ from the nominal, gradient tuning of the SMC on the",
+             "identified plant, export of the tuned controller and a 10 s run of the 1 kHz deploy loop on",
+             "the simulated board.", "",
              "```", *_summary_lines(s)[2:-1], "```", "",
              "| stage | command | exit | seconds |", "|---|---|---|---|"]
     for st in stages:

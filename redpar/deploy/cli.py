@@ -298,22 +298,22 @@ def deploy_cmd(
         )
     rt = (board == "comedi") if realtime is None else realtime
     cfg = LoopConfig(duration_s=duration, dry_run=dry_run, realtime=rt, cpu=cpu, spin_s=spin_us * 1e-6)
-    click.echo(
+    banner = (
         f"redpar deploy: {artifact_path} (sha256 {art.content_hash[:12]}…) on {b.name} for {duration:g} s"
-        + (" — DRY RUN, outputs disabled" if dry_run else ""),
-        err=True,
+        + (" — DRY RUN, outputs disabled" if dry_run else "")
     )
-    # a missing library or device fails here, before anything is written or logged; from here on a
-    # SIGINT/SIGTERM zeroes whatever the board has (nothing before it opens the device) and stops the
-    # run at its first tick, with the stop in summary.json, instead of ending the process at once
-    # the folder's run lock first: a second deploy into the same --out is refused (exit 3) before it
-    # opens the device (its configure would write 0 V on the first run's channels)
+    # The folder's run lock first: a second deploy into the same --out is refused (exit 3) before it opens
+    # the device (its configure would write 0 V on the first run's channels).  Then, from the banner on, a
+    # SIGINT/SIGTERM zeroes whatever the board has (nothing before it opens the device) and stops the run at
+    # its first tick, with the stop in summary.json, instead of ending the process at once.  A missing
+    # library or device fails in configure, before anything is logged.
     from .runlock import RunLock
 
     created = [p for p in (out, *out.parents) if not p.exists()]  # the folders the lock will create
     with RunLock(out) as lock:
         try:
             with _signals.live_outputs(b.zero_outputs):
+                click.echo(banner, err=True)
                 b.configure(art)
         except BaseException:
             _remove_if_only_lock(out, created)  # while still holding the lock: no run can slip in between

@@ -66,9 +66,11 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
         start: the start and end pose [m] (default: the base centroid).
         truth: the simulated plant (``None``: the prior itself); recorded in ``excitation.json``.
     """
+    from .. import _signals
     from ..deploy.artifact import build_artifact
     from ..deploy.loop import LoopConfig
     from ..deploy.region import certified_cells
+    from ..deploy.runlock import RunLock
     from ..deploy.runner import deploy
     from .tracking import TrackingController
 
@@ -88,11 +90,20 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
 
         t = prior if truth is None else truth
         board = SimBoard(q0=centre, robot=t.robot, friction=t.friction, drive=t.drive, clock=clock)
-    if not board.configured:
-        board.configure(art)  # a missing library or device fails here, before anything is written
     cfg = LoopConfig(duration_s=spec.duration_s, realtime=realtime, handle_signals=clock is None)
     out = Path(out)
-    summary = deploy(art, board, cfg, out_dir=out, clock=clock, plots=plots, controller=ctrl, lock=lock)
+    # as `redpar deploy`: the folder's run lock before the board is opened, and a signal during the board's
+    # configuration zeroes it and stops the run at its first tick (recorded in summary.json)
+    own = lock is None
+    lock = RunLock(out).acquire() if own else lock
+    try:
+        if not board.configured:
+            with _signals.live_outputs(board.zero_outputs):
+                board.configure(art)  # a missing library or device fails here, before anything is logged
+        summary = deploy(art, board, cfg, out_dir=out, clock=clock, plots=plots, controller=ctrl, lock=lock)
+    finally:
+        if own:
+            lock.release()
     doc = {"excitation": exc.to_dict(), "spec": {k: getattr(spec, k) for k in spec.__dataclass_fields__},
            "prior": _sections(prior), "board": getattr(board, "name", "?"),
            "tracking_gains": {"kp_n_m": ctrl.kp, "kv_n_s_m": ctrl.kv},
