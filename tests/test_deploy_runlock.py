@@ -116,3 +116,21 @@ def test_an_earlier_run_is_moved_aside_not_mixed(art, tmp_path):
     assert read_log(prev)["n"] == s1["ticks"] + 1 == 31
     assert read_log(out)["n"] == s2["ticks"] + 1 == 51
     assert (out / "notes.txt").read_text() == "mine"  # not a run file: left alone
+
+
+def test_discard_leaves_the_file_system_as_before(tmp_path):
+    """A run that fails before writing (its board would not configure) gives the folder back untouched: the
+    lock file and the folders the lock created are removed; a folder holding anything else is kept."""
+    from redpar.deploy.runlock import RunLock
+
+    new = tmp_path / "a" / "b" / "run"
+    lock = RunLock(new).acquire()
+    assert lock.held and (new / ".redpar-run.lock").exists()
+    lock.discard()
+    assert not lock.held and not (tmp_path / "a").exists()
+    (tmp_path / "kept").mkdir()
+    (tmp_path / "kept" / "notes.txt").write_text("mine")
+    lock = RunLock(tmp_path / "kept").acquire()
+    lock.discard()
+    assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == ["notes.txt"]
+    assert RunLock(new).acquire().held  # and the folder can be locked again at once

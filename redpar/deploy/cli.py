@@ -309,15 +309,13 @@ def deploy_cmd(
     # library or device fails in configure, before anything is logged.
     from .runlock import RunLock
 
-    created = [p for p in (out, *out.parents) if not p.exists()]  # the folders the lock will create
     with RunLock(out) as lock:
         try:
             with _signals.live_outputs(b.zero_outputs):
                 click.echo(banner, err=True)
                 b.configure(art)
         except BaseException:
-            _remove_if_only_lock(out, created)  # while still holding the lock: no run can slip in between
-            lock.release()
+            lock.discard()  # nothing was written: leave --out as it was
             raise
         summary = deploy(art, b, cfg, out_dir=out, plots=not no_plots, raise_on_stop=False, lock=lock)
     if json_out:
@@ -339,21 +337,6 @@ def deploy_cmd(
             return EXIT_CODES["internal"]
         raise BoardError(msg) if reason == "fault" else SafetyTrip(msg)
     return 0
-
-
-def _remove_if_only_lock(out: Path, created: list[Path]) -> None:
-    """After a failed board configuration, leave the file system as it was: remove the lock file, and the
-    folders this run created (innermost first) while they are empty."""
-    from .runlock import LOCK_NAME
-
-    try:
-        (out / LOCK_NAME).unlink(missing_ok=True)
-        for folder in created:
-            if any(folder.iterdir()):
-                break
-            folder.rmdir()
-    except OSError:  # best effort: the error that matters is the configure failure being raised
-        pass
 
 
 #: Free space kept beyond a deploy's log (the summary, plots, the file system's own margin), bytes.

@@ -50,6 +50,7 @@ class RunLock:
         self.path = self.dir / LOCK_NAME
         self.moved_to: Path | None = None
         self._fd: int | None = None
+        self._created: list[Path] = []  # the folders acquire() made, innermost first
 
     @property
     def held(self) -> bool:
@@ -59,6 +60,7 @@ class RunLock:
         """Take the lock (or raise :class:`RunLocked`), then move an earlier run's files aside."""
         if self._fd is not None:
             return self
+        self._created = [p for p in (self.dir, *self.dir.parents) if not p.exists()]
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
@@ -99,6 +101,22 @@ class RunLock:
         with contextlib.suppress(OSError):
             fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
+
+    def discard(self) -> None:
+        """Give the lock up and leave the file system as before :meth:`acquire` (a run that failed before
+        writing anything, e.g. its board would not configure): the lock file is removed while still held,
+        so no other run can slip in between, then the folders acquire() created, while they are empty."""
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+            for folder in self._created:
+                if any(folder.iterdir()):
+                    break
+                folder.rmdir()
+        except OSError:  # best effort: the caller is already reporting the error that matters
+            pass
+        self.release()
 
     def _move_previous(self) -> Path | None:
         present = [name for name in RUN_FILES if (self.dir / name).exists()]

@@ -98,8 +98,13 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
     lock = RunLock(out).acquire() if own else lock
     try:
         if not board.configured:
-            with _signals.live_outputs(board.zero_outputs):
-                board.configure(art)  # a missing library or device fails here, before anything is logged
+            try:
+                with _signals.live_outputs(board.zero_outputs):
+                    board.configure(art)  # a missing library or device fails here, before anything is logged
+            except BaseException:
+                if own:
+                    lock.discard()  # nothing was written: leave the folder as it was
+                raise
         summary = deploy(art, board, cfg, out_dir=out, clock=clock, plots=plots, controller=ctrl, lock=lock)
     finally:
         if own:
