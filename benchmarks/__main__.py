@@ -12,8 +12,9 @@ import pkgutil
 import sys
 from pathlib import Path
 
-#: Benchmarks run only when named (``python -m benchmarks soak``): the soak takes ten minutes.
-ON_REQUEST = frozenset({"soak"})
+#: Benchmarks run only when named (``python -m benchmarks soak``): the soak and the five-seed baselines
+#: comparison take about ten minutes each.
+ON_REQUEST = frozenset({"soak", "baselines"})
 
 
 def available() -> list[str]:

@@ -25,6 +25,13 @@ def setup() -> int:
     return _xla.use_all_cores()
 
 
+def compile_options(**choices: bool | None) -> _xla.CompileOptions:
+    """The closed loop's compile choices for the XLA flags in effect after :func:`setup` (as the
+    ``redpar`` command builds them: :func:`redpar._xla.compile_options`), for the benchmarks to
+    pass explicitly in ``SimConfig(compile=...)``; ``choices`` override fields."""
+    return _xla.compile_options(**choices)
+
+
 def rerun_if_needed(module: str, argv: list[str] | None, wanted: int | None = None) -> int | None:
     """If JAX runs with fewer devices than ``wanted`` (default: the cores), or without the closed
     loop's XLA options (JAX was started before :func:`setup`), run ``python -m module argv`` in

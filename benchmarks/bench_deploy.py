@@ -53,9 +53,9 @@ def _artifact():
         source="bench_deploy",
     )
     limits = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), watchdog_s=1.0, stale_after_s=0.5, max_stale_reads=1000)
-    # the relaxed watchdog and SafetyLimits' default min|sin α| (0.2 < the disc's 0.3) are outside the
-    # safe envelope: allowed explicitly
-    unsafe = ("limits.watchdog_s", "limits.min_sin_alpha")
+    # the relaxed watchdog and staleness limits and SafetyLimits' default min|sin α| (0.2 < the disc's 0.3)
+    # are outside the safe envelope: allowed explicitly
+    unsafe = ("limits.watchdog_s", "limits.stale_after_s", "limits.min_sin_alpha")
     return build_artifact(region=region, limits=limits, allow_unsafe=unsafe)
 
 

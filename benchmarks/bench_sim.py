@@ -4,7 +4,8 @@
 ``python -m benchmarks.bench_sim``.  One compiled :func:`redpar.sim.make_batch_simulator` runs
 ``scenarios`` SMC scenarios (start poses on a 5 cm ring around (0.3, 0.1), default plant) for
 ``duration`` s at 1 kHz with the plant's 4 RK4 substeps per tick, encoder quantisation, the
-velocity estimator, saturation and one sample of delay (the default :class:`~redpar.sim.SimConfig`).
+velocity estimator, saturation and one sample of delay (the default :class:`~redpar.sim.SimConfig`, with
+the compile choices that suit the XLA flags passed explicitly, ``benchmarks/_cores.py``).
 Printed: the compile time (first call minus a run), the best and the median wall time of
 ``repeats`` runs, the aggregated control steps per second (scenarios × ticks / wall time) of
 both, the same per CPU-second (robust on a shared machine), and the model evaluations per second
@@ -23,6 +24,7 @@ If JAX was already started otherwise, the benchmark re-runs itself in a fresh pr
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -69,7 +71,7 @@ def shard(sc: sim.Scenario, n_devices: int) -> tuple[sim.Scenario, int]:
 def run(n_scenarios: int = 256, duration: float = 3.0, friction: str = "smooth",
         repeats: int = 3, devices: int | None = None) -> dict[str, Any]:
     """Measure; returns the numbers printed by :func:`main`."""
-    cfg = sim.SimConfig(duration=duration, friction=friction)
+    cfg = sim.SimConfig(duration=duration, friction=friction, compile=_cores.compile_options())
     robot = RobotParams.paper()
     gains = SMCGains.paper()
     sc, n_dev = shard(scenarios(n_scenarios), jax.device_count() if devices is None else devices)
@@ -89,6 +91,7 @@ def run(n_scenarios: int = 256, duration: float = 3.0, friction: str = "smooth",
     steps = n_scenarios * cfg.steps
     return {
         "scenarios": n_scenarios, "ticks": cfg.steps, "substeps": cfg.substeps, "friction": friction,
+        "compile_options": dataclasses.asdict(cfg.compile),
         "compile_s": first - best, "run_s": best, "run_median_s": median, "cpu_s": min(cpus),
         "steps_per_s": steps / best, "steps_per_s_median": steps / median,
         "steps_per_cpu_s": steps / min(cpus),

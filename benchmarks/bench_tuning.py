@@ -40,6 +40,14 @@ from benchmarks import _cores
 _cores.setup()  # one XLA host device per core: the tuning batch is sharded over them
 
 
+def _train_config(duration: float) -> Any:
+    """The tuner's training configuration (2 substeps, smooth friction) for ``duration`` s, with the
+    closed loop's compile choices for the XLA flags in effect, passed explicitly."""
+    from redpar import sim
+
+    return sim.SimConfig(duration=duration, substeps=2, friction="smooth", compile=_cores.compile_options())
+
+
 def _reach(history: list[dict], target: float, loss_key: str) -> dict[str, Any]:
     best = np.inf
     for i, h in enumerate(history):
@@ -53,11 +61,10 @@ def _reach(history: list[dict], target: float, loss_key: str) -> dict[str, Any]:
 
 
 def _compare(space: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
-    from redpar import sim
     from redpar.tuning import ScenarioSpec, TuneConfig, make_problem, tune
     from redpar.tuning.baselines import nelder_mead
 
-    cfg = sim.SimConfig(duration=args.duration, substeps=2, friction="smooth")
+    cfg = _train_config(args.duration)
     pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=seed), space=space,
                       train_config=cfg)
     runs: dict[str, Any] = {}
@@ -125,10 +132,9 @@ def _first_and_repeats(fn, th, repeats: int) -> tuple[float, list[float]]:
 
 
 def _value_and_grad_timing(args: argparse.Namespace) -> dict[str, Any]:
-    from redpar import sim
     from redpar.tuning import ScenarioSpec, make_objective, make_problem, pack
 
-    cfg = sim.SimConfig(duration=args.vg_duration, substeps=2, friction="smooth")
+    cfg = _train_config(args.vg_duration)
     pb = make_problem(ScenarioSpec(n_train=args.vg_scenarios, n_heldout=1, seed=args.seed), space="full",
                       train_config=cfg)
     value, vg = make_objective(pb)
@@ -150,7 +156,7 @@ def _modes(args: argparse.Namespace) -> dict[str, Any]:
     from redpar import sim
     from redpar.tuning import ScenarioSpec, embedding, make_problem, pack
     from redpar.tuning import tuner as tune_mod
-    cfg = sim.SimConfig(duration=args.duration, substeps=2, friction="smooth")
+    cfg = _train_config(args.duration)
     pb = make_problem(ScenarioSpec(n_train=args.n_train, n_heldout=1, seed=args.seed), space="full",
                       train_config=cfg)
     a, b = embedding(pb.space)

@@ -40,14 +40,26 @@ __all__ = [
 F = TypeVar("F", bound=Callable[..., Any])
 
 
-def closed_loop_xla(all_cores: bool = False) -> None:
+def closed_loop_xla(all_cores: bool = False,
+                    choice: _xla.CompileOptions | None = None) -> _xla.CompileOptions:
     """Ask for the closed loop's XLA:CPU options (:func:`redpar._xla.configure`) and, with
     ``all_cores``, one XLA host device per core (:func:`redpar._xla.use_all_cores`).  A subcommand
-    that simulates calls this first, before its first JAX computation; a no-op once JAX's backend
-    has started (e.g. a second command in the same process)."""
+    that simulates calls this first, before its first JAX computation; the XLA set-up is a no-op
+    once JAX's backend has started (e.g. a second command in the same process).
+
+    Returns the compile choices for the simulator (:class:`redpar.sim.CompileOptions`, built
+    once here from the flags now in effect), to be passed down in ``SimConfig(compile=...)``:
+    ``choice`` when given (then one line on stderr if it does not suit the flags), else
+    :func:`redpar._xla.compile_options`."""
     _xla.configure()
     if all_cores:
         _xla.use_all_cores()
+    if choice is None:
+        return _xla.compile_options()
+    why = _xla.disagreement(choice)
+    if why is not None:
+        click.echo(f"redpar: warning: {why}", err=True)
+    return choice
 
 
 # --------------------------------------------------------------------------- value checks

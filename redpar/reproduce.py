@@ -106,6 +106,8 @@ class ReproSettings:
     friction_scales: tuple[float, ...] = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
     delay_steps: int = 0
     substeps: int = 4
+    #: the closed loop's compile choices (the command passes those that suit its XLA flags)
+    compile: sim.CompileOptions = sim.CompileOptions()
 
     @classmethod
     def quick(cls, **kw: Any) -> ReproSettings:
@@ -118,7 +120,7 @@ class ReproSettings:
         """The simulator settings of the reproduction (stick–slip friction, 1 kHz)."""
         return sim.SimConfig(duration=self.duration, dt=1e-3, substeps=self.substeps,
                              delay_steps=self.delay_steps, friction="stick_slip", quantize=True,
-                             saturate=True)
+                             saturate=True, compile=self.compile)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_poses, int) and self.n_poses >= 1):
@@ -370,7 +372,7 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
         },
         "friction": fr.to_dict(),
         "start_poses_m": {"pd": poses_pd.tolist(), "smc": poses_smc.tolist()},
-        "sim": {**dataclasses.asdict(cfg), "velocity_cutoff_hz": sim.DEFAULT_VELOCITY_CUTOFF_HZ,
+        "sim": {**cfg.to_dict(), "velocity_cutoff_hz": sim.DEFAULT_VELOCITY_CUTOFF_HZ,
                 "window_s": w, "rotor_inertia_joint_kgm2": float(_np(plant.drive.reflected_inertia))},
         "beta_sweep": {
             "beta": list(betas),
@@ -530,11 +532,11 @@ def register(group: click.Group) -> None:
     @json_option
     def reproduce_cmd(out: Path, beta: float | None, quick: bool, json_out: bool) -> None:
         """The paper's PD and SMC experiments (Section IV) with friction; figures and reproduce.json."""
-        closed_loop_xla()
+        compile_options = closed_loop_xla()
         if beta is not None:
             check_number("--beta", beta, 0.0, MAX_BETA, lo_open=True, unit="s/m")
         check_output_dir(out)
-        kw = {} if beta is None else {"beta": beta}
+        kw: dict[str, Any] = {"compile": compile_options, **({} if beta is None else {"beta": beta})}
         settings = ReproSettings.quick(**kw) if quick else ReproSettings(**kw)
         js = reproduce(out, settings)
         if json_out:

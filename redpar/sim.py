@@ -4,8 +4,10 @@ The plant is the paper's reduced model (eq. (15), :mod:`redpar.model_jax`, the s
 truth) plus what the paper does not model: viscous + Coulomb friction at the actuated joints
 (eq. (29)–(31)), rotor inertia N²J_m, encoder quantisation, torque saturation, a zero-order hold
 at the control period with an optional sample of computation delay, and integrator substeps.
-The closed loop is a ``jax.lax.scan`` over control ticks, ``vmap``-ed over scenarios and
-differentiable in the gains (``friction="smooth"``).
+The closed loop is one ``jax.lax.scan`` over control ticks on a batch of scenarios (the batch
+the minor axis of every array; a single scenario is a batch of one), differentiable in the gains
+(``friction="smooth"``).  How it is traced is the value :class:`CompileOptions` in
+:class:`SimConfig`, never read from the environment.
 
 Public API (a contract the tuning and deploy packages code against)
 --------------------------------------------------------------------
@@ -17,8 +19,10 @@ Public API (a contract the tuning and deploy packages code against)
   several with :func:`stack_scenarios`.
 - :class:`SimConfig` (frozen, hashable: shapes and branches): ``duration`` s, ``dt`` s (control
   period), ``substeps`` (RK4 steps per tick), ``delay_steps`` ∈ {0, 1}, ``friction`` ∈
-  {"smooth", "stick_slip", "none"}, ``quantize``, ``saturate``, ``max_speed`` m/s, ``remat``
-  (checkpointed ticks for reverse mode).
+  {"smooth", "stick_slip", "none"}, ``quantize``, ``saturate``, ``max_speed`` m/s, ``compile``
+  (:class:`CompileOptions`: ``materialise``, ``unroll``, ``remat``, ``gravity``; no effect on values
+  beyond rounding), ``remat`` (keyword and attribute: ``compile.remat``, checkpointed ticks for
+  reverse mode).
 - :class:`Trajectory` (NamedTuple; with a leading batch axis from :func:`simulate_batch`):
   ``t`` (T,), ``q``/``qd`` (T, 2) true state at t_k, ``q_est``/``qd_est`` (T, 2) what the
   controller saw at t_k, ``tau_cmd`` (T, 3) the controller's output at t_k, ``tau`` (T, 3) the
@@ -33,7 +37,9 @@ Public API (a contract the tuning and deploy packages code against)
   the flags instead).  :func:`make_batch_simulator` returns one cached, jitted
   ``run(model_robot, gains, scenarios) -> Trajectory`` per (controller factory, config), so that
   sweeps over gains (β, friction, start poses) reuse one compilation (``gains_batched=True``:
-  one gain set per scenario).
+  one gain set per scenario).  All three run the same loop: with a controller's
+  :class:`~redpar.control.ComponentLaw` on the whole batch at once (batch-last), else per
+  scenario, vmapped over the batch.
 - :func:`plant_step` (one ZOH interval: ``substeps`` RK4 steps), :func:`plant_derivative`,
   :func:`saturate_torque`, :func:`encoder_counts`, :func:`angles_from_counts`,
   :func:`measure_position`, :func:`velocity_filter_coefficient`, :func:`estimator_init`,
@@ -99,16 +105,18 @@ import numpy as np
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
-from . import _xla
+from . import kernels as kn
 from . import model_jax as mj
 from ._pytree import is_concrete, pytree_dataclass
 from ._types import Array, Mask, Mat32, Scalar, Vec2, Vec3
-from .control import Controller, ControllerState, _component_law
+from ._xla import CompileOptions
+from .control import Controller
 from .errors import InvalidInputError, ParameterError, SimulationDiverged
 from .params import DriveParams, FrictionParams, PlantParams, RobotParams
 
 __all__ = [
     "DEFAULT_VELOCITY_CUTOFF_HZ",
+    "CompileOptions",
     "FRICTION_MODES",
     "EstimatorState",
     "PlantState",
@@ -214,7 +222,7 @@ def stack_scenarios(scenarios: Sequence[Scenario]) -> Scenario:
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *scenarios)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, init=False)
 class SimConfig:
     """Static settings of a simulation (hashable: changing one recompiles).
 
@@ -226,20 +234,38 @@ class SimConfig:
       evaluation) or "none".
     - ``quantize``: encoder quantisation; ``saturate``: clip torques at ``torque_limit``.
     - ``max_speed`` m/s: a task speed above this counts as divergence.
-    - ``remat``: wrap each tick in :func:`jax.checkpoint`, so that reverse mode stores only the
-      loop carry per tick and recomputes the tick's internals on the way back (the tuning
-      gradient, :mod:`redpar.tuning`); no effect on values.
+    - ``compile``: how the loop is traced (:class:`CompileOptions`: materialisation, unrolling,
+      remat, gravity terms); no effect on values beyond rounding.
+    - ``remat`` (keyword, and a read-only attribute): ``compile.remat``, each tick wrapped in
+      :func:`jax.checkpoint` for reverse mode (the tuning gradient).  Given, it overrides
+      ``compile.remat``; ``dataclasses.replace(cfg, remat=...)`` works too.
     """
 
-    duration: float = 3.0
-    dt: float = 1e-3
-    substeps: int = 4
-    delay_steps: int = 1
-    friction: str = "smooth"
-    quantize: bool = True
-    saturate: bool = True
-    max_speed: float = 20.0
-    remat: bool = False
+    duration: float
+    dt: float
+    substeps: int
+    delay_steps: int
+    friction: str
+    quantize: bool
+    saturate: bool
+    max_speed: float
+    compile: CompileOptions
+
+    def __init__(self, duration: float = 3.0, dt: float = 1e-3, substeps: int = 4, delay_steps: int = 1,
+                 friction: str = "smooth", quantize: bool = True, saturate: bool = True,
+                 max_speed: float = 20.0, remat: bool | None = None,
+                 compile: CompileOptions = CompileOptions()) -> None:
+        if not isinstance(compile, CompileOptions):
+            raise ParameterError(f"SimConfig.compile must be a CompileOptions, got {compile!r}")
+        if remat is not None:
+            if not isinstance(remat, bool):
+                raise ParameterError(f"SimConfig.remat must be True or False, got {remat!r}")
+            compile = dataclasses.replace(compile, remat=remat)
+        for name, value in (("duration", duration), ("dt", dt), ("substeps", substeps),
+                            ("delay_steps", delay_steps), ("friction", friction), ("quantize", quantize),
+                            ("saturate", saturate), ("max_speed", max_speed), ("compile", compile)):
+            object.__setattr__(self, name, value)
+        self.__post_init__()
 
     def __post_init__(self) -> None:
         if not (isinstance(self.dt, int | float) and self.dt > 0 and np.isfinite(self.dt)):
@@ -255,8 +281,17 @@ class SimConfig:
             raise ParameterError(f"SimConfig.friction must be one of {FRICTION_MODES}, got {self.friction!r}")
         if not (isinstance(self.max_speed, int | float) and self.max_speed > 0):
             raise ParameterError(f"SimConfig.max_speed must be > 0, got {self.max_speed!r}")
-        if not isinstance(self.remat, bool):
-            raise ParameterError(f"SimConfig.remat must be True or False, got {self.remat!r}")
+
+    @property
+    def remat(self) -> bool:
+        """``compile.remat``: each tick checkpointed for reverse mode."""
+        return self.compile.remat
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as plain values (for JSON records): the fields, ``remat``, and ``compile``
+        as a dict."""
+        return {**{f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "compile"},
+                "remat": self.remat, "compile": dataclasses.asdict(self.compile)}
 
     @property
     def steps(self) -> int:
@@ -301,19 +336,12 @@ class Trajectory(NamedTuple):
 #
 # The loop is written in components: a vector is a pair of arrays (x, y), a per-joint quantity
 # one array whose leading axis (3) is the joint, and every array may carry trailing batch axes
-# (the batch-last layout of :func:`make_batch_simulator`'s fast path, see ``_to_batch_last``).
+# (the batch-last layout of the closed loop, see ``_to_batch_last``).
 # No small matrix is built on the hot path: XLA:CPU would recompute the model inside every
 # kernel that interleaves entries into (…, 2, 2) or (…, 3, 2) arrays.
 
 
-def _solve2(a: Array, b: Array, c: Array, d: Array, r0: Array, r1: Array) -> tuple[Array, Array]:
-    """Solve [[a, b], [c, d]] x = (r0, r1) (Cramer; det 0 → 1 so that nothing is NaN)."""
-    det = a * d - b * c
-    inv = 1.0 / jnp.where(det == 0, 1.0, det)
-    return (d * r0 - b * r1) * inv, (a * r1 - c * r0) * inv
-
-
-_sum3 = mj._sum_arms
+_sum3 = kn.sum_arms
 
 
 def _capacity_contains(jx: Array, jy: Array, coulomb: Array, fx: Array, fy: Array) -> Mask:
@@ -363,24 +391,25 @@ def angles_from_counts(drive: DriveParams, counts: Vec3) -> Vec3:
 
 
 def _measure(robot: RobotParams, drive: DriveParams, qx: Array, qy: Array,
-             quantize: bool) -> tuple[Array, Array]:
+             quantize: bool, split: bool = False) -> tuple[Array, Array]:
     """:func:`measure_position` in components: IK angles, quantised, then FK.
 
     Derivative: the identity (straight through the whole encoder chain, FK∘IK = id), i.e.
     q̂ = q + stop_gradient(FK(θ̂) − q).  Differentiating through atan2, the rounding's
     straight-through estimate and FK instead gives J_FK(θ̂) J_IK(q) = I + O(Δ) at a cost
     comparable to the plant's, and XLA:CPU compiles that backward pass badly.  Without
-    quantisation FK(IK(q)) = q, so q is returned as it is.
+    quantisation FK(IK(q)) = q, so q is returned as it is.  ``split``: the compile choice
+    ``CompileOptions.materialise``.
     """
     if not quantize:
         return qx, qy
 
     def reading(qx: Array, qy: Array) -> tuple[Array, Array]:
-        g = mj._arm_geometry(robot, (qx, qy), split=_xla.materialise_by_hand())
-        theta = mj._atan2(g.vy, g.vx)
+        g = kn.arm_geometry(robot, (qx, qy), split=split)
+        theta = kn.atan2(g.vy, g.vx)
         delta = drive.rad_per_count
         theta = drive.home_offset + delta * jnp.round((theta - drive.home_offset) / delta)
-        return mj._forward_kinematics_entries(robot, theta)
+        return kn.forward_kinematics_entries(robot, theta)
 
     hx, hy = jax.lax.stop_gradient(reading(qx, qy))
     return qx + jax.lax.stop_gradient(hx - qx), qy + jax.lax.stop_gradient(hy - qy)
@@ -388,7 +417,7 @@ def _measure(robot: RobotParams, drive: DriveParams, qx: Array, qy: Array,
 
 def measure_position(robot: RobotParams, drive: DriveParams, q: Vec2, quantize: bool = True) -> Vec2:
     """What the controller sees of the end point: FK of the (quantised) encoder angles (2,) m."""
-    q = mj._check_pose(robot, q, nonsingular=False)
+    q = kn.check_pose(robot, q, nonsingular=False)
     return jnp.stack(_measure(robot, drive, q[0], q[1], quantize))
 
 
@@ -419,16 +448,16 @@ def estimator_update(state: EstimatorState, q_meas: Vec2, cutoff_hz: Scalar | fl
 def _accel_td(td: Any, fr: FrictionParams, vx: Array, vy: Array, tau: Array, mode: str,
               at_start: bool = False) -> tuple[Array, Array, Array, Array]:
     """(q̈_x, q̈_y, F_a,x, F_a,y) from precomputed task dynamics (J, M̂ and h = Ĉq̇ + N̂ in
-    entries, :func:`redpar.model_jax._dynamics_action` with w = q̇): M̂q̈ = Jᵀ(τ − f(Jq̇)) − h.
+    entries, :func:`redpar.kernels.dynamics_action` with w = q̇): M̂q̈ = Jᵀ(τ − f(Jq̇)) − h.
 
     F_a = Jᵀ(τ − bω) − Ĉq̇ − N̂ is the applied non-Coulomb task force.  In "stick_slip" at the start
     of a substep (the only place q̇ can be exactly 0, after sticking) the Coulomb sign at rest is
     that of the impending motion J M̂⁻¹F_a."""
-    omega = td.jx * mj._arms(vx) + td.jy * mj._arms(vy)
+    omega = td.jx * kn.arms(vx) + td.jy * kn.arms(vy)
     bx, by = -td.h_x, -td.h_y
     m = (td.m_xx, td.m_xy, td.m_xy, td.m_yy)
     if mode == "none":
-        ax, ay = _solve2(*m, _sum3(td.jx * tau) + bx, _sum3(td.jy * tau) + by)
+        ax, ay = kn.solve2(*m, _sum3(td.jx * tau) + bx, _sum3(td.jy * tau) + by)
         zero = jnp.zeros_like(ax)
         return ax, ay, zero, zero
     net = tau - fr.viscous * omega
@@ -437,16 +466,16 @@ def _accel_td(td: Any, fr: FrictionParams, vx: Array, vy: Array, tau: Array, mod
     if mode == "smooth":
         # one sum per component (F_a, the sum without Coulomb, is only needed for sticking)
         drive = net - fr.coulomb * jnp.tanh(omega * (1.0 / fr.smoothing_velocity))
-        ax, ay = _solve2(*m, _sum3(td.jx * drive) + bx, _sum3(td.jy * drive) + by)
+        ax, ay = kn.solve2(*m, _sum3(td.jx * drive) + bx, _sum3(td.jy * drive) + by)
         return ax, ay, fax, fay
     else:
         direction = omega
         if at_start:
-            ix, iy = _solve2(*m, fax, fay)
-            impending = td.jx * mj._arms(ix) + td.jy * mj._arms(iy)
+            ix, iy = kn.solve2(*m, fax, fay)
+            impending = td.jx * kn.arms(ix) + td.jy * kn.arms(iy)
             direction = jnp.where((vx == 0.0) & (vy == 0.0), impending, omega)
         coul = fr.coulomb * jnp.sign(direction)
-    ax, ay = _solve2(*m, fax - _sum3(td.jx * coul), fay - _sum3(td.jy * coul))
+    ax, ay = kn.solve2(*m, fax - _sum3(td.jx * coul), fay - _sum3(td.jy * coul))
     return ax, ay, fax, fay
 
 
@@ -459,25 +488,25 @@ def plant_derivative(robot: RobotParams, plant: PlantParams, state: PlantState, 
     """
     _check_mode(friction_mode)
     rob = plant.robot(robot)
-    q = mj._check_pose(rob, state.q, nonsingular=True)
-    qd = mj._check_shape("qd", state.qd, (2,))
-    td = mj._dynamics_action(rob, q, qd, qd)
+    q = kn.check_pose(rob, state.q, nonsingular=True)
+    qd = kn.check_shape("qd", state.qd, (2,))
+    td = kn.dynamics_action(rob, q, qd, qd)
     ax, ay, _, _ = _accel_td(td, plant.friction, qd[0], qd[1], jnp.asarray(tau, jnp.float64),
                              friction_mode, at_start=True)
     return PlantState(state.qd, jnp.stack([ax, ay]))
 
 
 def _substep(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, h: float,
-             mode: str, k: Any, gravity: bool = True) -> tuple[Array, ...]:
+             mode: str, k: Any, opts: CompileOptions) -> tuple[Array, ...]:
     """One classical RK4 step of length h on x = (q_x, q_y, v_x, v_y), with the stick test of
     "stick_slip" (4 model evaluations: the first stage's task dynamics also serve the stick
-    test; ``k``: the robot's :func:`redpar.model_jax._arm_constants`).  Returns (q_x, q_y, v_x,
-    v_y, stuck)."""
+    test; ``k``: the robot's :func:`redpar.kernels.arm_constants`; ``opts``: resolved
+    compile choices, ``gravity`` a bool).  Returns (q_x, q_y, v_x, v_y, stuck)."""
     qx, qy, vx, vy = x
-    split = _xla.materialise_by_hand()
+    split, gravity = opts.materialise, bool(opts.gravity)
 
     def dyn(px: Array, py: Array, wx: Array, wy: Array) -> Any:
-        return mj._dynamics_action(rob, (px, py), (wx, wy), (wx, wy), split=split, k=k, gravity=gravity)
+        return kn.dynamics_action(rob, (px, py), (wx, wy), (wx, wy), split=split, k=k, gravity=gravity)
 
     td0 = dyn(qx, qy, vx, vy)
     k1ax, k1ay, fax, fay = _accel_td(td0, fr, vx, vy, tau, mode, at_start=True)
@@ -511,27 +540,33 @@ def _check_mode(mode: str) -> None:
         raise InvalidInputError(f"friction_mode must be one of {FRICTION_MODES}, got {mode!r}")
 
 
+#: The compile choices of the pieces called on their own (:func:`plant_step`): a rolled loop over
+#: the substeps, the gravity terms computed.
+_PIECEWISE = CompileOptions(unroll=False, gravity=True)
+
+
 def _plant_step(rob: RobotParams, fr: FrictionParams, x: tuple[Array, ...], tau: Array, dt: float,
-                mode: str, substeps: int, unroll: bool = False, k: Any = None,
-                gravity: bool = True) -> tuple[Array, ...]:
+                mode: str, substeps: int, opts: CompileOptions = _PIECEWISE,
+                k: Any = None) -> tuple[Array, ...]:
     """``substeps`` RK4 steps on x = (q_x, q_y, v_x, v_y); returns (q_x, q_y, v_x, v_y, stuck).
 
-    Rolled by default (one copy of the RK4 body in the compiled program: compile time);
-    ``unroll`` for the closed loop's few substeps, and always for the rematerialised tick of
-    reverse mode, where a rolled loop would store its per-substep residuals in an inner loop
-    (a slower gradient, ``python -m benchmarks.bench_tuning``).  The robot's
-    :func:`redpar.model_jax._arm_constants` are computed once here for the 4·``substeps``
+    ``opts``: resolved compile choices (``unroll`` and ``gravity`` bools).  Rolled (one copy of
+    the RK4 body in the compiled program: compile time) unless ``opts.unroll``: the closed
+    loop's few substeps, and always the rematerialised tick of reverse mode, where a rolled loop
+    would store its per-substep residuals in an inner loop (a slower gradient,
+    ``python -m benchmarks.bench_tuning``).  The robot's
+    :func:`redpar.kernels.arm_constants` are computed once here for the 4·``substeps``
     model evaluations (``k``: given); hoisted out of the closed loop instead, they made the
-    reverse pass of the rematerialised tick slower (``bench_tuning``).  ``gravity`` False:
+    reverse pass of the rematerialised tick slower (``bench_tuning``).  ``opts.gravity`` False:
     the robot is known to be horizontal (no N̂ terms)."""
     h = dt / substeps
-    k = mj._arm_constants(rob) if k is None else k
+    k = kn.arm_constants(rob) if k is None else k
 
     def body(_: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
-        return _substep(rob, fr, c[:4], tau, h, mode, k, gravity)
+        return _substep(rob, fr, c[:4], tau, h, mode, k, opts)
 
     return jax.lax.fori_loop(0, substeps, body, (*x, jnp.zeros(jnp.shape(x[0]), bool)),
-                             unroll=bool(unroll))
+                             unroll=bool(opts.unroll))
 
 
 def plant_step(robot: RobotParams, plant: PlantParams, state: PlantState, tau: Vec3, dt: float,
@@ -546,8 +581,8 @@ def plant_step(robot: RobotParams, plant: PlantParams, state: PlantState, tau: V
     _check_mode(friction_mode)
     if not (isinstance(substeps, int) and substeps >= 1):
         raise InvalidInputError(f"substeps must be an integer >= 1, got {substeps!r}")
-    q = mj._check_shape("q", state[0], (2,))
-    qd = mj._check_shape("qd", state[1], (2,))
+    q = kn.check_shape("q", state[0], (2,))
+    qd = kn.check_shape("qd", state[1], (2,))
     qx, qy, vx, vy, _ = _plant_step(plant.robot(robot), plant.friction, (q[0], q[1], qd[0], qd[1]),
                                     jnp.asarray(tau, jnp.float64), dt, friction_mode, substeps)
     return PlantState(jnp.stack([qx, qy]), jnp.stack([vx, vy]))
@@ -564,30 +599,34 @@ def plant_energy(robot: RobotParams, plant: PlantParams, state: PlantState) -> S
 
 
 def _valid_state(robot: RobotParams, qx: Array, qy: Array, vx: Array, vy: Array,
-                 max_speed: float) -> Mask:
+                 max_speed: float, split: bool = False) -> Mask:
     finite = jnp.isfinite(qx) & jnp.isfinite(qy) & jnp.isfinite(vx) & jnp.isfinite(vy)
     sqx, sqy = jnp.where(finite, qx, 0.0), jnp.where(finite, qy, 0.0)
     svx, svy = jnp.where(finite, vx, 0.0), jnp.where(finite, vy, 0.0)
-    ok = mj._pose_valid_entries(robot, (sqx, sqy), _DIVERGENCE_EPS, _DIVERGENCE_EPS,
-                                split=_xla.materialise_by_hand())
+    ok = kn.pose_valid_entries(robot, (sqx, sqy), _DIVERGENCE_EPS, _DIVERGENCE_EPS, split=split)
     return finite & ok & (svx * svx + svy * svy < max_speed**2)
 
 
-#: update(ctrl, q̂_x, q̂_y, v̂_x, v̂_y, t_x, t_y) -> (τ (3, ...), ctrl): a controller in components.
-_ComponentUpdate = Callable[..., tuple[Array, Any]]
+#: update(ctrl, q̂_x, q̂_y, v̂_x, v̂_y, t_x, t_y) -> (τ (3, *S), ctrl): a controller in components.
+_BatchUpdate = Callable[..., tuple[Array, Any]]
 
 
-def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams,
-          config: SimConfig, batched: bool, gravity: bool = True) -> Trajectory:
+def _loop(update: _BatchUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams,
+          config: SimConfig) -> Trajectory:
     """The closed loop (module docstring, steps 1–6) in components.
 
-    ``sc`` and ``rob_plant`` (the rotor-loaded true robot) are one scenario (``batched`` False:
-    the usual shapes), or a batch in the batch-last layout (``batched`` True: every leaf's batch
-    axis last, so per-joint arrays are (3, B), vectors (2, B), scalars (B,)); the trajectory is
-    returned in the usual layout (batch axis first).
+    ``sc`` and ``rob_plant`` (the rotor-loaded true robot) are a batch in the batch-last layout
+    (every leaf's batch axis last: per-joint arrays (3, B), vectors (2, B), scalars (B,)), or one
+    scenario (S = (): the usual shapes, for a ``vmap`` over the batch).  In the batch-last layout
+    the batch is the minor (contiguous) axis of every array, and neither the model nor the laws
+    build a small matrix, so XLA:CPU fuses each stage into a few kernels over the whole batch.
+    ``update`` returns τ (3, *S).  ``config``'s compile choices are resolved (``unroll``,
+    ``gravity`` bools).  The trajectory is returned with the batch axis (if any) first.
     """
     dt = config.dt
     mode = config.friction
+    opts = config.compile
+    split = opts.materialise
     drive = sc.plant.drive
     fr = sc.plant.friction
     q0 = jnp.asarray(sc.q0, jnp.float64)
@@ -596,9 +635,9 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
     a = velocity_filter_coefficient(sc.velocity_cutoff_hz, dt)
 
     def measure(qx: Array, qy: Array) -> tuple[Array, Array]:
-        return _measure(sc.robot, drive, qx, qy, config.quantize)
+        return _measure(sc.robot, drive, qx, qy, config.quantize, split)
 
-    ok0 = _valid_state(sc.robot, q0[0], q0[1], qd0[0], qd0[1], config.max_speed)
+    ok0 = _valid_state(sc.robot, q0[0], q0[1], qd0[0], qd0[1], config.max_speed, split)
     m0x, m0y = measure(q0[0], q0[1])
     zero = jnp.zeros_like(m0x)
     init = ((q0[0], q0[1], qd0[0], qd0[1]), (m0x, m0y, zero, zero), ctrl0,
@@ -616,9 +655,8 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
             tau_app, sat = saturate_torque(drive, tau_in)
         else:
             tau_app, sat = tau_in, jnp.zeros(jnp.shape(hx), bool)
-        new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps,
-                          unroll=config.remat or config.substeps <= _UNROLL_SUBSTEPS, gravity=gravity)
-        ok = _valid_state(sc.robot, *new[:4], config.max_speed) & cmd_ok
+        new = _plant_step(rob_plant, fr, x, tau_app, dt, mode, config.substeps, opts)
+        ok = _valid_state(sc.robot, *new[:4], config.max_speed, split) & cmd_ok
         newly = (~diverged) & (~ok)
         diverged = diverged | ~ok
         x_new = tuple(jnp.where(diverged, old, nw) for old, nw in zip(x, new[:4], strict=True))
@@ -626,42 +664,26 @@ def _loop(update: _ComponentUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotPa
         return carry, (*x, hx, hy, evx, evy, tau_cmd, tau_app, sat, new[4])
 
     ks = jnp.arange(config.steps)
-    body = jax.checkpoint(tick) if config.remat else tick
+    body = jax.checkpoint(tick) if opts.remat else tick
     final, ys = jax.lax.scan(body, init, ks)
     qx, qy, vx, vy, hx, hy, evx, evy, tau_cmd, tau, sat, stuck = ys
 
     def vec(*c: Array) -> Array:  # (T, *S) components -> (*S, T, k)
-        v = jnp.stack(c, axis=-1)
-        return jnp.swapaxes(v, 0, 1) if batched else v
+        return jnp.moveaxis(jnp.stack(c, axis=-1), 0, -2)
 
     def joints(t: Array) -> Array:  # (T, 3, *S) -> (*S, T, 3)
         return vec(t[:, 0], t[:, 1], t[:, 2])
 
     def per_tick(t: Array) -> Array:  # (T, *S) -> (*S, T)
-        return t.T if batched else t
+        return jnp.moveaxis(t, 0, -1)
 
     (fqx, fqy, fvx, fvy), _, _, _, diverged, div_tick = final
     sat = per_tick(sat)
-    t = ks * dt
-    if batched:  # every field carries the batch axis, as from vmap
-        t = jnp.broadcast_to(t, sat.shape)
     return Trajectory(
-        t=t, q=vec(qx, qy), qd=vec(vx, vy), q_est=vec(hx, hy), qd_est=vec(evx, evy),
-        tau_cmd=joints(tau_cmd), tau=joints(tau), saturated=sat, stuck=per_tick(stuck),
+        t=jnp.broadcast_to(ks * dt, sat.shape), q=vec(qx, qy), qd=vec(vx, vy), q_est=vec(hx, hy),
+        qd_est=vec(evx, evy), tau_cmd=joints(tau_cmd), tau=joints(tau), saturated=sat, stuck=per_tick(stuck),
         q_final=jnp.stack([fqx, fqy], -1), qd_final=jnp.stack([fvx, fvy], -1), diverged=diverged,
         diverged_tick=div_tick, saturation_count=jnp.sum(sat.astype(jnp.int32), axis=-1))
-
-
-def _simulate_core(controller: Controller, sc: Scenario, config: SimConfig,
-                   gravity: bool = True) -> Trajectory:
-    """One scenario with any controller (``vmap`` it for a batch)."""
-
-    def update(ctrl: ControllerState, hx: Array, hy: Array, vx: Array, vy: Array, tx: Array,
-               ty: Array) -> tuple[Array, ControllerState]:
-        return controller.update(ctrl, jnp.stack([hx, hy]), jnp.stack([vx, vy]), jnp.stack([tx, ty]))
-
-    return _loop(update, controller.init(), sc, sc.plant.robot(sc.robot), config, batched=False,
-                 gravity=gravity)
 
 
 def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
@@ -682,30 +704,77 @@ def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
         lambda x: jnp.broadcast_to(jnp.asarray(x)[..., None], (*jnp.shape(x), size)), tree)
 
 
-def _simulate_batch_last(law_factory: Callable[..., Any], model: RobotParams, gains: Any,
-                         sc: Scenario, config: SimConfig, gains_batched: bool,
-                         gravity: bool = True) -> Trajectory:
-    """A batch of scenarios through the batch-last loop, with a built-in controller's torque in
-    component form (``law_factory`` from :func:`redpar.control._component_law`).
+def _run_batch(ctrl: Controller, sc: Scenario, config: SimConfig, gains_batched: bool = False,
+               update_for: Callable[[Any], Callable[..., Any]] | None = None,
+               gains: Any = None) -> Trajectory:
+    """The one closed loop (:func:`_loop`) on a batch of scenarios (a leading axis on every leaf).
 
-    Same arithmetic as the vmapped loop; the batch is the minor (contiguous) axis of every
-    array, and neither the model nor the law builds a small matrix, so XLA:CPU fuses each
-    stage into a few kernels over the whole batch.
+    With a :class:`~redpar.control.ComponentLaw` (``ctrl.law``: the built-in laws with their
+    default distribution) the loop runs on the whole batch at once in the batch-last layout, the
+    law's robot and gains laid out batch-last too (the gains batched along the scenarios with
+    ``gains_batched``).  Otherwise the same loop runs on one scenario's components (shape ()),
+    with ``update_for(g).update``-style per-scenario updates (``update_for(g)`` the update for
+    one scenario's gains ``g``; default ``ctrl.update``), ``vmap``-ed over the batch: measured
+    faster for such a controller than its ``update`` vmapped inside the batch-last loop, whose
+    layout changes every tick (``update`` works on (2,) vectors).
     """
+    n = int(jnp.shape(sc.q0)[0])
     rob_plant = jax.vmap(lambda s: s.plant.robot(s.robot))(sc)
+    opts = config.compile
     # broadcasting (3, 1) or (B,) against (3, B) is the point of the layout: allowed here even
     # where the caller asked NumPy rank promotion to raise
     with jax.numpy_rank_promotion("allow"):
-        n = int(jnp.shape(sc.q0)[0])
-        law = law_factory(_to_batch_last(model, False, n), _to_batch_last(gains, gains_batched, n),
-                          gravity=gravity)
-        tick = jnp.zeros((), jnp.int32)
+        law = getattr(ctrl, "law", None)
+        if law is not None:
+            robot = _to_batch_last(law.robot, False, n)
+            law_gains = _to_batch_last(law.gains, gains_batched, n)
+            state0: Any = jnp.zeros((), jnp.int32)  # a tick count: the law's state is unobservable
 
-        def update(ctrl: Array, *xs: Array) -> tuple[Array, Array]:
-            return law(*xs), ctrl + 1
+            def update(tick: Array, hx: Array, hy: Array, vx: Array, vy: Array, tx: Array,
+                       ty: Array) -> tuple[Array, Array]:
+                tau = law.fn(robot, law_gains, (hx, hy), (vx, vy), (tx, ty), opts.materialise, opts.gravity)
+                return tau, tick + 1
+        else:  # the same loop per scenario (components of shape ()), vmapped over the batch
+            update_of = (lambda g: ctrl.update) if update_for is None else update_for
 
-        return _loop(update, tick, _to_batch_last(sc, True), _to_batch_last(rob_plant, True), config,
-                     batched=True, gravity=gravity)
+            def one(s: Scenario, rp: RobotParams, g: Any) -> Trajectory:
+                upd = update_of(g)
+
+                def update(state: Any, hx: Array, hy: Array, vx: Array, vy: Array, tx: Array,
+                           ty: Array) -> tuple[Array, Any]:
+                    return upd(state, jnp.stack([hx, hy]), jnp.stack([vx, vy]), jnp.stack([tx, ty]))
+
+                return _loop(update, ctrl.init(), s, rp, config)
+
+            return jax.vmap(one, in_axes=(0, 0, 0 if gains_batched else None))(sc, rob_plant, gains)
+        return _loop(update, state0, _to_batch_last(sc, True), _to_batch_last(rob_plant, True), config)
+
+
+def _has_gravity(r: RobotParams) -> bool | None:
+    """Whether the robot's gravity vector is non-zero; ``None`` when it is traced (unknown)."""
+    return bool(np.any(np.asarray(r.gravity) != 0)) if is_concrete(r.gravity) else None
+
+
+def _horizontal(*robots: RobotParams) -> bool:
+    """True when every robot's gravity vector is concrete and zero (the paper's robot lies on a
+    table): the model's N̂ terms can then be left out of the compiled loop."""
+    return all(_has_gravity(r) is False for r in robots)
+
+
+def _resolve(config: SimConfig, robots: Sequence[RobotParams]) -> SimConfig:
+    """``config`` with its compile choices made concrete for a call on ``robots`` (the plant's and
+    the controller's model): ``gravity`` None → whether any robot may have gravity (checked
+    against ``False``), ``unroll`` None → unroll up to 4 substeps, and always with remat."""
+    c = config.compile
+    gravity = c.gravity
+    if gravity is None:
+        gravity = not _horizontal(*robots)
+    elif gravity is False and any(_has_gravity(r) for r in robots):
+        raise InvalidInputError("CompileOptions(gravity=False) (make_batch_simulator(gravity=False)) "
+                                "with a robot whose gravity is not zero")
+    unroll = c.unroll if c.unroll is not None else (c.remat or config.substeps <= _UNROLL_SUBSTEPS)
+    return dataclasses.replace(config, compile=dataclasses.replace(c, gravity=bool(gravity),
+                                                                   unroll=bool(unroll)))
 
 
 def _check_inputs(controller: Controller, sc: Scenario, config: SimConfig, batched: bool) -> None:
@@ -740,34 +809,49 @@ def _raise_if_diverged(traj: Trajectory, config: SimConfig) -> None:
             f"{(ticks[:8] * config.dt).round(6).tolist()} s")
 
 
+def _robots(controller: Controller, sc: Scenario) -> list[RobotParams]:
+    """The robots whose gravity the compiled loop computes: the plant's, and the law's model."""
+    law = getattr(controller, "law", None)
+    return [sc.robot] + ([law.robot] if law is not None else [])
+
+
+def simulate_batch(controller: Controller, scenarios: Scenario, config: SimConfig = SimConfig(),
+                   check: bool = True) -> Trajectory:
+    """Run a batch of scenarios (a leading axis on every leaf) through the batched closed loop.
+
+    The controller's :class:`~redpar.control.ComponentLaw` runs on the whole batch at once where
+    it has one (the built-in factories with their defaults); otherwise the loop runs per
+    scenario, ``vmap``-ed over the batch.  Returns a batched :class:`Trajectory`; eager calls with
+    ``check`` raise :class:`SimulationDiverged` naming the scenarios that diverged.
+    """
+    _check_inputs(controller, scenarios, config, batched=True)
+    cfg = _resolve(config, _robots(controller, scenarios))
+    traj = jax.jit(lambda s: _run_batch(controller, s, cfg))(scenarios)
+    if check and is_concrete(traj.diverged):
+        _raise_if_diverged(traj, config)
+    return traj
+
+
 def simulate(controller: Controller, scenario: Scenario, config: SimConfig = SimConfig(),
              check: bool = True) -> Trajectory:
-    """Run one closed-loop scenario (see the module docstring for the loop).
+    """Run one closed-loop scenario (see the module docstring for the loop): a batch of one.
 
     Traceable: inside ``jit``/``grad`` it returns the trajectory with its ``diverged`` flag.
     Called eagerly it compiles the loop for this controller and, with ``check``, raises
     :class:`SimulationDiverged` if the run diverged.
     """
     _check_inputs(controller, scenario, config, batched=False)
+    cfg = _resolve(config, _robots(controller, scenario))
+
     # always through jit: inside it every scenario leaf is traced (also when only some leaves
     # are traced by an outer grad), and the model's eager input checks stay out of the loop
-    traj = jax.jit(lambda s: _simulate_core(controller, s, config))(scenario)
+    def one(s: Scenario) -> Trajectory:
+        batch = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], s)
+        traj = _run_batch(controller, batch, cfg)
+        return jax.tree_util.tree_map(lambda x: x[0], traj)
+
+    traj = jax.jit(one)(scenario)
     if check and is_concrete(traj.diverged):  # not inside grad/jit, nor with traced gains
-        _raise_if_diverged(traj, config)
-    return traj
-
-
-def simulate_batch(controller: Controller, scenarios: Scenario, config: SimConfig = SimConfig(),
-                   check: bool = True) -> Trajectory:
-    """Run a batch of scenarios (a leading axis on every leaf) with ``vmap``.
-
-    Returns a batched :class:`Trajectory`; eager calls with ``check`` raise
-    :class:`SimulationDiverged` naming the scenarios that diverged.
-    """
-    _check_inputs(controller, scenarios, config, batched=True)
-    run = jax.vmap(lambda s: _simulate_core(controller, s, config))
-    traj = jax.jit(run)(scenarios)
-    if check and is_concrete(traj.diverged):
         _raise_if_diverged(traj, config)
     return traj
 
@@ -776,28 +860,15 @@ ControllerFactory = Callable[[RobotParams, Any], Controller]
 
 
 @functools.lru_cache(maxsize=32)
-def _batch_runner(factory: ControllerFactory, config: SimConfig, gains_batched: bool,
-                  gravity: bool = True) -> Callable[..., Trajectory]:
-    law = _component_law(factory)
-    if law is not None:  # a built-in controller: the batch-last loop (benchmarks/bench_sim.py)
-        return jax.jit(lambda model, gains, sc: _simulate_batch_last(law, model, gains, sc, config,
-                                                                     gains_batched, gravity))
+def _batch_runner(factory: ControllerFactory, config: SimConfig,
+                  gains_batched: bool) -> Callable[..., Trajectory]:
+    """The jitted ``run(model, gains, scenarios)`` for a factory and a resolved config."""
 
-    def one(model: RobotParams, gains: Any, sc: Scenario) -> Trajectory:
-        return _simulate_core(factory(model, gains), sc, config, gravity)
+    def run(model: RobotParams, gains: Any, sc: Scenario) -> Trajectory:
+        return _run_batch(factory(model, gains), sc, config, gains_batched,
+                          lambda g: factory(model, g).update, gains)
 
-    return jax.jit(jax.vmap(one, in_axes=(None, 0 if gains_batched else None, 0)))
-
-
-def _has_gravity(r: RobotParams) -> bool | None:
-    """Whether the robot's gravity vector is non-zero; ``None`` when it is traced (unknown)."""
-    return bool(np.any(np.asarray(r.gravity) != 0)) if is_concrete(r.gravity) else None
-
-
-def _horizontal(*robots: RobotParams) -> bool:
-    """True when every robot's gravity vector is concrete and zero (the paper's robot lies on a
-    table): the model's N̂ terms can then be left out of the compiled loop."""
-    return all(_has_gravity(r) is False for r in robots)
+    return jax.jit(run)
 
 
 def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConfig(),
@@ -809,32 +880,29 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
     the compiled function from the model robot and gains (PyTrees, traced), so one compilation
     serves every gain value and scenario batch of the same shape.  With ``gains_batched`` the
     gains carry the scenarios' leading axis too (one gain set per scenario: sweeps in one call).
-    Cached per (factory, config, gains_batched).  With ``check``, a diverged scenario raises
-    :class:`SimulationDiverged`.  ``gravity``: whether the compiled loop computes N̂ (the model
-    and plant's gravity terms); ``None`` decides per call, leaving them out when every robot's
-    gravity is concretely zero (a horizontal robot: the same values, ≈ 4 % less work); ``False``
-    promises that (the tuning objective, whose robots are traced), checked where concrete.
+    Cached per (factory, config, gains_batched, the resolved compile choices).  With ``check``,
+    a diverged scenario raises :class:`SimulationDiverged`.  ``gravity`` (None, True, False)
+    fills ``config.compile.gravity`` when given (see :class:`CompileOptions`: ``None`` leaves
+    the gravity terms out when every robot's gravity is concretely zero; ``False`` promises
+    that, e.g. for the tuning objective, whose robots are traced).
 
-    For the built-in :func:`~redpar.control.smc_controller` and
-    :func:`~redpar.control.pd_controller` (with their default min-norm distribution) the loop
-    runs on the whole batch at once in a batch-last layout, with the laws in component form
-    (the same arithmetic, to rounding; 2.0× the vmapped loop's throughput on 256 scenarios × 1 s
-    with the closed loop's XLA options, both on 2 devices); any other factory runs the vmapped
-    loop.
+    The loop is the one of :func:`simulate_batch`: a controller with a
+    :class:`~redpar.control.ComponentLaw` (:func:`~redpar.control.smc_controller`,
+    :func:`~redpar.control.pd_controller` with their default min-norm distribution) computes
+    its torque on the whole batch at once; with any other the loop runs per scenario, vmapped.
     """
     if not isinstance(config, SimConfig):
         raise InvalidInputError(f"config must be a SimConfig, got {type(config).__name__}")
     if gravity not in (None, True, False):
         raise InvalidInputError(f"gravity must be None, True or False, got {gravity!r}")
+    if gravity is not None:
+        config = dataclasses.replace(config, compile=dataclasses.replace(config.compile, gravity=gravity))
 
     def run(model: RobotParams, gains: Any, scenarios: Scenario) -> Trajectory:
         if not isinstance(scenarios, Scenario):
             raise InvalidInputError(f"scenarios must be a Scenario, got {type(scenarios).__name__}")
-        with_gravity = not _horizontal(model, scenarios.robot) if gravity is None else gravity
-        if not with_gravity and any(_has_gravity(r) for r in (model, scenarios.robot)):
-            raise InvalidInputError("make_batch_simulator(gravity=False) with a robot whose gravity is "
-                                    "not zero")
-        traj = _batch_runner(factory, config, bool(gains_batched), with_gravity)(model, gains, scenarios)
+        cfg = _resolve(config, (model, scenarios.robot))
+        traj = _batch_runner(factory, cfg, bool(gains_batched))(model, gains, scenarios)
         if check and is_concrete(traj.diverged):
             _raise_if_diverged(traj, config)
         return traj

@@ -127,3 +127,62 @@ def test_erratum_controller_differs_and_gains_differentiate():
     grads = jax.grad(loss)(SMC)
     leaves = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(grads)])
     assert np.all(np.isfinite(leaves)) and np.all(np.abs(leaves) > 0)
+
+
+# --------------------------------------------------------------------------- one law, two forms
+
+#: A model exercising every term of the SMC's model part: in-plane gravity, an end-effector mass, rotor
+#: inertia and unequal links.
+TILTED = RobotParams.paper().replace(distal_length=0.21, end_effector_mass=0.05, gravity=(0.3, -9.81),
+                                     actuator_inertia=(2.5e-3, 1e-3, 0.0))
+
+
+def _law_vs_update(factory, p, gains, materialise):
+    """τ of the controller's component law on a batch of states (batch-last: components (B,), the robot's
+    and gains' leaves with a trailing axis of 1) and of its vector update vmapped over the same states."""
+    ctrl = factory(p, gains)
+
+    def both(q, qd):
+        last = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[..., None], (ctrl.law.robot, ctrl.law.gains))
+        tgt = (jnp.full(q.shape[:1], TARGET[0]), jnp.full(q.shape[:1], TARGET[1]))
+        with jax.numpy_rank_promotion("allow"):
+            law = ctrl.law.fn(*last, (q[:, 0], q[:, 1]), (qd[:, 0], qd[:, 1]), tgt, materialise, True)
+        upd = jax.vmap(lambda a, b: ctrl.update(ctrl.init(), a, b, TARGET)[0])(q, qd)
+        return law.T, upd
+
+    return jax.jit(both)
+
+
+@pytest.mark.parametrize("materialise", [False, True])
+@pytest.mark.parametrize("name", ["pd", "smc"])
+def test_component_law_is_the_update_torque(name, materialise):
+    """The closed loop's form of each built-in law (ComponentLaw) gives the update's torque at every state,
+    for the paper's robot and one with gravity (the SMC's N̂ term), to 1e-12 N·m: the same law, with M̂ and
+    Ĉq̇_r + N̂ from the matrix-free model instead of the matrices (rounding only; the torques are O(1))."""
+    factory, gains = (control.pd_controller, PD) if name == "pd" else (control.smc_controller, SMC)
+    q, qd = _states(32, seed=3)
+    for p in (ROBOT, TILTED):
+        law, upd = _law_vs_update(factory, p, gains, materialise)(q, qd)
+        assert float(jnp.max(jnp.abs(upd))) > 0.05
+        np.testing.assert_allclose(np.asarray(law), np.asarray(upd), rtol=0, atol=1e-12)
+
+
+def test_only_the_default_distribution_carries_a_law():
+    """A limit, another distribution, or a hand-built Controller: no component law (the loop vmaps update)."""
+    assert isinstance(control.smc_controller(ROBOT, SMC).law, control.ComponentLaw)
+    assert isinstance(control.pd_controller(ROBOT, PD).law, control.ComponentLaw)
+    assert control.smc_controller(ROBOT, SMC, torque_limit=1.0).law is None
+    assert control.pd_controller(ROBOT, PD, distribution="minimax").law is None
+    c = control.smc_controller(ROBOT, SMC)
+    assert control.Controller(c.init, c.update).law is None
+    assert control.smc_printed_eq28_controller(ROBOT, SMC).law is None
+
+
+def test_vector_laws_on_batches_and_the_sliding_variable():
+    """pd_force and sliding_variable take (..., 2) states (one law in components); values by hand."""
+    q, qd = _states(5, seed=4)
+    kp, kv, lam, tgt = PD.kp[None], PD.kv[None], SMC.lam[None], TARGET[None]
+    f = control.pd_force(PD, q, qd, TARGET)
+    np.testing.assert_allclose(np.asarray(f), np.asarray(kp * (tgt - q) - kv * qd), rtol=0, atol=1e-15)
+    s = control.sliding_variable(SMC, q, qd, TARGET)
+    np.testing.assert_allclose(np.asarray(s), np.asarray(lam * (q - tgt) + qd), rtol=0, atol=1e-15)

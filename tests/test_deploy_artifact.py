@@ -177,6 +177,9 @@ def test_conservative_disc_margins_hold_inside():
     step = (PAPER.proximal_length + PAPER.distal_length) / 80
     assert abs(r / step - round(r / step)) < 1e-9
     assert reg.params["centre_m"] == pytest.approx(list(CENTROID), abs=1e-15)
+    # provenance recorded in every artifact: the function that produced the region
+    assert reg.source.split(" ")[0] == "redpar.deploy.region.conservative_disc"
+    assert reg.margins == {"min_sin_alpha": 0.3, "min_sigma_min_u": 0.3}
     # about another centre: centred there, and smaller (the centroid is the best-conditioned pose)
     off = conservative_disc(PAPER, 0.3, 0.3, centre=(CENTROID[0] + 0.02, CENTROID[1]), n_radii=80,
                             n_angles=90)
@@ -620,3 +623,84 @@ def test_box_region_out_of_the_certified_region_on_one_side_only_is_refused(env,
     with pytest.raises(ArtifactError, match="outside the safe envelope") as err:
         load_artifact(bad)
     assert re.findall(r"--allow-unsafe (\S+)", str(err.value)) == ["region"]
+
+
+def test_envelope_bounds_name_every_bounded_field_with_its_closed_form(env):
+    """The bounds ``envelope_bounds`` reports are keyed by the ``--allow-unsafe`` field names (the same names
+    the refusals use) and, where the bound is closed form, equal it: T = 1 ms on the test artifact."""
+    from redpar.deploy import artifact as am
+
+    base, bounds = env
+    period = base["sample_period_s"]
+    assert set(bounds) == {"beta", "lam", "k", "estimator.cutoff_hz", "limits.task_speed_m_s",
+                           "limits.closure_residual_m", "limits.min_sin_alpha", "limits.stale_after_s",
+                           "limits.watchdog_s", "limits.max_stale_reads"}
+    assert set(bounds) <= set(UNSAFE_FIELDS)
+    assert bounds["limits.task_speed_m_s"] == (None, pytest.approx(am.SPEED_STEP_MAX_M / period, rel=1e-12))
+    assert bounds["estimator.cutoff_hz"] == (None, pytest.approx(0.5 / period, rel=1e-12))
+    wd_lo = max(am.WATCHDOG_MIN_S, am.WATCHDOG_MIN_PERIODS * period)
+    assert bounds["limits.watchdog_s"] == (pytest.approx(wd_lo), am.WATCHDOG_MAX_S)
+
+
+def test_beta_bound_is_taken_over_the_target_and_the_regions_inner_grid_nodes(env, monkeypatch):
+    """β_max is evaluated at the target and on the nodes of the region's ``BETA_GRID_M`` grid that lie
+    strictly inside (the grid ``redpar verify`` maps), nothing else: the points reaching the β-limit are
+    recorded and compared with that set."""
+    from redpar.deploy import artifact as am
+
+    base, _ = env
+    seen = []
+    real = am._beta_limit
+
+    def spy(robot, gains, pts, period):
+        seen.append(np.array(pts))
+        return real(robot, gains, pts, period)
+
+    monkeypatch.setattr(am, "_beta_limit", spy)
+    monkeypatch.setattr(am, "_ENVELOPE_CACHE", {})
+    am._envelope(base)
+    (pts,) = seen
+    target = np.array([base["controller"]["target_m"]])
+    expected = np.concatenate([target, DISC.sample_points(am.BETA_GRID_M, boundary=False)])
+    np.testing.assert_array_equal(pts, expected)
+
+
+def test_region_whose_margins_certify_nothing_is_refused_naming_the_region(env, tmp_path):
+    """Margins inside ``redpar verify``'s range that no cell of the workspace meets (min|sin α| ≥ 0.99):
+    there is no certified region to compare with, refused naming ``region`` (and the gains, whose bounds are
+    then undefined)."""
+    base, _ = env
+    region = dict(base["region"], margins={"min_sin_alpha": 0.99, "min_sigma_min_u": 0.3})
+    path = _edited(base, {"region": region, "limits.min_sin_alpha": 0.99}, tmp_path / "m99.json")
+    with pytest.raises(ArtifactError, match=r"region: no certified region at its margins") as err:
+        load_artifact(path)
+    assert re.findall(r"--allow-unsafe (\S+)", str(err.value)) == ["region", "beta", "k"]
+    msg = str(err.value)
+    assert "k: no pose of the region lies in the certified region: the torque reserve is undefined" in msg
+    assert "beta: no pose of the region lies in the certified region: the chattering limit is undefined" \
+        in msg
+    art = load_artifact(path, allow_unsafe=["region", "beta", "k"])
+    assert set(art.allowed_unsafe) == {"region", "beta", "k"}
+
+
+def test_region_from_a_minimal_dict_has_empty_text_fields_and_round_trips():
+    """A region written by hand with only ``shape`` and ``params``: description and source are empty strings
+    (what the schema requires), margins empty, and ``to_dict`` → ``from_dict`` gives the same region."""
+    reg = Region.from_dict({"shape": "disc", "params": {"centre_m": list(CENTROID), "radius_m": 0.1}})
+    assert reg.description == "" and reg.source == "" and reg.margins == {}
+    again = Region.from_dict(json.loads(json.dumps(reg.to_dict())))
+    assert again == reg and again.contains(*CENTROID)
+
+
+def test_disc_and_box_regions_are_closed_sets_on_their_exact_boundary():
+    """Points exactly on a disc's circle or a box's sides (binary fractions: no rounding) are inside, for
+    ``contains`` and ``contains_many`` alike; a point one ulp outward is outside."""
+    disc = Region(shape="disc", params={"centre_m": [0.25, 0.125], "radius_m": 0.0625})
+    on_disc = np.array([[0.3125, 0.125], [0.25, 0.0625], [0.1875, 0.125], [0.25, 0.1875]])
+    box = Region(shape="box", params={"lo_m": [0.25, 0.0625], "hi_m": [0.3125, 0.125]})
+    on_box = np.array([[0.25, 0.0625], [0.3125, 0.125], [0.25, 0.1], [0.3, 0.125]])
+    for reg, pts in ((disc, on_disc), (box, on_box)):
+        assert reg.contains_many(pts).all() and all(reg.contains(*p) for p in pts)
+    beyond = np.nextafter(0.3125, 1.0)
+    assert not disc.contains_many(np.array([[beyond, 0.125]]))[0] and not disc.contains(beyond, 0.125)
+    assert not box.contains_many(np.array([[beyond, 0.1]]))[0] and not box.contains(beyond, 0.1)

@@ -46,6 +46,7 @@ def test_configure_sequence_and_24bit_reads(art, dev, prefixed):
     # 0 V at configure goes through the zero handle; the counters' configuration through the loop's
     assert {h for _, h, _, _ in fake.ao_history} == {1}
     b.activate()
+    assert b.active is True and b.latched is False  # the flags other threads read, exactly booleans
     fake.counter[0] += 9  # counter 1 wraps past 2^24
     fake.counter[1] -= 10  # counter 2 goes below zero
     b.read(0.0)

@@ -23,6 +23,7 @@ from redpar.deploy import (
     build_artifact,
     unwrap_delta,
 )
+from redpar.deploy.model_np import SMCTorque, TickGains, TickTarget
 from redpar.deploy.safety import CLOSURE, SATURATED, TRIP_MASK, VELOCITY, WORKSPACE
 from redpar.params import DriveParams, RobotParams, SMCGains
 from tests.deploy_helpers import CENTROID, TEST_DISC
@@ -40,6 +41,14 @@ def _smc_tau_jax(p: RobotParams, gains: SMCGains, q, qd, q_des):
 
 
 _SMC_JAX = jax.jit(_smc_tau_jax)
+
+
+@jax.jit
+def _LAW(robot, gains, q, qd, q_des):  # noqa: N802  (a module-level jitted function, like the others)
+    """The SMC's component law (control.ComponentLaw.fn) at one pose: scalar components, gains (2,)."""
+    return control.smc_controller(robot, gains).law.fn(robot, gains, (q[0], q[1]), (qd[0], qd[1]),
+                                                      (q_des[0], q_des[1]), False, True)
+
 _MARGINS = jax.jit(mj.singularity_margins)
 _FK = jax.jit(mj.forward_kinematics)
 _RES = jax.jit(mj.closure_residuals)
@@ -75,15 +84,20 @@ def test_smc_torque_matches_jax_law(p, r, a, vx, vy, rt, at, l1, l2, k1, k2, b1,
         q = CENTROID
     gains = SMCGains(lam=(l1, l2), k=(k1, k2), beta=(b1, b2))
     tau_j, f_j = _SMC_JAX(p, gains, jnp.asarray(q), jnp.asarray((vx, vy)), jnp.asarray(qt))
-    out = _MODELS[id(p)].smc_torque(q[0], q[1], vx, vy, qt[0], qt[1], l1, l2, k1, k2, b1, b2)
+    out = _MODELS[id(p)].smc_torque(q[0], q[1], vx, vy, TickGains.from_gains(gains), TickTarget(*qt))
+    assert isinstance(out, SMCTorque)
     tau_j = np.asarray(tau_j)
     f_j = np.asarray(f_j)
-    np.testing.assert_allclose(out[:3], tau_j, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(out[3:5], f_j, rtol=1e-9, atol=1e-9)
-    s_ref = np.asarray(gains.lam) * (np.asarray(q) - np.asarray(qt)) + np.array([vx, vy])
-    np.testing.assert_allclose(out[5:7], s_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose([out.tau1, out.tau2, out.tau3], tau_j, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose([out.fx, out.fy], f_j, rtol=1e-9, atol=1e-9)
+    # the same torque from the closed loop's form of the one law (the controller's component law)
+    qj, vj, tj = jnp.asarray(q), jnp.asarray((vx, vy)), jnp.asarray(qt)
+    np.testing.assert_allclose([out.tau1, out.tau2, out.tau3], np.asarray(_LAW(p, gains, qj, vj, tj)),
+                               rtol=1e-9, atol=1e-9)
+    s_ref = np.asarray(control.sliding_variable(gains, qj, vj, tj))
+    np.testing.assert_allclose([out.s1, out.s2], s_ref, rtol=1e-12, atol=1e-12)
     m = _MARGINS(p, jnp.asarray(q))
-    assert out[7] == pytest.approx(float(jnp.min(m.sin_alpha)), abs=1e-12)
+    assert out.min_sin == pytest.approx(float(jnp.min(m.sin_alpha)), abs=1e-12)
 
 
 @given(robots, radii, angles, st.floats(-2e-3, 2e-3), st.floats(-2e-3, 2e-3), st.floats(-2e-3, 2e-3))
@@ -106,8 +120,9 @@ def test_smc_law_is_eq26_not_printed_eq28():
     g = SMCGains.paper()
     q, qd, qt = jnp.array([0.26, 0.14]), jnp.array([0.4, -0.3]), jnp.array([0.3, 0.1])
     f28 = np.asarray(control.smc_force_printed_eq28(PAPER, g, q, qd, qt))
-    out = ScalarModel(PAPER).smc_torque(0.26, 0.14, 0.4, -0.3, 0.3, 0.1, 7.5, 7.5, 8.0, 8.0, 40.0, 40.0)
-    assert np.max(np.abs(np.asarray(out[3:5]) - f28)) > 1e-3
+    out = ScalarModel(PAPER).smc_torque(0.26, 0.14, 0.4, -0.3, TickGains(7.5, 7.5, 8.0, 8.0, 40.0, 40.0),
+                                        TickTarget(0.3, 0.1))
+    assert np.max(np.abs(np.array([out.fx, out.fy]) - f28)) > 1e-3
 
 
 def test_unwrap_and_decoder_across_the_24_bit_wrap():

@@ -184,6 +184,7 @@ def test_stale_reads_trip_after_the_limit(art, tmp_path):
     assert res.safety_events[-1]["kind"] == "stale_read"
     flags = log["flags"].astype(int)
     assert all(flags[20 + j] & STALE for j in range(n_stale)) and not flags[19] & STALE
+    assert res.stale_reads == n_stale  # the summary's count: every stale read, each once
     assert board.writes[-1] == ZERO
 
 
@@ -224,7 +225,7 @@ def test_closed_loop_on_simboard_virtual_clock(art, tmp_path):
 def test_percentiles_and_realtime_settings():
     p = percentiles(np.arange(1001.0))
     assert p == pytest.approx({"p50": 500.0, "p99": 990.0, "p999": 999.0, "max": 1000.0}, abs=1e-9)
-    assert percentiles(np.zeros(0))["max"] == 0.0
+    assert percentiles(np.zeros(0)) == {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
     before = os.sched_getaffinity(0)
     rt = RealtimeSettings(priority=1, cpu=min(before), lock_memory=False)
     msgs = rt.apply()
@@ -404,3 +405,93 @@ def test_log_flush_is_asynchronous_and_close_writes_everything(tmp_path):
     data = read_log(tmp_path)
     assert data["n"] == 200 and list(data["seq"]) == [float(i + 1) for i in range(200)]
     assert (tmp_path / "log.bin").stat().st_size == 200 * 8 * len(COLUMNS)
+
+
+def test_simboard_integrates_with_its_own_substeps_and_coarse_calls_for_a_stall(art):
+    """The board's plant is :func:`redpar.sim.plant_step` with the board's ``substeps``: under a held torque
+    of (0.3, −0.2, 0.1) N·m, a 2 ms interval (one nominal call) equals one plant step of 1 substep (to
+    rounding, 1e-13) and differs from the same step with 4 substeps by far more (RK4's local error at
+    h = 2 ms vs 0.5 ms); a 50 ms stall is then integrated in 7 calls (6 coarse calls of COARSE_FACTOR = 8
+    periods, then 2 ms in one nominal call), not 25 or 50."""
+    import jax.numpy as jnp
+
+    from redpar import sim
+    from redpar.deploy import sim_board as sb
+    from redpar.params import PlantParams
+
+    clock = VirtualClock(0.0)
+    board = SimBoard(q0=(0.29, 0.1), qd0=(0.05, -0.03), friction_mode="none", substeps=1, clock=clock)
+    board.configure(art)
+    board.activate()
+    tau = (0.3, -0.2, 0.1)
+    board.write([board.dac.code(i, tau[i]) for i in range(3)])
+    tau_held = np.array(board.applied_torque)  # the torque of the written codes (one code is ~0.3 mN·m)
+    np.testing.assert_allclose(tau_held, tau, atol=1e-3)
+    s0 = board.state.copy()
+    clock.sleep_until(2e-3)
+    board.read(clock.now())
+    assert board.steps == 1
+    plant = PlantParams(drive=art.drive, friction=board.friction)
+
+    def ref(substeps):
+        new = sim.plant_step(art.robot, plant, sim.PlantState(jnp.asarray(s0[:2]), jnp.asarray(s0[2:])),
+                             jnp.asarray(tau_held), 2e-3, friction_mode="none", substeps=substeps)
+        return np.concatenate([np.asarray(new.q), np.asarray(new.qd)])
+
+    one, four = ref(1), ref(4)
+    np.testing.assert_allclose(board.state, one, rtol=0, atol=1e-13)
+    assert np.max(np.abs(one - four)) > 1e3 * np.max(np.abs(board.state - one)) + 1e-12
+    clock.sleep_until(52e-3)
+    board.read(clock.now())
+    assert board.steps == 1 + 7 and sb.COARSE_FACTOR == 8
+    board.deactivate()
+
+
+def test_a_failing_deactivate_is_a_board_fault_after_zero_was_written(art, tmp_path):
+    """``deactivate`` raising at the end of a completed run: the outputs were zeroed first, the run ends as
+    a board fault naming the step that failed, and the log is complete."""
+
+    def boom():
+        raise BoardError("injected deactivate failure")
+
+    res, board, log = _run(art, tmp_path, duration=0.03, on={"deactivate": boom})
+    assert board.calls[-2:] == ["zero", "deactivate"] and board.latched
+    assert res.stop_reason == "fault" and res.fault_source == "board" and isinstance(res.error, BoardError)
+    assert res.safety_events[-1]["kind"] == "fault"
+    assert res.safety_events[-1]["detail"] == "deactivate failed: injected deactivate failure"
+    assert log["n"] == res.ticks + 1 == 31
+
+
+def test_reset_makes_a_used_tick_controller_equal_to_a_fresh_one(art):
+    """After ticks that moved every piece of state (counters, filter, pose, s, residual, torques, codes,
+    flags), ``reset`` gives back exactly a new controller's observable state (the loop resets after its
+    warm-up; a trip on the first tick then logs a fresh state, not the warm-up's)."""
+    fresh = TickController(art)
+    used = TickController(art)
+    q = used.decoder.counts_for_angles(used.model.inverse_kinematics(0.26, 0.13))
+    for k in range(5):
+        used.step(q[0] + 3 * k, q[1] - 2 * k, q[2] + k, 1e-3)
+    assert used.s1 != 0.0 and used.codes != fresh.codes and used.x != 0.0
+
+    def state(c):
+        return {k: v for k, v in vars(c).items()
+                if isinstance(v, int | float | list | tuple) and k != "saturation_count"}
+
+    used.reset()
+    assert state(used) == state(fresh)
+    # and that state is the documented one: zero codes, pose, velocity, s, residual and torques; no flags
+    zero = [fresh.dac.zero_code] * 3
+    assert used.codes == zero and used.flags == 0 and used.min_sin == 1.0
+    names = ("x", "y", "vx", "vy", "s1", "s2", "residual", "tau_cmd1", "tau_cmd2", "tau_cmd3", "tau1", "tau2",
+             "tau3", "theta1", "theta2", "theta3")
+    assert {k: getattr(used, k) for k in names} == dict.fromkeys(names, 0.0)
+    assert vars(used.filter) == vars(fresh.filter) and vars(used.decoder) == vars(fresh.decoder)
+
+
+def test_velocity_filter_with_infinite_cutoff_is_the_backward_difference():
+    from redpar.deploy.estimator import VelocityFilter
+
+    f = VelocityFilter(math.inf)
+    f.update(0.25, 0.125, 1e-3)  # primes
+    assert f.update(0.25 + 2e-6, 0.125 - 1e-6, 1e-3) == pytest.approx((2e-3, -1e-3), rel=1e-9)
+    assert f.update(0.25 + 2e-6, 0.125 - 1e-6, 2e-3) == (0.0, 0.0)  # no memory of the previous velocity

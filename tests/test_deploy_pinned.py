@@ -53,7 +53,7 @@ from redpar.deploy.artifact import canonical_json
 from redpar.deploy.estimator import EncoderDecoder
 from redpar.deploy.log import COLUMNS as LOG_COLUMNS
 from redpar.deploy.loop import RealtimeSettings
-from redpar.deploy.model_np import ScalarModel
+from redpar.deploy.model_np import ScalarModel, TickGains, TickTarget
 from redpar.deploy.runlock import LOCK_NAME, RunLock, RunLocked
 from redpar.deploy.runner import deploy, summarize
 from redpar.deploy.safety import CLOSURE, SHUTDOWN, SINGULAR, TRIP_MASK, VELOCITY, SafetyLimits
@@ -411,8 +411,8 @@ def test_scalar_mirror_gravity_matches_jax(gravity):
     gains = SMCGains.paper()
     q = (0.26, 0.14)
     tau_j = np.asarray(_SMC_JAX(p, gains, jnp.asarray(q), jnp.zeros(2), jnp.asarray(q)))
-    out = ScalarModel(p).smc_torque(q[0], q[1], 0.0, 0.0, q[0], q[1], *gains.lam, *gains.k, *gains.beta)
-    np.testing.assert_allclose(out[:3], tau_j, rtol=1e-9, atol=1e-9)
+    out = ScalarModel(p).smc_torque(q[0], q[1], 0.0, 0.0, TickGains.from_gains(gains), TickTarget(*q))
+    np.testing.assert_allclose([out.tau1, out.tau2, out.tau3], tau_j, rtol=1e-9, atol=1e-9)
     assert np.max(np.abs(tau_j)) > 1e-3
 
 
@@ -548,6 +548,30 @@ def test_ticklog_append_round_trips_through_read_log(tmp_path):
     assert data["n"] == 3
     got = np.c_[tuple(data[c] for c in LOG_COLUMNS)]
     np.testing.assert_array_equal(got, np.asarray(rows))
+    # the header states the layout the reader relies on; the log is data: readable by others, not executable
+    assert data["meta"]["record_bytes"] == 8 * ncol and data["meta"]["dtype"] == "<f8"
+    assert data["meta"]["columns"] == list(LOG_COLUMNS)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(out / "log.bin").st_mode & 0o777 == 0o644 & ~umask
+
+
+@pytest.mark.parametrize("edit, match", [
+    ({"dtype": ">f8"}, "expected .* bytes of '<f8'"),
+    ({"record_bytes": 8}, "records of 8 bytes"),
+    ({"columns": []}, "'columns' must be a non-empty list"),
+    ({"version": 99}, "not a redpar.ticklog"),
+])
+def test_read_log_refuses_a_header_whose_layout_it_cannot_read(tmp_path, edit, match):
+    """A log whose header states another layout (byte order, record size, no columns, another version) is
+    refused with InvalidInputError rather than read as garbage."""
+    with TickLog(tmp_path, capacity=2) as log:
+        log.append(*([1.0] * len(LOG_COLUMNS)))
+    meta = json.loads((tmp_path / "log.json").read_text())
+    meta.update(edit)
+    (tmp_path / "log.json").write_text(json.dumps(meta))
+    with pytest.raises(InvalidInputError, match=match):
+        read_log(tmp_path)
 
 
 @pytest.mark.parametrize("content, shown", [("4242\n", "PID 4242"), ("garbage", "PID unknown")])

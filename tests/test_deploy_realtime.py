@@ -187,3 +187,49 @@ def test_sigterm_mid_run_in_a_subprocess(art, tmp_path):
     assert s["stop_reason"] == "SIGTERM" and s["sim_final_torque_nm"] == [0.0, 0.0, 0.0]
     assert s["ticks"] > 300
     _assert_log_complete(read_log(out), s["ticks"])
+
+
+def _fifo_permitted() -> bool:
+    import os
+    import threading
+
+    ok = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            ok.append(True)
+        except (OSError, AttributeError):
+            ok.append(False)
+
+    t = threading.Thread(target=probe)  # a throw-away thread: its scheduling class dies with it
+    t.start()
+    t.join()
+    return ok[0]
+
+
+@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
+def test_undo_restores_the_calling_threads_own_scheduler_and_priority():
+    """A loop thread that already runs SCHED_FIFO 7 (a lab PC's RT service) goes to the loop's priority and
+    back to FIFO 7 — its own previous policy and priority, not another process's.  Run in a throw-away
+    thread: sched_setscheduler(0) acts on the calling thread only."""
+    import os
+    import threading
+
+    from redpar.deploy.loop import RealtimeSettings
+
+    seen = {}
+
+    def body() -> None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(7))
+        rt = RealtimeSettings(priority=20, lock_memory=False)
+        rt.apply()
+        seen["during"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        rt.undo()
+        seen["after"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    assert seen["during"] == (os.SCHED_FIFO, 20)
+    assert seen["after"] == (os.SCHED_FIFO, 7)

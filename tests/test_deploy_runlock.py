@@ -134,3 +134,29 @@ def test_discard_leaves_the_file_system_as_before(tmp_path):
     lock.discard()
     assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == ["notes.txt"]
     assert RunLock(new).acquire().held  # and the folder can be locked again at once
+
+
+def test_runs_moved_aside_within_one_microsecond_get_numbered_folders(tmp_path, monkeypatch):
+    """Three earlier runs moved aside at the same clock reading: ``previous-<UTC>``, then ``-1``, ``-2`` —
+    none overwritten, each run's files in its own folder."""
+    import datetime as dt
+
+    from redpar.deploy import runlock as rl
+
+    frozen = dt.datetime(2026, 12, 15, 4, 0, 0, 123456, tzinfo=dt.UTC)
+
+    class _Frozen(dt.datetime):
+        @classmethod
+        def now(cls, tz=None):
+            return frozen
+
+    monkeypatch.setattr(rl._dt, "datetime", _Frozen)
+    moved = []
+    for run in range(4):
+        with RunLock(tmp_path) as lock:
+            moved.append(lock.moved_to)
+            (tmp_path / "summary.json").write_text(json.dumps({"run": run}))  # the run's own file
+    stamp = "previous-20261215T040000.123456Z"
+    assert moved[0] is None
+    assert [m.name for m in moved[1:]] == [stamp, f"{stamp}-1", f"{stamp}-2"]
+    assert [json.loads((m / "summary.json").read_text())["run"] for m in moved[1:]] == [0, 1, 2]

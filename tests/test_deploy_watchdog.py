@@ -31,6 +31,7 @@ from redpar.deploy import (
 )
 from redpar.deploy.loop import RealtimeSettings
 from redpar.deploy.safety import CLOSURE, SHUTDOWN, SIGNAL, TRIP_MASK, WATCHDOG
+from redpar.errors import BoardError
 from tests.deploy_helpers import TEST_CREATED_UTC, TEST_DISC
 from tests.fake_comedi import FakeComedi
 
@@ -161,8 +162,18 @@ def test_realtime_start_then_all_ticks_without_a_watchdog_trip(art, mode, monkey
 
 
 # ---------------------------------------------------------------------- watchdog: SimBoard
+
+def _assert_one_watchdog_event(res):
+    """One watchdog event whose detail is the watchdog's own account (how long without a tick, how zeroed)."""
+    wd = [e for e in res.safety_events if "watchdog" in e["kind"].split("+")]
+    assert len(wd) == 1, res.safety_events
+    assert wd[0]["detail"].startswith("no tick for "), wd[0]
+    assert "outputs zeroed by the watchdog thread" in wd[0]["detail"], wd[0]
+
+
 def _assert_sim_zeroed_in_time(res, board, last_write):
     assert res.stop_reason == "watchdog", res.safety_events
+    _assert_one_watchdog_event(res)
     zero = min(t for t in board.zero_times if t > last_write)
     assert WATCHDOG_S <= zero - last_write <= BOUND_S, (zero - last_write, res.watchdog_zero_after_beat_s)
     # the summary's time is measured after the zero write returned, never before
@@ -235,6 +246,7 @@ def _comedi_blocked(art, dev, what):
 
     res, fake, blk = _attempts(once)
     assert res.stop_reason == "watchdog", res.safety_events
+    _assert_one_watchdog_event(res)
     last_write = max(t for t, h, _, _ in fake.ao_history if h == 0 and t < blk.started[0])
     zero = _zero_after(fake, last_write)
     assert WATCHDOG_S <= zero - last_write <= BOUND_S, zero - last_write
@@ -283,6 +295,10 @@ def _check_log_matches_hardware(data, fake, stop_flag):
     zero_rows = np.all(np.asarray(logged) == ZERO, axis=1) & (cmd > 1e-3)
     assert np.all(flags[zero_rows] & (TRIP_MASK | SIGNAL)), flags[zero_rows]
     assert any(row != [ZERO] * 3 for row in logged[:-1])  # torque was commanded before the stop
+    # the final (shutdown) record: zero codes, flagged SHUTDOWN and, for a latch or a signal, what stopped it
+    shutdown = int(data["flags"][-1])
+    assert shutdown == SHUTDOWN | (stop_flag if stop_flag in (WATCHDOG, SIGNAL) else 0), (shutdown, stop_flag)
+    assert [int(data[f"code{i}"][-1]) for i in (1, 2, 3)] == [ZERO] * 3
 
 
 def test_log_codes_are_what_the_board_received_signal_watchdog_trip(art, dev, tmp_path):
@@ -317,3 +333,38 @@ def test_log_codes_are_what_the_board_received_signal_watchdog_trip(art, dev, tm
     # a trip: an encoder jumps, the closure guard trips, zero is written that tick
     res = _attempts(lambda: once(lambda f: f.counter.__setitem__(1, f.counter[1] + 5000), _cfg(), CLOSURE))
     assert res.stop_reason == "safety" and res.ticks == 42
+
+
+class _ReadHangsThenFails(TimedSimBoard):
+    """A read that hangs ``BLOCK_MS`` inside the driver and then fails (a board that dies mid-read): no tick
+    completes after the hang, so only the watchdog thread saw it."""
+
+    def __init__(self, at, **kw):
+        super().__init__(**kw)
+        self.at, self.reads = at, 0
+
+    def read(self, now):
+        self.reads += 1
+        if self.reads == self.at:
+            time.sleep(BLOCK_MS * 1e-3)
+            raise BoardError("injected: the board died during a hung read")
+        return super().read(now)
+
+
+def test_a_hung_read_that_then_fails_is_reported_by_the_watchdog_and_as_the_fault(art):
+    """The watchdog zeroes during the hang and its account is the run's watchdog event (no tick saw the
+    latch); the read's failure is recorded as the fault; the stop reason is the watchdog."""
+
+    def once():
+        board = _ReadHangsThenFails(at=101, q0=(0.29, 0.1))
+        res = run_loop(art, board, _cfg())
+        assert board.applied_torque == (0.0, 0.0, 0.0)
+        return board.reads >= 101, (res, board)
+
+    res, board = _attempts(once)
+    assert res.stop_reason == "watchdog" and isinstance(res.error, BoardError), res.safety_events
+    kinds = [e["kind"] for e in res.safety_events]
+    assert kinds == ["fault", "watchdog"], res.safety_events
+    assert "injected: the board died during a hung read" in res.safety_events[0]["detail"]
+    _assert_one_watchdog_event(res)
+    assert WATCHDOG_S <= res.watchdog_zero_after_beat_s <= BOUND_S

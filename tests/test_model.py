@@ -16,6 +16,7 @@ from redpar import (
     SingularPoseError,
     UnreachablePoseError,
 )
+from redpar import kernels as kn
 from redpar import model_jax as mj
 from tests import reference_model as ref
 from tests.strategies_model import MODES, PAPER, poses, velocities
@@ -41,7 +42,7 @@ ref_vel = jax.jit(ref.velocity_terms_lagrange)
 ref_ik = jax.jit(ref.ik_spec)
 ref_grav = jax.jit(jax.grad(ref.potential_energy_direct, argnums=1))
 tdyn = jax.jit(mj.task_dynamics)
-action = jax.jit(mj._dynamics_action)
+action = jax.jit(kn.dynamics_action)
 
 
 def wrap(a):
@@ -199,35 +200,129 @@ def test_coriolis_equals_lagrange_velocity_terms(pq, qd, sc):
     np.testing.assert_allclose(cq, ref_cq, atol=1e-10 * max(1e-3, np.abs(ref_cq).max()))
 
 
+def _relative_angle_form(p, q, qd):
+    """(M̂, Ĉ, N̂) of eq. (2) in the open chain's relative joint angles (θ_i, α_i), as matrices: an
+    independent route to the model's dynamics (which is written in absolute angles (θ_i, ψ_i)).
+
+    M̂ = Σ_i Ŵ_iᵀ M_i Ŵ_i + m_e I, Ĉ = Σ_i Ŵ_iᵀ (M_i Ẇ_i + C_i Ŵ_i), N̂ = Σ_i Ŵ_iᵀ N_i − m_e g, with
+    Ŵ_i the rows (θ_i, α_i) of W, M_i of eq. (10) written out, the Christoffel-form
+    C_i = h [[α̇, θ̇ + α̇], [−θ̇, 0]], h = −m2 l1 lc2 sin α_i, and N_i = ∂V_i/∂(θ_i, α_i)."""
+    theta, alpha = (np.asarray(a) for a in ik(p, q))
+    w, wd = np.asarray(jac_w(p, q)), np.asarray(jac_wd(p, q, qd))
+    l1 = float(p.proximal_length)
+    m1, lc1, i1 = (np.asarray(x) for x in (p.proximal_mass, p.proximal_com, p.proximal_inertia))
+    m2, lc2, i2 = (np.asarray(x) for x in (p.distal_mass, p.distal_com, p.distal_inertia))
+    g, me = np.asarray(p.gravity), float(p.end_effector_mass)
+    rates = w @ np.asarray(qd)
+    mass_m, cor_m, grav_v = me * np.eye(2), np.zeros((2, 2)), -me * g
+    for i in range(3):
+        c, s = np.cos(alpha[i]), np.sin(alpha[i])
+        m22 = m2[i] * lc2[i] ** 2 + i2[i]
+        m12 = m22 + m2[i] * l1 * lc2[i] * c
+        m11 = (m1[i] * lc1[i] ** 2 + i1[i] + m2[i] * (l1**2 + lc2[i] ** 2 + 2 * l1 * lc2[i] * c) + i2[i]
+               + float(np.asarray(p.actuator_inertia)[i]))
+        mi = np.array([[m11, m12], [m12, m22]])
+        h = -m2[i] * l1 * lc2[i] * s
+        th_d, al_d = rates[i], rates[3 + i]
+        ci = h * np.array([[al_d, th_d + al_d], [-th_d, 0.0]])
+        wi, wdi = w[[i, 3 + i]], wd[[i, 3 + i]]
+        psi = theta[i] + alpha[i]
+        vperp_g = -np.sin(theta[i]) * g[0] + np.cos(theta[i]) * g[1]
+        uperp_g = -np.sin(psi) * g[0] + np.cos(psi) * g[1]
+        n_a = -m2[i] * lc2[i] * uperp_g
+        ni = np.array([-(m1[i] * lc1[i] + m2[i] * l1) * vperp_g + n_a, n_a])
+        mass_m += wi.T @ mi @ wi
+        cor_m += wi.T @ (mi @ wdi + ci @ wi)
+        grav_v += wi.T @ ni
+    return mass_m, cor_m, grav_v
+
+
 @given(poses(), velocities, velocities, scales)
-def test_dynamics_action_equals_matrix_form(pq, qd, w, sc):
-    """The closed loop's matrix-free form (absolute arm angles): J, M̂ and Ĉ(q, q̇)·w + N̂ equal
-    the matrix path's (relative angles, eq. (2)) for any w, with gravity and a payload, and
-    Ĉq̇ equals Lagrange's velocity terms of the independent model."""
+def test_dynamics_equals_the_relative_angle_form(pq, qd, w, sc):
+    """The one formulation of the dynamics (absolute arm angles): the matrix-free action J, M̂,
+    Ĉ(q, q̇)·w + N̂ of the closed loop and the matrices of task_dynamics equal the relative-angle
+    matrix form of eq. (2) for any w, with gravity and a payload, and Ĉq̇ + N̂ equals Lagrange's
+    velocity and gravity terms of the energy-based model."""
     p, q = pq
     p = _perturbed(p, sc)
     p = p.replace(gravity=jnp.asarray([0.4, -9.81]))
+    m_ref, c_ref, n_ref = _relative_angle_form(p, q, qd)
     td = tdyn(p, q, qd)
     a = action(p, q, qd, w)
-    m = np.asarray(td.mass)
+    # rounding of sums of ~30 products of entries up to |M̂|: 1e-13 relative to the largest entry
+    # (the matrices reach 1e5 near singular poses); Ĉ·w and N̂ carry |Ĉ||w| + |N̂|
     np.testing.assert_allclose(np.stack([a.jx, a.jy], -1), td.jacobian, rtol=1e-13,
                                atol=1e-13 * np.abs(td.jacobian).max())
-    np.testing.assert_allclose([[a.m_xx, a.m_xy], [a.m_xy, a.m_yy]], m, rtol=0, atol=1e-13 * np.abs(m).max())
-    h = np.asarray(td.coriolis @ w + td.gravity)
-    np.testing.assert_allclose([a.h_x, a.h_y], h, rtol=0, atol=1e-12 * max(1.0, np.abs(h).max()))
+    for got in (np.asarray(td.mass), [[a.m_xx, a.m_xy], [a.m_xy, a.m_yy]]):
+        np.testing.assert_allclose(got, m_ref, rtol=0, atol=1e-12 * np.abs(m_ref).max())
+    np.testing.assert_allclose(td.coriolis, c_ref, rtol=0, atol=1e-11 * max(1e-3, np.abs(c_ref).max()))
+    np.testing.assert_allclose(td.gravity, n_ref, rtol=0, atol=1e-12 * max(1.0, np.abs(n_ref).max()))
+    h = c_ref @ np.asarray(w) + n_ref
+    scale = max(1.0, np.abs(c_ref).max() * np.abs(w).max(), np.abs(n_ref).max())
+    np.testing.assert_allclose([a.h_x, a.h_y], h, rtol=0, atol=1e-11 * scale)
     a_q = action(p, q, qd, qd)
     ref_h = np.asarray(ref_vel(p, q, qd)) + np.asarray(ref_grav(p, q))
     np.testing.assert_allclose([a_q.h_x, a_q.h_y], ref_h, atol=1e-10 * max(1e-3, np.abs(ref_h).max()))
 
 
+@given(poses(), scales)
+def test_joint_mass_matrices_are_eq_10(pq, sc):
+    """The open chain's M_i in (θ_i, α_i) (eq. (10)), from the model's arm constants, equals the
+    entries of eq. (10) written out."""
+    p, q = pq
+    p = _perturbed(p, sc)
+    c = np.cos(np.asarray(ik(p, q)[1]))
+    m11, m12, m22 = (np.asarray(x) for x in mj.joint_mass_matrices(p, jnp.asarray(c)))
+    l1 = float(p.proximal_length)
+    m1, lc1, i1 = (np.asarray(x) for x in (p.proximal_mass, p.proximal_com, p.proximal_inertia))
+    m2, lc2, i2 = (np.asarray(x) for x in (p.distal_mass, p.distal_com, p.distal_inertia))
+    e22 = m2 * lc2**2 + i2
+    e12 = m2 * (lc2**2 + l1 * lc2 * c) + i2
+    e11 = m1 * lc1**2 + i1 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c) + i2 + np.asarray(p.actuator_inertia)
+    # sums of a few terms of order 1e-3 kg·m²: rounding only
+    for got, want in ((m11, e11), (m12, e12), (m22, e22)):
+        np.testing.assert_allclose(got, want, rtol=1e-13)
+
+
+def test_kernels_in_the_batch_last_layout_equal_the_per_pose_model():
+    """The component kernels on poses of shape S = (n,), with the robot's leaves given a trailing
+    size-1 axis (redpar.sim's layout), equal the one-pose model at each pose."""
+    rng = np.random.default_rng(3)
+    p = P.replace(gravity=jnp.asarray([0.3, -9.81]), end_effector_mass=0.1)
+    q = CENTROID + rng.uniform(-0.05, 0.05, size=(6, 2))
+    qd, w = rng.uniform(-0.5, 0.5, size=(2, 6, 2))
+    pb = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[..., None], p)
+    theta = np.stack([np.asarray(ik(p, x)[0]) for x in q], -1)
+    with jax.numpy_rank_promotion("allow"):  # per-arm (3, n) meets per-pose (n,)
+        a = jax.jit(kn.dynamics_action)(pb, tuple(q.T), tuple(qd.T), tuple(w.T))
+        ok = kn.pose_valid_entries(pb, tuple(q.T), 1e-6, 1e-6)
+        fx, fy = kn.forward_kinematics_entries(pb, jnp.asarray(theta))
+        tau = kn.min_norm_entries(a.jx, a.jy, a.h_x, a.h_y)
+        e = kn.dynamics_entries(pb, tuple(q.T), tuple(qd.T))
+    assert a.jx.shape == (3, 6) and a.h_x.shape == (6,) and ok.shape == (6,) and bool(jnp.all(ok))
+    for n in range(6):
+        td = tdyn(p, q[n], qd[n])
+        # the same arithmetic per pose: rounding only (1e-12 of the entries' size)
+        np.testing.assert_allclose([a.m_xx[n], a.m_xy[n], a.m_yy[n]], np.asarray(td.mass).ravel()[[0, 1, 3]],
+                                   rtol=1e-12)
+        np.testing.assert_allclose([[e.c_xx[n], e.c_xy[n]], [e.c_yx[n], e.c_yy[n]]], td.coriolis, rtol=1e-12,
+                                   atol=1e-12 * np.abs(td.coriolis).max())
+        np.testing.assert_allclose([e.n_x[n], e.n_y[n]], td.gravity, rtol=1e-12, atol=1e-12)
+        h = np.asarray(td.coriolis @ w[n] + td.gravity)
+        np.testing.assert_allclose([a.h_x[n], a.h_y[n]], h, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose([fx[n], fy[n]], q[n], atol=1e-12)  # FK ∘ IK
+        tau_n = mj.min_norm_distribution(td.jacobian, h)
+        np.testing.assert_allclose(tau[:, n], tau_n, rtol=1e-11, atol=1e-12)
+
+
 def test_arm_broadcast_and_sum_have_the_plain_derivatives():
-    """_arms / _sum_arms (custom tangents, for XLA:CPU's reverse mode) differentiate like the
+    """kernels.arms / kernels.sum_arms (custom tangents, for XLA:CPU's reverse mode) differentiate like the
     broadcast and the sum they are, in forward and reverse mode."""
     x = jnp.array([0.3, -1.2, 2.0])
     y = jnp.array([[0.5, 1.0, -2.0], [1.5, -0.3, 0.2], [0.7, 0.1, 0.9]])
 
     def f(x, y):
-        return mj._sum_arms(jnp.sin(mj._arms(x)) * y) ** 2
+        return kn.sum_arms(jnp.sin(kn.arms(x)) * y) ** 2
 
     def g(x, y):
         return jnp.sum(jnp.sin(jnp.broadcast_to(x, (3, 3))) * y, axis=0) ** 2

@@ -3,10 +3,6 @@ reference, stick–slip friction, the measurement chain, delay/saturation, diver
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -317,47 +313,5 @@ def test_bad_inputs_raise_typed_errors():
         sim.plant_step(ROBOT, PLANT, sim.PlantState(Q_CENTRE, jnp.zeros(2)), jnp.zeros(3), 1e-3, "dry")
 
 
-_SHAPE_SCRIPT = """
-import sys, numpy as np, redpar
-if sys.argv[1] == "fusion":
-    redpar.configure_xla()
-from redpar import control, sim
-from redpar.params import SMCGains, RobotParams
-assert redpar._xla.multi_output_fusion() == (sys.argv[1] == "fusion")
-sc = sim.stack_scenarios([sim.Scenario.make((0.3, 0.1), s) for s in [(0.25, 0.08), (0.33, 0.14)]])
-cfg = sim.SimConfig(duration=0.2, friction="stick_slip")
-traj = sim.make_batch_simulator(control.smc_controller, cfg)(RobotParams.paper(), SMCGains.paper(), sc)
-np.save(sys.argv[2], np.concatenate([np.asarray(traj.q).ravel(), np.asarray(traj.tau_cmd).ravel()]))
-"""
-
-
-def test_both_xla_configurations_simulate_the_same(tmp_path):
-    """With and without XLA:CPU multi-output fusion (redpar.configure_xla) the simulator traces
-    differently shaped code (hand-materialised intermediates without it): same trajectories."""
-    out = {}
-    for mode in ("fusion", "plain"):
-        path = tmp_path / f"{mode}.npy"
-        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-        subprocess.run([sys.executable, "-c", _SHAPE_SCRIPT, mode, str(path)], check=True, env=env,
-                       timeout=300)
-        out[mode] = np.load(path)
-    assert out["fusion"].shape == out["plain"].shape and np.abs(out["fusion"]).max() > 0.05
-    np.testing.assert_allclose(out["fusion"], out["plain"], rtol=0, atol=1e-10)
-
-
-def test_fast_batch_path_equals_the_vmapped_loop_for_smc():
-    """make_batch_simulator's batch-last SMC path against simulate_batch (the vmapped loop)."""
-    cfg = sim.SimConfig(duration=0.3, friction="smooth", delay_steps=1)
-    starts = [(0.25, 0.08), (0.33, 0.14), (0.28, 0.12)]
-    sc = _batch([(0.3, 0.1)] * 3, starts)
-    gains = SMCGains.paper()
-    fast = sim.make_batch_simulator(control.smc_controller, cfg, check=False)(ROBOT, gains, sc)
-    ref = sim.simulate_batch(control.smc_controller(ROBOT, gains), sc, cfg, check=False)
-    for name in ("q", "qd", "q_est", "qd_est", "tau_cmd", "tau", "q_final", "qd_final"):
-        a, b = np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name))
-        assert a.shape == b.shape, name
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, float(np.abs(b).max())), err_msg=name)
-    np.testing.assert_array_equal(np.asarray(fast.saturation_count), np.asarray(ref.saturation_count))
-    np.testing.assert_array_equal(np.asarray(fast.diverged), np.asarray(ref.diverged))
-    # and it really tracked: the end point approached the target
-    assert float(np.max(np.linalg.norm(np.asarray(fast.q_final) - np.array([0.3, 0.1]), axis=-1))) < 0.03
+# The compile choices (materialisation, unrolling, remat, gravity) and the two controller paths of the one
+# loop (a component law on the whole batch, a vmapped update) are checked in tests/test_sim_compile.py.

@@ -135,20 +135,32 @@ def test_no_module_is_shadowed_by_a_package_attribute(package):
 #: What each layer of the data flow may import from redpar (docs/architecture.md): params → model →
 #: verify | control → sim → tuning → deploy; identify beside deploy.  Anything not listed is refused.
 _BASE = {"redpar.errors", "redpar.params", "redpar._pytree", "redpar._types", "redpar._jaxcfg"}
+#: The model's private modules: imported only by its two public faces (and each other).
+_MODEL_PRIVATE = {"redpar._numerics", "redpar._kinematics", "redpar._dynamics"}
+#: The model's public faces, what the layers above it import.
+_MODEL = {"redpar.model_jax", "redpar.kernels"}
 ALLOWED: dict[str, set[str]] = {
     "redpar.errors": set(),
     "redpar._pytree": {"redpar._jaxcfg"},
     "redpar._types": set(),
     "redpar._jaxcfg": set(),
     "redpar.params": _BASE,
-    "redpar.model_jax": _BASE,
-    "redpar.distribution": _BASE | {"redpar.model_jax"},
-    "redpar.control": _BASE | {"redpar.model_jax", "redpar.distribution", "redpar._xla"},
-    "redpar.sim": _BASE | {"redpar.model_jax", "redpar.control", "redpar._xla"},
-    "redpar.verify": _BASE | {"redpar.model_jax", "redpar.control", "redpar.distribution", "redpar.verify",
-                              "redpar._cli_common"},
-    "redpar.tuning": _BASE | {"redpar.model_jax", "redpar.control", "redpar.sim", "redpar.verify",
-                              "redpar.tuning", "redpar._xla", "redpar._cli_common"},
+    "redpar.schedule_format": set(),
+    # the model: private definitions behind two public faces, model_jax (one pose, matrices, checks)
+    # and kernels (components of any shape)
+    "redpar._numerics": {"redpar._types", "redpar._jaxcfg"},
+    "redpar._kinematics": _BASE | {"redpar._numerics"},
+    "redpar._dynamics": _BASE | {"redpar._numerics", "redpar._kinematics"},
+    "redpar.kernels": _BASE | _MODEL_PRIVATE,
+    "redpar.model_jax": _BASE | _MODEL_PRIVATE,
+    "redpar.distribution": _BASE | _MODEL,
+    "redpar.control": _BASE | _MODEL | {"redpar.distribution", "redpar._xla"},
+    "redpar.sim": _BASE | _MODEL | {"redpar.control", "redpar._xla"},
+    "redpar.verify": _BASE | _MODEL | {"redpar.control", "redpar.distribution", "redpar.verify",
+                                       "redpar._cli_common"},
+    "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
+                                       "redpar.tuning", "redpar._xla", "redpar._cli_common",
+                                       "redpar.schedule_format"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {
@@ -157,8 +169,8 @@ FORBIDDEN: dict[str, set[str]] = {
 }
 #: The deploy loop's per-tick modules: no JAX-based module imported directly (the tick must not call JAX).
 TICK_MODULES = ("controller", "model_np", "estimator", "safety", "clock", "log", "board", "loop")
-JAX_MODULES = {"redpar.model_jax", "redpar.sim", "redpar.control", "redpar.distribution", "redpar.verify",
-               "redpar.tuning", "redpar._xla"}
+JAX_MODULES = {"redpar.model_jax", "redpar.kernels", *_MODEL_PRIVATE, "redpar.sim", "redpar.control",
+               "redpar.distribution", "redpar.verify", "redpar.tuning", "redpar._xla"}
 
 
 def _layer(module: str, layers: dict[str, set[str]]) -> str | None:
@@ -207,3 +219,44 @@ def test_layer_rules_see_a_violation():
     layer = _layer("redpar.model_jax", ALLOWED)
     assert layer == "redpar.model_jax"
     assert [d for d in graph["redpar.model_jax"] if not _in(d, ALLOWED[layer])] == ["redpar.sim"]
+
+
+def test_model_private_modules_stay_behind_the_model():
+    # outside the model, everything goes through model_jax or kernels (the identify, deploy and CLI
+    # layers have no ALLOWED row, so this is checked on its own)
+    graph = import_graph()
+    faces = _MODEL | _MODEL_PRIVATE
+    bad = [f"{m} -> {d}" for m, deps in graph.items() if m not in faces for d in deps if d in _MODEL_PRIVATE]
+    assert bad == []
+
+
+def _private_model_uses(root: Path) -> list[str]:
+    """Uses of a private attribute of model_jax (``mj._x``, ``model_jax._x``) in the files under ``root``."""
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        aliases = {"model_jax"}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom | ast.Import):
+                aliases |= {a.asname for a in node.names if a.name.endswith("model_jax") and a.asname}
+        found += [f"{path.relative_to(root.parent)}:{node.lineno}: {node.value.id}.{node.attr}"
+                  for node in ast.walk(tree)
+                  if isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                  and not node.attr.startswith("__") and isinstance(node.value, ast.Name)
+                  and node.value.id in aliases]
+    return found
+
+
+def test_nothing_uses_the_models_private_names():
+    # the component-level API is redpar.kernels; model_jax's private names are its own
+    repo = ROOT.parent
+    found = [f for d in ("redpar", "tests", "benchmarks") for f in _private_model_uses(repo / d)]
+    assert found == []
+
+
+def test_private_name_finder_sees_a_use(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    src = "from redpar import model_jax as mj\nx = mj._arm_geometry\ny = mj.SINGULAR_TOL\n"
+    (pkg / "a.py").write_text(src)
+    assert _private_model_uses(pkg) == ["pkg/a.py:2: mj._arm_geometry"]

@@ -28,7 +28,7 @@ import numpy as np
 from ..params import DriveParams
 from .artifact import ControllerArtifact
 from .estimator import EncoderDecoder, VelocityFilter
-from .model_np import ScalarModel
+from .model_np import ScalarModel, TickGains, TickTarget
 from .safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRIP_MASK, VELOCITY, WORKSPACE
 
 __all__ = ["DacCodec", "LoopController", "TickController"]
@@ -133,12 +133,8 @@ class TickController:
         self.dac = DacCodec.from_drive(art.drive)
         full_scale = [self.dac.range_v * t for t in self.dac.tpv]
         self.tau_max = tuple(min(float(a), b) for a, b in zip(art.limits.torque_nm, full_scale, strict=True))
-        g = art.gains
-        lam = np.asarray(g.lam, float)
-        k = np.asarray(g.k, float)
-        beta = np.asarray(g.beta, float)
-        self.gains = (float(lam[0]), float(lam[1]), float(k[0]), float(k[1]), float(beta[0]), float(beta[1]))
-        self.target = (float(art.target[0]), float(art.target[1]))
+        self.gains = TickGains.from_gains(art.gains)
+        self.target = TickTarget(float(art.target[0]), float(art.target[1]))
         lim = art.limits
         self.v2_max = lim.task_speed_m_s**2
         self.res_max = lim.closure_residual_m
@@ -202,10 +198,8 @@ class TickController:
     def command(self) -> tuple[float, float, float]:
         """The law at the estimate: SMC (26) with tanh(β·), min-norm distribution (17)–(18).  Sets ``s1, s2``
         and ``min_sin`` (the serial-singularity margin at the estimated pose); returns τ (3,) [N·m]."""
-        lam1, lam2, k1, k2, b1, b2 = self.gains
-        xd, yd = self.target
         tc1, tc2, tc3, _, _, s1, s2, msin = self.model.smc_torque(
-            self.x, self.y, self.vx, self.vy, xd, yd, lam1, lam2, k1, k2, b1, b2
+            self.x, self.y, self.vx, self.vy, self.gains, self.target
         )
         self.s1 = s1
         self.s2 = s2

@@ -125,7 +125,7 @@ class VelocityFilter:
             return self.vx, self.vy
         if dt != self._dt_cached:
             self._dt_cached = dt
-            self._a = math.exp(-self._w * dt) if math.isfinite(self._w) else 0.0
+            self._a = math.exp(-self._w * dt)  # an infinite cutoff (no filtering): exp(−∞) = 0 exactly
         a = self._a
         b = (1.0 - a) / dt
         self.vx = a * self.vx + b * (x - self.x)

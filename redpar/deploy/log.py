@@ -217,8 +217,19 @@ def read_log(directory: str | Path) -> dict[str, Any]:
         raise InvalidInputError(f"{d}/log.json: unreadable: {exc}") from exc
     if meta.get("format") != LOG_FORMAT or meta.get("version") != LOG_VERSION:
         raise InvalidInputError(f"{d}: not a {LOG_FORMAT} v{LOG_VERSION} log")
-    cols = list(meta["columns"])
-    raw = np.fromfile(d / "log.bin", dtype="<f8")
+    cols = meta.get("columns")
+    if not (isinstance(cols, list) and cols and all(isinstance(c, str) for c in cols)):
+        raise InvalidInputError(f"{d}/log.json: 'columns' must be a non-empty list of names")
+    dtype = meta.get("dtype")
+    if dtype != "<f8" or meta.get("record_bytes") != 8 * len(cols):
+        raise InvalidInputError(
+            f"{d}/log.json: records of {meta.get('record_bytes')!r} bytes of {dtype!r}, expected "
+            f"{8 * len(cols)} bytes of '<f8' ({len(cols)} columns)"
+        )
+    try:
+        raw = np.fromfile(d / "log.bin", dtype=dtype)
+    except OSError as exc:
+        raise InvalidInputError(f"{d}/log.bin: unreadable: {exc}") from exc
     nrec = raw.size // len(cols)
     data = raw[: nrec * len(cols)].reshape(nrec, len(cols))
     data = data[data[:, 0] > 0]

@@ -12,7 +12,7 @@ Frames and units are those of :mod:`redpar.model_jax`: q = (x, y) [m] in the wor
 
 - :meth:`ScalarModel.forward_kinematics` — eqs. (3)–(5): C is the circumcentre of B1 B2 B3, plus the
   closure residuals ‖C − B_i‖ − l2 (docs/model.md §2) that detect an encoder fault.
-- :meth:`ScalarModel.inverse_kinematics` — eqs. (6)–(9), algebraic (as ``model_jax._arm_geometry``).
+- :meth:`ScalarModel.inverse_kinematics` — eqs. (6)–(9), algebraic (as :func:`redpar.kernels.arm_geometry`).
 - :meth:`ScalarModel.smc_torque` — the SMC law (26) with tanh(β·) for a fixed target, Jᵀτ = M̂ q̈_r + Ĉ
   q̇_r + N̂ − K tanh(βs), q̇_r = −Λe, q̈_r = −Λq̇, e = q − q_d, s = Λe + q̇, then the minimum-norm
   distribution τ = J(JᵀJ)⁻¹F (17)–(18).  M̂ and Ĉ are never formed: their products with q̈_r and q̇_r are
@@ -22,12 +22,57 @@ Frames and units are those of :mod:`redpar.model_jax`: q = (x, y) [m] in the wor
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from ..params import RobotParams
 
-__all__ = ["ScalarModel"]
+__all__ = ["SMCTorque", "ScalarModel", "TickGains", "TickTarget"]
+
+
+class TickGains(NamedTuple):
+    """The SMC gains as floats, per task axis: Λ [1/s], K [N], β [s/m].  Built once from the artifact's
+    :class:`~redpar.params.SMCGains` (:meth:`from_gains`), not per tick."""
+
+    lam1: float
+    lam2: float
+    k1: float
+    k2: float
+    beta1: float
+    beta2: float
+
+    @classmethod
+    def from_gains(cls, gains: Any) -> TickGains:
+        """From an :class:`~redpar.params.SMCGains` (leaves (2,))."""
+        lam, k, beta = (np.asarray(v, float) for v in (gains.lam, gains.k, gains.beta))
+        return cls(float(lam[0]), float(lam[1]), float(k[0]), float(k[1]), float(beta[0]), float(beta[1]))
+
+
+class TickTarget(NamedTuple):
+    """The fixed set point q_d (x, y) [m], world frame."""
+
+    x: float
+    y: float
+
+
+#: ``_record(SMCTorque, values)`` builds the record from a tuple without the Python-level ``__new__`` of a
+#: NamedTuple (the tick's hot path: about half the cost).
+_record = tuple.__new__
+
+
+class SMCTorque(NamedTuple):
+    """What :meth:`ScalarModel.smc_torque` returns: joint torques τ (3) [N·m], the task force F = Jᵀτ [N],
+    the sliding variable s [m/s] and the serial-singularity margin min_i |sin α_i|."""
+
+    tau1: float
+    tau2: float
+    tau3: float
+    fx: float
+    fy: float
+    s1: float
+    s2: float
+    min_sin: float
 
 
 class ScalarModel:
@@ -92,12 +137,9 @@ class ScalarModel:
         n3 = x3 * x3 + y3 * y3
         x = (n1 * (y2 - y3) + n2 * (y3 - y1) + n3 * (y1 - y2)) / den
         y = (n1 * (x3 - x2) + n2 * (x1 - x3) + n3 * (x2 - x1)) / den
-        l2 = self.l2
-        r1 = abs(math.hypot(x - x1, y - y1) - l2)
-        r2 = abs(math.hypot(x - x2, y - y2) - l2)
-        r3 = abs(math.hypot(x - x3, y - y3) - l2)
-        rmax = r1 if r1 > r2 else r2
-        return x, y, den, (rmax if rmax > r3 else r3)
+        # C is the circumcentre: ‖C − B_i‖ is the same circumradius for every elbow, so one distance gives
+        # max_i |‖C − B_i‖ − l2| (the three differ only by rounding)
+        return x, y, den, abs(math.hypot(x - x1, y - y1) - self.l2)
 
     def inverse_kinematics(self, x: float, y: float) -> tuple[float, float, float]:
         """θ_i = atan2 of the proximal unit vector v_i (eqs. (6)–(8)), in the working mode; NaN where the pose
@@ -140,32 +182,21 @@ class ScalarModel:
         return msin
 
     # ------------------------------------------------------------------ control
-    def smc_torque(
-        self,
-        x: float,
-        y: float,
-        vx: float,
-        vy: float,
-        xd: float,
-        yd: float,
-        lam1: float,
-        lam2: float,
-        k1: float,
-        k2: float,
-        b1: float,
-        b2: float,
-    ) -> tuple:
-        """SMC (26) with tanh(β·) for a fixed target (x_d, y_d), distributed by minimum norm (17)–(18).
+    def smc_torque(self, x: float, y: float, vx: float, vy: float, gains: TickGains,
+                   target: TickTarget) -> SMCTorque:
+        """SMC (26) with tanh(β·) for a fixed target, distributed by minimum norm (17)–(18).
 
         Args:
-            x, y: end point [m]; vx, vy: its velocity [m/s]; xd, yd: the target [m];
-            lam*, k*, b*: the per-axis gains Λ [1/s], K [N], β [s/m].
+            x, y: end point [m]; vx, vy: its velocity [m/s] (the estimate).
+            gains: the per-axis gains (:class:`TickGains`); target: q_d (:class:`TickTarget`).
 
         Returns:
-            ``(τ1, τ2, τ3, F_x, F_y, s1, s2, min_i |sin α_i|)``: joint torques [N·m], the task force Jᵀτ
-            [N], the sliding variable [m/s] and the serial-singularity margin.  NaN when the pose is
-            unreachable or singular (the loop's guards catch that before the torque is used).
+            :class:`SMCTorque`: joint torques [N·m], the task force Jᵀτ [N], the sliding variable [m/s]
+            and the serial-singularity margin.  NaN when the pose is unreachable or singular (the loop's
+            guards catch that before the torque is used).
         """
+        lam1, lam2, k1, k2, b1, b2 = gains
+        xd, yd = target
         ex = x - xd
         ey = y - yd
         s1 = lam1 * ex + vx
@@ -262,4 +293,8 @@ class ScalarModel:
         px = (g11 * fx - g01 * fy) / det
         py = (g00 * fy - g01 * fx) / det
         j = jrows
-        return (j[0] * px + j[3] * py, j[1] * px + j[4] * py, j[2] * px + j[5] * py, fx, fy, s1, s2, min_sin)
+        t1 = j[0] * px + j[3] * py
+        t2 = j[1] * px + j[4] * py
+        t3 = j[2] * px + j[5] * py
+        return _record(SMCTorque, (t1, t2, t3, fx, fy, s1, s2, min_sin))
+

@@ -162,7 +162,7 @@ def _finish(
                 raise err
             raise BoardError(f"the run stopped on a fault: {summary['error']}")
         if res.stop_reason in ("safety", "watchdog"):
-            ev = res.safety_events[-1] if res.safety_events else {"kind": res.stop_reason, "detail": ""}
+            ev = res.safety_events[-1]  # the loop records the event before it stops for it
             raise SafetyTrip(
                 f"safety stop at tick {ev.get('tick', '?')}: {ev['kind']}: {ev['detail']} "
                 f"(outputs zeroed; see summary.json)"

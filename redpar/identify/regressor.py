@@ -20,12 +20,12 @@ The right-hand side is linear in the **standard parameter vector** π (:data:`PA
 - per joint i (``jointi.``): ``viscous`` b_i [N·m·s/rad] and ``coulomb`` τ_c,i [N·m] (joint side, after the
   gear, as :class:`~redpar.params.FrictionParams`).
 
-The dynamics core is :mod:`redpar.model_jax` itself: in each arm's absolute angles (θ_i, ψ_i) it needs only
-a₁ = J₁ + m₂l₁² + I_act, a₂ = J₂, b = l₁·m₂l_c2 and the gravity moments g_θ = m₁l_c1 + m₂l₁, g_ψ = m₂l_c2
-(``model_jax._arm_constants``), each linear in π, so :func:`task_force` maps π to those constants and calls
-the model's own ``_dynamics_action``.  The regressor Y(q, q̇, q̈) = ∂F/∂π (2×28) is obtained by ``jax.jacfwd``:
-F is linear in π, so the Jacobian is exact and independent of the point of evaluation (tests compare it with
-central finite differences).
+The dynamics core is the model's own (:mod:`redpar.kernels`): in each arm's absolute angles (θ_i, ψ_i) it
+needs only a₁ = J₁ + m₂l₁² + I_act, a₂ = J₂, b = l₁·m₂l_c2 and the gravity moments g_θ = m₁l_c1 + m₂l₁,
+g_ψ = m₂l_c2 (:class:`redpar.kernels.ArmConstants`), each linear in π, so :func:`task_force` maps π to those
+constants and calls :func:`redpar.kernels.dynamics_action`.  The regressor Y(q, q̇, q̈) = ∂F/∂π (2×28) is
+obtained by ``jax.jacfwd``: F is linear in π, so the Jacobian is exact and independent of the point of
+evaluation (tests compare it with central finite differences).
 
 Which parameters the data can determine (:func:`base_parameters`).  Structurally, for the horizontal robot:
 the proximal mass and first moment never appear (they act only through gravity); J₁, m₂ and I_act of an arm
@@ -47,7 +47,7 @@ import scipy.linalg
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
-from .. import model_jax as mj
+from .. import kernels as kn
 from ..params import DriveParams, FrictionParams, RobotParams
 
 __all__ = [
@@ -175,14 +175,14 @@ def task_force(robot: RobotParams, pi: Any, q: Any, qd: Any, qdd: Any, sign_scal
     l1 = robot.proximal_length
     m2 = _field(pi, "distal_mass")
     c2 = _field(pi, "distal_first_moment")
-    k = mj._ArmConstants(
+    k = kn.ArmConstants(
         1.0 / l1 + jnp.zeros(3), 1.0 / robot.distal_length + jnp.zeros(3),
         _field(pi, "proximal_inertia_joint") + m2 * l1**2 + _field(pi, "reflected_inertia"),
         _field(pi, "distal_inertia_joint"), l1 * c2,
         _field(pi, "proximal_first_moment") + m2 * l1, c2,
     )
     p = robot.replace(end_effector_mass=pi[_ME])
-    d = mj._dynamics_action(p, q, qd, qd, k=k)
+    d = kn.dynamics_action(p, q, qd, qd, k=k)
     omega = d.jx * qd[0] + d.jy * qd[1]
     sgn = jnp.sign(omega) if sign_scale == 0.0 else jnp.tanh(omega / sign_scale)
     f = _field(pi, "viscous") * omega + _field(pi, "coulomb") * sgn

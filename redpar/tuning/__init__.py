@@ -4,12 +4,17 @@
   parameter spaces (log gains), the robust (CVaR / worst-case) aggregation.
 - :mod:`~redpar.tuning.tuner`: the optax loop (step rejection, early stopping, sharding), and
   the held-out evaluation.
-- :mod:`~redpar.tuning.baselines`: Nelder–Mead on the same objective, and a grid over β.
+- :mod:`~redpar.tuning.baselines`: Nelder–Mead (with restarts), CMA-ES with IPOP restarts on the same
+  objective and budget, and a grid over β.
+- :mod:`~redpar.tuning.schedule`: gains scheduled over the region (``GainSchedule``), their evaluation at a
+  target and the chattering limit per target.
 - :mod:`~redpar.tuning.report`: ``tuned.json`` / ``tuning.json`` and the figures.
 """
 
 from __future__ import annotations
 
+from .baselines import cma_es as cma_es
+from .baselines import nelder_mead_restarts as nelder_mead_restarts
 from .objective import AGGREGATES as AGGREGATES
 from .objective import PARAM_SPACES as PARAM_SPACES
 from .objective import LossWeights as LossWeights
@@ -29,6 +34,9 @@ from .objective import make_scenarios as make_scenarios
 from .objective import pack as pack
 from .objective import param_space as param_space
 from .objective import unpack as unpack
+from .schedule import GainSchedule as GainSchedule
+from .schedule import beta_limit_check as beta_limit_check
+from .schedule import schedule_to_dict as schedule_to_dict
 from .tuner import METHODS as METHODS
 from .tuner import Evaluation as Evaluation
 from .tuner import OptimiseResult as OptimiseResult

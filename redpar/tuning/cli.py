@@ -103,7 +103,8 @@ def tune_command(
     scenarios perturb that file's [robot], [drive] and [friction] (e.g. an identified plant)
     instead of the paper's robot and the default plant.
     """
-    closed_loop_xla(all_cores=True)  # the scenario batch is sharded over one XLA device per core
+    # the scenario batch is sharded over one XLA device per core; the loop's compile choices suit the flags
+    compile_options = closed_loop_xla(all_cores=True)
     from . import objective as obj
     from . import tuner as tune_mod
     from .report import write_outputs
@@ -125,9 +126,11 @@ def tune_command(
     t0 = time.perf_counter()
     spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
     # the module's defaults, read at call time: the training horizon is the only override
-    train_cfg = dataclasses.replace(tune_mod.DEFAULT_TRAIN_CONFIG, duration=train_duration)
+    train_cfg = dataclasses.replace(tune_mod.DEFAULT_TRAIN_CONFIG, duration=train_duration,
+                                    compile=compile_options)
+    eval_cfg = dataclasses.replace(tune_mod.DEFAULT_EVAL_CONFIG, compile=compile_options)
     problem = make_problem(
-        spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=tune_mod.DEFAULT_EVAL_CONFIG,
+        spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
         robot=robot, plant=plant,
     )
     result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress, method=method))

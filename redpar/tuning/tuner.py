@@ -255,10 +255,11 @@ def make_objective(
     """
     # the robots are traced inside the objective: say here whether they are all horizontal
     horizontal = sim._horizontal(problem.model, problem.train.robot)
-    if not _xla.multi_output_fusion():
-        warnings.warn("XLA:CPU multi-output fusion is off: the tuning gradient compiles and runs "
-                      "tens of times slower; call redpar.configure_xla() right after `import redpar` "
-                      "(before JAX starts), as the redpar command does", RuntimeWarning, stacklevel=2)
+    why = _xla.disagreement(problem.train_config.compile)  # the flags now: built here, not traced
+    if why is not None:
+        warnings.warn(f"{why} (the tuning gradient compiles and runs far slower without multi-output "
+                      "fusion; call redpar.configure_xla() right after `import redpar`, before JAX "
+                      "starts, as the redpar command does)", RuntimeWarning, stacklevel=2)
     f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat, horizontal)
     emb_a, emb_b = obj.embedding(problem.space, problem.reference_cutoff_hz)
     args = (problem.model, problem.train, jnp.asarray(problem.beta_c0), problem.capacity_train)

@@ -1,0 +1,280 @@
+"""Scheduled SMC gains on the deploy side: the ``schedule`` of ``tuned.json`` read and evaluated in plain
+Python (``math`` on floats, no JAX, no NumPy on the evaluation path).
+
+The schedule (written by :func:`redpar.tuning.schedule.schedule_to_dict`, evaluated in JAX by
+:func:`redpar.tuning.schedule.evaluate`) gives each of Λ, K, β of the law (19)–(26), per task axis a ∈ {x, y},
+as a smooth function of the target q_d = (x, y) [m, world frame] over a box [lo, hi] of the workspace:
+
+    g_f,a(q_d) = base_f,a · exp( Σ_i Σ_j B_i(u) B_j(v) c_f,a,i,j ),   u = (x − lo_x)/(hi_x − lo_x),
+                                                                     v = (y − lo_y)/(hi_y − lo_y),
+
+B_i the clamped uniform cubic B-splines on [0, 1] with n_x (n_y) ≥ 4 control points (knots 0,0,0,0,
+1/(n − 3), …, 1,1,1,1), ``base`` the constant gains and c the log-multipliers (all zero: the constant gains,
+exactly).  The exponential keeps every gain positive; the B-splines are C² and sum to one, so a constant c
+multiplies the gains by e^c everywhere.
+
+Document (``tuned.json``'s ``schedule``)::
+
+    {"basis": "cubic_bspline", "domain_m": {"lo": [x0, y0], "hi": [x1, y1]},
+     "base": {"lam": [x, y], "k": [x, y], "beta": [x, y]},
+     "log_scale": {"lam": [c_x, c_y], "k": [...], "beta": [...]}}     each c_a an n_x × n_y nested list
+
+:func:`schedule_from_dict` validates it (:class:`~redpar.errors.InvalidInputError` naming the field);
+:meth:`ScheduleTable.gains_at` evaluates it once per target change (the basis is local: 4 × 4 control points
+contribute at any target).  :func:`load_tuned` reads a whole ``tuned.json`` — constant gains (``gains`` =
+{``lam``, ``k``, ``beta``}, or a bare such object) or a schedule (a ``schedule`` key as above, used in
+preference to ``gains``) — with its ``velocity_cutoff_hz``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from ..errors import InvalidInputError
+from ..schedule_format import BASIS, DEGREE, DOMAIN_TOL_M, FIELDS
+
+__all__ = [
+    "BASIS",
+    "DEGREE",
+    "FIELDS",
+    "PlainGains",
+    "ScheduleTable",
+    "TunedGains",
+    "bspline_basis",
+    "load_tuned",
+    "schedule_from_dict",
+    "tuned_from_dict",
+]
+
+
+class PlainGains(NamedTuple):
+    """SMC gains as floats, per axis (x, y): ``lam`` 1/s, ``k`` N, ``beta`` s/m."""
+
+    lam: tuple[float, float]
+    k: tuple[float, float]
+    beta: tuple[float, float]
+
+
+def bspline_basis(n: int, u: float) -> tuple[int, tuple[float, float, float, float]]:
+    """The four cubic B-splines that do not vanish at ``u`` ∈ [0, 1], for ``n`` ≥ 4 clamped uniform control
+    points: (first index s, (B_s(u), …, B_s+3(u))).  Piegl and Tiller's local algorithm (The NURBS Book, A2.2)
+    on the knots 0,0,0,0, 1/m, …, (m−1)/m, 1,1,1,1 with m = n − 3 segments; u = 1 belongs to the last one."""
+    m = n - DEGREE
+    s = min(int(math.floor(u * m)), m - 1) if u > 0.0 else 0
+    i = s + DEGREE  # the knot span t_i <= u < t_{i+1}
+
+    def knot(j: int) -> float:
+        return min(max(j - DEGREE, 0), m) / m
+
+    left = [0.0] * (DEGREE + 1)
+    right = [0.0] * (DEGREE + 1)
+    basis = [1.0] + [0.0] * DEGREE
+    for j in range(1, DEGREE + 1):
+        left[j] = u - knot(i + 1 - j)
+        right[j] = knot(i + j) - u
+        saved = 0.0
+        for r in range(j):
+            temp = basis[r] / (right[r + 1] + left[j - r])
+            basis[r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        basis[j] = saved
+    return s, (basis[0], basis[1], basis[2], basis[3])
+
+
+@dataclass(frozen=True)
+class ScheduleTable:
+    """A validated gain schedule in plain floats (module docstring).
+
+    ``base``: :class:`PlainGains`; ``log_scale[f][a][i][j]``: the log-multiplier of gain ``FIELDS[f]`` on
+    axis a at control point (i, j), i along x (n_x), j along y (n_y); ``lo``/``hi`` the domain's corners [m].
+    """
+
+    base: PlainGains
+    log_scale: tuple[tuple[tuple[tuple[float, ...], ...], ...], ...]
+    lo: tuple[float, float]
+    hi: tuple[float, float]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(n_x, n_y) control points."""
+        c = self.log_scale[0][0]
+        return len(c), len(c[0])
+
+    def contains(self, x: float, y: float) -> bool:
+        """Whether (x, y) [m] lies in the domain (within :data:`DOMAIN_TOL_M`)."""
+        return (self.lo[0] - DOMAIN_TOL_M <= x <= self.hi[0] + DOMAIN_TOL_M
+                and self.lo[1] - DOMAIN_TOL_M <= y <= self.hi[1] + DOMAIN_TOL_M)
+
+    def gains_at(self, x: float, y: float) -> PlainGains:
+        """The gains at the target (x, y) [m]; InvalidInputError for a non-finite target or one outside the
+        domain."""
+        x, y = float(x), float(y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise InvalidInputError(f"schedule target must be finite, got ({x!r}, {y!r})")
+        if not self.contains(x, y):
+            raise InvalidInputError(f"target ({x:g}, {y:g}) m lies outside the schedule's domain "
+                                    f"[{self.lo[0]:g}, {self.hi[0]:g}] × [{self.lo[1]:g}, {self.hi[1]:g}] m")
+        nx, ny = self.shape
+        u = min(max((x - self.lo[0]) / (self.hi[0] - self.lo[0]), 0.0), 1.0)
+        v = min(max((y - self.lo[1]) / (self.hi[1] - self.lo[1]), 0.0), 1.0)
+        si, bu = bspline_basis(nx, u)
+        sj, bv = bspline_basis(ny, v)
+        out = []
+        for f, name in enumerate(FIELDS):
+            base = getattr(self.base, name)
+            vals = []
+            for a in range(2):
+                c = self.log_scale[f][a]
+                acc = 0.0
+                for di in range(DEGREE + 1):
+                    row = c[si + di]
+                    acc += bu[di] * sum(bv[dj] * row[sj + dj] for dj in range(DEGREE + 1))
+                vals.append(base[a] * math.exp(acc))
+            out.append((vals[0], vals[1]))
+        return PlainGains(*out)
+
+
+def _finite(value: Any, where: str, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidInputError(f"{where}: expected a number, got {value!r:.80}")
+    try:
+        v = float(value)
+    except OverflowError as exc:  # an integer beyond float64
+        raise InvalidInputError(f"{where}: {value!r:.40} is out of range") from exc
+    if not math.isfinite(v) or (positive and v <= 0):
+        what = "a finite positive" if positive else "a finite"
+        raise InvalidInputError(f"{where}: expected {what} number, got {v!r}")
+    return v
+
+
+def _pair(value: Any, where: str, positive: bool = False) -> tuple[float, float]:
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        v = _finite(value, where, positive)
+        return v, v
+    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 2:
+        raise InvalidInputError(f"{where}: expected a number or a list of 2 (x, y), got {value!r:.80}")
+    return _finite(value[0], f"{where}[0]", positive), _finite(value[1], f"{where}[1]", positive)
+
+
+def _grid(value: Any, where: str) -> tuple[tuple[float, ...], ...]:
+    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) < DEGREE + 1:
+        raise InvalidInputError(f"{where}: expected a list of >= {DEGREE + 1} rows (control points along x)")
+    rows = []
+    for i, row in enumerate(value):
+        if not isinstance(row, Sequence) or isinstance(row, str) or len(row) < DEGREE + 1:
+            raise InvalidInputError(f"{where}[{i}]: expected a list of >= {DEGREE + 1} numbers (along y)")
+        rows.append(tuple(_finite(c, f"{where}[{i}][{j}]") for j, c in enumerate(row)))
+    if len({len(r) for r in rows}) != 1:
+        raise InvalidInputError(f"{where}: rows of different lengths")
+    return tuple(rows)
+
+
+def schedule_from_dict(doc: Any, where: str = "schedule") -> ScheduleTable:
+    """Validate a schedule document (module docstring) into a :class:`ScheduleTable`; raises
+    InvalidInputError naming the offending field."""
+    if not isinstance(doc, Mapping):
+        raise InvalidInputError(f"{where}: expected an object, got {type(doc).__name__}")
+    unknown = sorted(set(doc) - {"basis", "domain_m", "base", "log_scale"})
+    if unknown:
+        raise InvalidInputError(f"{where}: unknown key(s) {unknown}")
+    if doc.get("basis") != BASIS:
+        raise InvalidInputError(f"{where}.basis: expected {BASIS!r}, got {doc.get('basis')!r:.80}")
+    dom = doc.get("domain_m")
+    if not isinstance(dom, Mapping) or set(dom) != {"lo", "hi"}:
+        raise InvalidInputError(f"{where}.domain_m: expected an object with keys lo, hi")
+    lo, hi = _pair(dom["lo"], f"{where}.domain_m.lo"), _pair(dom["hi"], f"{where}.domain_m.hi")
+    if not (lo[0] < hi[0] and lo[1] < hi[1]):
+        raise InvalidInputError(f"{where}.domain_m: need lo < hi on both axes, got lo={lo}, hi={hi}")
+    base, scale = doc.get("base"), doc.get("log_scale")
+    for key, val in (("base", base), ("log_scale", scale)):
+        if not isinstance(val, Mapping) or set(val) != set(FIELDS):
+            raise InvalidInputError(f"{where}.{key}: expected an object with keys {', '.join(FIELDS)}")
+    assert isinstance(base, Mapping) and isinstance(scale, Mapping)
+    plain = PlainGains(*(_pair(base[f], f"{where}.base.{f}", positive=True) for f in FIELDS))
+    grids = []
+    for f in FIELDS:
+        axes = scale[f]
+        if not isinstance(axes, Sequence) or isinstance(axes, str) or len(axes) != 2:
+            raise InvalidInputError(f"{where}.log_scale.{f}: expected 2 grids (x, y axis)")
+        grids.append(tuple(_grid(axes[a], f"{where}.log_scale.{f}[{a}]") for a in range(2)))
+    shapes = {(len(g), len(g[0])) for axes in grids for g in axes}
+    if len(shapes) != 1:
+        raise InvalidInputError(f"{where}.log_scale: every grid must have the same shape, got "
+                                f"{sorted(shapes)}")
+    table = ScheduleTable(base=plain, log_scale=tuple(grids), lo=lo, hi=hi)
+    # the largest gain anywhere is below base · exp(max c) (the basis is a partition of unity): keep it finite
+    for f, name in enumerate(FIELDS):
+        top = max(c for axes in grids[f] for row in axes for c in row)
+        if top > 700.0 or not all(math.isfinite(b * math.exp(top)) for b in getattr(plain, name)):
+            raise InvalidInputError(f"{where}.log_scale.{name}: log-multiplier {top:g} overflows the gain")
+    return table
+
+
+@dataclass(frozen=True)
+class TunedGains:
+    """What a ``tuned.json`` says the controller uses: constant ``gains`` or a ``schedule`` (exactly one is
+    set) and the velocity estimator's bandwidth ``velocity_cutoff_hz`` [Hz]."""
+
+    gains: PlainGains | None
+    schedule: ScheduleTable | None
+    velocity_cutoff_hz: float
+
+    @property
+    def kind(self) -> str:
+        """"schedule" or "constant"."""
+        return "schedule" if self.schedule is not None else "constant"
+
+    def gains_at(self, x: float, y: float) -> PlainGains:
+        """The gains at the target (x, y) [m] (the constant ones anywhere; InvalidInputError for a target a
+        schedule does not cover or a non-finite one)."""
+        if self.schedule is not None:
+            return self.schedule.gains_at(x, y)
+        if not (math.isfinite(float(x)) and math.isfinite(float(y))):
+            raise InvalidInputError(f"target must be finite, got ({x!r}, {y!r})")
+        assert self.gains is not None
+        return self.gains
+
+
+def _gains_from(obj: Any, where: str) -> PlainGains:
+    if not isinstance(obj, Mapping) or not set(FIELDS) <= set(obj):
+        raise InvalidInputError(f"{where}: expected gains with keys lam, k, beta, got {obj!r:.120}")
+    return PlainGains(*(_pair(obj[f], f"{where}.{f}", positive=True) for f in FIELDS))
+
+
+def tuned_from_dict(doc: Any, default_cutoff_hz: float, where: str = "tuned.json") -> TunedGains:
+    """Validate a ``tuned.json`` document (module docstring) into :class:`TunedGains`; a missing
+    ``velocity_cutoff_hz`` is ``default_cutoff_hz``.  Raises InvalidInputError naming the field."""
+    if not isinstance(doc, Mapping):
+        raise InvalidInputError(f"{where}: expected a JSON object, got {type(doc).__name__}")
+    cutoff = _finite(doc.get("velocity_cutoff_hz", default_cutoff_hz), f"{where}: velocity_cutoff_hz",
+                     positive=True)
+    if "schedule" in doc:
+        if "gains" in doc:  # a consumer of constant gains reads these: they must be valid too
+            _gains_from(doc["gains"], f"{where}: gains")
+        return TunedGains(None, schedule_from_dict(doc["schedule"], f"{where}: schedule"), cutoff)
+    gains = doc["gains"] if "gains" in doc else doc
+    return TunedGains(_gains_from(gains, f"{where}: gains"), None, cutoff)
+
+
+def load_tuned(path: str | Path, default_cutoff_hz: float) -> TunedGains:
+    """Read ``tuned.json`` at ``path`` (:func:`tuned_from_dict`); InvalidInputError (CLI exit 3) for a
+    missing or unreadable file, malformed JSON or an invalid value, naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as exc:
+        raise InvalidInputError(f"{path}: no such tuned-gains file") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InvalidInputError(f"{path}: cannot read the tuned-gains file: {exc}") from exc
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f"{path}: not valid JSON: {exc}") from exc
+    except RecursionError as exc:
+        raise InvalidInputError(f"{path}: JSON nested too deeply") from exc
+    return tuned_from_dict(doc, default_cutoff_hz, str(path))
