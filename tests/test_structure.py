@@ -154,7 +154,7 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.kernels": _BASE | _MODEL_PRIVATE,
     "redpar.model_jax": _BASE | _MODEL_PRIVATE,
     "redpar.distribution": _BASE | _MODEL,
-    "redpar.control": _BASE | _MODEL | {"redpar.distribution", "redpar._xla"},
+    "redpar.control": _BASE | _MODEL | {"redpar.distribution"},
     "redpar.sim": _BASE | _MODEL | {"redpar.control", "redpar._xla"},
     "redpar.verify": _BASE | _MODEL | {"redpar.control", "redpar.distribution", "redpar.verify",
                                        "redpar._cli_common"},
