@@ -443,7 +443,7 @@ UNSAFE = {
     "estimator.cutoff_hz": [1e9, 0.0, 600.0],
     "robot.proximal_length": [1e300, -0.2],
     "robot.proximal_mass": [[-1.0, 0.1, 0.1], [True, True, True]],
-    "schema_version": [2, 0, "1"],
+    "schema_version": [3, 0, "1"],
 }
 
 

@@ -1,11 +1,16 @@
 """The exported controller artifact: a versioned, schema-validated, content-hashed JSON file (no pickle).
 
-Layout (``schema_version`` 1; :data:`ARTIFACT_SCHEMA` is the JSON Schema, validated with ``jsonschema``):
+Layout (``schema_version`` 2; :data:`ARTIFACT_SCHEMA` is the JSON Schema, validated with ``jsonschema``):
 
 - ``schema_version`` (int), ``artifact`` (``"redpar.controller"``), ``redpar_version``, ``created_utc``.
 - ``controller``: ``law`` (``"smc_tanh_eq26"``: law (26) with tanh(β·), minimum-norm distribution
   (17)–(18)), ``gains`` {``lam``, ``k``, ``beta``: per-axis lists of 2}, ``gains_source``, ``target_m``
-  (2,).
+  (2,), and optionally ``schedule``: Λ, K, β as functions of the target (the document of
+  :func:`redpar.tuning.schedule.schedule_to_dict`, read by
+  :func:`redpar.deploy.schedule_np.schedule_from_dict`: ``basis``, ``domain_m`` {``lo``, ``hi``},
+  ``base``, ``log_scale`` {``lam``, ``k``, ``beta``: two n_x × n_y grids each}).  With a schedule,
+  ``gains`` are the schedule's gains at ``target_m`` (checked on load), so a reader of constant gains sees
+  what the controller uses at that target.
 - ``robot``: :class:`~redpar.params.RobotParams` as a table (geometry, Table I, ``working_mode``) — the
   model the controller believes.
 - ``sample_period_s``.
@@ -24,10 +29,12 @@ Layout (``schema_version`` 1; :data:`ARTIFACT_SCHEMA` is the JSON Schema, valida
 
 - ``allowed_unsafe`` (optional): the envelope fields the export was told to accept (below).
 
+Version 1 (the same layout without ``schedule``: constant gains) still loads; a schedule needs version 2.
 :func:`load_artifact` refuses — with :class:`~redpar.errors.ArtifactError` (CLI exit 4) — a file that is
 not JSON, fails the schema, has another ``schema_version``, whose hash does not match (tampered), whose
-parameters are invalid, that lies outside the safe envelope, or whose geometry/calibration differs from
-the hardware profile.
+parameters are invalid (a schedule whose grids differ in shape, with a non-finite number, an empty domain, or
+whose gains at the target are not ``gains``), that lies outside the safe envelope, or whose
+geometry/calibration differs from the hardware profile.
 
 The safe envelope
 -----------------
@@ -67,6 +74,18 @@ the torque the controller may command.  Each entry: field — bound — reason.
   least ``redpar verify``'s 0.1), checked every half finest cell (0.5 mm) and along its boundary — the
   model, the distribution and every bound above hold only there.
 - ``target`` — inside the region — otherwise the loop trips when it arrives.
+
+With a ``schedule`` the gains depend on the target, and the three gain rows are checked per target instead,
+at every node q of the 0.02 m grid of the region and at the target, with the schedule's Λ(q), K(q), β(q)
+(the gains the controller uses when q is its target); the refusal names the worst point:
+
+- ``schedule.beta`` — β_a(q) ≤ (1 − 0.1)·β_max,a(q), β_max,a(q) the chattering limit at q for the gains at
+  q (as ``beta``, one pose at a time).
+- ``schedule.k`` — K_a(q) ≤ the torque reserve of ``k`` (least over the whole region: the robot travels
+  through all of it towards any target).
+- ``schedule.lam`` — Λ_a(q) ≤ the bound of ``lam``.
+- ``schedule.domain`` — the schedule's domain box covers the region — outside it the schedule defines no
+  gains, so a target there could not be set.
 """
 
 from __future__ import annotations
@@ -90,10 +109,12 @@ from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
 from .estimator import COUNTER_BITS
 from .region import Region
 from .safety import SafetyLimits
+from .schedule_np import BASIS, DEGREE, FIELDS, ScheduleTable, schedule_from_dict
 
 __all__ = [
     "ARTIFACT_SCHEMA",
     "BETA_MARGIN",
+    "READABLE_VERSIONS",
     "SCHEMA_VERSION",
     "UNSAFE_FIELDS",
     "ControllerArtifact",
@@ -109,10 +130,13 @@ __all__ = [
     "gains_from_file",
     "load_artifact",
     "save_artifact",
+    "schedule_document",
 ]
 
-#: Version of the artifact layout; loading any other version is refused.
-SCHEMA_VERSION = 1
+#: Version of the artifact layout written by :func:`build_artifact` (2: an optional gain ``schedule``).
+SCHEMA_VERSION = 2
+#: The versions :func:`load_artifact` reads (1: constant gains only); any other is refused.
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
 
 #: The guarded fields of the safe envelope, as named by ``allow_unsafe`` / ``--allow-unsafe FIELD``.
 UNSAFE_FIELDS: tuple[str, ...] = (
@@ -128,6 +152,10 @@ UNSAFE_FIELDS: tuple[str, ...] = (
     "limits.watchdog_s",
     "region",
     "target",
+    "schedule.beta",
+    "schedule.lam",
+    "schedule.k",
+    "schedule.domain",
 )
 #: Relative margin kept below the sampled loop's chattering limit: β ≤ (1 − margin)·β_max.  It is the tuner's
 #: (:attr:`redpar.tuning.objective.LossWeights.beta_margin`); a test keeps the two equal.
@@ -193,6 +221,20 @@ _ROBOT = _obj(
     }
 )
 
+_GRID = {  # the log-multipliers of one gain on one axis: n_x rows of n_y numbers (n >= 4)
+    "type": "array",
+    "minItems": DEGREE + 1,
+    "items": {"type": "array", "minItems": DEGREE + 1, "items": _NUM},
+}
+_SCHEDULE = _obj(
+    {
+        "basis": {"const": BASIS},
+        "domain_m": _obj({"lo": _vec(2), "hi": _vec(2)}),
+        "base": _obj({f: _vec(2, _POS) for f in FIELDS}),
+        "log_scale": _obj({f: _vec(2, _GRID) for f in FIELDS}),
+    }
+)
+
 #: The JSON Schema (draft 2020-12) of an artifact file.
 ARTIFACT_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -209,7 +251,9 @@ ARTIFACT_SCHEMA: dict[str, Any] = {
                     "gains": _obj({"lam": _vec(2, _POS), "k": _vec(2, _POS), "beta": _vec(2, _POS)}),
                     "gains_source": {"type": "string"},
                     "target_m": _vec(2),
-                }
+                    "schedule": _SCHEDULE,
+                },
+                required=["law", "gains", "gains_source", "target_m"],
             ),
             "robot": _ROBOT,
             "sample_period_s": _POS,
@@ -296,7 +340,9 @@ class HardwareProfile:
 class ControllerArtifact:
     """A loaded (or freshly built) artifact: everything the deploy loop needs, validated.
 
-    ``doc`` is the JSON document itself (with its ``content_hash``)."""
+    ``doc`` is the JSON document itself (with its ``content_hash``).  ``gains`` are the gains at ``target``;
+    ``schedule`` (or ``None``: constant gains) gives them at any target of its domain, in plain Python
+    (:meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_at`)."""
 
     robot: RobotParams
     drive: DriveParams
@@ -312,6 +358,8 @@ class ControllerArtifact:
     allowed_unsafe: tuple[str, ...] = ()
     #: One line per downgraded refusal (the field, its value and the bound).
     envelope_warnings: tuple[str, ...] = ()
+    #: The gain schedule (``controller.schedule``), or ``None`` for constant gains.
+    schedule: ScheduleTable | None = None
 
     @property
     def content_hash(self) -> str:
@@ -423,6 +471,128 @@ def _beta_limit(robot: RobotParams, gains: SMCGains, points: np.ndarray, sample_
     return float(np.min(s)) * np.asarray(gains.beta, float)
 
 
+def _schedule_of(doc: Mapping[str, Any], where: str = "controller.schedule") -> ScheduleTable | None:
+    """The document's gain schedule (``controller.schedule``, validated), or ``None`` for constant gains;
+    raises :class:`~redpar.errors.InvalidInputError` naming the field."""
+    raw = doc["controller"].get("schedule")
+    return None if raw is None else schedule_from_dict(raw, where)
+
+
+def schedule_document(table: ScheduleTable) -> dict[str, Any]:
+    """The ``controller.schedule`` document of a validated schedule: the layout of
+    :func:`redpar.tuning.schedule.schedule_to_dict` (which the deploy layer may not import), every number a
+    float, so that :func:`~redpar.deploy.schedule_np.schedule_from_dict` reads back the same table (a test
+    holds the two writers equal)."""
+    return {
+        "basis": BASIS,
+        "domain_m": {"lo": [float(v) for v in table.lo], "hi": [float(v) for v in table.hi]},
+        "base": {f: [float(v) for v in getattr(table.base, f)] for f in FIELDS},
+        "log_scale": {
+            f: [[[float(c) for c in row] for row in table.log_scale[i][a]] for a in range(2)]
+            for i, f in enumerate(FIELDS)
+        },
+    }
+
+
+def _schedule_gains(sched: ScheduleTable, points: np.ndarray) -> np.ndarray:
+    """The schedule's gains (n, 3, 2) — Λ [1/s], K [N], β [s/m] per axis — at each of ``points`` (n, 2) [m],
+    by the deploy tick's own evaluator (:meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_at`)."""
+    out = np.empty((len(points), 3, 2))
+    for i, (x, y) in enumerate(points):
+        g = sched.gains_at(float(x), float(y))
+        out[i] = (g.lam, g.k, g.beta)
+    return out
+
+
+def _schedule_beta_limit(
+    robot: RobotParams, gains: np.ndarray, points: np.ndarray, sample_period: float
+) -> np.ndarray:
+    """The chattering limit β_max,a(q) (n, 2) [s/m] at each of ``points`` (n, 2) [m] for the gains there
+    (``gains`` (n, 3, 2) as :func:`_schedule_gains`): :func:`_beta_limit` one pose at a time (each pose is
+    the loop's target, as in ``redpar verify``'s β_max map)."""
+    out = np.empty((len(points), 2))
+    for i, (p, g) in enumerate(zip(points, gains, strict=True)):
+        smc = SMCGains(lam=g[0], k=g[1], beta=g[2])
+        out[i] = _beta_limit(robot, smc, p[None, :], sample_period)
+    return out
+
+
+def _check_schedule(
+    sched: ScheduleTable,
+    robot: RobotParams,
+    region: Region,
+    beta_pts: np.ndarray,
+    boundary_pts: np.ndarray,
+    lam_max: float,
+    reserve: float | None,
+    period: float,
+    refuse: Any,
+) -> None:
+    """The schedule's rows of the safe envelope (module docstring): its domain covers the region
+    (``schedule.domain``: the region's bounding box, exact; the worst of ``boundary_pts`` (m, 2) [m] or of
+    the box's corners named); at the poses ``beta_pts`` (n, 2) [m] inside the domain, Λ(q) ≤ ``lam_max``
+    (``schedule.lam``), K(q) ≤ ``reserve`` (``schedule.k``; ``None``: undefined, refused) and β(q) ≤ (1 −
+    :data:`BETA_MARGIN`)·β_max(q) (``schedule.beta``).  Each refusal goes through ``refuse(field, msg)``."""
+    lo, hi = np.asarray(sched.lo, float), np.asarray(sched.hi, float)
+    rb = region.bounds()
+    short = max(lo[0] - rb[0], lo[1] - rb[1], rb[2] - hi[0], rb[3] - hi[1])
+    if short > 1e-9:
+        cand = boundary_pts if len(boundary_pts) else np.array([[rb[0], rb[1]], [rb[2], rb[3]]])
+        by = np.max(np.maximum(lo[None, :] - cand, cand - hi[None, :]), axis=1)
+        w = int(np.argmax(by))
+        refuse(
+            "schedule.domain",
+            f"the domain x [{_fmt(lo[0])}, {_fmt(hi[0])}], y [{_fmt(lo[1])}, {_fmt(hi[1])}] m does not cover "
+            f"the region (x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, {_fmt(rb[3])}] m): "
+            f"{_fmt(short)} m short, worst at {_fmt(cand[w])} m — no gains are defined for a target there",
+        )
+    inside = np.array([sched.contains(float(x), float(y)) for x, y in beta_pts], dtype=bool)
+    pts = beta_pts[inside] if len(beta_pts) else beta_pts
+    if not len(beta_pts):
+        refuse("schedule.beta", "no pose of the region lies in the certified region: the chattering limit is "
+                                "undefined")
+    elif not len(pts):
+        refuse("schedule.beta", "no pose of the region's grid lies in the schedule's domain")
+    if reserve is None:
+        refuse("schedule.k", "no pose of the region lies in the certified region: the torque reserve is "
+                             "undefined")
+    if not len(pts):
+        return
+    g = _schedule_gains(sched, pts)
+    lam_s, k_s, beta_s = g[:, 0], g[:, 1], g[:, 2]
+    n = len(pts)
+
+    def worst(excess: np.ndarray) -> tuple[int, int]:
+        return int(np.argmax(np.max(excess, axis=1))), int(np.sum(np.any(excess > 0, axis=1)))
+
+    if np.any(lam_s > lam_max):
+        i, m = worst(lam_s / lam_max - 1.0)
+        refuse(
+            "schedule.lam",
+            f"Λ(q) = {_fmt(lam_s[i])} 1/s > {_fmt(lam_max)} 1/s (the bound of lam) at q = {_fmt(pts[i])} m, "
+            f"the worst of {n} poses of the region ({m} exceed)",
+        )
+    if reserve is not None and np.any(k_s > reserve):
+        i, m = worst(k_s / reserve - 1.0)
+        refuse(
+            "schedule.k",
+            f"K(q) = {_fmt(k_s[i])} N > {_fmt(reserve)} N (the torque reserve of k) at q = {_fmt(pts[i])} m, "
+            f"the worst of {n} poses of the region ({m} exceed)",
+        )
+    limit = _schedule_beta_limit(robot, g, pts, period)
+    cap = (1.0 - BETA_MARGIN) * limit
+    if np.any(beta_s > cap):
+        ratio = np.where(cap > 0, beta_s / np.where(cap > 0, cap, 1.0), np.inf)
+        i, m = worst(ratio - 1.0)
+        refuse(
+            "schedule.beta",
+            f"β(q) = {_fmt(beta_s[i])} s/m > (1 − {BETA_MARGIN:g})·β_max(q) = {_fmt(cap[i])} s/m at "
+            f"q = {_fmt(pts[i])} m (β_max(q) = {_fmt(limit[i])} s/m: the sampled loop's chattering limit "
+            f"for the gains at q, no computation delay, T = {_fmt(period)} s), the worst of {n} poses of "
+            f"the region ({m} exceed)",
+        )
+
+
 _ENVELOPE_CACHE: dict[str, tuple[list[EnvelopeViolation], dict[str, tuple[Any, Any]]]] = {}
 
 
@@ -434,14 +604,19 @@ def envelope_violations(doc: Mapping[str, Any]) -> list[EnvelopeViolation]:
     sampling rate; K within the force the torque limits deliver through the minimum-norm distribution
     everywhere in the region; the estimator's cutoff below Nyquist; the speed, closure, singularity,
     staleness and watchdog limits in their ranges; the region inside the certified singularity-free
-    region of the artifact's robot at the margins it states; the target inside the region.  Runs JAX
-    and the linear analysis (export/load time only); cached by content."""
+    region of the artifact's robot at the margins it states; the target inside the region.  With a
+    ``controller.schedule`` the gain rows are ``schedule.beta``, ``schedule.lam``, ``schedule.k`` (per pose of
+    the grid, with the schedule's gains there) and ``schedule.domain`` (the domain covers the region)
+    instead of ``beta``, ``lam``, ``k``.  Runs JAX and the linear analysis (export/load time only); cached by
+    content."""
     return list(_envelope_cached(doc)[0])
 
 
 def envelope_bounds(doc: Mapping[str, Any]) -> dict[str, tuple[Any, Any]]:
     """The bounds (lower, upper) of each field of :data:`UNSAFE_FIELDS` with a numeric bound, for the document
-    ``doc`` (per-axis (2,) arrays for ``beta``, ``lam``, ``k``; ``None`` where a side is unbounded)."""
+    ``doc`` (per-axis (2,) arrays for ``beta``, ``lam``, ``k``; ``None`` where a side is unbounded).  With a
+    schedule, ``schedule.lam`` and ``schedule.k`` (the same bounds, applied to Λ(q), K(q)) and no ``beta``:
+    the chattering limit is then a bound per pose (named in the refusal)."""
     return dict(_envelope_cached(doc)[1])
 
 
@@ -462,6 +637,7 @@ def _envelope(doc: Mapping[str, Any]) -> tuple[list[EnvelopeViolation], dict[str
     robot = RobotParams.from_dict(doc["robot"])
     drive = _drive_from_doc(doc)
     gains = _as_gains(doc["controller"]["gains"], "controller.gains")
+    sched = _schedule_of(doc)
     limits = SafetyLimits.from_dict(doc["limits"])
     region = Region.from_dict(doc["region"])
     tx, ty = (float(v) for v in doc["controller"]["target_m"])
@@ -525,7 +701,9 @@ def _envelope(doc: Mapping[str, Any]) -> tuple[list[EnvelopeViolation], dict[str
         refuse("estimator.cutoff_hz", f"{_fmt(cutoff)} Hz > the Nyquist frequency {_fmt(nyquist)} Hz")
     lam_max = min(LAM_CUTOFF_FRACTION * 2.0 * math.pi * cutoff, LAM_T_MAX / period)
     bounds["lam"] = (None, np.full(2, lam_max))
-    if np.any(lam > lam_max):
+    if sched is not None:
+        bounds["schedule.lam"] = (None, np.full(2, lam_max))
+    elif np.any(lam > lam_max):
         refuse(
             "lam",
             f"Λ = {_fmt(lam)} 1/s > {_fmt(lam_max)} 1/s = min({LAM_CUTOFF_FRACTION:g}·2π·f_c, "
@@ -593,6 +771,7 @@ def _envelope(doc: Mapping[str, Any]) -> tuple[list[EnvelopeViolation], dict[str
         force_pts = force_pts[region.contains_many(force_pts)] if len(force_pts) else force_pts
         beta_pts = force_pts[:: max(1, len(force_pts) // 256)]
     target_ok = cert is not None and cert.contains(tx, ty)
+    reserve: float | None = None
     if target_ok:
         beta_pts = np.concatenate([np.array([[tx, ty]]), beta_pts.reshape(-1, 2)])
         force_pts = np.concatenate([np.array([[tx, ty]]), force_pts.reshape(-1, 2)])
@@ -602,6 +781,13 @@ def _envelope(doc: Mapping[str, Any]) -> tuple[list[EnvelopeViolation], dict[str
         cols = _min_norm_columns(robot, force_pts)  # (n, 3, 2)
         reserve = float(np.min(tau[None, :] / np.linalg.norm(cols, axis=-1)))
         bounds["k"] = (None, np.full(2, reserve))
+    if sched is not None:
+        if reserve is not None:
+            bounds["schedule.k"] = (None, np.full(2, reserve))
+        _check_schedule(sched, robot, region, beta_pts, force_pts if region_ok else np.zeros((0, 2)),
+                        lam_max, reserve, period, refuse)
+    elif len(force_pts):
+        assert reserve is not None
         if np.any(k > reserve):
             refuse(
                 "k",
@@ -703,8 +889,15 @@ def build_artifact(
     gains_source: str = "paper",
     created_utc: str | None = None,
     allow_unsafe: Any = (),
+    schedule: Mapping[str, Any] | ScheduleTable | None = None,
 ) -> ControllerArtifact:
     """Assemble, hash and validate an artifact (the paper's robot, default drives and paper gains by default).
+
+    ``schedule`` (optional): a gain schedule — its document (:func:`redpar.tuning.schedule.schedule_to_dict`,
+    the ``schedule`` of ``tuned.json``) or a :class:`~redpar.deploy.schedule_np.ScheduleTable` (what
+    :func:`~redpar.deploy.schedule_np.load_tuned` read) — carried as ``controller.schedule``
+    (:func:`schedule_document`); ``gains`` are then the schedule's at ``target`` (a ``gains`` argument must
+    be ``None``) and the envelope checks the schedule per pose of the region (module docstring).
 
     ``region`` defaults to :func:`default_region` (the verification package's certified region when it
     provides one, else :func:`~redpar.deploy.region.conservative_disc`); ``limits`` defaults to the drive's
@@ -717,6 +910,18 @@ def build_artifact(
     allowed = check_allow_unsafe(allow_unsafe)
     robot = RobotParams.paper() if robot is None else robot
     drive = DriveParams() if drive is None else drive
+    sched_doc: dict[str, Any] | None = None
+    if schedule is not None:
+        if gains is not None:
+            raise InvalidInputError("build_artifact: give gains or a schedule, not both (with a schedule the "
+                                    "gains are the schedule's at the target)")
+        try:
+            table = (schedule if isinstance(schedule, ScheduleTable)
+                     else schedule_from_dict(schedule, "controller.schedule"))
+        except InvalidInputError as exc:
+            raise ArtifactError(f"export: malformed artifact: {exc}") from exc
+        sched_doc = schedule_document(table)
+        gains = _schedule_at(table, (float(target[0]), float(target[1])), "export")
     gains = SMCGains.paper() if gains is None else gains
     region = default_region(robot) if region is None else region
     if limits is None:
@@ -736,6 +941,7 @@ def build_artifact(
             "gains": {k: np.asarray(getattr(gains, k), float).tolist() for k in ("lam", "k", "beta")},
             "gains_source": str(gains_source),
             "target_m": [float(target[0]), float(target[1])],
+            **({} if sched_doc is None else {"schedule": sched_doc}),
         },
         "robot": robot.to_dict(),
         "sample_period_s": float(drive.sample_period),
@@ -792,15 +998,22 @@ def artifact_from_doc(
     if not isinstance(doc, Mapping):
         raise ArtifactError(f"{source}: not a JSON object")
     ver = doc.get("schema_version")
-    if ver != SCHEMA_VERSION:
+    if isinstance(ver, bool) or ver not in READABLE_VERSIONS:
         raise ArtifactError(
             f"{source}: incompatible schema_version {ver!r}; this redpar ({__version__}) reads "
-            f"schema_version {SCHEMA_VERSION} only — re-export the controller"
+            f"schema_version {' and '.join(map(str, READABLE_VERSIONS))} only — re-export the controller"
         )
     err = jsonschema.exceptions.best_match(_VALIDATOR.iter_errors(doc))
     if err is not None:
         where = "/".join(str(p) for p in err.absolute_path) or "(top level)"
         raise ArtifactError(f"{source}: malformed artifact at {where}: {err.message}")
+    if "schedule" in doc["controller"] and ver < 2:
+        raise ArtifactError(f"{source}: malformed artifact at controller/schedule: a gain schedule needs "
+                            f"schema_version 2, the file says {ver}")
+    try:  # shapes, finiteness, the domain: before the hash, which needs finite numbers
+        sched = _schedule_of(doc)
+    except InvalidInputError as exc:
+        raise ArtifactError(f"{source}: malformed artifact: {exc}") from exc
     want = content_hash(doc)
     if doc["content_hash"]["value"] != want:
         raise ArtifactError(
@@ -816,6 +1029,8 @@ def artifact_from_doc(
     except (ParameterError, ArtifactError, TypeError, KeyError) as exc:
         raise ArtifactError(f"{source}: invalid parameters: {exc}") from exc
     target = (float(doc["controller"]["target_m"][0]), float(doc["controller"]["target_m"][1]))
+    if sched is not None:
+        _check_gains_at_target(sched, gains, target, source)
     allowed, warns = apply_envelope(doc, allowed, source)
     art = ControllerArtifact(
         robot=robot,
@@ -830,10 +1045,42 @@ def artifact_from_doc(
         doc=dict(doc),
         allowed_unsafe=allowed,
         envelope_warnings=warns,
+        schedule=sched,
     )
     if hardware is not None:
         check_hardware(art, hardware, source)
     return art
+
+
+#: ``controller.gains`` beside a schedule must equal the schedule's gains at the target to this relative
+#: tolerance (the export writes them exactly; the bound leaves room for a platform's last-digit exp()).
+GAINS_AT_TARGET_RTOL: float = 1e-9
+
+
+def _schedule_at(sched: ScheduleTable, target: tuple[float, float], where: str) -> SMCGains:
+    """The schedule's gains at ``target`` [m] as :class:`~redpar.params.SMCGains`; ArtifactError naming
+    ``where`` when the schedule does not cover the target."""
+    try:
+        g = sched.gains_at(target[0], target[1])
+    except InvalidInputError as exc:
+        raise ArtifactError(f"{where}: controller.schedule: {exc} (no gains are defined there)") from exc
+    return SMCGains(lam=list(g.lam), k=list(g.k), beta=list(g.beta))
+
+
+def _check_gains_at_target(
+    sched: ScheduleTable, gains: SMCGains, target: tuple[float, float], source: str
+) -> None:
+    """Refuse a document whose ``controller.gains`` are not its schedule's gains at ``target_m``: a reader
+    of constant gains would run other gains than the controller."""
+    want = _schedule_at(sched, target, source)
+    for name in FIELDS:
+        a, b = np.asarray(getattr(gains, name), float), np.asarray(getattr(want, name), float)
+        if not np.allclose(a, b, rtol=GAINS_AT_TARGET_RTOL, atol=0.0):
+            raise ArtifactError(
+                f"{source}: invalid parameters: controller.gains.{name} = {a.tolist()} differs from the "
+                f"schedule's {b.tolist()} at the target {list(target)} m (gains must be the schedule's at "
+                "the target)"
+            )
 
 
 def _mismatch(name: str, a: Any, b: Any, tol: float = 1e-9) -> str | None:

@@ -25,6 +25,7 @@ from .._cli_common import (
 )
 from ..errors import EXIT_CODES, ArtifactError, BoardError, InvalidInputError, SafetyTrip, one_line
 from ..params import DriveParams, RobotParams, SMCGains
+from .schedule_np import TunedGains
 
 __all__ = ["register"]
 
@@ -40,16 +41,18 @@ def _parse_channels(text: str, name: str) -> tuple[int, int, int]:
     return vals  # type: ignore[return-value]
 
 
-def _gains_file(path: Path) -> SMCGains:
-    """``--gains FILE``: an input file like ``--params`` (errors are exit 3, naming the option)."""
-    from .artifact import gains_from_file
+def _gains_file(path: Path, default_cutoff_hz: float) -> TunedGains:
+    """``--gains FILE``: the tuning output, constant gains or a gain schedule
+    (:func:`~redpar.deploy.schedule_np.load_tuned`), an input file like ``--params`` (errors are exit 3,
+    naming the option)."""
+    from .schedule_np import load_tuned
 
     try:
-        return gains_from_file(path)
+        return load_tuned(path, default_cutoff_hz)
     except RecursionError:
         raise InvalidInputError(f"--gains {path}: not a gains file: JSON nested too deeply") from None
-    except ArtifactError as exc:
-        raise InvalidInputError(f"--gains: {exc}") from exc
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"--gains: {one_line(str(exc))}") from exc
     except ValueError as exc:  # e.g. a number of more digits than Python converts
         msg = one_line(str(exc))
         raise InvalidInputError(f"--gains {path}: not a usable JSON gains file: {msg}") from exc
@@ -94,8 +97,10 @@ def _warn_unsafe(art: object) -> None:
     "gains_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Tuned gains (JSON with gains.lam/k/beta, per-axis lists of 2); default: the paper's "
-    "(or the [smc] table of --params).",
+    help="Tuned gains: tuned.json with constant gains (gains.lam/k/beta, per-axis lists of 2) or a gain "
+    "schedule (carried in the artifact; the gains at --target as its constant gains), and its "
+    "velocity_cutoff_hz unless --velocity-cutoff-hz is given; default: the paper's (or the [smc] table of "
+    "--params).",
 )
 @click.option(
     "--out",
@@ -110,7 +115,8 @@ def _warn_unsafe(art: object) -> None:
     "--velocity-cutoff-hz",
     type=float,
     default=None,
-    help="Velocity estimator bandwidth [Hz] (default: redpar.sim's).",
+    help="Velocity estimator bandwidth [Hz] (default: the --gains file's velocity_cutoff_hz, else "
+    "redpar.sim's).",
 )
 @click.option(
     "--region",
@@ -151,8 +157,22 @@ def export_cmd(
     nyquist = 0.5 / float(drive.sample_period)
     check_number("--velocity-cutoff-hz", cutoff, 0.0, nyquist, lo_open=True, hi_open=True,
                  unit="Hz (below the Nyquist frequency of the drive's sample period)")
+    gains: SMCGains | None = None
+    schedule = None
     if gains_path is not None:
-        gains, source = _gains_file(gains_path), f"file:{gains_path.name}"
+        tuned = _gains_file(gains_path, cutoff)
+        source = f"file:{gains_path.name}"
+        if velocity_cutoff_hz is None:  # the bandwidth the gains were tuned with
+            cutoff = tuned.velocity_cutoff_hz
+            check_number(f"--gains {gains_path}: velocity_cutoff_hz", cutoff, 0.0, nyquist, lo_open=True,
+                         hi_open=True, unit="Hz (below the Nyquist frequency of the drive's sample period)")
+        if tuned.schedule is not None:
+            schedule = tuned.schedule
+            source += " (schedule)"
+        else:
+            assert tuned.gains is not None
+            g = tuned.gains
+            gains = SMCGains(lam=list(g.lam), k=list(g.k), beta=list(g.beta))
     elif "smc" in sec:
         gains, source = sec["smc"], f"params:{params.name if params else ''}[smc]"
     else:
@@ -167,6 +187,7 @@ def export_cmd(
         velocity_cutoff_hz=cutoff,
         gains_source=source,
         allow_unsafe=allow_unsafe,
+        schedule=schedule,
     )
     _warn_unsafe(art)
     save_artifact(art, out)
@@ -175,6 +196,7 @@ def export_cmd(
         "content_hash": art.content_hash,
         "gains": art.doc["controller"]["gains"],
         "gains_source": source,
+        "schedule": art.schedule is not None,
         "target_m": list(art.target),
         "region": art.region.shape,
         "region_source": art.region.source,
@@ -186,6 +208,11 @@ def export_cmd(
     g = info["gains"]
     click.echo(f"wrote {out} (sha256 {art.content_hash[:16]}…)")
     click.echo(f"  SMC Λ = {g['lam']}, K = {g['k']}, β = {g['beta']}  ({source})")
+    if art.schedule is not None:
+        sc = art.schedule
+        click.echo(f"  gain schedule over x [{sc.lo[0]:g}, {sc.hi[0]:g}], y [{sc.lo[1]:g}, {sc.hi[1]:g}] m "
+                   f"({sc.shape[0]} × {sc.shape[1]} control points); the gains above are its gains at the "
+                   "target")
     click.echo(f"  target {list(art.target)} m; region: {art.region.shape} from {art.region.source}")
     click.echo(
         f"  limits: torque {list(art.limits.torque_nm)} N·m, |q̇| ≤ {art.limits.task_speed_m_s} m/s, "

@@ -16,6 +16,11 @@ One call of :meth:`TickController.step` does the whole tick:
 
 If a guard trips, the tick's output is the zero-torque code and the trip flag is returned; the loop then
 stops.
+
+The gains of step 5 are fixed while the target is: the artifact's constant gains, or — for an artifact with a
+gain schedule — the schedule's Λ, K, β at the target, evaluated in plain Python
+(:meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_at`) once when the target is set (construction,
+:meth:`TickController.set_target`), never per tick.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..errors import InvalidInputError
 from ..params import DriveParams
 from .artifact import ControllerArtifact
 from .estimator import EncoderDecoder, VelocityFilter
@@ -122,7 +128,9 @@ class TickController:
     After :meth:`step`, the attributes hold the tick's values for logging: ``theta1..3`` [rad], ``x, y``
     [m], ``vx, vy`` [m/s], ``residual`` [m], ``s1, s2`` [m/s], ``tau_cmd1..3`` (before limits) and
     ``tau1..3`` (the quantised torque the codes stand for) [N·m], ``codes`` (list of 3 ints), ``min_sin``
-    and ``flags``.
+    and ``flags``.  The law reads ``target`` (:class:`~redpar.deploy.model_np.TickTarget`) and ``gains``
+    (:class:`~redpar.deploy.model_np.TickGains`, the schedule's at the target when the artifact has one);
+    :meth:`set_target` changes both.
     """
 
     def __init__(self, art: ControllerArtifact) -> None:
@@ -133,16 +141,36 @@ class TickController:
         self.dac = DacCodec.from_drive(art.drive)
         full_scale = [self.dac.range_v * t for t in self.dac.tpv]
         self.tau_max = tuple(min(float(a), b) for a, b in zip(art.limits.torque_nm, full_scale, strict=True))
-        self.gains = TickGains.from_gains(art.gains)
-        self.target = TickTarget(float(art.target[0]), float(art.target[1]))
         lim = art.limits
         self.v2_max = lim.task_speed_m_s**2
         self.res_max = lim.closure_residual_m
         self.sin_min = lim.min_sin_alpha
         self.region = art.region
+        #: the gain schedule (``None``: the artifact's constant gains at every target)
+        self.schedule = art.schedule
+        self._use_target(float(art.target[0]), float(art.target[1]))  # the artifact's: validated at load
         self.zero_codes = [self.dac.zero_code] * 3
         self.saturation_count = 0
         self.reset()
+
+    def set_target(self, x: float, y: float) -> None:
+        """Set the set point q_d = (x, y) [m, world frame] and the gains the law uses there: the artifact's
+        constant gains, or its schedule's at (x, y) (evaluated here, once; the tick only reads
+        :attr:`gains`).  Call it between ticks, from the loop's thread.  Raises
+        :class:`~redpar.errors.InvalidInputError` for a non-finite target or one outside the artifact's
+        region (the schedule's domain covers the region: the export checked it)."""
+        x, y = float(x), float(y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise InvalidInputError(f"target must be finite, got ({x!r}, {y!r})")
+        if not self.region.contains(x, y):
+            raise InvalidInputError(f"target ({x:g}, {y:g}) m lies outside the artifact's region "
+                                    f"({self.region.shape})")
+        self._use_target(x, y)
+
+    def _use_target(self, x: float, y: float) -> None:
+        gains = self.art.gains if self.schedule is None else self.schedule.gains_at(x, y)
+        self.gains = TickGains.from_gains(gains)
+        self.target = TickTarget(x, y)
 
     def reset(self) -> None:
         """Forget the history (counters, filter); outputs zero."""
