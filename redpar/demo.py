@@ -110,6 +110,12 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
         if st.name == "export" and not (out / "tune" / "tuned.json").exists():
             st.args = [a for a in st.args if a not in ("--gains", str(out / "tune" / "tuned.json"))]
             echo("demo: no tuned.json — exporting the paper's gains instead")
+        elif st.name == "export":
+            capped_path = out / "tune" / "tuned_for_export.json"
+            capped = _beta_within_envelope(out / "tune" / "tuned.json", capped_path)
+            if capped is not None:
+                st.args[st.args.index("--gains") + 1] = str(capped_path)
+                echo(capped)
         if st.name == "deploy" and not (out / "controller.json").exists():
             st.exit_code = first_failure or 3
             echo("demo: no controller.json — skipping deploy")
@@ -129,6 +135,44 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
         echo(line)
     echo(f"\nreport: {out / 'report.md'}")
     return first_failure, summary
+
+
+def _beta_within_envelope(tuned: Path, capped: Path) -> str | None:
+    """The tuner keeps β below its chattering-limit surrogate (fitted at the reference gains, over the
+    targets' disc); the artifact's safe envelope checks the exact sampled-loop limit over the whole region.
+    Where the tuned β lies beyond the envelope's bound, write ``capped`` — ``tuned`` with β lowered to just
+    inside the bound (the loop's stability depends on K·β only, so the bound does not move with β) — and
+    return the line that says so; ``None`` when β is inside (or the file is not constant gains)."""
+    import numpy as np
+
+    from .deploy.artifact import UNSAFE_FIELDS, build_artifact, envelope_bounds
+    from .errors import RedparError
+    from .params import SMCGains
+    from .sim import DEFAULT_VELOCITY_CUTOFF_HZ
+
+    try:
+        doc = json.loads(tuned.read_text(encoding="utf-8"))
+        g = doc.get("gains") if isinstance(doc, dict) else None
+        if not (isinstance(g, dict) and {"lam", "k", "beta"} <= set(g) and "schedule" not in doc):
+            return None
+        gains = SMCGains(lam=g["lam"], k=g["k"], beta=g["beta"])
+        cutoff = float(doc.get("velocity_cutoff_hz", DEFAULT_VELOCITY_CUTOFF_HZ))
+        # every other field allowed: only β's bound is wanted here; export itself checks everything
+        art = build_artifact(gains=gains, velocity_cutoff_hz=cutoff, allow_unsafe=UNSAFE_FIELDS,
+                             gains_source="demo check")
+        bound = np.asarray(envelope_bounds(art.doc)["beta"][1], float)
+    except (OSError, ValueError, TypeError, KeyError, RedparError):
+        return None  # export reads the file itself and reports what is wrong with it
+    beta = np.broadcast_to(np.asarray(g["beta"], float), bound.shape)
+    if np.all(beta <= bound):
+        return None
+    new_beta = np.minimum(beta, bound * (1.0 - 1e-3))  # 0.1 % inside: the bound's bisection is to 1e-5
+    doc = dict(doc, gains=dict(g, beta=new_beta.tolist()), beta_capped_from=beta.tolist())
+    write_json(capped, doc)
+    return (f"demo: the tuned β {np.round(beta, 2).tolist()} s/m exceeds the safe envelope's "
+            f"{np.round(bound, 2).tolist()} s/m (the exact sampled-loop limit over the region, which the "
+            f"tuner's surrogate approximates) — exporting β = {np.round(new_beta, 2).tolist()} s/m "
+            f"({capped.name})")
 
 
 def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:

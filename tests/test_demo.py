@@ -83,3 +83,36 @@ def test_demo_reports_first_failure_and_carries_on(tmp_path):
     assert "--gains" not in calls[6]
     assert summary["stages"]["tune"]["exit_code"] == 1
     assert any("FAILED(1)" in line for line in lines)
+
+
+def test_demo_exports_a_tuned_beta_beyond_the_envelope_capped_just_inside_it(tmp_path):
+    """The tuner's β constraint is a surrogate; where its β exceeds the artifact envelope's exact bound the
+    demo exports β lowered to 0.1 % inside that bound (and says so), which then exports and loads; a β inside
+    is exported as tuned."""
+    import json
+
+    import numpy as np
+
+    from redpar.demo import _beta_within_envelope
+    from redpar.deploy.artifact import build_artifact, envelope_bounds, load_artifact, save_artifact
+    from redpar.params import SMCGains
+
+    lam, k = [39.3, 40.5], [4.0, 5.4]
+    base = build_artifact(gains=SMCGains(lam=lam, k=k, beta=10.0), velocity_cutoff_hz=22.0)
+    bound = np.asarray(envelope_bounds(base.doc)["beta"][1], float)
+    tuned = tmp_path / "tuned.json"
+    capped = tmp_path / "capped.json"
+    tuned.write_text(json.dumps({"gains": {"lam": lam, "k": k, "beta": (1.05 * bound).tolist()},
+                                 "velocity_cutoff_hz": 22.0}))
+    line = _beta_within_envelope(tuned, capped)
+    assert line is not None and "exceeds the safe envelope" in line
+    doc = json.loads(capped.read_text())
+    # the bound depends on K·β only, up to its bisection's tolerance (rtol 1e-5 of the scale factor)
+    np.testing.assert_allclose(doc["gains"]["beta"], bound * (1 - 1e-3), rtol=1e-4)
+    assert doc["gains"]["lam"] == lam and doc["gains"]["k"] == k
+    art = build_artifact(gains=SMCGains(**doc["gains"]), velocity_cutoff_hz=22.0)  # inside: no allow_unsafe
+    save_artifact(art, tmp_path / "c.json")
+    assert load_artifact(tmp_path / "c.json").content_hash == art.content_hash
+    tuned.write_text(json.dumps({"gains": {"lam": lam, "k": k, "beta": (0.9 * bound).tolist()},
+                                 "velocity_cutoff_hz": 22.0}))
+    assert _beta_within_envelope(tuned, tmp_path / "no.json") is None and not (tmp_path / "no.json").exists()
