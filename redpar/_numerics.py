@@ -167,8 +167,8 @@ def once(split: bool, tree: _T) -> _T:
     """Each floating leaf of ``tree`` computed once by XLA:CPU when ``split`` (else ``tree`` as it is).
 
     A sum with −0 over a new axis of size 2, a reduction, which XLA:CPU without multi-output fusion
-    does not duplicate into every consumer (:func:`redpar._xla.materialise_by_hand` says when that
-    is needed).  Changes no value, nor gradient.
+    does not duplicate into every consumer (``redpar.sim.CompileOptions.materialise`` chooses it for
+    the closed loop).  Changes no value, nor gradient.
     """
     return jax.tree_util.tree_map(_materialize_leaf, tree) if split else tree
 

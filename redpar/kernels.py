@@ -23,8 +23,8 @@ by the batch, ``jax.tree_util.tree_map(lambda x: x[..., None], p)`` for S = (n,)
 
 ``split`` (where a kernel takes it) is a compile choice, not a value: True computes each shared
 intermediate once (:func:`once`), which XLA:CPU needs where it runs without multi-output fusion
-(:func:`redpar._xla.materialise_by_hand` says which); it changes no value nor gradient.  Callers pass
-it explicitly; nothing here reads the environment.
+(``redpar.sim.CompileOptions.materialise`` is that choice for the closed loop); it changes no value
+nor gradient.  Callers pass it explicitly; nothing here reads the environment.
 
 Kernels
 -------
