@@ -12,9 +12,9 @@ import pkgutil
 import sys
 from pathlib import Path
 
-#: Benchmarks run only when named (``python -m benchmarks soak``): the soak and the five-seed baselines
-#: comparison take about ten minutes each.
-ON_REQUEST = frozenset({"soak", "baselines"})
+#: Benchmarks run only when named (``python -m benchmarks soak``): the soak, the five-seed baselines and
+#: the five-seed schedule comparison take about ten minutes or more each.
+ON_REQUEST = frozenset({"soak", "baselines", "schedule"})
 
 
 def available() -> list[str]:

@@ -161,7 +161,7 @@ def _modes(args: argparse.Namespace) -> dict[str, Any]:
                       train_config=cfg)
     a, b = embedding(pb.space)
     th = jnp.asarray(a @ np.asarray(pack(pb.space, pb.reference, 100.0)) + b)
-    xs = (pb.model, pb.train, jnp.asarray(pb.beta_c0), pb.capacity_train)
+    xs = tune_mod._objective_args(pb)
     out: dict[str, Any] = {"n_scenarios": int(pb.train.target.shape[0]), "duration_s": args.duration}
     flat = sim._horizontal(pb.model, pb.train.robot)
     f_plain = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, False, flat)[0]

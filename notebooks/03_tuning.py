@@ -18,15 +18,18 @@
 #
 # The SMC (26) with tanh(β·) has six gains per design (Λ_x, Λ_y, K_x, K_y, β_x, β_y) and the
 # deployed loop a seventh parameter, the velocity estimator's bandwidth f_c.  `redpar.tuning`
-# differentiates the whole 1 kHz closed loop of `redpar.sim` (encoder quantisation with a
-# straight-through derivative, one sample of delay, saturation, RK4 plant with smooth friction)
-# with respect to their logarithms, and optimises a scenario-batch objective with Adam.
+# differentiates the whole 1 kHz closed loop of `redpar.sim` (the encoder's smooth model — the
+# angle plus uniform noise of one count, fixed per scenario —, one sample of delay, saturation,
+# RK4 plant with smooth friction) with respect to their logarithms, and optimises a
+# scenario-batch objective with Adam.  The held-out evaluation runs the exact loop: the rounding
+# encoder at a random phase, stick–slip friction.
 #
 # This notebook runs a **small** problem (few scenarios, short horizons, a handful of steps) so
 # that it executes in about a minute; `redpar tune` runs the full-size default.  Set
 # `REDPAR_TUNING_BUDGET` to change the number of gradient steps.
 
 # %%
+import dataclasses
 import os
 
 import matplotlib.pyplot as plt
@@ -49,9 +52,10 @@ from redpar.tuning import (
     tune,
 )
 from redpar.tuning.baselines import beta_grid
+from redpar.tuning.tuner import DEFAULT_TRAIN_CONFIG
 
 BUDGET = int(os.environ.get("REDPAR_TUNING_BUDGET", "6"))
-train_cfg = sim.SimConfig(duration=0.3, substeps=2, friction="smooth")
+train_cfg = dataclasses.replace(DEFAULT_TRAIN_CONFIG, duration=0.3)  # the training model, shorter
 eval_cfg = sim.SimConfig(duration=1.0, substeps=4, friction="stick_slip")
 # a 0.1 s steady-state window: the last third of the short training horizon
 problem = make_problem(ScenarioSpec(n_train=4, n_heldout=6, seed=0), space="full",
@@ -75,6 +79,16 @@ for k, v in info0["components"].items():
     print(f"  {k:<7} {v:.4g}")
 for name, g in zip(problem.space.names, grad0, strict=True):
     print(f"  d loss / d {name:<14} {g:+.4f}")
+
+# %% [markdown]
+# The training loss is smooth in the gains: along −∇L its own slope, by central differences at
+# steps 1e-3 and 1e-2 in θ, is the gradient's (a ratio of 1).
+
+# %%
+d_unit = -grad0 / np.linalg.norm(grad0)
+for h in (1e-3, 1e-2):
+    slope = (value(theta0 + h * d_unit)[0] - value(theta0 - h * d_unit)[0]) / (2 * h)
+    print(f"step {h:g}: slope / (∇L·d) = {slope / (grad0 @ d_unit):.4f}")
 
 # %% [markdown]
 # ## Gradient descent (Adam, step rejection, early stopping)

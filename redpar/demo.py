@@ -73,7 +73,7 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
     tune = ["tune", "--out", str(out / "tune"), "--seed", str(seed)]
     if budget is not None:
         tune += ["--budget", str(budget)]
-    return _with_identification(out, [
+    return _with_schedule(out, _with_identification(out, [
         Stage("verify", ["verify", "--out", str(out / "verify")], out / "verify"),
         Stage("reproduce", ["reproduce", "--out", str(out / "reproduce")], out / "reproduce"),
         Stage("tune", tune, out / "tune"),
@@ -81,7 +81,7 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
                          "--out", str(out / "controller.json")], out),
         Stage("deploy", ["deploy", "--artifact", str(out / "controller.json"), "--board", "sim",
                          "--duration", f"{duration:g}", "--out", str(out / "deploy")], out / "deploy"),
-    ])
+    ]))
 
 
 def _with_identification(out: Path, stages: list[Stage]) -> list[Stage]:
@@ -93,6 +93,16 @@ def _with_identification(out: Path, stages: list[Stage]) -> list[Stage]:
     k = next(i for i, st in enumerate(stages) if st.name == "tune")
     stages[k].args[1:1] = ["--params", str(out / LAB_TOML)]
     return stages[:k] + [Stage(n, a, d) for n, a, d in demo_stages(out)] + stages[k:]
+
+
+def _with_schedule(out: Path, stages: list[Stage]) -> list[Stage]:
+    """A last stage that tunes gains scheduled over the region on the same scenarios (``tune --space
+    scheduled``, the tuning stage's other options), for the report's comparison and schedule map; the
+    exported controller keeps the constant gains."""
+    tune = next(st for st in stages if st.name == "tune")
+    args = list(tune.args)
+    args[args.index("--out") + 1] = str(out / "tune_scheduled")
+    return [*stages, Stage("tune-scheduled", [*args, "--space", "scheduled"], out / "tune_scheduled")]
 
 
 def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: float = 10.0,
@@ -179,6 +189,7 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
     ver = _read_json(out / "verify" / "report.json")
     rep = _read_json(out / "reproduce" / "reproduce.json")
     tun = _read_json(out / "tune" / "tuned.json")
+    sch = _read_json(out / "tune_scheduled" / "tuned.json")
     dep = _read_json(out / "deploy" / "summary.json")
     checks = ver.get("checks", []) if isinstance(ver.get("checks"), list) else []
     return {
@@ -209,6 +220,15 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
             "paper_sse_m": _get(tun, "heldout.paper.steady_state_error_m"),
             "tuned_sse_m": _get(tun, "heldout.tuned.steady_state_error_m"),
         },
+        "tune_scheduled": {
+            "gains_at_centre": sch.get("gains"),
+            "tuned_loss": _get(sch, "heldout.tuned.loss"),
+            "tuned_sse_m": _get(sch, "heldout.tuned.steady_state_error_m"),
+            "torque_variation_end_median_nm_per_s":
+                _get(sch, "heldout.tuned.torque_variation_end_median_nm_per_s"),
+            "schedule_check_ok": _get(sch, "schedule_check.ok"),
+            "schedule_worst_beta_ratio": _get(sch, "schedule_check.worst_ratio"),
+        },
         "deploy": {
             "ticks": dep.get("ticks"),
             "overruns": dep.get("overruns"),
@@ -222,6 +242,7 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
 
 def _summary_lines(s: dict[str, Any]) -> list[str]:
     v, r, t, d = s["verify"], s["reproduce"], s["tune"], s["deploy"]
+    sc = s.get("tune_scheduled", {})
     gains = t.get("gains") or {}
     lat, comp = d.get("lateness_us") or {}, d.get("compute_us") or {}
     stages = ", ".join(f"{k} {'ok' if x['exit_code'] == 0 else 'FAILED(' + str(x['exit_code']) + ')'}"
@@ -243,6 +264,9 @@ def _summary_lines(s: dict[str, Any]) -> list[str]:
         f"β = {_vec(gains.get('beta'))}  (paper Λ = 7.5, K = 8)",
         f"              held-out loss {_fmt(t['paper_loss'])} → {_fmt(t['tuned_loss'])}; steady-state error"
         f" {_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → {_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}",
+        f" scheduled    held-out loss {_fmt(sc.get('tuned_loss'))}; steady-state error"
+        f" {_fmt(sc.get('tuned_sse_m'), '.3g', 1e3, ' mm')} (constant gains"
+        f" {_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')})",
         f" deploy       {d.get('ticks', 'n/a')} ticks, {d.get('overruns', 'n/a')} overruns; lateness p50/p99"
         f" {_fmt(lat.get('p50'), '.0f')}/{_fmt(lat.get('p99'), '.0f')} µs; compute p50/p99"
         f" {_fmt(comp.get('p50'), '.1f')}/{_fmt(comp.get('p99'), '.1f')} µs;"
@@ -293,6 +317,7 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
               f"{_fmt(t['paper_sse_m'], '.3g', 1e3, ' mm')} → "
               f"{_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}.", "",
               *_figures(out / "tune", out), "",
+              *_schedule_section(out, s), "",
               "## 4. Deploy (simulated board, real time)", "",
               f"{d.get('ticks')} ticks, {d.get('overruns')} overruns, "
               f"safety events {d.get('safety_events')}; "
@@ -303,6 +328,24 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
     from .identify.stages import report_lines
 
     return "\n".join(lines + report_lines(out))
+
+
+def _schedule_section(out: Path, s: dict[str, Any]) -> list[str]:
+    """The report's paragraph on the scheduled gains (the last stage) with the schedule map."""
+    sc, t = s.get("tune_scheduled", {}), s["tune"]
+    if not (out / "tune_scheduled" / "tuned.json").exists():
+        return ["### Scheduled gains", "", "Not tuned (the tune-scheduled stage did not finish)."]
+    ok = sc.get("schedule_check_ok")
+    return ["### Scheduled gains", "",
+            "Λ, K and β per axis as smooth functions of the target (a 4 × 4 cubic B-spline field each, "
+            "`redpar tune --space scheduled`), tuned on the same scenarios: held-out objective "
+            f"{_fmt(sc.get('tuned_loss'))} (constant gains {_fmt(t['tuned_loss'])}); steady-state error "
+            f"{_fmt(sc.get('tuned_sse_m'), '.3g', 1e3, ' mm')} (constant "
+            f"{_fmt(t['tuned_sse_m'], '.3g', 1e3, ' mm')}). The tanh slope stays within the chattering "
+            f"limit on a 5 mm grid of the region: {'yes' if ok else 'no' if ok is not None else 'n/a'} "
+            f"(largest β/β_max {_fmt(sc.get('schedule_worst_beta_ratio'), '.3f')}). The exported controller "
+            "keeps the constant gains. The map, over the certified part of the schedule's domain:", "",
+            *_figures(out / "tune_scheduled", out)]
 
 
 def register(group: click.Group) -> None:

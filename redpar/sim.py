@@ -53,8 +53,10 @@ The loop, tick k (t_k = k·dt)
    θ̂ = h + Δ·round((θ − h)/Δ), Δ = ``DriveParams.rad_per_count`` = 2π/(cpr·N), h =
    ``home_offset`` (the mid-count convention: a counter value n read as h + n·Δ is within ±Δ/2
    of the truth when the counter is zeroed half a count from the edge — deploy must use the same
-   reading).  q̂_k = FK(θ̂) (eqs. (3)–(5)).  Its derivative is straight through the whole
-   chain (FK∘IK = id: the Jacobian of the reading is I), so gradients flow through the feedback.
+   reading); with ``quantizer="uniform"`` θ̂ = θ + Δ·u_k instead (the smooth model, u_k
+   uniform in ±½ count, seeded per scenario).  q̂_k = FK(θ̂) (eqs. (3)–(5)).  Its derivative
+   is straight through the whole chain (FK∘IK = id: the Jacobian of the reading is I), so
+   gradients flow through the feedback.
 2. Estimate the velocity, exactly as deploy does: a first-order low-pass filtered backward
    difference of the measured positions,
        v̂_k = a·v̂_{k−1} + (1 − a)·(q̂_k − q̂_{k−1})/dt,   a = exp(−2π f_c dt),
@@ -118,6 +120,7 @@ __all__ = [
     "DEFAULT_VELOCITY_CUTOFF_HZ",
     "CompileOptions",
     "FRICTION_MODES",
+    "QUANTIZERS",
     "EstimatorState",
     "PlantState",
     "Scenario",
@@ -145,6 +148,9 @@ __all__ = [
 
 #: Friction models of the plant (see the module docstring).
 FRICTION_MODES: tuple[str, ...] = ("smooth", "stick_slip", "none")
+
+#: Encoder models of ``SimConfig.quantizer``: the rounding itself, or its additive uniform-noise model.
+QUANTIZERS: tuple[str, ...] = ("round", "uniform")
 
 #: Default bandwidth of the velocity estimator [Hz].  The raw 1 kHz difference of 1×-quadrature
 #: encoder positions is noisy (one count, ≈ 36 µm at C, per ms is 36 mm/s); 100 Hz removes most
@@ -175,6 +181,8 @@ class Scenario:
       end-effector mass).  Rotor inertia is added by the plant (``plant.robot(robot)``).
     - ``plant``: drives (limits, encoder) and friction.
     - ``velocity_cutoff_hz`` () Hz: bandwidth f_c of the velocity estimator.
+    - ``noise_seed`` (): seeds the encoder-noise realisation of ``SimConfig(quantizer="uniform")``
+      (an integer stored as a float, like every other leaf; unused by the exact quantiser).
     """
 
     target: Any
@@ -183,12 +191,13 @@ class Scenario:
     robot: RobotParams
     plant: PlantParams
     velocity_cutoff_hz: Any
+    noise_seed: Any
 
     @classmethod
     def make(cls, target: Sequence[float] | Array, q0: Sequence[float] | Array,
              qd0: Sequence[float] | Array = (0.0, 0.0), robot: RobotParams | None = None,
              plant: PlantParams | None = None,
-             velocity_cutoff_hz: float = DEFAULT_VELOCITY_CUTOFF_HZ) -> Scenario:
+             velocity_cutoff_hz: float = DEFAULT_VELOCITY_CUTOFF_HZ, noise_seed: int = 0) -> Scenario:
         """A validated scenario (the paper's robot and the default plant unless given).
 
         Raises :class:`InvalidInputError` for wrong shapes or non-finite values, and
@@ -209,10 +218,13 @@ class Scenario:
         fc = float(velocity_cutoff_hz)
         if not (np.isfinite(fc) and fc > 0):
             raise InvalidInputError(f"Scenario.velocity_cutoff_hz must be > 0, got {velocity_cutoff_hz!r}")
+        if not (isinstance(noise_seed, int | np.integer) and 0 <= int(noise_seed) < 2**32):
+            raise InvalidInputError(
+                f"Scenario.noise_seed must be an integer in [0, 2**32), got {noise_seed!r}")
         for name in ("target", "q0"):
             mj.inverse_kinematics(robot, vals[name])  # raises UnreachablePoseError eagerly
         return cls(target=vals["target"], q0=vals["q0"], qd0=vals["qd0"], robot=robot, plant=plant,
-                   velocity_cutoff_hz=jnp.asarray(fc))
+                   velocity_cutoff_hz=jnp.asarray(fc), noise_seed=jnp.asarray(float(noise_seed)))
 
 
 def stack_scenarios(scenarios: Sequence[Scenario]) -> Scenario:
@@ -233,6 +245,17 @@ class SimConfig:
     - ``friction``: "smooth" (differentiable; the default, for tuning), "stick_slip" (for
       evaluation) or "none".
     - ``quantize``: encoder quantisation; ``saturate``: clip torques at ``torque_limit``.
+    - ``quantizer`` (with ``quantize``): "round", the encoder itself (the reading is the nearest
+      count, :func:`measure_position`), or "uniform", its smooth statistical model: the joint
+      angle plus Δ·u_k, u_k ~ U(−½, ½) independent per tick and joint (the quantisation error's
+      classical model, exact in distribution when the angle moves over many counts).  A run's
+      u_k are fixed by the scenario's ``noise_seed`` (common random numbers), so the simulated
+      loss is a smooth, deterministic function of the gains — the training objective's model.
+    - ``gradient_window`` ticks (0: off): truncated back-propagation — the reverse-mode
+      derivative does not flow through the state carried across every ``gradient_window``-th
+      tick (each window's gradient starts from that window's initial state, held fixed).  The
+      values are unchanged; a gradient through a long stretch of a locally unstable loop (a
+      chattering scenario) cannot grow beyond one window's amplification.
     - ``max_speed`` m/s: a task speed above this counts as divergence.
     - ``compile``: how the loop is traced (:class:`CompileOptions`: materialisation, unrolling,
       remat, gravity terms); no effect on values beyond rounding.
@@ -250,11 +273,14 @@ class SimConfig:
     saturate: bool
     max_speed: float
     compile: CompileOptions
+    quantizer: str
+    gradient_window: int
 
     def __init__(self, duration: float = 3.0, dt: float = 1e-3, substeps: int = 4, delay_steps: int = 1,
                  friction: str = "smooth", quantize: bool = True, saturate: bool = True,
                  max_speed: float = 20.0, remat: bool | None = None,
-                 compile: CompileOptions = CompileOptions()) -> None:
+                 compile: CompileOptions = CompileOptions(), quantizer: str = "round",
+                 gradient_window: int = 0) -> None:
         if not isinstance(compile, CompileOptions):
             raise ParameterError(f"SimConfig.compile must be a CompileOptions, got {compile!r}")
         if remat is not None:
@@ -263,7 +289,8 @@ class SimConfig:
             compile = dataclasses.replace(compile, remat=remat)
         for name, value in (("duration", duration), ("dt", dt), ("substeps", substeps),
                             ("delay_steps", delay_steps), ("friction", friction), ("quantize", quantize),
-                            ("saturate", saturate), ("max_speed", max_speed), ("compile", compile)):
+                            ("saturate", saturate), ("max_speed", max_speed), ("compile", compile),
+                            ("quantizer", quantizer), ("gradient_window", gradient_window)):
             object.__setattr__(self, name, value)
         self.__post_init__()
 
@@ -281,6 +308,12 @@ class SimConfig:
             raise ParameterError(f"SimConfig.friction must be one of {FRICTION_MODES}, got {self.friction!r}")
         if not (isinstance(self.max_speed, int | float) and self.max_speed > 0):
             raise ParameterError(f"SimConfig.max_speed must be > 0, got {self.max_speed!r}")
+        if self.quantizer not in QUANTIZERS:
+            raise ParameterError(f"SimConfig.quantizer must be one of {QUANTIZERS}, got {self.quantizer!r}")
+        if not (isinstance(self.gradient_window, int) and not isinstance(self.gradient_window, bool)
+                and self.gradient_window >= 0):
+            raise ParameterError(f"SimConfig.gradient_window must be an integer >= 0 (ticks), "
+                                 f"got {self.gradient_window!r}")
 
     @property
     def remat(self) -> bool:
@@ -391,8 +424,11 @@ def angles_from_counts(drive: DriveParams, counts: Vec3) -> Vec3:
 
 
 def _measure(robot: RobotParams, drive: DriveParams, qx: Array, qy: Array,
-             quantize: bool, split: bool = False) -> tuple[Array, Array]:
+             quantize: bool, split: bool = False, noise: Array | None = None) -> tuple[Array, Array]:
     """:func:`measure_position` in components: IK angles, quantised, then FK.
+
+    ``noise`` (3, *S), in counts: the uniform quantiser model (``SimConfig.quantizer``) reads
+    θ + Δ·noise instead of rounding.
 
     Derivative: the identity (straight through the whole encoder chain, FK∘IK = id), i.e.
     q̂ = q + stop_gradient(FK(θ̂) − q).  Differentiating through atan2, the rounding's
@@ -408,7 +444,10 @@ def _measure(robot: RobotParams, drive: DriveParams, qx: Array, qy: Array,
         g = kn.arm_geometry(robot, (qx, qy), split=split)
         theta = kn.atan2(g.vy, g.vx)
         delta = drive.rad_per_count
-        theta = drive.home_offset + delta * jnp.round((theta - drive.home_offset) / delta)
+        if noise is None:
+            theta = drive.home_offset + delta * jnp.round((theta - drive.home_offset) / delta)
+        else:
+            theta = theta + delta * noise
         return kn.forward_kinematics_entries(robot, theta)
 
     hx, hy = jax.lax.stop_gradient(reading(qx, qy))
@@ -607,6 +646,15 @@ def _valid_state(robot: RobotParams, qx: Array, qy: Array, vx: Array, vy: Array,
     return finite & ok & (svx * svx + svy * svy < max_speed**2)
 
 
+def _encoder_noise(seed: Array, steps: int) -> Array:
+    """u (T, 3, *S) ~ U(−½, ½) counts: the uniform quantiser model's realisation for scenario
+    seeds ``seed`` (*S) (stored as floats), one stream per scenario, independent of the batch."""
+    seed = jnp.asarray(seed)
+    flat = jax.lax.stop_gradient(seed).reshape(-1).astype(jnp.uint32)
+    u = jax.vmap(lambda s: jax.random.uniform(jax.random.key(s), (steps, 3), jnp.float64, -0.5, 0.5))(flat)
+    return jnp.moveaxis(u, 0, -1).reshape(steps, 3, *seed.shape)
+
+
 #: update(ctrl, q̂_x, q̂_y, v̂_x, v̂_y, t_x, t_y) -> (τ (3, *S), ctrl): a controller in components.
 _BatchUpdate = Callable[..., tuple[Array, Any]]
 
@@ -634,18 +682,25 @@ def _loop(update: _BatchUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams
     tx, ty = jnp.asarray(sc.target, jnp.float64)
     a = velocity_filter_coefficient(sc.velocity_cutoff_hz, dt)
 
-    def measure(qx: Array, qy: Array) -> tuple[Array, Array]:
-        return _measure(sc.robot, drive, qx, qy, config.quantize, split)
+    noisy = config.quantize and config.quantizer == "uniform"
+    noise = _encoder_noise(sc.noise_seed, config.steps) if noisy else None
+
+    def measure(qx: Array, qy: Array, k: Array) -> tuple[Array, Array]:
+        return _measure(sc.robot, drive, qx, qy, config.quantize, split, None if noise is None else noise[k])
 
     ok0 = _valid_state(sc.robot, q0[0], q0[1], qd0[0], qd0[1], config.max_speed, split)
-    m0x, m0y = measure(q0[0], q0[1])
+    m0x, m0y = measure(q0[0], q0[1], jnp.asarray(0))
     zero = jnp.zeros_like(m0x)
     init = ((q0[0], q0[1], qd0[0], qd0[1]), (m0x, m0y, zero, zero), ctrl0,
             jnp.zeros((3, *jnp.shape(m0x))), ~ok0, jnp.where(ok0, -1, 0))
 
     def tick(carry: tuple[Any, ...], k: Array) -> tuple[tuple[Any, ...], tuple[Array, ...]]:
+        if config.gradient_window:  # truncated back-propagation: cut the carried state's derivative
+            cut = (k % config.gradient_window) == 0
+            carry = (*jax.tree_util.tree_map(lambda c: jnp.where(cut, jax.lax.stop_gradient(c), c),
+                                             carry[:4]), *carry[4:])
         x, (pmx, pmy, evx, evy), ctrl, tau_prev, diverged, div_tick = carry
-        hx, hy = measure(x[0], x[1])
+        hx, hy = measure(x[0], x[1], k)
         evx, evy = _filter(a, evx, hx, pmx, dt), _filter(a, evy, hy, pmy, dt)
         tau_cmd, ctrl = update(ctrl, hx, hy, evx, evy, tx, ty)
         cmd_ok = jnp.isfinite(tau_cmd[0]) & jnp.isfinite(tau_cmd[1]) & jnp.isfinite(tau_cmd[2])

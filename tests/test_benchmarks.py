@@ -85,3 +85,47 @@ def test_model_benchmark_record_small():
     assert rec["max_relative_difference"] < AGREEMENT  # rounding only (≈1e-13), see test_model_batch
     assert rec["ratio_jax_over_numpy"] == pytest.approx(rec["numpy"]["median_s"] / rec["jax"]["median_s"])
     assert rec["targets"]["ratio_met"] == (rec["ratio_jax_over_numpy"] >= 4.0)
+
+
+def _seed_record(seed: int, reached: dict[str, float | None], slope: float, ratio: float) -> dict:
+    rec: dict = {"seed": seed,
+                 "slope_check": {"reference": {"slope_over_gradient": {"0.001": 1.0, "0.01": slope}}}}
+    for m in ("gradient", "other_gradient", "cma_es", "nm_restarts"):
+        t = reached.get(m)
+        rec[m] = {"to_target": {"evals": None if t is None else 10, "t_s": t}, "gap_pct": 0.0 if t else 2.0,
+                  "compile_s": 1.0, "rejected": 0, "grad_norm_max_over_median": ratio}
+    return rec
+
+
+def test_baselines_summary_counts_medians_and_checks():
+    from benchmarks.bench_baselines import summarise
+
+    seeds = [_seed_record(0, {"gradient": 2.0, "cma_es": 4.0, "nm_restarts": None}, 1.1, 50.0),
+             _seed_record(1, {"gradient": 3.0, "cma_es": 6.0, "nm_restarts": 5.0}, 0.9, 80.0),
+             _seed_record(2, {"gradient": None, "cma_es": 5.0, "nm_restarts": None}, 1.5, 120.0)]
+    s = summarise(seeds)
+    assert s["gradient"]["reached"] == 2 and s["cma_es"]["reached"] == 3
+    assert s["nm_restarts"]["reached"] == 1
+    # a seed not reached counts as +inf: the gradient's median over (2, 3, inf) is 3, NM's inf
+    assert s["gradient"]["median_t_s"] == 3.0 and s["nm_restarts"]["median_t_s"] == float("inf")
+    assert s["gradient_time_over_best_baseline"] == pytest.approx(3.0 / 5.0)
+    assert s["gradient_reached_every_seed"] is False
+    assert s["slope_over_gradient_range"] == [0.9, 1.5] and s["slope_within_20pct"] is False
+    assert s["gradient_norm_max_over_median_worst"] == 120.0 and s["gradient_rejected_total"] == 0
+
+
+def test_schedule_summary_ratios_and_criteria():
+    from benchmarks.bench_schedule import summarise
+
+    def space(sse: float, tv: float, torque: float) -> dict:
+        return {"steady_state_error_m": sse, "loss": 1.0, "torque_variation_end_median_nm_per_s": tv,
+                "torque_variation_end_max_nm_per_s": tv, "max_torque_ratio": torque, "wall_s": 1.0}
+
+    seeds = [{"constant": space(3e-5, 5.0, 0.5), "scheduled": space(1e-5, 4.0, 0.6),
+              "sse_ratio_constant_over_scheduled": 3.0, "loss_ratio_constant_over_scheduled": 1.2},
+             {"constant": space(2e-5, 5.0, 0.5), "scheduled": space(2e-5, 6.0, 1.1),
+              "sse_ratio_constant_over_scheduled": 1.0, "loss_ratio_constant_over_scheduled": 1.0}]
+    s = summarise(seeds)
+    assert s["median"]["sse_ratio_constant_over_scheduled"] == 2.0 and s["sse_target_1_5x_met"] is True
+    assert s["no_more_chattering"] is False and s["within_torque_limits"] is False
+    assert s["scheduled"]["steady_state_error_m"] == pytest.approx(1.5e-5)

@@ -55,8 +55,11 @@ def test_demo_runs_stages_in_order_and_summarises(tmp_path):
                              echo=lines.append)
     assert code == 0
     assert [c[0] for c in calls] == ["verify", "reproduce", "excite", "excite", "identify", "tune", "export",
-                                     "deploy"]
+                                     "deploy", "tune"]
     assert calls[5][-4:] == ["--seed", "3", "--budget", "7"]
+    # the last stage tunes a schedule on the same scenarios and plant, into its own folder
+    assert calls[8] == [*calls[5][:calls[5].index("--out") + 1], str(tmp_path / "out" / "tune_scheduled"),
+                        *calls[5][calls[5].index("--out") + 2:], "--space", "scheduled"]
     # the tuning stage tunes against the identified plant
     assert calls[5][1:3] == ["--params", str(tmp_path / "out" / "identify" / "lab.toml")]
     assert calls[7][calls[7].index("--duration") + 1] == "2"
@@ -64,11 +67,13 @@ def test_demo_runs_stages_in_order_and_summarises(tmp_path):
     assert summary["verify"]["checks_passed"] == 2 and summary["verify"]["checks_total"] == 2
     assert summary["reproduce"]["pd_steady_state_error_m"] == 3.6e-3
     assert summary["tune"]["tuned_loss"] == 0.5
+    assert summary["tune_scheduled"]["tuned_loss"] == 0.5  # the fake tuner's file in tune_scheduled/
     assert summary["deploy"]["ticks"] == 10000
     text = "\n".join(lines)
     assert "3.6 mm" in text and "0.18 mm" in text and "2/2 checks passed" in text
     report = (tmp_path / "out" / "report.md").read_text()
     assert "![map](verify/map.png)" in report
+    assert "### Scheduled gains" in report and "steady-state error 0.1 mm (constant 0.1 mm)" in report
     assert json.loads((tmp_path / "out" / "demo.json").read_text())["tune"]["paper_loss"] == 2.0
 
 
@@ -79,7 +84,7 @@ def test_demo_reports_first_failure_and_carries_on(tmp_path):
     assert code == 1
     # no tuned.json: export falls back to the paper's gains, and deploy still runs
     assert [c[0] for c in calls] == ["verify", "reproduce", "excite", "excite", "identify", "tune", "export",
-                                     "deploy"]
+                                     "deploy", "tune"]
     assert "--gains" not in calls[6]
     assert summary["stages"]["tune"]["exit_code"] == 1
     assert any("FAILED(1)" in line for line in lines)

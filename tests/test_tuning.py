@@ -238,7 +238,8 @@ def test_tune_is_deterministic_and_reports(problem):
     # Adam's first step moves every coordinate by about the learning rate, downhill
     first, second = a.run.history[0], a.run.history[1]
     assert second["loss"] < first["loss"]
-    np.testing.assert_allclose(np.abs(np.subtract(second["theta"], first["theta"])), 0.08, rtol=1e-3)
+    np.testing.assert_allclose(np.abs(np.subtract(second["theta"], first["theta"])), cfg.learning_rate,
+                               rtol=1e-3)
     assert a.run.loss == min(h["loss"] for h in a.run.history)
     ev = evaluate(problem, a.gains, a.cutoff_hz)
     assert ev.loss.shape == (2,) and np.all(np.isfinite(ev.loss))

@@ -36,18 +36,20 @@ MAX_SCENARIOS = 4096
 @click.option(
     "--budget",
     type=int,
-    default=60,
+    default=100,
     show_default=True,
     help="Gradient steps (value-and-gradient evaluations) at most; early stopping may end sooner.",
 )
 @seed_option
 @click.option(
     "--space",
-    type=click.Choice(["full", "axes", "shared"]),
-    default="full",
+    type=click.Choice(["constant", "scheduled", "full", "axes", "shared"]),
+    default="constant",
     show_default=True,
-    help="Tuned parameters: full = Λx, Λy, Kx, Ky, βx, βy and the velocity-filter bandwidth; "
-    "axes = without the bandwidth; shared = one Λ, K, β for both axes.",
+    help="Tuned parameters: constant (= full) = Λx, Λy, Kx, Ky, βx, βy and the velocity-filter "
+    "bandwidth; scheduled = Λ, K, β per axis as smooth functions of the target over the region "
+    "(a 4 × 4 cubic B-spline field each: 96 coefficients) and the bandwidth; axes = constant "
+    "without the bandwidth; shared = one Λ, K, β for both axes.",
 )
 @click.option(
     "--robust",
@@ -74,7 +76,7 @@ MAX_SCENARIOS = 4096
     "line search; --budget counts its evaluations).",
 )
 @click.option(
-    "--lr", type=float, default=0.08, show_default=True, help="Adam's learning rate (log-gain units)."
+    "--lr", type=float, default=0.2, show_default=True, help="Adam's learning rate (log-gain units)."
 )
 @click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar.")
 @params_option
@@ -98,8 +100,9 @@ def tune_command(
 ) -> None:
     """Tune the SMC gains by gradient descent (Adam or L-BFGS) through the closed loop.
 
-    Writes tuned.json (gains and held-out results, paper vs tuned), tuning.json (the run) and
-    loss_curve.png, trajectories.png, heldout_errors.png into --out.  With --params the
+    Writes tuned.json (gains and held-out results, paper vs tuned; with --space scheduled also
+    the schedule), tuning.json (the run) and loss_curve.png, trajectories.png,
+    heldout_errors.png (and schedule_map.png for a schedule) into --out.  With --params the
     scenarios perturb that file's [robot], [drive] and [friction] (e.g. an identified plant)
     instead of the paper's robot and the default plant.
     """
@@ -135,7 +138,7 @@ def tune_command(
     )
     result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress, method=method))
     paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
-    tuned = evaluate(problem, result.gains, result.cutoff_hz)
+    tuned = evaluate(problem, result.gains if result.schedule is None else result.schedule, result.cutoff_hz)
     elapsed = time.perf_counter() - t0
     paths = write_outputs(out, problem, result, paper, tuned, seed, budget, extra={"total_wall_s": elapsed})
     from .report import acceptance
@@ -146,6 +149,7 @@ def tune_command(
             {
                 "gains": {n: getattr(result.gains, n) for n in ("lam", "k", "beta")},
                 "velocity_cutoff_hz": result.cutoff_hz,
+                "space": problem.space.name,
                 "method": method,
                 "heldout": {"paper": paper.summary, "tuned": tuned.summary},
                 "acceptance": acc,
@@ -159,9 +163,10 @@ def tune_command(
         f"redpar tune ({method}): {result.run.n_evals} evaluations ({result.run.stop_reason}), "
         f"{len(result.run.events)} rejected, {elapsed:.1f} s"
     )
+    at = "" if result.schedule is None else " (the schedule at the centre of the targets)"
     click.echo(
         f"  tuned  Λ = {[round(float(v), 3) for v in g.lam]}, K = {[round(float(v), 3) for v in g.k]}, "
-        f"β = {[round(float(v), 2) for v in g.beta]}, f_c = {result.cutoff_hz:.1f} Hz"
+        f"β = {[round(float(v), 2) for v in g.beta]}, f_c = {result.cutoff_hz:.1f} Hz{at}"
     )
     click.echo(
         f"  held-out loss {paper.summary['loss']:.4g} (paper) -> {tuned.summary['loss']:.4g} (tuned), "

@@ -13,6 +13,12 @@ Each scenario draws, independently:
   (0–3× the nominal plant's, by default :class:`~redpar.params.FrictionParams`), rotor inertia J_m
   scaled uniformly in ``rotor_inertia_scale`` (0.7–1.3× the nominal, by default 1e-6 kg·m²),
   encoder resolution drawn from ``encoder_cpr`` (250, 500, 1000 counts per motor turn);
+- the encoder grid's phase (``encoder_phase``): each joint's home offset uniform in one count
+  [0, Δ), as after homing a real rig, where the counter is zeroed wherever the arm happens to
+  be — so a batch averages over where the targets fall between counts instead of every run
+  sharing one grid (drawn from a second stream of the seed, which leaves the other draws as
+  they were); and the seed of the scenario's encoder-noise realisation (``noise_seed``, used by
+  the smooth quantiser model ``SimConfig(quantizer="uniform")``);
 - the true robot: an end-effector mass uniform in ``end_effector_mass`` (0–0.3 kg, added to the nominal
   robot's own, e.g. an identified payload) and every
   link mass (with its inertia) scaled by an independent factor in 1 ± ``link_mass_rel`` (±20 %).
@@ -31,7 +37,8 @@ Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, d
       + w_tv_end· the same over the steady-state window     chattering at rest (a limit cycle) [N·m/s]
       + w_band  · ‖e_band‖                             the stick–slip friction band [m] (below)
       + w_torque· mean_k Σ_i max(|τ_cmd,i| − ρ τ_lim,i, 0)²   torque-limit violation [N²·m²]
-      + w_beta  · Σ_axes max(β_a K_a / C − (1 − margin), 0)²  β beyond the chattering limit
+      + w_beta  · Σ_p Σ_axes max(β_a K_a / C(p) − (1 − margin), 0)²  β beyond the chattering limit
+      + w_spread· Σ_f,a Σ_j (c_f,a,j − c̄_f,a)²        a schedule's spread about its mean (below)
 ‖·‖ is evaluated as √(‖e‖² + (1 nm)²) so that its gradient is finite at e = 0 (it matches
 :func:`redpar.sim.steady_state_error` to 1e-9 m).  ρ = ``torque_margin`` (0.8) starts the torque
 penalty below the limit, so that unseen scenarios keep a reserve.
@@ -56,11 +63,18 @@ product K·β_max is independent of K and falls linearly in Λ:
     K β_max(q, Λ) = C₀(q) · (1 − 1.5 Λ T)         (to 0.2 % for Λ ≤ 100 /s, K = 5.5–8 N)
 
 (``tests/test_tuning.py`` checks it).  :func:`beta_limit_constants` computes C₀ once, outside
-the gradient loop, at every drawn target and on a polar grid covering the target disc, and the
-problem keeps the smallest value: the bound must hold wherever the robot may be sent, not only
-at the training targets.  The penalty keeps β_a K_a ≤ (1 − margin)·C₀(1 − 1.5 Λ_a T) per axis.
+the gradient loop, at every drawn target and on a polar grid covering the target disc (the
+points p): the bound must hold wherever the robot may be sent, not only at the training
+targets.  The penalty keeps β_a(p) K_a(p) ≤ (1 − margin)·C₀(p)(1 − 1.5 Λ_a(p) T) per axis at
+every point, with the gains there — one gain set for constant gains, the schedule's value at p
+for scheduled ones — and sums the squared excess over the points.
 The tuned gains are re-checked with the exact β_max at every held-out target afterwards
 (:func:`redpar.tuning.tuner.evaluate`).
+
+The spread term (:func:`schedule_spread`) is a prior for scheduled gains: the squared deviation
+of each gain's log-multipliers c_f,a,j from their mean over the control points, zero for a
+constant field (and so for the constant spaces), which shrinks a schedule towards constant gains
+where the training targets do not call for variation.
 
 Aggregation over the batch (:func:`aggregate`): ``"mean"``; ``"cvar"`` — the conditional value
 at risk, the mean of the worst ⌈(1 − α)B⌉ scenario losses (α = ``cvar_alpha``, default 0.75),
@@ -83,15 +97,18 @@ from .. import sim
 from .._types import Array
 from ..errors import InvalidInputError
 from ..params import DriveParams, FrictionParams, PlantParams, RobotParams, SMCGains
+from ..schedule_format import FIELDS
 
 __all__ = [
     "AGGREGATES",
     "PARAM_SPACES",
+    "SPACE_ALIASES",
     "LossWeights",
     "ParamSpace",
     "ScenarioSet",
     "ScenarioSpec",
     "aggregate",
+    "batched_gains",
     "beta_limit_constants",
     "beta_penalty",
     "certified_region",
@@ -99,12 +116,19 @@ __all__ = [
     "target_disc_grid",
     "controller_model",
     "embedding",
+    "field_gains",
+    "field_log_gains",
+    "GAIN_BOUNDS",
+    "SCHEDULE_LOG_BOUND",
+    "theta_bounds",
     "friction_band",
     "friction_capacity",
     "loss_components",
     "make_scenarios",
     "pack",
     "param_space",
+    "schedule_spread",
+    "scheduled_space",
     "unpack",
     "weighted_loss",
     "with_cutoff",
@@ -130,6 +154,10 @@ class LossWeights:
     (3e-3, 1e-2, 3e4), (1e-3, 1e-2, 3e4), (1e-3, 3e-3, 1e4)} as the one whose tuned gains met
     the acceptance criteria (``redpar.tuning.report.acceptance``) on held-out scenarios for
     seeds 0 and 1: heavier chattering weights push K down, which widens the stick–slip band.
+    ``spread`` (scheduled gains only) was chosen among {0, 0.1, 1} by the held-out comparison
+    with constant gains (``python -m benchmarks schedule``): without it a schedule fits the
+    training scenarios' random plants at their targets and does worse than constant gains on
+    unseen ones.
     """
 
     track: float = 1.0e3  #: per m·s of integrated tracking error
@@ -144,6 +172,7 @@ class LossWeights:
     beta_margin: float = 0.1  #: keep βK below (1 − margin)·C
     sse_window_s: float = 0.3  #: the steady-state window at the end of the run [s]
     cvar_alpha: float = 0.75  #: CVaR level α of the robust aggregation
+    spread: float = 1.0  #: per unit² of a schedule's spread Σ (c − c̄)² (0 for constant gains)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -170,17 +199,39 @@ class ParamSpace(NamedTuple):
     instead of per-axis values (6).  ``cutoff``: also tune the velocity estimator's bandwidth
     f_c [Hz] (the Scenario leaf ``velocity_cutoff_hz``).  The controller has no null-space
     preload (:func:`redpar.control.smc_controller` uses the minimum-norm distribution), so there
-    is none to tune.
+    is none to tune.  ``schedule_shape`` (n_x, n_y): the scheduled space — θ is the
+    log-multipliers c (3, 2, n_x, n_y) of a :class:`~redpar.tuning.schedule.GainSchedule`
+    around the reference gains, then log f_c; ``None`` for constant gains.
     """
 
     name: str
     names: tuple[str, ...]
     shared: bool
     cutoff: bool
+    schedule_shape: tuple[int, int] | None = None
 
     @property
     def size(self) -> int:
         return len(self.names)
+
+    @property
+    def scheduled(self) -> bool:
+        """True for the scheduled space (gains that vary with the target)."""
+        return self.schedule_shape is not None
+
+    @property
+    def n_basis(self) -> int:
+        """Basis functions per gain and axis of the log-gain field: n_x·n_y, or 1 (constant)."""
+        return 1 if self.schedule_shape is None else int(np.prod(self.schedule_shape))
+
+
+def scheduled_space(shape: tuple[int, int] = (4, 4)) -> ParamSpace:
+    """The scheduled space on (n_x, n_y) ≥ 4 control points per axis: 6·n_x·n_y + 1 parameters."""
+    nx, ny = (int(v) for v in shape)
+    if min(nx, ny) < 4:
+        raise InvalidInputError(f"a cubic B-spline schedule needs >= 4 control points per axis, got {shape}")
+    names = tuple(f"c_{f}_{a}_{i}_{j}" for f in FIELDS for a in "xy" for i in range(nx) for j in range(ny))
+    return ParamSpace("scheduled", (*names, "log_cutoff_hz"), False, True, (nx, ny))
 
 
 PARAM_SPACES: dict[str, ParamSpace] = {
@@ -194,18 +245,28 @@ PARAM_SPACES: dict[str, ParamSpace] = {
         False,
         True,
     ),
+    "scheduled": scheduled_space(),
 }
+
+#: The ``--space`` aliases of ``redpar tune``: "constant" is "full".
+SPACE_ALIASES: dict[str, str] = {"constant": "full"}
 
 
 def param_space(name: str) -> ParamSpace:
-    """The named parameter space: "shared" (3), "axes" (6) or "full" (7, with f_c)."""
+    """The named parameter space: "shared" (3), "axes" (6), "full" (7, with f_c; alias
+    "constant") or "scheduled" (97: a 4 × 4 schedule of Λ, K, β per axis, with f_c)."""
+    name = SPACE_ALIASES.get(name, name)
     if name not in PARAM_SPACES:
-        raise InvalidInputError(f"unknown parameter space {name!r}; choose one of {sorted(PARAM_SPACES)}")
+        raise InvalidInputError(f"unknown parameter space {name!r}; choose one of "
+                                f"{sorted([*PARAM_SPACES, *SPACE_ALIASES])}")
     return PARAM_SPACES[name]
 
 
 def pack(space: ParamSpace, gains: SMCGains, cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ) -> Array:
-    """θ (space.size,) = log of the gains (and f_c) — the optimiser's coordinates."""
+    """θ (space.size,) = log of the gains (and f_c) — the optimiser's coordinates.  For the
+    scheduled space: the constant schedule around the reference (c = 0) and log f_c."""
+    if space.scheduled:
+        return jnp.concatenate([jnp.zeros(space.size - 1), jnp.log(jnp.asarray([float(cutoff_hz)]))])
     lam, k, beta = (np.asarray(getattr(gains, n), dtype=np.float64) for n in ("lam", "k", "beta"))
     if space.shared:
         vals = [lam.mean(), k.mean(), beta.mean()]
@@ -219,7 +280,11 @@ def pack(space: ParamSpace, gains: SMCGains, cutoff_hz: float = sim.DEFAULT_VELO
 def unpack(
     space: ParamSpace, theta: Array, cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ
 ) -> tuple[SMCGains, Array]:
-    """(gains, f_c [Hz]) from θ; traceable.  f_c is ``cutoff_hz`` when the space does not tune it."""
+    """(gains, f_c [Hz]) from θ; traceable.  f_c is ``cutoff_hz`` when the space does not tune it.
+    Constant spaces only: a scheduled θ is a field (:func:`field_gains`)."""
+    if space.scheduled:
+        raise InvalidInputError("unpack: the scheduled space's θ is a gain field; use field_gains or "
+                                "redpar.tuning.tuner.schedule_of")
     x = jnp.exp(theta)
     if space.shared:
         lam, k, beta = (jnp.full((2,), x[i]) for i in range(3))
@@ -229,14 +294,47 @@ def unpack(
     return SMCGains(lam=lam, k=k, beta=beta), fc
 
 
+#: The physical box of the constant gains and f_c the tuners search in (min, max), natural units:
+#: Λ [1/s] up to Λ·T = 0.4 (the sampled loop's surrogate limit 1 − 1.5ΛT keeps 40 % of itself),
+#: K [N], β [s/m], f_c [Hz] up to the Nyquist frequency of the 1 kHz loop.  Wide enough that no
+#: tuned value has come near a bound; narrow enough that a line search never tries a gain
+#: thousands of times the reference, where the loop is violently unstable and the gradient
+#: through 1000 ticks of it overflows.
+GAIN_BOUNDS: dict[str, tuple[float, float]] = {
+    "lam": (0.5, 400.0), "k": (0.1, 50.0), "beta": (0.5, 2000.0), "cutoff_hz": (2.0, 500.0)}
+#: The box of a schedule's log-multipliers c: the gains stay within e^±3 (≈ 20×) of its base.
+SCHEDULE_LOG_BOUND: float = 3.0
+
+
+def theta_bounds(space: ParamSpace) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (space.size,): the box of θ the tuners search (:data:`GAIN_BOUNDS` in log units;
+    ±:data:`SCHEDULE_LOG_BOUND` for a schedule's coefficients)."""
+    if space.scheduled:
+        lo = np.full(space.size, -SCHEDULE_LOG_BOUND)
+        hi = np.full(space.size, SCHEDULE_LOG_BOUND)
+        lo[-1], hi[-1] = (math.log(v) for v in GAIN_BOUNDS["cutoff_hz"])
+        return lo, hi
+    names = ["lam", "k", "beta"] if space.shared else ["lam", "lam", "k", "k", "beta", "beta"]
+    if space.cutoff:
+        names.append("cutoff_hz")
+    lo = np.log([GAIN_BOUNDS[n][0] for n in names])
+    hi = np.log([GAIN_BOUNDS[n][1] for n in names])
+    return lo, hi
+
+
 def embedding(
     space: ParamSpace, cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(A (7, n), b (7,)) with θ_full = A θ + b: ``space``'s coordinates in the full space's.
+    """(A (m, n), b (m,)) with θ_field = A θ + b: ``space``'s coordinates in the field coordinates
+    of the objective (:func:`field_gains`): m = 6·n_basis + 1.
 
-    ``unpack(space, θ) == unpack(full, A θ + b)``; the gradient maps back as Aᵀ∇_full.  The
-    objective is compiled once, for the full space, and serves every space through this.
+    For the constant spaces m = 7, the full space (n_basis = 1): ``unpack(space, θ) ==
+    unpack(full, A θ + b)``; the gradient maps back as Aᵀ∇_full.  The objective is compiled
+    once per n_basis and serves every space through this; the scheduled space is its own field
+    (A = I, b = 0).
     """
+    if space.scheduled:
+        return np.eye(space.size), np.zeros(space.size)
     full = PARAM_SPACES["full"]
     a = np.zeros((full.size, space.size))
     b = np.zeros(full.size)
@@ -250,6 +348,44 @@ def embedding(
     else:
         b[6] = math.log(cutoff_hz)
     return a, b
+
+
+def field_gains(log_offset: Array, basis: Array, theta_field: Array) -> tuple[SMCGains, Array]:
+    """The gains of a log-gain field at n points, and f_c [Hz]; traceable, smooth in θ.
+
+    log g_f,a(p) = log_offset[f, a] + Σ_j basis[p, j] c[f, a, j], f ∈ (Λ, K, β), a ∈ (x, y),
+    with θ_field = (c (3, 2, n_b) raveled, log f_c).  Constant gains: ``basis`` ≡ 1 (n_b = 1),
+    offset 0; a schedule: ``basis`` the tensor B-splines at the points
+    (:func:`redpar.tuning.schedule.tensor_basis`), offset the log of its base gains.
+
+    Args: log_offset (3, 2); basis (n, n_b); theta_field (6·n_b + 1,).
+    Returns: (:class:`~redpar.params.SMCGains` with (n, 2) leaves, f_c ()).
+    """
+    g = jnp.exp(field_log_gains(log_offset, basis, theta_field))
+    return batched_gains(g[:, 0], g[:, 1], g[:, 2]), jnp.exp(theta_field[-1])
+
+
+def batched_gains(lam: Any, k: Any, beta: Any) -> SMCGains:
+    """:class:`~redpar.params.SMCGains` whose leaves carry a leading axis, (n, 2) each: the gains
+    of n points or scenarios (``SMCGains`` itself validates one gain set, so the first is
+    validated and the batch put in its place)."""
+    values = {"lam": lam, "k": k, "beta": beta}
+    one = SMCGains(lam=lam[0], k=k[0], beta=beta[0])
+    return jax.tree_util.tree_map_with_path(lambda path, _: values[path[0].name], one)
+
+
+def schedule_spread(theta_field: Array, n_basis: int) -> Array:
+    """Σ_f,a Σ_j (c_f,a,j − c̄_f,a)² of θ_field's coefficients (c̄ the mean over the n_b basis
+    functions): 0 for constant gains (n_b = 1)."""
+    c = theta_field[:-1].reshape(3, 2, n_basis)
+    return jnp.sum((c - jnp.mean(c, axis=-1, keepdims=True)) ** 2)
+
+
+def field_log_gains(log_offset: Array, basis: Array, theta_field: Array) -> Array:
+    """log g (n, 3, 2) of :func:`field_gains` (Λ, K, β rows; x, y columns)."""
+    nb = basis.shape[-1]
+    c = theta_field[:-1].reshape(3, 2, nb)
+    return log_offset[None] + jnp.einsum("pj,faj->pfa", basis, c)
 
 
 # --------------------------------------------------------------------------- scenarios
@@ -269,6 +405,7 @@ class ScenarioSpec:
     encoder_cpr: tuple[float, ...] = (250.0, 500.0, 1000.0)
     end_effector_mass: tuple[float, float] = (0.0, 0.3)  #: kg
     link_mass_rel: float = 0.2  #: ± relative change of each link's mass and inertia
+    encoder_phase: bool = True  #: random home offsets, uniform in one count per joint
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_train, int) and self.n_train >= 1):
@@ -285,6 +422,9 @@ class ScenarioSpec:
             )
         if not (0 <= self.link_mass_rel < 1):
             raise InvalidInputError(f"ScenarioSpec.link_mass_rel must be in [0, 1), got {self.link_mass_rel}")
+        if not isinstance(self.encoder_phase, bool):
+            raise InvalidInputError(
+                f"ScenarioSpec.encoder_phase must be True or False, got {self.encoder_phase!r}")
         if not self.encoder_cpr or any(c <= 0 for c in self.encoder_cpr):
             raise InvalidInputError(
                 f"ScenarioSpec.encoder_cpr must be positive counts, got {self.encoder_cpr}"
@@ -345,6 +485,7 @@ def make_scenarios(
     plant = PlantParams.default() if plant is None else plant
     region = certified_region(robot) if region is None else region
     rng = np.random.default_rng(spec.seed)
+    rng_enc = np.random.default_rng([spec.seed, 1])  # the encoder's draws: a stream of their own
     centre = np.asarray(robot.base_positions).mean(axis=0)
     base_fr = plant.friction
     base_drive = plant.drive
@@ -360,6 +501,8 @@ def make_scenarios(
             "encoder_cpr",
             "end_effector_mass",
             "link_mass_scale",
+            "home_offset_counts",
+            "noise_seed",
         )
     }
     for _ in range(n):
@@ -389,11 +532,12 @@ def make_scenarios(
             distal_inertia=robot.distal_inertia * ms[1],
             end_effector_mass=robot.end_effector_mass + mee,  # added to the nominal (identified) payload
         )
-        plant = PlantParams(
-            drive=base_drive.replace(rotor_inertia=base_drive.rotor_inertia * js, encoder_cpr=cpr),
-            friction=base_fr.scaled(fs),
-        )
-        scs.append(sim.Scenario.make(target=target, q0=q0, robot=true_robot, plant=plant))
+        phase = rng_enc.uniform(0.0, 1.0, size=3) if spec.encoder_phase else np.zeros(3)
+        seed = int(rng_enc.integers(0, 2**32))
+        drive = base_drive.replace(rotor_inertia=base_drive.rotor_inertia * js, encoder_cpr=cpr)
+        drive = drive.replace(home_offset=np.asarray(base_drive.home_offset) + phase * drive.rad_per_count)
+        plant = PlantParams(drive=drive, friction=base_fr.scaled(fs))
+        scs.append(sim.Scenario.make(target=target, q0=q0, robot=true_robot, plant=plant, noise_seed=seed))
         for k, v in (
             ("target", target),
             ("q0", q0),
@@ -402,6 +546,8 @@ def make_scenarios(
             ("encoder_cpr", cpr),
             ("end_effector_mass", mee),
             ("link_mass_scale", ms),
+            ("home_offset_counts", phase),
+            ("noise_seed", seed),
         ):
             draws[k].append(v)
     return ScenarioSet(
@@ -457,7 +603,8 @@ def chattering_limit(c0: Array, lam: Array, sample_period: float = 1e-3) -> Arra
 
 
 def beta_penalty(gains: SMCGains, c0: Array, margin: float, sample_period: float = 1e-3) -> Array:
-    """Σ_axes max(β_a K_a / (C₀(1 − 1.5 Λ_a T)) − (1 − margin), 0)² (a scalar for a scalar C₀)."""
+    """Σ_axes max(β_a K_a / (C₀(1 − 1.5 Λ_a T)) − (1 − margin), 0)² (a scalar for a scalar C₀;
+    (P,) for the gains at P points, leaves (P, 2), and their constants C₀ (P, 1))."""
     ratio = gains.beta * gains.k / chattering_limit(c0, gains.lam, sample_period)
     return jnp.sum(jnp.maximum(ratio - (1.0 - margin), 0.0) ** 2, axis=-1)
 
@@ -487,10 +634,13 @@ def friction_capacity(scenarios: sim.Scenario) -> np.ndarray:
 def friction_band(gains: SMCGains, capacity: Array) -> Array:
     """‖e_band‖ (B,) [m]: the half-width of the stick band of the law (26) at rest (module doc).
 
-    ``capacity`` (B, 2) [N] from :func:`friction_capacity`.
+    ``capacity`` (B, 2) [N] from :func:`friction_capacity`; the gains' leaves (2,) (one set for
+    the batch) or (B, 2) (each scenario's own).
     """
-    ratio = jnp.minimum(jnp.asarray(capacity) / gains.k[None, :], 1.0 - 1e-3)
-    band = jnp.arctanh(ratio) / (gains.beta * gains.lam)[None, :]
+    k = jnp.atleast_2d(jnp.asarray(gains.k))
+    bl = jnp.atleast_2d(jnp.asarray(gains.beta) * jnp.asarray(gains.lam))
+    ratio = jnp.minimum(jnp.asarray(capacity) / k, 1.0 - 1e-3)
+    band = jnp.arctanh(ratio) / bl
     return jnp.sqrt(jnp.sum(band**2, axis=-1))
 
 

@@ -7,6 +7,11 @@ the figures (loss curve, before/after trajectories, held-out error distribution)
 ``loss``, ``steady_state_error_m``, ``max_torque_ratio``, ``chattering_ok``, ...);
 ``heldout.improvement`` (paper / tuned ratios of the loss and the steady-state error);
 ``acceptance`` (the acceptance criteria, each a bool); ``seed``, ``budget``, ``space``.
+A scheduled tuning (``space`` "scheduled") adds ``schedule`` (the document
+:func:`redpar.tuning.schedule.schedule_to_dict` writes; ``gains`` are then its value at the
+centre of the targets) and ``schedule_check`` (the chattering limit per target over a grid of
+the region, :func:`redpar.tuning.schedule.beta_limit_check`), and a fourth figure,
+``schedule_map.png``.
 """
 
 from __future__ import annotations
@@ -22,9 +27,11 @@ import numpy as np
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from .._cli_common import write_json
+from . import schedule as sched
 from .tuner import Evaluation, TuneResult, TuningProblem
 
-__all__ = ["acceptance", "plot_errors", "plot_loss", "plot_trajectories", "tuned_document", "write_outputs"]
+__all__ = ["acceptance", "plot_errors", "plot_loss", "plot_schedule", "plot_trajectories", "tuned_document",
+           "write_outputs"]
 
 
 
@@ -109,6 +116,23 @@ def tuned_document(
         "seed": int(seed),
         "budget": int(budget),
         "space": problem.space.name,
+        **({} if result.schedule is None else _schedule_sections(problem, result)),
+    }
+
+
+def _schedule_sections(problem: TuningProblem, result: TuneResult) -> dict[str, Any]:
+    """``schedule`` and ``schedule_check`` of a scheduled ``tuned.json``."""
+    assert result.schedule is not None
+    sc = result.schedule
+    grid = sched.region_grid(problem.robot, sc.lo, sc.hi, step=0.005)
+    chk = sched.beta_limit_check(sc, problem.model, grid, reference=problem.reference,
+                                 margin=problem.weights.beta_margin, sample_period=problem.train_config.dt)
+    return {
+        "schedule": sched.schedule_to_dict(sc),
+        "schedule_check": {"ok": chk.ok, "margin": chk.margin, "n_points": int(len(chk.points)),
+                           "grid_step_m": 0.005, "worst_ratio": chk.worst_ratio,
+                           "worst_point_m": chk.worst.tolist(),
+                           "limit": "beta/beta_max <= 1 - margin, beta_max of the tuning objective"},
     }
 
 
@@ -260,4 +284,40 @@ def write_outputs(
         "trajectories": plot_trajectories(paper, tuned, out / "trajectories.png"),
         "heldout_errors": plot_errors(paper, tuned, out / "heldout_errors.png"),
     }
+    if result.schedule is not None:
+        paths["schedule_map"] = plot_schedule(problem, result.schedule, out / "schedule_map.png")
     return paths
+
+
+def plot_schedule(problem: TuningProblem, schedule: sched.GainSchedule, path: Path) -> Path:
+    """The schedule as a map over the certified part of its domain: Λ, K, β (columns) per axis
+    (rows), each relative to the reference gains, with the training targets marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = sched.region_grid(problem.robot, schedule.lo, schedule.hi, step=0.002)
+    g = sched.evaluate_many(schedule, pts)
+    tgt = np.asarray(problem.scenarios.train.target)
+    fig, axes = plt.subplots(2, 3, figsize=(11, 6.5), sharex=True, sharey=True)
+    for j, (name, unit) in enumerate((("Λ", "1/s"), ("K", "N"), ("β", "s/m"))):
+        field = sched.FIELDS[j]
+        ref = np.broadcast_to(np.asarray(getattr(problem.reference, field), float), (2,))
+        for a in range(2):
+            ax = axes[a, j]
+            vals = g[field][:, a]
+            sc = ax.scatter(pts[:, 0] * 1e3, pts[:, 1] * 1e3, c=vals, s=9, marker="s", cmap="viridis")
+            ax.plot(tgt[:, 0] * 1e3, tgt[:, 1] * 1e3, "k.", ms=3)
+            ax.set_title(f"{name}_{'xy'[a]} [{unit}] (reference {ref[a]:.3g})", fontsize=9)
+            ax.set_aspect("equal")
+            fig.colorbar(sc, ax=ax, shrink=0.8)
+            if a == 1:
+                ax.set_xlabel("x [mm]")
+            if j == 0:
+                ax.set_ylabel("y [mm]")
+    fig.suptitle("scheduled gains over the certified region (dots: training targets)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

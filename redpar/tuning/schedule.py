@@ -59,6 +59,7 @@ __all__ = [
     "from_table",
     "region_grid",
     "schedule_to_dict",
+    "tensor_basis",
 ]
 
 #: Control points per axis of :meth:`GainSchedule.constant` (3 · 2 · 4 · 4 = 96 coefficients).
@@ -173,13 +174,25 @@ def default_domain(centre: Any, radius: float) -> tuple[np.ndarray, np.ndarray]:
     return c - r, c + r
 
 
+def tensor_basis(shape: tuple[int, int], lo: Any, hi: Any, points: Any) -> Array:
+    """B_i(u) B_j(v) at each of ``points`` (..., 2) m → (..., n_x·n_y), index i·n_y + j (the
+    row-major order of ``log_scale[f, a]``); (u, v) the points scaled to the box [lo, hi] and
+    clamped to [0, 1]².  Traceable; the log-gain field is this basis times the coefficients
+    (:func:`redpar.tuning.objective.field_gains`)."""
+    nx, ny = (int(v) for v in shape)
+    p = jnp.asarray(points, jnp.float64)
+    flat = p.reshape(-1, 2)
+    lo_a, hi_a = jnp.asarray(lo, jnp.float64).reshape(1, 2), jnp.asarray(hi, jnp.float64).reshape(1, 2)
+    uv = jnp.clip((flat - lo_a) / (hi_a - lo_a), 0.0, 1.0)
+    bu = basis_matrix(nx, uv[:, 0])
+    bv = basis_matrix(ny, uv[:, 1])
+    return (bu[:, :, None] * bv[:, None, :]).reshape((*p.shape[:-1], nx * ny))
+
+
 def _log_field(schedule: GainSchedule, target: Array) -> Array:
     """Σ_ij B_i(u) B_j(v) c_f,a,i,j (3, 2) at one target (2,)."""
-    nx, ny = schedule.log_scale.shape[2], schedule.log_scale.shape[3]
-    uv = jnp.clip((jnp.asarray(target, jnp.float64) - schedule.lo) / (schedule.hi - schedule.lo), 0.0, 1.0)
-    bu = basis_matrix(int(nx), uv[0])
-    bv = basis_matrix(int(ny), uv[1])
-    return jnp.einsum("i,faij,j->fa", bu, schedule.log_scale, bv)
+    b = tensor_basis(schedule.shape, schedule.lo, schedule.hi, target)
+    return jnp.einsum("j,faj->fa", b, schedule.log_scale.reshape(3, 2, -1))
 
 
 def evaluate(schedule: GainSchedule, target: Array) -> SMCGains:

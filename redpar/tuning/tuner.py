@@ -1,22 +1,31 @@
 """Gradient-based tuning of the SMC through the differentiable closed loop (optax).
 
-θ = log of (Λ_x, Λ_y, K_x, K_y, β_x, β_y[, f_c]) (:mod:`redpar.tuning.objective`), optimised on
-the training scenarios with the smooth friction model, then evaluated on the held-out scenarios
-with the stick–slip plant.  Two optimisers (``TuneConfig.method``):
+θ = log of (Λ_x, Λ_y, K_x, K_y, β_x, β_y[, f_c]) (:mod:`redpar.tuning.objective`), or, in the
+scheduled space, the log-multipliers of a :class:`~redpar.tuning.schedule.GainSchedule` and log f_c,
+optimised on the training scenarios with the smooth training model, then evaluated on the
+held-out scenarios with the exact loop.  Two optimisers (``TuneConfig.method``), both in the box
+:func:`redpar.tuning.objective.theta_bounds`:
 
 - ``"adam"`` (the default, :func:`optimise`): ``optax.adam`` with a cosine-decayed step, after
-  global-norm clipping.  Slow near the optimum, but the clipping makes it indifferent to the
-  occasional huge gradient (below);
+  global-norm clipping, projected on the box;
 - ``"lbfgs"`` (:func:`optimise_lbfgs`): L-BFGS-B from ``scipy.optimize`` with the exact gradient
   and its Moré–Thuente line search.  It converges in far fewer evaluations where the loss is
-  smooth, and stalls where it is not.
+  smooth; the training loss is smooth at the scale of 1e-3 in θ but has steps at 1e-2 (where a
+  scenario's behaviour changes qualitatively), which is where its line search stalls.
 
-Where the gradient is unreliable: with encoder quantisation the loss is piecewise constant in
-the gains at the 1e-4 scale, and a scenario whose loop chatters in a limit cycle has an
-exploding reverse-mode derivative (the linearisation along the limit cycle is unstable; norms
-of 1e3 to 1e41 were measured, ``python -m benchmarks.bench_tuning``).  The gradient through
-the straight-through encoder (:func:`redpar.sim.measure_position`) is the derivative of the
-unquantised loop along the quantised trajectory, not of the quantised loss.
+The training model (``DEFAULT_TRAIN_CONFIG``): smooth friction (tanh), the uniform model of the
+encoder (``SimConfig(quantizer="uniform")``: each reading the angle plus uniform noise of one
+count, fixed per scenario by its seed) and the random encoder phase of the scenarios.  With the
+rounding encoder in the loop the loss is piecewise constant in the gains below about 1e-4 and
+the straight-through gradient (:func:`redpar.sim.measure_position`) the derivative of another,
+unquantised loop: its slope along −∇L then disagreed with ∇L by a factor of five, with either
+sign; with the uniform model the two agree (``python -m benchmarks baselines`` measures it).
+
+Where the gradient is unreliable: a scenario whose loop is locally unstable (gains far out of
+the box, or a limit cycle) has an exploding reverse-mode derivative, the linearisation through
+1000 ticks of it growing without bound.  The box keeps the optimisers away from the gains where
+that happens; :func:`make_objective` can also bound each scenario's share of the gradient
+(``scenario_clip``), off by default because it biases the gradient near the optimum.
 
 Differentiation mode (chosen by measurement, ``python -m benchmarks.bench_tuning --modes``):
 reverse mode through the simulator's own batched loop (:func:`redpar.sim.make_batch_simulator`
@@ -65,7 +74,9 @@ import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 from .. import _xla, control, sim
 from ..errors import InvalidInputError, TuningError
 from ..params import PlantParams, RobotParams, SMCGains
+from ..schedule_format import FIELDS
 from . import objective as obj
+from . import schedule as sched
 
 __all__ = [
     "DEFAULT_EVAL_CONFIG",
@@ -82,13 +93,15 @@ __all__ = [
     "METHODS",
     "optimise",
     "optimise_lbfgs",
+    "schedule_of",
     "shard_batch",
     "tune",
 ]
 
-#: Training simulation: smooth friction (differentiable), 1 s (Λ ≥ 5 /s settles well within),
-#: 2 RK4 substeps (h = 0.5 ms keeps the stiff smooth friction, ∂f/∂ω = τ_c/ω₀, stable).
-DEFAULT_TRAIN_CONFIG = sim.SimConfig(duration=1.0, substeps=2, friction="smooth")
+#: Training simulation: smooth friction (differentiable), the uniform model of the encoder (the
+#: training loss smooth in the gains), 1 s (Λ ≥ 5 /s settles well within), 2 RK4 substeps
+#: (h = 0.5 ms keeps the stiff smooth friction, ∂f/∂ω = τ_c/ω₀, stable).
+DEFAULT_TRAIN_CONFIG = sim.SimConfig(duration=1.0, substeps=2, friction="smooth", quantizer="uniform")
 #: Held-out evaluation: the simulator's faithful settings, stick–slip friction, 3 s.
 DEFAULT_EVAL_CONFIG = sim.SimConfig(duration=3.0, substeps=4, friction="stick_slip")
 
@@ -100,11 +113,18 @@ DEFAULT_EVAL_CONFIG = sim.SimConfig(duration=3.0, substeps=4, friction="stick_sl
 class TuningProblem:
     """Everything the objective needs, built by :func:`make_problem`.
 
-    ``train`` is the training batch already placed (sharded) on the devices; ``beta_c0`` [N·s/m]
-    is the chattering-limit constant C₀ (the smallest over the drawn targets and a grid of the
-    target disc, :func:`redpar.tuning.objective.beta_limit_constants`);
+    ``train`` is the training batch already placed (sharded) on the devices; the chattering
+    limit is penalised at ``penalty_points`` (P, 2) m (the drawn targets and a grid of the target
+    disc) with their constants ``penalty_c0`` (P,) N·s/m
+    (:func:`redpar.tuning.objective.beta_limit_constants`), ``beta_c0`` their smallest;
     ``capacity_train``/``capacity_heldout`` (B, 2) N the friction capacities h of the band term;
     ``robot`` and ``plant`` the nominal robot and plant the scenarios perturb.
+
+    The gains are a log-gain field (:func:`redpar.tuning.objective.field_gains`): ``log_offset``
+    (3, 2), and the basis at the training targets ``basis_train`` (B, n_b) and at the penalty
+    points ``basis_penalty`` (P, n_b) — ones for constant gains; for the scheduled space the
+    tensor B-splines over ``domain`` ((lo, hi) (2,) m, the square around the target disc) and
+    the offset the log of the reference gains.
     """
 
     model: RobotParams
@@ -123,6 +143,12 @@ class TuningProblem:
     mesh: Mesh
     robot: RobotParams
     plant: PlantParams
+    penalty_points: np.ndarray
+    penalty_c0: np.ndarray
+    log_offset: np.ndarray
+    basis_train: Any
+    basis_penalty: np.ndarray
+    domain: tuple[np.ndarray, np.ndarray] | None
 
 
 def shard_batch(tree: Any, mesh: Mesh) -> Any:
@@ -182,27 +208,46 @@ def make_problem(
     grid = obj.target_disc_grid(scen.centre, spec.target_radius)
     grid = grid[region_contains(obj.certified_region(robot), grid)]
     pts = np.vstack([scen.draws["target"], grid])
-    c0 = float(np.min(obj.beta_limit_constants(model, reference, pts, sample_period=train_config.dt)))
+    c0_pts = np.asarray(obj.beta_limit_constants(model, reference, pts, sample_period=train_config.dt))
     mesh = Mesh(np.asarray(devs), ("batch",))
     train = shard_batch(scen.train, mesh)
     cap_train = shard_batch(jnp.asarray(obj.friction_capacity(scen.train)), mesh)
+    pspace = obj.param_space(space)
+    train_targets = np.asarray(scen.train.target)
+    if pspace.scheduled:
+        assert pspace.schedule_shape is not None
+        domain = sched.default_domain(scen.centre, spec.target_radius)
+        basis_train = np.asarray(sched.tensor_basis(pspace.schedule_shape, *domain, train_targets))
+        basis_pen = np.asarray(sched.tensor_basis(pspace.schedule_shape, *domain, pts))
+        log_offset = np.log(np.stack([np.broadcast_to(np.asarray(getattr(reference, f), float), (2,))
+                                      for f in FIELDS]))
+    else:
+        domain = None
+        basis_train, basis_pen = np.ones((len(train_targets), 1)), np.ones((len(pts), 1))
+        log_offset = np.zeros((3, 2))
     return TuningProblem(
         model=model,
         scenarios=scen,
         train=train,
-        space=obj.param_space(space),
+        space=pspace,
         weights=weights,
         train_config=train_config,
         eval_config=eval_config,
         aggregate=aggregate,
         reference=reference,
         reference_cutoff_hz=sim.DEFAULT_VELOCITY_CUTOFF_HZ,
-        beta_c0=c0,
+        beta_c0=float(np.min(c0_pts)),
         capacity_train=cap_train,
         capacity_heldout=obj.friction_capacity(scen.heldout),
         mesh=mesh,
         robot=robot,
         plant=plant,
+        penalty_points=pts,
+        penalty_c0=c0_pts,
+        log_offset=log_offset,
+        basis_train=shard_batch(jnp.asarray(basis_train), mesh),
+        basis_penalty=basis_pen,
+        domain=domain,
     )
 
 
@@ -217,20 +262,35 @@ def _objective_fns(
     remat: bool,
     horizontal: bool = False,
 ) -> tuple[Callable[..., Any], Callable[..., Any]]:
-    def loss(
-        theta: jax.Array, model: RobotParams, batch: sim.Scenario, c0: jax.Array, cap: jax.Array
-    ) -> tuple[jax.Array, Any]:
-        gains, fc = obj.unpack(obj.PARAM_SPACES["full"], theta)
-        batch = obj.with_cutoff(batch, fc)
-        run = sim.make_batch_simulator(control.smc_controller, dataclasses.replace(config, remat=remat),
-                                       check=False, gravity=not horizontal)
+    """``(value, value_and_grad)`` of the training loss, jitted (see :func:`make_objective`).
+
+    Both take (θ_field, model, batch, log_offset, basis, basis_pen, c0_pen, cap) — θ in the
+    field coordinates of :func:`redpar.tuning.objective.field_gains` — and the gradient also
+    the per-scenario clipping factor κ (≤ 0: off)."""
+    cfg = dataclasses.replace(config, remat=remat)
+    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True,
+                                   gravity=not horizontal)
+
+    def per_scenario(theta: jax.Array, log_offset: jax.Array, basis: jax.Array) -> jax.Array:
+        """u (B, 7): each scenario's log Λ (2), log K (2), log β (2) and log f_c."""
+        logg = obj.field_log_gains(log_offset, basis, theta)
+        return jnp.concatenate([logg.reshape(-1, 6), jnp.broadcast_to(theta[-1], (logg.shape[0], 1))], axis=1)
+
+    def from_u(u: jax.Array, theta: jax.Array, model: RobotParams, batch: sim.Scenario, basis_pen: jax.Array,
+               log_offset: jax.Array, c0_pen: jax.Array, cap: jax.Array) -> tuple[jax.Array, Any]:
+        g = jnp.exp(u)
+        gains = obj.batched_gains(g[:, 0:2], g[:, 2:4], g[:, 4:6])
+        batch = batch.replace(velocity_cutoff_hz=g[:, 6])
         ro = run(model, gains, batch)
         comp = obj.loss_components(
             ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
         )
-        pen = obj.beta_penalty(gains, c0, weights.beta_margin, config.dt)
+        gains_pen, _ = obj.field_gains(log_offset, basis_pen, theta)  # the gains at the penalty points
+        pen = jnp.sum(obj.beta_penalty(gains_pen, c0_pen[:, None], weights.beta_margin, config.dt))
         comp["beta"] = jnp.broadcast_to(pen, comp["track"].shape)
         comp["band"] = obj.friction_band(gains, cap)
+        spread = obj.schedule_spread(theta, basis_pen.shape[-1])
+        comp["spread"] = jnp.broadcast_to(spread, comp["track"].shape)
         per = obj.weighted_loss(comp, weights)
         value = obj.aggregate(per, how, weights.cvar_alpha)
         aux = {
@@ -239,19 +299,59 @@ def _objective_fns(
         }
         return value, aux
 
-    return jax.jit(loss), jax.jit(jax.value_and_grad(loss, has_aux=True))
+    def loss(theta: jax.Array, model: RobotParams, batch: sim.Scenario, log_offset: jax.Array,
+             basis: jax.Array, basis_pen: jax.Array, c0_pen: jax.Array,
+             cap: jax.Array) -> tuple[jax.Array, Any]:
+        u = per_scenario(theta, log_offset, basis)
+        return from_u(u, theta, model, batch, basis_pen, log_offset, c0_pen, cap)
+
+    def value_and_grad(theta: jax.Array, model: RobotParams, batch: sim.Scenario, log_offset: jax.Array,
+                       basis: jax.Array, basis_pen: jax.Array, c0_pen: jax.Array, cap: jax.Array,
+                       kappa: jax.Array) -> tuple[tuple[jax.Array, Any], jax.Array]:
+        # reverse mode to each scenario's own gains u_b first (one backward pass: they are batched),
+        # then the clipping of the scenarios' contributions, then back to θ through the field
+        u, u_pullback = jax.vjp(lambda th: per_scenario(th, log_offset, basis), theta)
+        value, pullback, aux = jax.vjp(
+            lambda uu, th: from_u(uu, th, model, batch, basis_pen, log_offset, c0_pen, cap), u, theta,
+            has_aux=True)
+        g_u, g_theta = pullback(jnp.ones_like(value))
+        norms = jnp.sqrt(jnp.sum(g_u * g_u, axis=1))
+        finite = jnp.all(jnp.isfinite(g_u), axis=1)
+        cap_b = kappa * jnp.median(jnp.where(finite, norms, 0.0))
+        clip = (kappa > 0) & finite & (norms > cap_b)
+        g_u = jnp.where(clip[:, None], g_u * (cap_b / jnp.where(clip, norms, 1.0))[:, None], g_u)
+        grad = u_pullback(g_u)[0] + g_theta
+        aux = {**aux, "clipped": jnp.sum(clip.astype(jnp.int32)),
+               "scenario_grad_max_over_median": jnp.max(norms) / jnp.maximum(jnp.median(norms), 1e-300)}
+        return (value, aux), grad
+
+    return jax.jit(loss), jax.jit(value_and_grad)
+
+
+def _objective_args(problem: TuningProblem) -> tuple[Any, ...]:
+    """The arguments after θ of the compiled objective (:func:`_objective_fns`) for ``problem``."""
+    return (problem.model, problem.train, jnp.asarray(problem.log_offset), problem.basis_train,
+            jnp.asarray(problem.basis_penalty), jnp.asarray(problem.penalty_c0), problem.capacity_train)
 
 
 def make_objective(
-    problem: TuningProblem, remat: bool = True
+    problem: TuningProblem, remat: bool = True, scenario_clip: float = 0.0
 ) -> tuple[Callable[[Any], tuple[float, dict]], Callable[[Any], tuple[float, np.ndarray, dict]]]:
     """``(value(θ) -> (loss, info), value_and_grad(θ) -> (loss, grad, info))`` on the training batch.
 
+    ``scenario_clip`` κ > 0 bounds each training scenario's share of the gradient: reverse mode
+    runs to every scenario's own gains u_b (log Λ, log K, log β per axis, log f_c) in one pass,
+    and a scenario whose ∂L/∂u_b is longer than κ times the batch median is scaled back to that
+    length before the contributions are mapped to θ (a chattering scenario, whose derivative
+    through a locally unstable loop grows without bound, cannot dominate the step; where no
+    scenario is clipped the gradient is exact).  ``info`` then also counts the ``clipped``
+    scenarios and gives ``scenario_grad_max_over_median``.
+
     Both are jitted once per (weights, training config, aggregation, remat, whether the robots
-    are all horizontal: then the gravity terms are compiled out) — for the full
-    parameter space, which every space maps into (:func:`redpar.tuning.objective.embedding`) —
-    and shared across problems of the same batch shape; ``info`` holds ``diverged`` (count) and
-    the batch-mean loss ``components``.
+    are all horizontal: then the gravity terms are compiled out) and per field size n_b — the
+    constant spaces share the full space's field, which every one maps into
+    (:func:`redpar.tuning.objective.embedding`) — and shared across problems of the same batch
+    shape; ``info`` holds ``diverged`` (count) and the batch-mean loss ``components``.
     """
     # the robots are traced inside the objective: say here whether they are all horizontal
     horizontal = sim._horizontal(problem.model, problem.train.robot)
@@ -262,7 +362,7 @@ def make_objective(
                       "starts, as the redpar command does)", RuntimeWarning, stacklevel=2)
     f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat, horizontal)
     emb_a, emb_b = obj.embedding(problem.space, problem.reference_cutoff_hz)
-    args = (problem.model, problem.train, jnp.asarray(problem.beta_c0), problem.capacity_train)
+    args = _objective_args(problem)
 
     def info_of(aux: Any) -> dict:
         return {
@@ -274,11 +374,31 @@ def make_objective(
         v, aux = f(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args)
         return float(v), info_of(aux)
 
+    kappa = jnp.asarray(float(scenario_clip))
+
     def value_and_grad(theta: Any) -> tuple[float, np.ndarray, dict]:
-        (v, aux), g = fg(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args)
-        return float(v), emb_a.T @ np.asarray(g), info_of(aux)
+        (v, aux), g = fg(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args, kappa)
+        info = info_of(aux)
+        info.update(clipped=int(aux["clipped"]),
+                    scenario_grad_max_over_median=float(aux["scenario_grad_max_over_median"]))
+        return float(v), emb_a.T @ np.asarray(g), info
 
     return value, value_and_grad
+
+
+def schedule_of(problem: TuningProblem, theta: Any) -> tuple[sched.GainSchedule, float]:
+    """(the :class:`~redpar.tuning.schedule.GainSchedule`, f_c [Hz]) of a scheduled θ: the
+    reference gains times exp(the B-spline field of θ's coefficients) over ``problem.domain``."""
+    space = problem.space
+    if not space.scheduled or problem.domain is None:
+        raise InvalidInputError(f"schedule_of: the problem's space {space.name!r} is not scheduled")
+    th = np.asarray(theta, dtype=np.float64)
+    if th.shape != (space.size,):
+        raise InvalidInputError(f"schedule_of: expected θ of shape ({space.size},), got {th.shape}")
+    assert space.schedule_shape is not None
+    c = th[:-1].reshape(3, 2, *space.schedule_shape)
+    return sched.GainSchedule(base=problem.reference, log_scale=c, lo=problem.domain[0],
+                              hi=problem.domain[1]), float(np.exp(th[-1]))
 
 
 # --------------------------------------------------------------------------- the loop
@@ -306,17 +426,19 @@ def optimise(
     theta0: Any,
     *,
     steps: int = 60,
-    learning_rate: float = 0.08,
+    learning_rate: float = 0.2,
     clip_norm: float = 1.0,
     patience: int = 12,
     min_delta: float = 1e-3,
     max_rejections: int = 6,
     progress: bool = True,
     desc: str = "tune",
+    bounds: tuple[Any, Any] | None = None,
 ) -> OptimiseResult:
     """Adam on ``fun(θ) -> (loss, grad, info)`` with step rejection and early stopping (module doc).
 
     The step size decays from ``learning_rate`` to a tenth of it over ``steps`` (cosine).
+    ``bounds`` (lo, hi): the box of θ; each new θ is projected onto it (None: no box).
 
     ``info["diverged"] > 0`` counts as a failed evaluation like a non-finite value or gradient.
     """
@@ -349,6 +471,8 @@ def optimise(
                 break
             updates, new_state = update(jnp.asarray(grad), state, jnp.asarray(theta))
             upd = np.asarray(updates)
+            if bounds is not None:  # projected: the step that lands on the box
+                upd = np.clip(theta + upd, *bounds) - theta
             prev = (theta.copy(), new_state, upd)
             theta = theta + upd
             state = new_state
@@ -438,11 +562,21 @@ def optimise_lbfgs(
     memory: int = 10,
     progress: bool = True,
     desc: str = "tune",
+    bounds: tuple[Any, Any] | None = None,
+    initial_step: float | None = 0.3,
 ) -> OptimiseResult:
-    """L-BFGS on ``fun(θ) -> (loss, grad, info)``: scipy's L-BFGS-B (no bounds), exact gradients.
+    """L-BFGS on ``fun(θ) -> (loss, grad, info)``: scipy's L-BFGS-B, exact gradients.
 
     ``steps`` bounds the evaluations (each one value-and-gradient; the Moré–Thuente line search
-    of L-BFGS-B may spend several per iteration), ``memory`` the stored curvature pairs.
+    of L-BFGS-B may spend several per iteration), ``memory`` the stored curvature pairs,
+    ``bounds`` (lo, hi) the box of θ (:func:`redpar.tuning.objective.theta_bounds`; None: none).
+
+    ``initial_step``: L-BFGS-B starts with the identity as its Hessian model, so its first trial
+    step is the whole gradient −g₀ (projected on the box): with ‖g₀‖ in the hundreds, a leap to
+    the box's corner.  The objective handed to it is therefore scaled by initial_step/‖g₀‖
+    (the minimiser is unchanged), which makes that first step ``initial_step`` long in θ
+    (0.3: a 35 % change of a gain); later steps take their length from the curvature pairs.
+    None: unscaled.
 
     An invalid evaluation (non-finite value or gradient, a diverged training scenario) is
     recorded in ``events`` and never accepted.  The line search is told the point is uphill of
@@ -464,26 +598,32 @@ def optimise_lbfgs(
     run = _Run(theta0, steps, min_delta, max_rejections, progress, desc, "evaluation",
                "the line search shortens its step")
     last = {"theta": run.theta0, "grad": np.zeros_like(run.theta0)}  # the last valid evaluation
+    scale: list[float] = []  # the objective's scale, fixed at the first (valid) evaluation
 
     def counted(th: np.ndarray) -> tuple[float, np.ndarray]:
         if len(run.history) >= steps:
             raise _Stop("budget")
         th = np.asarray(th, dtype=np.float64).copy()
         loss, grad, reason = run.evaluate(fun, th)
+        if not scale:
+            gn = float(np.linalg.norm(grad))
+            scale.append(initial_step / gn if initial_step is not None and gn > 0 else 1.0)
+        sc = scale[0]
         if reason is not None:
             # uphill of the last valid point by more the farther the trial went along its gradient:
             # the line search's interpolation then cuts the step to about a tenth per failure
             rise = max(1.0, abs(run.best_loss)) + 4.0 * abs(float(last["grad"] @ (th - last["theta"])))
-            return run.best_loss + rise, -last["grad"]
+            return sc * (run.best_loss + rise), -sc * last["grad"]
         last.update(theta=th, grad=grad)
         if run.since_best >= patience:
             raise _Stop("early_stopping")
-        return loss, grad
+        return sc * loss, sc * grad
 
     stop_reason = "converged"
     with run:
         try:
-            res = scipy.optimize.minimize(counted, run.theta0, jac=True, method="L-BFGS-B",
+            box = None if bounds is None else scipy.optimize.Bounds(*(np.asarray(b, float) for b in bounds))
+            res = scipy.optimize.minimize(counted, run.theta0, jac=True, method="L-BFGS-B", bounds=box,
                                           options={"maxfun": steps, "maxiter": steps, "maxcor": memory,
                                                    "ftol": 1e-9, "gtol": 1e-7})
             if len(run.history) >= steps or res.status == 1:
@@ -535,40 +675,69 @@ class Evaluation(NamedTuple):
     trajectory: sim.Trajectory
 
 
+def _gains_at(gains: SMCGains | sched.GainSchedule, points: np.ndarray) -> SMCGains:
+    """The gains (leaves (n, 2)) of a constant set or a schedule at ``points`` (n, 2) m."""
+    n = len(points)
+    if isinstance(gains, sched.GainSchedule):
+        values = sched.evaluate_many(gains, points)
+    else:
+        values = {f: np.broadcast_to(np.asarray(getattr(gains, f), float), (n, 2)) for f in FIELDS}
+    return obj.batched_gains(*(np.asarray(values[f]) for f in FIELDS))
+
+
 def evaluate(
     problem: TuningProblem,
-    gains: SMCGains,
+    gains: SMCGains | sched.GainSchedule,
     cutoff_hz: float | None = None,
     which: str = "heldout",
     tv_limit: float = 50.0,
 ) -> Evaluation:
-    """Run ``gains`` on the held-out (or training) scenarios with ``problem.eval_config``.
+    """Run ``gains`` (a constant set, or a :class:`~redpar.tuning.schedule.GainSchedule`: each
+    scenario then runs the schedule's gains at its target) on the held-out (or training)
+    scenarios with ``problem.eval_config``.
 
-    The loss is the training objective's formula (same weights, aggregation and β penalty with
-    the same C₀).  ``summary["chattering_ok"]``: the tanh slopes are within the chattering limit
-    at every target, exactly (:func:`chattering_scale` ≥ 1); ``beta_max`` (B, 2) are the per-axis
-    limits β_a·scale; ``summary["limit_cycle_free"]``: in every scenario the torque variation over
-    the last 0.5 s stays below ``tv_limit`` N·m/s (no chattering once the end point has arrived).
+    The loss is the training objective's formula (same weights, aggregation and β penalty at
+    the same points with the same C₀).  ``summary["chattering_ok"]``: the tanh slopes are within
+    the chattering limit at every target, exactly (:func:`chattering_scale` ≥ 1, with that
+    target's gains); ``beta_max`` (B, 2) are the per-axis limits β_a·scale;
+    ``summary["limit_cycle_free"]``: in every scenario the torque variation over the last 0.5 s
+    stays below ``tv_limit`` N·m/s (no chattering once the end point has arrived).
     """
     if which not in ("heldout", "train"):
         raise InvalidInputError(f"which must be 'heldout' or 'train', got {which!r}")
+    if not isinstance(gains, SMCGains | sched.GainSchedule):
+        raise InvalidInputError(f"gains must be SMCGains or a GainSchedule, got {type(gains).__name__}")
     batch = problem.scenarios.heldout if which == "heldout" else problem.scenarios.train
     cap = problem.capacity_heldout if which == "heldout" else np.asarray(problem.capacity_train)
     fc = problem.reference_cutoff_hz if cutoff_hz is None else float(cutoff_hz)
     batch = obj.with_cutoff(batch, jnp.asarray(fc))
+    targets = np.asarray(batch.target)
+    per_target = _gains_at(gains, targets)
     cfg = problem.eval_config
-    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False)
-    traj = run(problem.model, gains, batch)
+    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True)
+    traj = run(problem.model, per_target, batch)
     w = problem.weights
     comp = obj.loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w, cfg.dt)
-    pen = obj.beta_penalty(gains, jnp.asarray(problem.beta_c0), w.beta_margin, cfg.dt)
+    at_pen = _gains_at(gains, problem.penalty_points)
+    pen = jnp.sum(obj.beta_penalty(at_pen, jnp.asarray(problem.penalty_c0)[:, None], w.beta_margin, cfg.dt))
     comp["beta"] = jnp.broadcast_to(pen, comp["track"].shape)
-    comp["band"] = obj.friction_band(gains, jnp.asarray(cap))
+    comp["band"] = obj.friction_band(per_target, jnp.asarray(cap))
+    spread = 0.0
+    if isinstance(gains, sched.GainSchedule):  # the training term, on the schedule's coefficients
+        c = np.asarray(gains.log_scale, dtype=np.float64).ravel()
+        spread = float(obj.schedule_spread(jnp.append(jnp.asarray(c), 0.0), c.size // 6))
+    comp["spread"] = jnp.full(comp["track"].shape, spread)
     per = np.asarray(obj.weighted_loss(comp, w))
     lim = np.asarray(batch.plant.drive.torque_limit)
     ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
     tv_end = np.asarray(sim.total_variation(traj.tau_cmd, cfg.dt, window_s=0.5))
-    bmax = chattering_scale(problem.model, gains, np.asarray(batch.target))[:, None] * np.asarray(gains.beta)
+    if isinstance(gains, sched.GainSchedule):
+        scale = np.concatenate([chattering_scale(problem.model, SMCGains(
+            lam=per_target.lam[i], k=per_target.k[i], beta=per_target.beta[i]), targets[i:i + 1])
+            for i in range(len(targets))])
+    else:
+        scale = chattering_scale(problem.model, gains, targets)
+    bmax = scale[:, None] * np.asarray(per_target.beta)
     diverged = np.asarray(traj.diverged)
     sse = np.asarray(comp["sse"])
     summary = {
@@ -584,11 +753,11 @@ def evaluate(
         "max_torque_ratio": float(np.max(ratio)),
         "saturated_ticks": int(np.sum(np.asarray(traj.saturation_count))),
         "diverged": int(np.sum(diverged)),
-        "chattering_margin_min": float(np.min(bmax / np.asarray(gains.beta))),
+        "chattering_margin_min": float(np.min(scale)),
         "beta_max_min": [float(v) for v in np.min(bmax, axis=0)],
         "within_torque_limit": bool(np.max(ratio) <= 1.0),
         "torque_variation_end_max_nm_per_s": float(np.max(tv_end)),
-        "chattering_ok": bool(np.all(bmax >= np.asarray(gains.beta))),
+        "chattering_ok": bool(np.all(scale >= 1.0)),
         "limit_cycle_free": bool(np.max(tv_end) <= tv_limit),
         "n_scenarios": int(per.shape[0]),
     }
@@ -639,18 +808,30 @@ class TuneConfig:
     """Settings of :func:`tune`: ``method`` ("adam" or "lbfgs", :data:`METHODS`), ``budget``
     value-and-gradient evaluations, Adam's ``learning_rate`` (in log-gain units per step; L-BFGS
     has none: its line search sets the step), early stopping (``patience``, ``min_delta``),
-    ``max_rejections``, ``remat`` (checkpointed tick), ``progress`` (tqdm bar)."""
+    ``max_rejections``, ``remat`` (checkpointed tick), ``progress`` (tqdm bar) and
+    ``scenario_clip`` κ (:func:`make_objective`; 0, the default: off).
 
-    budget: int = 60
-    learning_rate: float = 0.08
-    patience: int = 12
+    The defaults (Adam, step 0.2 decayed to 0.02, 100 evaluations, patience 30, no clipping) were
+    chosen by measurement on the smooth training objective against the black-box baselines
+    (``python -m benchmarks baselines``; docs/tuning-baselines-and-schedules.md): a smaller step or
+    patience stops short along the loss's long valley (Λ up, β down at nearly constant βΛ), and
+    clipping biases the gradient near the optimum."""
+
+    budget: int = 100
+    learning_rate: float = 0.2
+    patience: int = 30
     min_delta: float = 1e-3
     max_rejections: int = 6
     remat: bool = True
     progress: bool = True
     method: str = "adam"
+    scenario_clip: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.scenario_clip, int | float) and math.isfinite(self.scenario_clip)
+                and self.scenario_clip >= 0):
+            raise InvalidInputError(f"scenario_clip must be a finite number >= 0 (0: off), "
+                                    f"got {self.scenario_clip!r}")
         if not (isinstance(self.budget, int) and self.budget >= 1):
             raise InvalidInputError(f"budget must be an integer >= 1, got {self.budget!r}")
         if self.method not in METHODS:
@@ -660,7 +841,9 @@ class TuneConfig:
 class TuneResult(NamedTuple):
     """Result of :func:`tune`: the tuned ``gains`` and ``cutoff_hz``, the optimiser's
     :class:`OptimiseResult` ``run``, the initial θ, compile time of the first value-and-gradient
-    (``compile_s``), wall time of the whole call (``wall_s``) and the optimiser (``method``)."""
+    (``compile_s``), wall time of the whole call (``wall_s``) and the optimiser (``method``).
+    In the scheduled space ``schedule`` is the tuned :class:`~redpar.tuning.schedule.GainSchedule`
+    and ``gains`` its value at the centre of the target disc."""
 
     gains: SMCGains
     cutoff_hz: float
@@ -670,6 +853,7 @@ class TuneResult(NamedTuple):
     compile_s: float
     wall_s: float
     method: str = "adam"
+    schedule: sched.GainSchedule | None = None
 
 
 def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any = None) -> TuneResult:
@@ -681,7 +865,7 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
     theta0 = np.asarray(theta0, dtype=np.float64)
     if theta0.shape != (problem.space.size,):
         raise InvalidInputError(f"theta0: expected shape ({problem.space.size},), got {theta0.shape}")
-    _, vg = make_objective(problem, remat=config.remat)
+    _, vg = make_objective(problem, remat=config.remat, scenario_clip=config.scenario_clip)
     tc = time.perf_counter()
     first = vg(theta0)  # compiles; reused as the first evaluation
     compile_s = time.perf_counter() - tc
@@ -695,12 +879,20 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
     common = {"steps": config.budget, "patience": config.patience, "min_delta": config.min_delta,
               "max_rejections": config.max_rejections, "progress": config.progress}
     if config.method == "lbfgs":
-        run = optimise_lbfgs(fun, theta0, **common)
+        run = optimise_lbfgs(fun, theta0, bounds=obj.theta_bounds(problem.space), **common)
     else:
-        run = optimise(fun, theta0, learning_rate=config.learning_rate, **common)
-    gains, fc = obj.unpack(problem.space, jnp.asarray(run.theta), problem.reference_cutoff_hz)
-    gains = SMCGains(lam=np.asarray(gains.lam), k=np.asarray(gains.k), beta=np.asarray(gains.beta))
+        run = optimise(fun, theta0, learning_rate=config.learning_rate,
+                       bounds=obj.theta_bounds(problem.space), **common)
+    schedule = None
+    if problem.space.scheduled:
+        schedule, fc = schedule_of(problem, run.theta)
+        at = _gains_at(schedule, np.asarray(problem.scenarios.centre).reshape(1, 2))
+        gains = SMCGains(lam=at.lam[0], k=at.k[0], beta=at.beta[0])
+    else:
+        g, fc_ = obj.unpack(problem.space, jnp.asarray(run.theta), problem.reference_cutoff_hz)
+        gains, fc = SMCGains(lam=np.asarray(g.lam), k=np.asarray(g.k), beta=np.asarray(g.beta)), float(fc_)
     return TuneResult(
+        schedule=schedule,
         gains=gains,
         cutoff_hz=float(fc),
         theta=run.theta,
