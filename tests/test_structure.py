@@ -146,6 +146,7 @@ ALLOWED: dict[str, set[str]] = {
     "redpar._jaxcfg": set(),
     "redpar.params": _BASE,
     "redpar.schedule_format": set(),
+    "redpar.gain_limits": set(),
     # the model: private definitions behind two public faces, model_jax (one pose, matrices, checks)
     # and kernels (components of any shape)
     "redpar._numerics": {"redpar._types", "redpar._jaxcfg"},
@@ -160,7 +161,7 @@ ALLOWED: dict[str, set[str]] = {
                                        "redpar._cli_common"},
     "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
-                                       "redpar.schedule_format"},
+                                       "redpar.schedule_format", "redpar.gain_limits"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {

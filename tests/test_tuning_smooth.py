@@ -305,3 +305,18 @@ def test_schedule_spread_is_zero_for_constant_fields_and_shrinks_a_schedule():
         1.6**2 * (1 - 1 / 16), rel=1e-12)
     # constant gains (one basis function) never spread
     assert float(obj.schedule_spread(jnp.asarray(np.arange(7.0)), 1)) == 0.0
+
+
+def test_lambda_limit_is_the_deploy_envelopes_bound():
+    """The tuner's Λ bound is the artifact envelope's (the same constants, redpar.gain_limits): at
+    f_c = 14.01 Hz the envelope refused Λ above 44.01 /s; above 31.8 Hz the 0.1/T bound (100 /s) rules."""
+    from redpar.deploy import artifact
+    from redpar.gain_limits import LAM_CUTOFF_FRACTION, LAM_T_MAX
+
+    assert (artifact.LAM_CUTOFF_FRACTION, artifact.LAM_T_MAX) == (LAM_CUTOFF_FRACTION, LAM_T_MAX)
+    assert float(obj.lambda_limit(14.01)) == pytest.approx(44.01, abs=0.005)
+    assert float(obj.lambda_limit(200.0)) == pytest.approx(100.0)
+    inside = obj.lambda_penalty(jnp.asarray([40.0, 41.0]), 14.01, 0.05)
+    outside = obj.lambda_penalty(jnp.asarray([44.01, 30.0]), 14.01, 0.05)
+    excess = 44.01 / (0.5 * 2 * np.pi * 14.01) - 0.95  # x beyond 95 % of its bound; y inside
+    assert float(inside) == 0.0 and float(outside) == pytest.approx(excess**2, rel=1e-9)

@@ -104,6 +104,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ArtifactError, InvalidInputError, ParameterError, RedparError
+from ..gain_limits import LAM_CUTOFF_FRACTION, LAM_T_MAX
 from ..params import DriveParams, RobotParams, SMCGains
 from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
 from .estimator import COUNTER_BITS
@@ -165,10 +166,6 @@ BETA_MARGIN: float = 0.1
 BETA_GRID_M: float = 0.02
 #: The torque reserve behind K is evaluated on a grid of this side and along the region's boundary [m].
 FORCE_GRID_M: float = 2.0e-3
-#: Λ·T at most this: the sliding surface's time constant 1/Λ spans at least ten samples.
-LAM_T_MAX: float = 0.1
-#: Λ at most this fraction of the velocity estimator's bandwidth 2π·f_c (≤ 27° of filter lag at Λ).
-LAM_CUTOFF_FRACTION: float = 0.5
 #: The end point moves at most this far between two guard checks at the speed limit [m].
 SPEED_STEP_MAX_M: float = 2.0e-3
 #: Largest closure-residual limit [m]: a slipped encoder may not move the believed pose further unnoticed.

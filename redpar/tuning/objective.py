@@ -39,6 +39,7 @@ Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, d
       + w_torque· mean_k Σ_i max(|τ_cmd,i| − ρ τ_lim,i, 0)²   torque-limit violation [N²·m²]
       + w_beta  · Σ_p Σ_axes max(β_a K_a / C(p) − (1 − margin), 0)²  β beyond the chattering limit
       + w_spread· Σ_f,a Σ_j (c_f,a,j − c̄_f,a)²        a schedule's spread about its mean (below)
+      + w_lam   · Σ_p Σ_axes max(Λ_a(p)/Λ_max(f_c) − (1 − margin), 0)²   Λ beyond the envelope's bound
 ‖·‖ is evaluated as √(‖e‖² + (1 nm)²) so that its gradient is finite at e = 0 (it matches
 :func:`redpar.sim.steady_state_error` to 1e-9 m).  ρ = ``torque_margin`` (0.8) starts the torque
 penalty below the limit, so that unseen scenarios keep a reserve.
@@ -71,6 +72,11 @@ for scheduled ones — and sums the squared excess over the points.
 The tuned gains are re-checked with the exact β_max at every held-out target afterwards
 (:func:`redpar.tuning.tuner.evaluate`).
 
+The Λ term keeps the sliding surface inside the deploy envelope's bound (:func:`lambda_limit`,
+the numbers of :mod:`redpar.gain_limits`): Λ ≤ min(½·2π·f_c, 0.1/T) — the surface is built from
+the filtered velocity, so Λ must stay well below the filter's bandwidth, which the tuner also
+tunes; the tuner makes the bound hard at the end (:func:`redpar.tuning.tuner.tune`).
+
 The spread term (:func:`schedule_spread`) is a prior for scheduled gains: the squared deviation
 of each gain's log-multipliers c_f,a,j from their mean over the control points, zero for a
 constant field (and so for the constant spaces), which shrinks a schedule towards constant gains
@@ -96,6 +102,7 @@ import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 from .. import sim
 from .._types import Array
 from ..errors import InvalidInputError
+from ..gain_limits import LAM_CUTOFF_FRACTION, LAM_T_MAX
 from ..params import DriveParams, FrictionParams, PlantParams, RobotParams, SMCGains
 from ..schedule_format import FIELDS
 
@@ -127,6 +134,8 @@ __all__ = [
     "make_scenarios",
     "pack",
     "param_space",
+    "lambda_limit",
+    "lambda_penalty",
     "schedule_spread",
     "scheduled_space",
     "unpack",
@@ -173,6 +182,8 @@ class LossWeights:
     sse_window_s: float = 0.3  #: the steady-state window at the end of the run [s]
     cvar_alpha: float = 0.75  #: CVaR level α of the robust aggregation
     spread: float = 1.0  #: per unit² of a schedule's spread Σ (c − c̄)² (0 for constant gains)
+    lam_limit: float = 10.0  #: per unit² of relative excess of Λ over the envelope's bound (lambda_limit)
+    lam_margin: float = 0.05  #: keep Λ below (1 − margin) of that bound
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -183,6 +194,8 @@ class LossWeights:
             raise InvalidInputError(f"LossWeights.torque_margin must be in (0, 1], got {self.torque_margin}")
         if not 0 <= self.beta_margin < 1:
             raise InvalidInputError(f"LossWeights.beta_margin must be in [0, 1), got {self.beta_margin}")
+        if not 0 <= self.lam_margin < 1:
+            raise InvalidInputError(f"LossWeights.lam_margin must be in [0, 1), got {self.lam_margin}")
         if not 0 <= self.cvar_alpha < 1:
             raise InvalidInputError(f"LossWeights.cvar_alpha must be in [0, 1), got {self.cvar_alpha}")
         if self.sse_window_s <= 0:
@@ -372,6 +385,19 @@ def batched_gains(lam: Any, k: Any, beta: Any) -> SMCGains:
     values = {"lam": lam, "k": k, "beta": beta}
     one = SMCGains(lam=lam[0], k=k[0], beta=beta[0])
     return jax.tree_util.tree_map_with_path(lambda path, _: values[path[0].name], one)
+
+
+def lambda_limit(cutoff_hz: Array, sample_period: float = 1e-3) -> Array:
+    """Λ_max [1/s] = min(LAM_CUTOFF_FRACTION·2π·f_c, LAM_T_MAX/T): the deploy envelope's bound on Λ
+    (:mod:`redpar.gain_limits`) for the velocity filter's bandwidth f_c [Hz] (any shape)."""
+    fc = jnp.asarray(cutoff_hz, jnp.float64)
+    return jnp.minimum(LAM_CUTOFF_FRACTION * 2.0 * math.pi * fc, LAM_T_MAX / sample_period)
+
+
+def lambda_penalty(lam: Array, cutoff_hz: Array, margin: float, sample_period: float = 1e-3) -> Array:
+    """Σ_axes max(Λ_a/Λ_max(f_c) − (1 − margin), 0)² for Λ (..., 2) and a scalar f_c (→ (...))."""
+    ratio = jnp.asarray(lam) / lambda_limit(cutoff_hz, sample_period)
+    return jnp.sum(jnp.maximum(ratio - (1.0 - margin), 0.0) ** 2, axis=-1)
 
 
 def schedule_spread(theta_field: Array, n_basis: int) -> Array:

@@ -116,6 +116,7 @@ def tuned_document(
         "seed": int(seed),
         "budget": int(budget),
         "space": problem.space.name,
+        "adjustments": list(result.adjustments),
         **({} if result.schedule is None else _schedule_sections(problem, result)),
     }
 

@@ -291,6 +291,9 @@ def _objective_fns(
         comp["band"] = obj.friction_band(gains, cap)
         spread = obj.schedule_spread(theta, basis_pen.shape[-1])
         comp["spread"] = jnp.broadcast_to(spread, comp["track"].shape)
+        lam_pen = jnp.sum(obj.lambda_penalty(gains_pen.lam, jnp.exp(theta[-1]), weights.lam_margin,
+                                             config.dt))
+        comp["lam_limit"] = jnp.broadcast_to(lam_pen, comp["track"].shape)
         per = obj.weighted_loss(comp, weights)
         value = obj.aggregate(per, how, weights.cvar_alpha)
         aux = {
@@ -727,6 +730,8 @@ def evaluate(
         c = np.asarray(gains.log_scale, dtype=np.float64).ravel()
         spread = float(obj.schedule_spread(jnp.append(jnp.asarray(c), 0.0), c.size // 6))
     comp["spread"] = jnp.full(comp["track"].shape, spread)
+    lam_pen = jnp.sum(obj.lambda_penalty(jnp.asarray(at_pen.lam), fc, w.lam_margin, cfg.dt))
+    comp["lam_limit"] = jnp.full(comp["track"].shape, float(lam_pen))
     per = np.asarray(obj.weighted_loss(comp, w))
     lim = np.asarray(batch.plant.drive.torque_limit)
     ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
@@ -799,6 +804,9 @@ def chattering_scale(model: RobotParams, gains: SMCGains, points: Any) -> np.nda
 # --------------------------------------------------------------------------- tune
 
 
+#: :func:`tune` leaves Λ at most this fraction of the envelope's bound (a tuned Λ beyond it is lowered).
+LAM_LIMIT_KEEP: float = 0.99
+
 #: Gradient optimisers of :func:`tune`: "adam" (:func:`optimise`) and "lbfgs" (:func:`optimise_lbfgs`).
 METHODS: tuple[str, ...] = ("adam", "lbfgs")
 
@@ -843,7 +851,9 @@ class TuneResult(NamedTuple):
     :class:`OptimiseResult` ``run``, the initial θ, compile time of the first value-and-gradient
     (``compile_s``), wall time of the whole call (``wall_s``) and the optimiser (``method``).
     In the scheduled space ``schedule`` is the tuned :class:`~redpar.tuning.schedule.GainSchedule`
-    and ``gains`` its value at the centre of the target disc."""
+    and ``gains`` its value at the centre of the target disc.  ``adjustments``: what :func:`tune`
+    changed after the optimiser (Λ lowered into the deploy envelope's bound, which the loss only
+    penalises), one sentence each."""
 
     gains: SMCGains
     cutoff_hz: float
@@ -854,6 +864,7 @@ class TuneResult(NamedTuple):
     wall_s: float
     method: str = "adam"
     schedule: sched.GainSchedule | None = None
+    adjustments: tuple[str, ...] = ()
 
 
 def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any = None) -> TuneResult:
@@ -884,14 +895,34 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         run = optimise(fun, theta0, learning_rate=config.learning_rate,
                        bounds=obj.theta_bounds(problem.space), **common)
     schedule = None
+    fc_tuned = float(np.exp(run.theta[-1])) if problem.space.cutoff else problem.reference_cutoff_hz
+    lam_max = LAM_LIMIT_KEEP * float(obj.lambda_limit(fc_tuned, problem.train_config.dt))
+    adjustments: list[str] = []
     if problem.space.scheduled:
         schedule, fc = schedule_of(problem, run.theta)
+        # the envelope's Λ bound made hard: the Λ field lowered (a constant log shift per axis) until its
+        # largest value over a 5 mm grid of the region is inside it
+        pts = sched.region_grid(problem.robot, schedule.lo, schedule.hi, step=0.005)
+        top = np.max(sched.evaluate_many(schedule, pts)["lam"], axis=0)
+        if np.any(top > lam_max):
+            c = np.asarray(schedule.log_scale).copy()
+            c[0] -= np.log(np.maximum(top / lam_max, 1.0))[:, None, None]
+            schedule = schedule.with_log_scale(c)
+            factors = np.round(np.maximum(top / lam_max, 1.0), 4).tolist()
+            adjustments.append(f"Λ field lowered by the factors {factors} to {LAM_LIMIT_KEEP:g} of the "
+                               f"envelope's bound {lam_max / LAM_LIMIT_KEEP:.4g} 1/s")
         at = _gains_at(schedule, np.asarray(problem.scenarios.centre).reshape(1, 2))
         gains = SMCGains(lam=at.lam[0], k=at.k[0], beta=at.beta[0])
     else:
         g, fc_ = obj.unpack(problem.space, jnp.asarray(run.theta), problem.reference_cutoff_hz)
         gains, fc = SMCGains(lam=np.asarray(g.lam), k=np.asarray(g.k), beta=np.asarray(g.beta)), float(fc_)
+        if np.any(np.asarray(gains.lam) > lam_max):  # the envelope's Λ bound made hard
+            adjustments.append(f"Λ = {np.round(np.asarray(gains.lam), 3).tolist()} 1/s lowered to "
+                               f"{LAM_LIMIT_KEEP:g} of the envelope's bound "
+                               f"{lam_max / LAM_LIMIT_KEEP:.4g} 1/s")
+            gains = gains.replace(lam=np.minimum(np.asarray(gains.lam), lam_max))
     return TuneResult(
+        adjustments=tuple(adjustments),
         schedule=schedule,
         gains=gains,
         cutoff_hz=float(fc),
