@@ -130,6 +130,7 @@ __all__ = [
     "theta_bounds",
     "friction_band",
     "friction_capacity",
+    "gain_terms",
     "loss_components",
     "make_scenarios",
     "pack",
@@ -704,6 +705,32 @@ def loss_components(
         / (max(n_tv - 1, 1) * dt),
         "torque": jnp.mean(jnp.sum(excess**2, axis=-1), axis=-1),
     }
+
+
+def gain_terms(
+    gains: SMCGains,
+    gains_at_points: SMCGains,
+    c0_points: Array,
+    capacity: Array,
+    cutoff_hz: Array,
+    spread: Array,
+    weights: LossWeights,
+    dt: float,
+) -> dict[str, Array]:
+    """The terms of the per-scenario loss that depend on the gains and the scenarios only (no run):
+    ``beta`` (:func:`beta_penalty` summed over the penalty points), ``band`` (:func:`friction_band`),
+    ``spread`` (a schedule's, :func:`schedule_spread`, given) and ``lam_limit``
+    (:func:`lambda_penalty` summed over the points), each (B,).
+
+    Args: gains — each scenario's, leaves (B, 2); gains_at_points — at the P penalty points, leaves
+    (P, 2); c0_points (P,) N·s/m; capacity (B, 2) N; cutoff_hz () Hz; spread ().
+    """
+    b = jnp.shape(jnp.asarray(capacity))[0]
+    beta = jnp.sum(beta_penalty(gains_at_points, jnp.asarray(c0_points)[:, None], weights.beta_margin, dt))
+    lam = jnp.sum(lambda_penalty(jnp.asarray(gains_at_points.lam), cutoff_hz, weights.lam_margin, dt))
+    return {"beta": jnp.broadcast_to(beta, (b,)), "band": friction_band(gains, capacity),
+            "spread": jnp.broadcast_to(jnp.asarray(spread, jnp.float64), (b,)),
+            "lam_limit": jnp.broadcast_to(lam, (b,))}
 
 
 def weighted_loss(comp: dict[str, Array], weights: LossWeights) -> Array:

@@ -285,15 +285,9 @@ def _objective_fns(
         comp = obj.loss_components(
             ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
         )
-        gains_pen, _ = obj.field_gains(log_offset, basis_pen, theta)  # the gains at the penalty points
-        pen = jnp.sum(obj.beta_penalty(gains_pen, c0_pen[:, None], weights.beta_margin, config.dt))
-        comp["beta"] = jnp.broadcast_to(pen, comp["track"].shape)
-        comp["band"] = obj.friction_band(gains, cap)
-        spread = obj.schedule_spread(theta, basis_pen.shape[-1])
-        comp["spread"] = jnp.broadcast_to(spread, comp["track"].shape)
-        lam_pen = jnp.sum(obj.lambda_penalty(gains_pen.lam, jnp.exp(theta[-1]), weights.lam_margin,
-                                             config.dt))
-        comp["lam_limit"] = jnp.broadcast_to(lam_pen, comp["track"].shape)
+        gains_pen, fc = obj.field_gains(log_offset, basis_pen, theta)  # the gains at the penalty points
+        comp.update(obj.gain_terms(gains, gains_pen, c0_pen, cap, fc,
+                                   obj.schedule_spread(theta, basis_pen.shape[-1]), weights, config.dt))
         per = obj.weighted_loss(comp, weights)
         value = obj.aggregate(per, how, weights.cvar_alpha)
         aux = {
@@ -721,17 +715,12 @@ def evaluate(
     traj = run(problem.model, per_target, batch)
     w = problem.weights
     comp = obj.loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w, cfg.dt)
-    at_pen = _gains_at(gains, problem.penalty_points)
-    pen = jnp.sum(obj.beta_penalty(at_pen, jnp.asarray(problem.penalty_c0)[:, None], w.beta_margin, cfg.dt))
-    comp["beta"] = jnp.broadcast_to(pen, comp["track"].shape)
-    comp["band"] = obj.friction_band(per_target, jnp.asarray(cap))
-    spread = 0.0
+    spread = jnp.asarray(0.0)
     if isinstance(gains, sched.GainSchedule):  # the training term, on the schedule's coefficients
-        c = np.asarray(gains.log_scale, dtype=np.float64).ravel()
-        spread = float(obj.schedule_spread(jnp.append(jnp.asarray(c), 0.0), c.size // 6))
-    comp["spread"] = jnp.full(comp["track"].shape, spread)
-    lam_pen = jnp.sum(obj.lambda_penalty(jnp.asarray(at_pen.lam), fc, w.lam_margin, cfg.dt))
-    comp["lam_limit"] = jnp.full(comp["track"].shape, float(lam_pen))
+        c = jnp.asarray(np.asarray(gains.log_scale, dtype=np.float64).ravel())
+        spread = obj.schedule_spread(jnp.append(c, 0.0), c.size // 6)
+    comp.update(obj.gain_terms(per_target, _gains_at(gains, problem.penalty_points), problem.penalty_c0,
+                               jnp.asarray(cap), jnp.asarray(fc), spread, w, cfg.dt))
     per = np.asarray(obj.weighted_loss(comp, w))
     lim = np.asarray(batch.plant.drive.torque_limit)
     ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
