@@ -26,8 +26,8 @@ def test_beta_max_at_paper_target_matches_the_boundary_layer_estimate():
     direction.  The exact loop (with the Λ terms) lands within 2 % of these estimates."""
     m = _m_min(P, TARGET)
     est_delay, est_none = m / (8.0 * T), 2.0 * m / (8.0 * T)
-    b1 = linear.beta_max(P, G, TARGET)
-    b0 = linear.beta_max(P, G, TARGET, delay_samples=0)
+    b1 = linear.beta_max(P, G, TARGET, delay_samples=1)
+    b0 = linear.beta_max(P, G, TARGET)  # the default: no delay
     assert b1 == pytest.approx(est_delay, rel=0.02)
     assert b0 == pytest.approx(est_none, rel=0.02)
     assert 30.0 < b1 < 32.0 and 61.5 < b0 < 63.5  # 31.0 and 62.5 (module docstring)
@@ -42,14 +42,14 @@ def test_beta_max_at_paper_target_matches_the_boundary_layer_estimate():
 
 
 def test_beta_max_scales_with_plant_inertia_and_gain():
-    b = linear.beta_max(P, G, TARGET)
+    b = linear.beta_max(P, G, TARGET, delay_samples=1)
     heavy = PlantParams.default().robot(P)  # rotor inertia N²J_m at the joints
-    bh = linear.beta_max(P, G, TARGET, plant=heavy)
+    bh = linear.beta_max(P, G, TARGET, plant=heavy, delay_samples=1)
     ratio = _m_min(heavy, TARGET) / _m_min(P, TARGET)
     assert bh > b
     assert bh / b == pytest.approx(ratio, rel=0.05)
     # β_max ∝ 1/K (a = KβT/m̂)
-    assert linear.beta_max(P, G.replace(k=16.0), TARGET) == pytest.approx(b / 2, rel=0.02)
+    assert linear.beta_max(P, G.replace(k=16.0), TARGET, delay_samples=1) == pytest.approx(b / 2, rel=0.02)
 
 
 def test_linearisation_matches_closed_form():
@@ -85,13 +85,14 @@ def test_closed_form_linearisation_equals_autodiff_of_the_laws():
 def test_python_control_poles_match_the_state_matrix():
     lm1 = linear.linearise_loop(P, G, np.array([TARGET]))
     lm = linear.LoopMatrices(*(np.asarray(f)[0] for f in lm1))
-    for d in (0, 1, 2):
-        closed, _ = linear.discrete_loop(lm, 20.0, T, d)
-        import control
+    import control
 
+    ad, bd = linear._discretise(lm.a, lm.b, T)
+    for d, fc in ((0, None), (1, None), (2, None), (0, 100.0), (1, 30.0)):
+        closed, _ = linear.discrete_loop(lm, 20.0, T, d, velocity_cutoff_hz=fc)
         poles = np.sort_complex(np.asarray(control.poles(closed)))
-        ad, bd = linear._discretise(lm.a, lm.b, T)
-        mine = np.sort_complex(np.linalg.eigvals(linear.closed_loop_matrix(ad, bd, lm.g0 + 20.0 * lm.g1, d)))
+        est = None if fc is None else (linear.filter_coefficient(fc, T), T)
+        mine = np.sort_complex(np.linalg.eigvals(linear.closed_loop_matrix(ad, bd, lm.g0 + 20.0 * lm.g1, d, est)))
         np.testing.assert_allclose(poles, mine, atol=1e-9)
 
 
@@ -104,18 +105,19 @@ def test_pd_loop_at_paper_gains_is_stable_with_margins():
 
 
 def test_smc_inside_limit_has_positive_margins():
-    a = linear.analyse_loop(P, G.replace(beta=20.0), TARGET)
+    a = linear.analyse_loop(P, G.replace(beta=20.0), TARGET, delay_samples=1)
     assert a.stable
     assert np.all(a.gain_margin > 1.0) and np.all(a.phase_margin > 0.0)
-    unstable = linear.analyse_loop(P, G.replace(beta=40.0), TARGET)  # SMCGains' default β
-    assert not unstable.stable
+    # SMCGains' default β = 40 is beyond the one-sample-delay limit (31) but inside the no-delay one (62.5)
+    assert not linear.analyse_loop(P, G.replace(beta=40.0), TARGET, delay_samples=1).stable
+    assert linear.analyse_loop(P, G.replace(beta=40.0), TARGET).stable
 
 
 def test_beta_max_map_agrees_with_pointwise():
     pts = np.array([TARGET, (0.205, 0.118), (0.15, 0.1)])
-    bm = linear.beta_max_map(P, G, pts)
+    bm = linear.beta_max_map(P, G, pts, delay_samples=1)
     for q, b in zip(pts, bm, strict=True):
-        assert b == pytest.approx(linear.beta_max(P, G, q), rel=1e-6)
+        assert b == pytest.approx(linear.beta_max(P, G, q, delay_samples=1), rel=1e-6)
         assert b == pytest.approx(_m_min(P, q) / (8.0 * T), rel=0.03)
 
 
@@ -134,3 +136,37 @@ def test_bad_inputs_raise_typed_errors():
         linear.beta_max(P, G, TARGET, viscous=-1.0)
     with pytest.raises(InvalidInputError):
         linear.linearise_loop(P, G, np.array([TARGET]), method="guess")
+
+
+def _estimator_loop_by_hand(beta, m_c, ad, bd, lam, k, a_f, dt):
+    """An independent writing of the sampled boundary-layer SMC loop on the filtered difference (no delay):
+    state (e, q̇, q̂_{k−1}, v̂_{k−1}); v̂_k = a v̂_{k−1} + (1 − a)(e_k − e_{k−1})/dt; F_k = −M̂_cΛv̂_k −
+    Kβ(Λe_k + v̂_k) (the law (26) linearised at rest without gravity)."""
+    i2, z2 = np.eye(2), np.zeros((2, 2))
+    lam_m, kb = np.diag(lam), np.diag(k * beta)
+    vx = np.hstack([(1 - a_f) / dt * i2, z2])  # v̂_k's dependence on x_k
+    vqp, vv = -(1 - a_f) / dt * i2, a_f * i2  # … on q_{k−1} and v̂_{k−1}
+    g = -(m_c @ lam_m + kb)
+    fx = g @ vx + np.hstack([-kb @ lam_m, z2])
+    xn = np.hstack([ad + bd @ fx, bd @ (g @ vqp), bd @ (g @ vv)])
+    return np.vstack([xn, np.hstack([i2, z2, z2, z2]), np.hstack([vx, vqp, vv])])
+
+
+def test_estimator_loop_equals_an_independent_writing():
+    """The law on the filtered difference (``velocity_cutoff_hz``): the closed-loop matrix equals the loop
+    written out by hand state by state, so its spectrum does too; the estimator's lag lowers β_max below
+    the true-velocity limit."""
+    heavy = PlantParams.default().robot(P)
+    lm1 = linear.linearise_loop(heavy, G, np.array([TARGET]), plant=heavy)
+    lm = linear.LoopMatrices(*(np.asarray(f)[0] for f in lm1))
+    ad, bd = linear._discretise(lm.a, lm.b, T)
+    m_c = np.asarray(mj.mass_matrix_task(heavy, np.asarray(TARGET)))
+    a_f = linear.filter_coefficient(100.0, T)
+    for beta in (10.0, 60.0, 90.0):
+        mine = linear.closed_loop_matrix(ad, bd, lm.g0 + beta * lm.g1, 0, (a_f, T))
+        ref = _estimator_loop_by_hand(beta, m_c, ad, bd, np.full(2, 7.5), np.full(2, 8.0), a_f, T)
+        np.testing.assert_allclose(mine, ref, rtol=1e-12, atol=1e-9)
+    with_est = linear.beta_max(heavy, G, TARGET, plant=heavy, velocity_cutoff_hz=100.0)
+    true_vel = linear.beta_max(heavy, G, TARGET, plant=heavy)
+    assert with_est < true_vel  # the filter's lag costs stability margin: 77.4 vs 79.3 s/m
+    assert with_est == pytest.approx(77.35, rel=2e-3) and true_vel == pytest.approx(79.28, rel=2e-3)

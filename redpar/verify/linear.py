@@ -17,18 +17,26 @@ The loop at a pose q₀ (the target, so that (q₀, q̇ = 0) is the equilibrium)
   and of :func:`redpar.control.smc_force` / :func:`~redpar.control.pd_force` themselves
   (``method="autodiff"``); the tests check that the two agree, so the closed form cannot drift
   from the implemented laws unnoticed.
+- **Velocity**: the controller sees the true velocity q̇ (``velocity_cutoff_hz=None``) or, as
+  the deploy tick and :mod:`redpar.sim` do, the first-order filtered backward difference of the
+  sampled positions, v̂_k = a v̂_{k−1} + (1 − a)(q_k − q_{k−1})/T, a = exp(−2π f_c T)
+  (``velocity_cutoff_hz=f_c``): every q̇ of the linearised law is then v̂, and the estimator's
+  state (q_{k−1}, v̂_{k−1}) is part of the loop's.
 - **Sampling**: zero-order hold at period T (1 ms) and ``delay_samples`` samples of computation
   delay: the force computed from the state sampled at t_k is applied on [t_{k+d}, t_{k+d+1}).
+  The default is no delay (the deploy tick writes the DAC in the tick it reads the encoders);
+  other delays are an option for analysis.
 
 Stability is the spectral radius of the closed-loop discrete matrix being < 1.
 
 The chattering limit β_max (:func:`beta_max`): inside the boundary layer M̂ṡ ≈ −Kβs, so the
 sampled s-dynamics are s⁺ = s − a s (no delay, stable for a = KβT/m̂ < 2) or
 s⁺ = s − a s⁻ (one sample of delay, z² − z + a = 0, stable for a < 1), m̂ the smallest eigenvalue
-of M̂.  With the paper's gains (K = 8 N, Λ = 7.5 /s) and model at (0.3, 0.1) m, where
-λ_min(M̂) = 0.251 kg, the exact computation gives **β_max ≈ 31 s/m with one sample of delay and
-≈ 62.5 s/m without** (the "≈ 60" of the rough estimate in docs/model.md §6 is the delay-free value).  The
-default here is one sample of delay; both are reported by ``redpar verify``.
+of M̂.  With the paper's gains (K = 8 N, Λ = 7.5 /s) and bare model at (0.3, 0.1) m, where
+λ_min(M̂) = 0.251 kg, the exact computation gives ≈ 62.5 s/m without delay and the true velocity
+(≈ 31 with one sample of delay).  This module is the engine; the β limit every command reports
+(its assumptions fixed: no delay, the tick's estimator, the plant the controller's own model,
+the least over a grid of the region) is :func:`redpar.envelope.beta_limit`.
 
 β_max is found per pose by a logarithmic sweep of β from ``beta_lo`` up to the first unstable
 value, then bisection to relative tolerance ``rtol``: it is the supremum of the β for which the
@@ -69,7 +77,11 @@ __all__ = [
     "beta_max_map",
     "closed_loop_matrix",
     "discrete_loop",
+    "discretised_loop",
+    "filter_coefficient",
     "linearise_loop",
+    "spectral_radius",
+    "stability_limit",
 ]
 
 #: The paper's sampling period (1 kHz), s.
@@ -256,25 +268,76 @@ def _discretise(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.
     return e[..., :n, :n], e[..., :n, n:]
 
 
-def closed_loop_matrix(ad: np.ndarray, bd: np.ndarray, gain: np.ndarray, delay_samples: int) -> np.ndarray:
-    """The sampled closed loop's state matrix, (…, 4 + 2d, 4 + 2d).
+def filter_coefficient(velocity_cutoff_hz: float, sample_period: float) -> float:
+    """a = exp(−2π f_c T) of the velocity estimator v̂_k = a v̂_{k−1} + (1 − a)(q_k − q_{k−1})/T (the
+    estimator of :mod:`redpar.sim` and the deploy tick)."""
+    fc, t = float(velocity_cutoff_hz), float(sample_period)
+    if not (np.isfinite(fc) and fc > 0):
+        raise InvalidInputError(f"velocity_cutoff_hz must be > 0 Hz, got {velocity_cutoff_hz!r}")
+    return float(np.exp(-2.0 * np.pi * fc * t))
 
-    x_{k+1} = A_d x_k + B_d u_k with u_k = G x_{k−d} (d = ``delay_samples``): the delay line
-    (u_{k}, …, u_{k+d−1}) is part of the state, and u_{k+d} = G x_k.
+
+def _controller(gain: np.ndarray, estimator: tuple[float, float] | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The sampled controller as (A_c, B_c, C_c, D_c): ξ⁺ = A_c ξ + B_c x, F = C_c ξ + D_c x, x = (e, q̇).
+
+    True velocity (``estimator`` None): no state, D_c = G.  With the filtered difference
+    (``estimator`` = (a, T)): ξ_k = (q_{k−1}, v̂_{k−1}) and, G = [G_e | G_v],
+    F_k = G_e e_k + G_v v̂_k = [G_e + cG_v, 0] x_k − cG_v q_{k−1} + aG_v v̂_{k−1}, c = (1 − a)/T.
+    """
+    batch = gain.shape[:-2]
+    if estimator is None:
+        return (np.zeros(batch + (0, 0)), np.zeros(batch + (0, 4)), np.zeros(batch + (2, 0)), gain)
+    a, t = estimator
+    c = (1.0 - a) / t
+    ge, gv = gain[..., :, :2], gain[..., :, 2:]
+    eye = np.eye(2)
+    ac = np.zeros(batch + (4, 4))
+    ac[..., 2:, :2] = -c * eye
+    ac[..., 2:, 2:] = a * eye
+    bc = np.zeros(batch + (4, 4))
+    bc[..., :2, :2] = eye
+    bc[..., 2:, :2] = c * eye
+    cc = np.concatenate([-c * gv, a * gv], axis=-1)
+    dc = np.concatenate([ge + c * gv, np.zeros(batch + (2, 2))], axis=-1)
+    return ac, bc, cc, dc
+
+
+def closed_loop_matrix(ad: np.ndarray, bd: np.ndarray, gain: np.ndarray, delay_samples: int = 0,
+                       estimator: tuple[float, float] | None = None) -> np.ndarray:
+    """The sampled closed loop's state matrix, (…, 4 + n_ξ + 2d, 4 + n_ξ + 2d).
+
+    x_{k+1} = A_d x_k + B_d u_k with u_k = F_{k−d} (d = ``delay_samples``), F the law's force from
+    ``gain`` G (2, 4) on x = (e, q̇) — or on (e, v̂) with the velocity estimator ``estimator`` = (a, T)
+    (:func:`filter_coefficient`, period T): its state ξ = (q_{k−1}, v̂_{k−1}) (n_ξ = 4) is part of
+    the loop's.  The delay line (u_k, …, u_{k+d−1}) is part of the state, and u_{k+d} = F_k.
     """
     n, m = ad.shape[-1], bd.shape[-1]
     d = int(delay_samples)
     if d < 0:
         raise InvalidInputError(f"delay_samples must be >= 0, got {delay_samples}")
+    batch = np.broadcast_shapes(ad.shape[:-2], gain.shape[:-2])
+    ad = np.broadcast_to(ad, batch + ad.shape[-2:])
+    bd = np.broadcast_to(bd, batch + bd.shape[-2:])
+    ac, bc, cc, dc = _controller(np.broadcast_to(gain, batch + gain.shape[-2:]), estimator)
+    k = ac.shape[-1]
+    size = n + k + m * d
+    out = np.zeros(batch + (size, size))
+    xs, ks = slice(0, n), slice(n, n + k)
+    out[..., ks, xs] = bc
+    out[..., ks, ks] = ac
     if d == 0:
-        return ad + bd @ gain
-    size = n + m * d
-    out = np.zeros(ad.shape[:-2] + (size, size))
-    out[..., :n, :n] = ad
-    out[..., :n, n:n + m] = bd  # the oldest queued force acts now
+        out[..., xs, xs] = ad + bd @ dc
+        out[..., xs, ks] = bd @ cc
+        return out
+    out[..., xs, xs] = ad
+    out[..., xs, n + k:n + k + m] = bd  # the oldest queued force acts now
     for j in range(d - 1):  # shift the queue
-        out[..., n + m * j:n + m * (j + 1), n + m * (j + 1):n + m * (j + 2)] = np.eye(m)
-    out[..., n + m * (d - 1):, :n] = gain  # newest force from the current sample
+        r, c = n + k + m * j, n + k + m * (j + 1)
+        out[..., r:r + m, c:c + m] = np.eye(m)
+    last = slice(n + k + m * (d - 1), size)
+    out[..., last, xs] = dc  # newest force from the current sample
+    out[..., last, ks] = cc
     return out
 
 
@@ -291,26 +354,41 @@ def _check_search(sample_period: float, beta_lo: float, beta_hi: float, rtol: fl
         raise InvalidInputError(f"rtol must be in (0, 1), got {rtol}")
 
 
-def beta_max_map(p: RobotParams, gains: SMCGains, points: Any, *, plant: RobotParams | None = None,
-                 viscous: Any = 0.0, sample_period: float = DEFAULT_SAMPLE_PERIOD, delay_samples: int = 1,
-                 beta_lo: float = DEFAULT_BETA_LO, beta_hi: float = DEFAULT_BETA_HI,
-                 rtol: float = DEFAULT_BETA_RTOL) -> np.ndarray:
-    """The chattering limit β_max [s/m] at each of ``points`` (n, 2) [m]; see the module docstring.
+def _estimator(velocity_cutoff_hz: float | None, sample_period: float) -> tuple[float, float] | None:
+    if velocity_cutoff_hz is None:
+        return None
+    return filter_coefficient(velocity_cutoff_hz, sample_period), float(sample_period)
 
-    ``gains.lam`` and ``gains.k`` are used; ``gains.beta`` is the unknown and is ignored.
-    Returns an (n,) array; ``beta_hi`` where the loop is still stable there, 0 where it is
-    unstable already at ``beta_lo``.
-    """
-    if not isinstance(gains, SMCGains):
-        raise InvalidInputError(f"gains: expected SMCGains, got {type(gains).__name__}")
-    _check_search(sample_period, beta_lo, beta_hi, rtol)
+
+def discretised_loop(p: RobotParams, gains: SMCGains, points: Any, *, plant: RobotParams | None = None,
+                     viscous: Any = 0.0, sample_period: float = DEFAULT_SAMPLE_PERIOD
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A_d (n, 4, 4), B_d (n, 4, 2), G₀ (n, 2, 4), G₁ (n, 2, 4)): the SMC loop at each of ``points``
+    linearised (:func:`linearise_loop`) and its plant discretised with a zero-order hold at
+    ``sample_period``; the law's gain at slope β is G₀ + βG₁."""
     lm = linearise_loop(p, gains, points, plant=plant, viscous=viscous)
     ad, bd = _discretise(np.asarray(lm.a), np.asarray(lm.b), sample_period)
-    g0, g1 = np.asarray(lm.g0), np.asarray(lm.g1)
+    return ad, bd, np.asarray(lm.g0), np.asarray(lm.g1)
 
-    def unstable(beta: np.ndarray) -> np.ndarray:
-        gain = g0 + beta[:, None, None] * g1
-        return _spectral_radius(closed_loop_matrix(ad, bd, gain, delay_samples)) >= 1.0
+
+def spectral_radius(ad: np.ndarray, bd: np.ndarray, gain: np.ndarray, delay_samples: int = 0,
+                    estimator: tuple[float, float] | None = None) -> np.ndarray:
+    """max |z| (…,) of the sampled closed loop of :func:`closed_loop_matrix`."""
+    return _spectral_radius(closed_loop_matrix(ad, bd, gain, delay_samples, estimator))
+
+
+def stability_limit(ad: np.ndarray, bd: np.ndarray, g0: np.ndarray, g1: np.ndarray, *, delay_samples: int = 0,
+                    estimator: tuple[float, float] | None = None, beta_lo: float = DEFAULT_BETA_LO,
+                    beta_hi: float = DEFAULT_BETA_HI, rtol: float = DEFAULT_BETA_RTOL) -> np.ndarray:
+    """The largest β (n,) for which the sampled loops G₀ + βG₁ (leading axis n on every argument) are
+    stable for every β′ in [beta_lo, β]: a logarithmic sweep to the first unstable value, then bisection
+    to ``rtol`` (module docstring).  ``beta_hi`` where still stable there, 0 where unstable at
+    ``beta_lo``."""
+    _check_search(1.0, beta_lo, beta_hi, rtol)
+
+    def unstable(beta: np.ndarray, idx: Any = slice(None)) -> np.ndarray:
+        gain = g0[idx] + beta[:, None, None] * g1[idx]
+        return spectral_radius(ad[idx], bd[idx], gain, delay_samples, estimator) >= 1.0
 
     n = ad.shape[0]
     sweep = np.geomspace(beta_lo, beta_hi, 161)  # ratio 1.074 between neighbours
@@ -330,41 +408,64 @@ def beta_max_map(p: RobotParams, gains: SMCGains, points: Any, *, plant: RobotPa
     idx = np.flatnonzero(~np.isnan(hi) & (lo > 0))
     if idx.size:
         a_lo, a_hi = lo[idx].copy(), hi[idx].copy()
-        ad_i, bd_i, g0_i, g1_i = ad[idx], bd[idx], g0[idx], g1[idx]
         while np.any(a_hi - a_lo > rtol * a_hi):
             mid = 0.5 * (a_lo + a_hi)
-            gain = g0_i + mid[:, None, None] * g1_i
-            bad = _spectral_radius(closed_loop_matrix(ad_i, bd_i, gain, delay_samples)) >= 1.0
+            bad = unstable(mid, idx)
             a_hi = np.where(bad, mid, a_hi)
             a_lo = np.where(bad, a_lo, mid)
         result[idx] = 0.5 * (a_lo + a_hi)
     return result
 
 
+def beta_max_map(p: RobotParams, gains: SMCGains, points: Any, *, plant: RobotParams | None = None,
+                 viscous: Any = 0.0, sample_period: float = DEFAULT_SAMPLE_PERIOD, delay_samples: int = 0,
+                 velocity_cutoff_hz: float | None = None, beta_lo: float = DEFAULT_BETA_LO,
+                 beta_hi: float = DEFAULT_BETA_HI, rtol: float = DEFAULT_BETA_RTOL) -> np.ndarray:
+    """The chattering limit β_max [s/m] at each of ``points`` (n, 2) [m]; see the module docstring.
+
+    ``gains.lam`` and ``gains.k`` are used; ``gains.beta`` is the unknown and is ignored.
+    ``velocity_cutoff_hz`` f_c: the law acts on the filtered difference at f_c (None: on the true
+    velocity).  Returns an (n,) array; ``beta_hi`` where the loop is still stable there, 0 where it is
+    unstable already at ``beta_lo``.
+    """
+    if not isinstance(gains, SMCGains):
+        raise InvalidInputError(f"gains: expected SMCGains, got {type(gains).__name__}")
+    _check_search(sample_period, beta_lo, beta_hi, rtol)
+    if int(delay_samples) < 0:
+        raise InvalidInputError(f"delay_samples must be >= 0, got {delay_samples}")
+    est = _estimator(velocity_cutoff_hz, sample_period)
+    ad, bd, g0, g1 = discretised_loop(p, gains, points, plant=plant, viscous=viscous,
+                                      sample_period=sample_period)
+    return stability_limit(ad, bd, g0, g1, delay_samples=delay_samples, estimator=est, beta_lo=beta_lo,
+                           beta_hi=beta_hi, rtol=rtol)
+
+
 def beta_max(p: RobotParams, gains: SMCGains, q: Sequence[float] | Any = (0.3, 0.1), *,
              plant: RobotParams | None = None, viscous: Any = 0.0,
-             sample_period: float = DEFAULT_SAMPLE_PERIOD, delay_samples: int = 1,
-             beta_lo: float = DEFAULT_BETA_LO, beta_hi: float = DEFAULT_BETA_HI,
-             rtol: float = DEFAULT_BETA_RTOL) -> float:
+             sample_period: float = DEFAULT_SAMPLE_PERIOD, delay_samples: int = 0,
+             velocity_cutoff_hz: float | None = None, beta_lo: float = DEFAULT_BETA_LO,
+             beta_hi: float = DEFAULT_BETA_HI, rtol: float = DEFAULT_BETA_RTOL) -> float:
     """The largest tanh slope β [s/m] for which the sampled SMC loop at ``q`` is stable.
 
     The SMC law (26) with tanh(βs), linearised in its boundary layer at the target ``q``
-    (default the paper's SMC target (0.3, 0.1) m), zero-order hold at ``sample_period`` and
-    ``delay_samples`` samples of computation delay.  With the paper's model and gains:
-    ≈ 31.1 s/m with one sample of delay, ≈ 62.5 s/m with none (module docstring).
+    (default the paper's SMC target (0.3, 0.1) m), zero-order hold at ``sample_period``,
+    ``delay_samples`` samples of computation delay (default none) and the true velocity or the
+    filtered difference at ``velocity_cutoff_hz``.  With the paper's bare model and gains:
+    ≈ 62.5 s/m with no delay and the true velocity, ≈ 31.1 s/m with one sample of delay (module
+    docstring).
 
     Example::
 
-        beta_max(RobotParams.paper(), SMCGains.paper())                    # one sample of delay
-        beta_max(RobotParams.paper(), SMCGains.paper(), delay_samples=0)   # no delay
+        beta_max(RobotParams.paper(), SMCGains.paper())                    # no delay, true velocity
+        beta_max(RobotParams.paper(), SMCGains.paper(), delay_samples=1)   # one sample of delay
         beta_max(p, g, plant=PlantParams.default().robot(p))               # with rotor inertia
     """
     pts = np.asarray(q, dtype=np.float64).reshape(1, -1)
     if pts.shape != (1, 2):
         raise InvalidInputError(f"q: expected a pose (x, y), got {np.asarray(q).tolist()}")
     return float(beta_max_map(p, gains, pts, plant=plant, viscous=viscous, sample_period=sample_period,
-                              delay_samples=delay_samples, beta_lo=beta_lo, beta_hi=beta_hi,
-                              rtol=rtol)[0])
+                              delay_samples=delay_samples, velocity_cutoff_hz=velocity_cutoff_hz,
+                              beta_lo=beta_lo, beta_hi=beta_hi, rtol=rtol)[0])
 
 
 # --------------------------------------------------------------------------- python-control analysis
@@ -384,19 +485,26 @@ class LoopAnalysis(NamedTuple):
 
 
 def discrete_loop(lm: LoopMatrices, beta: float, sample_period: float = DEFAULT_SAMPLE_PERIOD,
-                  delay_samples: int = 1) -> tuple[Any, Any]:
+                  delay_samples: int = 0, velocity_cutoff_hz: float | None = None) -> tuple[Any, Any]:
     """(closed loop, open loop) as python-control discrete ``StateSpace`` for one pose.
 
     ``lm`` holds a single pose (no leading axis).  The open loop L(z) maps the force applied to
     the plant to the (negated) force the controller computes, ``d`` samples later: breaking the
-    loop at the plant input, u = −L u closes it (negative feedback).
+    loop at the plant input, u = −L u closes it (negative feedback).  With ``velocity_cutoff_hz``
+    the controller is the law on the filtered difference (a dynamic system of its own, as in
+    :func:`closed_loop_matrix`).
     """
     a, b = np.asarray(lm.a), np.asarray(lm.b)
     gain = np.asarray(lm.g0) + float(beta) * np.asarray(lm.g1)
     plant_c = control.ss(a, b, np.eye(4), np.zeros((4, 2)))
     plant_d = control.c2d(plant_c, sample_period, method="zoh")
     d = int(delay_samples)
-    ctrl = control.ss([], [], [], -gain, dt=sample_period)
+    est = _estimator(velocity_cutoff_hz, sample_period)
+    if est is None:
+        ctrl = control.ss([], [], [], -gain, dt=sample_period)
+    else:
+        ac, bc, cc, dc = _controller(gain, est)
+        ctrl = control.ss(ac, bc, -cc, -dc, dt=sample_period)
     if d > 0:
         n = 2 * d
         ad = np.zeros((n, n))
@@ -414,9 +522,11 @@ def discrete_loop(lm: LoopMatrices, beta: float, sample_period: float = DEFAULT_
 
 def analyse_loop(p: RobotParams, gains: SMCGains | PDGains, q: Sequence[float] | Any, *,
                  plant: RobotParams | None = None, viscous: Any = 0.0,
-                 sample_period: float = DEFAULT_SAMPLE_PERIOD, delay_samples: int = 1) -> LoopAnalysis:
+                 sample_period: float = DEFAULT_SAMPLE_PERIOD, delay_samples: int = 0,
+                 velocity_cutoff_hz: float | None = None) -> LoopAnalysis:
     """Linearise the PD or boundary-layer SMC loop at ``q`` (its own target), discretise it at
-    ``sample_period`` with zero-order hold and ``delay_samples`` of delay, and report its poles,
+    ``sample_period`` with zero-order hold and ``delay_samples`` of delay (the law on the true
+    velocity, or on the filtered difference at ``velocity_cutoff_hz``), and report its poles,
     damping (python-control ``damp``) and loop-at-a-time gain/phase margins at the plant input
     (each force channel broken with the other closed; ``stability_margins``).  For SMC the
     gains' own β is used."""
@@ -428,7 +538,7 @@ def analyse_loop(p: RobotParams, gains: SMCGains | PDGains, q: Sequence[float] |
         # β per axis: fold it into the gain (g1 has one row per axis, F_i ∝ β_i)
         g1 = np.asarray(lm.g1) * (np.asarray(gains.beta) / beta)[:, None]
         lm = lm._replace(g1=g1)
-    closed, open_loop = discrete_loop(lm, beta, sample_period, delay_samples)
+    closed, open_loop = discrete_loop(lm, beta, sample_period, delay_samples, velocity_cutoff_hz)
     poles = np.asarray(control.poles(closed))
     wn, zeta, _ = control.damp(closed, doprint=False)
     gm = np.zeros(2)
