@@ -10,14 +10,28 @@ What is run (docs/model.md §8)
   :class:`~redpar.params.FrictionParams`; velocity from the 100 Hz filtered difference
   (:mod:`redpar.sim`); ``delay_steps = 0`` — the reading, the law and the DAC write happen inside
   one 1 ms tick (the s626 loop computes in well under a tick), so the torque computed from the
-  sample at t_k is held on [t_k, t_k+1).  3 s per run; 4 RK4 substeps per tick.
-- **β = 40 s/m, chosen by analysis**: the SMC loop linearised in its boundary layer at
-  (0.3, 0.1) with the paper's gains, sampled at 1 kHz with the estimator above and the plant's
-  (rotor-loaded) inertia, loses stability at β_lim ≈ 78 s/m (:func:`beta_stability_limit`;
-  :func:`redpar.verify.linear.beta_max` with the true velocity gives ≈ 79; without the rotor
-  inertia, the paper's bare model, ≈ 62).  β = 40 ≈ β_lim/2 keeps a gain margin of 2 (6 dB)
-  against that limit and stays inside even the bare model's limit.  Inside the limit the loop
-  sticks at the edge of its own friction band, ≈ K_p/(KβΛ) = 1/22 of PD's.
+  sample at t_k is held on [t_k, t_k+1).  3 s per run; 4 RK4 substeps per tick.  The controller
+  believes the robot with the nominal N²J_m (:func:`redpar.spec.controller_model`), as the tuned
+  and the deployed controllers do.
+- **β = 40 s/m, inside the β limit**: the limit every command reports
+  (:func:`redpar.envelope.beta_limit`: no delay, the estimator above, the controller's model as
+  the plant, least over the default export region) is 59.5 s/m for the paper's gains — 77.4 s/m
+  at (0.3, 0.1) itself — and the envelope's bound with its 0.1 margin 53.5 s/m; β = 40 keeps a
+  gain margin of 1.5 against the region's limit and ≈ 2 (6 dB) at the target.  Inside the limit
+  the loop sticks at the edge of its own friction band, ≈ K_p/(KβΛ) = 1/22 of PD's.
+- The β limit against the closed loop (``beta_sweep_linear_settings``): a sweep of β around the
+  limit at the target with the limit's own settings (no friction, no quantisation, the plant the
+  controller's model, no delay, the 100 Hz estimator) finds the first **chattering** β — a
+  sustained oscillation of s = Λe + v̂ at the Nyquist frequency (:func:`chattering`: the RMS of its
+  second difference over the last 0.25 s not below 0.99 of the 0.25 s before, and above
+  :data:`CHATTER_FLOOR`) — within +1 % of the linear limit (measured: first at 1.005·β_max over 2 s).
+  Below the limit the oscillation decays geometrically, above it grows until tanh saturates into a
+  limit cycle; right at the limit the rate is zero, which a finite window resolves to ≈ 0.5 %.
+  With the encoders quantised (500 counts per motor turn) the Nyquist-band RMS of s is ≈ 7e-3 m/s at
+  every β from 0.95 to 4 × the limit — the quantisation-driven level, larger than the limit cycle
+  itself — so the β sweep of the paper's plant (``beta_sweep``) shows torque variation that grows with
+  Kβ·noise and with where the plant sticks, not the small-signal limit: its "chattering from β ≈ 60"
+  is that noise, and its stick–slip plant's viscous friction only raises the limit.
 - Steady-state error: mean of ‖q − X_d‖ over the last 0.5 s of each run (true position),
   averaged over the start poses.  Chattering: total variation of τ per second over the same
   window (N·m/s).  RMS torque: over the whole run and the three joints.
@@ -26,12 +40,12 @@ What is run (docs/model.md §8)
   Z = {Jᵀf : |f_i| ≤ τ_c,i} (J at the target); PD is held where K_p e ∈ Z, so its band is Z/K_p;
   SMC at rest applies −K tanh(βΛe), so its band is {e : K tanh(βΛe) ∈ Z} ≈ Z/(KβΛ).  The band's
   radius (largest ‖e‖ in it) grows in proportion to τ_c.
-- Sweeps: β from 10 to 300 s/m (steady-state error and chattering against β, with β_lim
+- Sweeps: β from 10 to 300 s/m (steady-state error and chattering against β, with the β limit
   marked) and friction 0–3× the default (both laws' errors with both bands' radii).
 
 Every simulation of one law is a single call of one compiled batched simulator
 (:func:`redpar.sim.make_batch_simulator`, with one gain set per scenario for the SMC), so the
-whole reproduction compiles two programs and runs each once.
+whole reproduction compiles three programs (PD, SMC, the limit's sweep) and runs each once.
 """
 
 from __future__ import annotations
@@ -47,12 +61,12 @@ import click
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 import scipy.spatial
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from . import control, sim
+from . import envelope as env
 from . import model_jax as mj
 from ._cli_common import (
     check_number,
@@ -64,16 +78,19 @@ from ._cli_common import (
     write_json,
 )
 from .errors import InvalidInputError
-from .params import PDGains, PlantParams, RobotParams, SMCGains
+from .params import FrictionParams, PDGains, PlantParams, RobotParams, SMCGains
+from .spec import controller_model
 
 __all__ = [
     "PD_TARGET",
     "REPRO_BETA",
     "SMC_TARGET",
     "ReproSettings",
+    "CHATTER_FLOOR",
     "band_radius",
-    "beta_stability_limit",
+    "chattering",
     "friction_band_vertices",
+    "nyquist_rms",
     "register",
     "reproduce",
     "run_reproduction",
@@ -89,6 +106,9 @@ REPRO_BETA: float = 40.0
 #: Largest ``redpar reproduce --beta`` [s/m]: the boundary layer 1/β is then 0.1 mm/s, far past the
 #: 1 kHz stability limit (``beta_limit`` in reproduce.json), so a larger value only asks for divergence.
 MAX_BETA: float = 1e4
+#: A Nyquist-band RMS of s [m/s] below this is rounding, not an oscillation (the noise-free loop's level
+#: inside the limit is ~1e-14 m/s; a limit cycle just above it ~1e-4 m/s).
+CHATTER_FLOOR: float = 1e-9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +124,9 @@ class ReproSettings:
     beta_sweep: tuple[float, ...] = (10.0, 15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 100.0, 150.0,
                                      200.0, 300.0)
     friction_scales: tuple[float, ...] = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+    #: β / the β limit at the SMC target of the sweep with the limit's own settings
+    limit_sweep: tuple[float, ...] = (0.97, 0.99, 0.995, 1.005, 1.01, 1.02, 1.05)
+    limit_sweep_s: float = 2.0
     delay_steps: int = 0
     substeps: int = 4
     #: the closed loop's compile choices (the command passes those that suit its XLA flags)
@@ -112,7 +135,8 @@ class ReproSettings:
     @classmethod
     def quick(cls, **kw: Any) -> ReproSettings:
         """8 poses and 3 s runs as in the full run, but 4 β values and 3 friction scales."""
-        base = dict(beta_sweep=(20.0, 40.0, 120.0, 300.0), friction_scales=(0.0, 1.0, 2.0))
+        base = dict(beta_sweep=(20.0, 40.0, 120.0, 300.0), friction_scales=(0.0, 1.0, 2.0),
+                    limit_sweep=(0.99, 1.01))
         base.update(kw)
         return cls(**base)
 
@@ -177,91 +201,20 @@ def band_radius(jac: Any, coulomb: Any, law: str, gains: PDGains | SMCGains) -> 
     return float(np.max(np.linalg.norm(e, axis=-1)))
 
 
-def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    n, m = a.shape[0], b.shape[1]
-    big = np.zeros((n + m, n + m))
-    big[:n, :n], big[:n, n:] = a, b
-    e = scipy.linalg.expm(big * dt)
-    return e[:n, :n], e[:n, n:]
+def nyquist_rms(s: np.ndarray, window: int) -> np.ndarray:
+    """The RMS [m/s] of the Nyquist-band part of s (…, T, 2) over its last ``window`` ticks: the second
+    difference Δ²s/4 (gain 1 at the Nyquist frequency, 0 at DC), summed over the axes."""
+    d2 = np.diff(np.asarray(s)[..., -window - 2:, :], 2, axis=-2) / 4.0
+    return np.sqrt(np.mean(np.sum(d2**2, axis=-1), axis=-1))
 
 
-def _smc_loop_matrix(beta: float, m_c: np.ndarray, ad: np.ndarray, bd: np.ndarray, lam: np.ndarray,
-                     k: np.ndarray, a_f: float, dt: float, delay: int) -> np.ndarray:
-    """Closed-loop matrix of the sampled, linearised SMC loop with the velocity estimator.
-
-    State z = (x (4): e, q̇; q̂_prev (2); v̂ (2); F_prev (2)).  v̂_k = a v̂_{k−1} + (1−a)(e_k −
-    e_{k−1})/dt; F_k = −M̂_c Λ v̂_k − Kβ(Λ e_k + v̂_k); F applied now (delay 0) or next tick."""
-    i2, z2 = np.eye(2), np.zeros((2, 2))
-    lam_m, kb = np.diag(lam), np.diag(k * beta)
-    vx = np.hstack([(1 - a_f) / dt * i2, z2])
-    vqp, vv = -(1 - a_f) / dt * i2, a_f * i2
-    g = -(m_c @ lam_m + kb)
-    fx = g @ vx + np.hstack([-kb @ lam_m, z2])
-    fqp, fv = g @ vqp, g @ vv
-    if delay == 0:
-        xn = np.hstack([ad + bd @ fx, bd @ fqp, bd @ fv, np.zeros((4, 2))])
-    else:
-        xn = np.hstack([ad, np.zeros((4, 4)), bd])
-    rows = [xn, np.hstack([i2, z2, z2, z2, z2]), np.hstack([vx, vqp, vv, z2]), np.hstack([fx, fqp, fv, z2])]
-    return np.vstack(rows)
-
-
-def beta_stability_limit(model: RobotParams, gains: SMCGains, target: Sequence[float] = SMC_TARGET, *,
-                         plant: PlantParams | None = None, true_robot: RobotParams | None = None,
-                         velocity_cutoff_hz: float = sim.DEFAULT_VELOCITY_CUTOFF_HZ, delay_steps: int = 0,
-                         dt: float = 1e-3, beta_hi: float = 2000.0) -> float:
-    """The β [s/m] at which the sampled SMC loop of :mod:`redpar.sim` loses stability.
-
-    The SMC law (26) linearised in its boundary layer at the target (tanh′(0) = 1:
-    F ≈ −M̂_cΛq̇ − Kβ(Λe + q̇), the ĈΛe term being of second order at rest), acting on the
-    estimator's v̂ (first-order filtered difference, ``velocity_cutoff_hz``), with ``delay_steps``
-    of delay and a ZOH at ``dt``, against the plant linearised at rest: M̂_p q̈ = F − JᵀbJq̇
-    (M̂_p of the rotor-loaded true robot, b the viscous friction; Coulomb friction has no
-    linearisation).  Returns the smallest β with spectral radius ≥ 1 (bisection to 1e-4).
-    """
-    plant = PlantParams.default() if plant is None else plant
-    true_robot = model if true_robot is None else true_robot
-    q = jnp.asarray(target, jnp.float64)
-    m_c = np.asarray(mj.mass_matrix_task(model, q))
-    m_p = np.asarray(mj.mass_matrix_task(plant.robot(true_robot), q))
-    jac = np.asarray(mj.jacobian_active(true_robot, q))
-    b = jac.T @ np.diag(np.asarray(plant.friction.viscous)) @ jac
-    minv = np.linalg.inv(m_p)
-    a = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 2)), -minv @ b]])
-    bb = np.vstack([np.zeros((2, 2)), minv])
-    ad, bd = _zoh(a, bb, dt)
-    a_f = float(np.exp(-2 * np.pi * velocity_cutoff_hz * dt))
-    lam, k = np.asarray(gains.lam, float), np.asarray(gains.k, float)
-
-    def rho(beta: float) -> float:
-        mat = _smc_loop_matrix(beta, m_c, ad, bd, lam, k, a_f, dt, delay_steps)
-        return float(np.max(np.abs(np.linalg.eigvals(mat))))
-
-    grid = np.geomspace(0.1, beta_hi, 200)
-    prev = None
-    for beta in grid:
-        if rho(beta) >= 1.0:
-            break
-        prev = beta
-    else:
-        return float("inf")
-    if prev is None:
-        return 0.0
-    lo, hi = prev, beta
-    while hi - lo > 1e-4 * hi:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if rho(mid) >= 1.0 else (mid, hi)
-    return float(hi)
-
-
-def _verify_beta_max(model: RobotParams, gains: SMCGains, plant: PlantParams, delay: int) -> float | None:
-    """β_max of :mod:`redpar.verify.linear` (true velocity, no estimator), if that module exists."""
-    try:
-        from .verify.linear import beta_max
-    except ImportError:  # pragma: no cover - the verification package is optional here
-        return None
-    return float(beta_max(model, gains, SMC_TARGET, plant=plant.robot(model),
-                          viscous=plant.friction.viscous, delay_samples=delay))
+def chattering(s: np.ndarray, window: int, floor: float = CHATTER_FLOOR) -> np.ndarray:
+    """Whether each run of s (…, T, 2) [m/s] chatters: its Nyquist-band RMS (:func:`nyquist_rms`) over the
+    last ``window`` ticks is at least 0.99 of that over the ``window`` before (a sustained oscillation, not a
+    decaying transient) and above ``floor`` (the level without any oscillation)."""
+    s = np.asarray(s)
+    last, before = nyquist_rms(s, window), nyquist_rms(s[..., :-window, :], window)
+    return (last >= 0.99 * before) & (last > floor)
 
 
 # --------------------------------------------------------------------------- the runs
@@ -301,14 +254,15 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     # PD: the experiment (default friction), then the friction sweep, in one batch
     pd_run = sim.make_batch_simulator(control.pd_controller, cfg)
     sc_pd = _scenarios(PD_TARGET, poses_pd, robot, [plant, *plants_f])
-    tr_pd = pd_run(robot, pd_gains, sc_pd)
+    model = controller_model(robot, plant.drive)  # the controller believes the robot with N²J_m
+    tr_pd = pd_run(model, pd_gains, sc_pd)
     # SMC: the experiment, the β sweep, the friction sweep, one gain set per scenario
     betas = tuple(settings.beta_sweep)
     smc_list = [smc_gains] * n + [SMCGains.paper(beta=b) for b in betas for _ in range(n)] \
         + [smc_gains] * (n * len(scales))
     sc_smc = _scenarios(SMC_TARGET, poses_smc, robot, [plant] * (1 + len(betas)) + plants_f)
     smc_run = sim.make_batch_simulator(control.smc_controller, cfg, gains_batched=True)
-    tr_smc = smc_run(robot, _stack(smc_list), sc_smc)
+    tr_smc = smc_run(model, _stack(smc_list), sc_smc)
     jax.block_until_ready((tr_pd.q, tr_smc.q))
     t_sim = time.perf_counter() - t_start
 
@@ -324,12 +278,9 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     coul = _np(fr.coulomb)
     r_pd = band_radius(jac_pd, coul, "pd", pd_gains)
     r_smc = band_radius(jac_smc, coul, "smc", smc_gains)
-    beta_lim = beta_stability_limit(robot, smc_gains, SMC_TARGET, plant=plant,
-                                    delay_steps=settings.delay_steps, dt=dt)
-    beta_lim_delay1 = beta_stability_limit(robot, smc_gains, SMC_TARGET, plant=plant, delay_steps=1, dt=dt)
-    bare = PlantParams(drive=plant.drive.replace(rotor_inertia=0.0), friction=plant.friction)
-    beta_lim_bare = beta_stability_limit(robot, smc_gains, SMC_TARGET, plant=bare,
-                                         delay_steps=settings.delay_steps, dt=dt)
+    lim = env.beta_limit(model, smc_gains, env.beta_points(env.default_region(robot), SMC_TARGET),
+                         sample_period=dt, velocity_cutoff_hz=sim.DEFAULT_VELOCITY_CUTOFF_HZ)
+    limit_sweep = _limit_sweep(model, robot, plant, smc_gains, settings)
 
     sl = slice(0, n)
     nb = len(betas)
@@ -363,13 +314,8 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
             "stop_points_m": _np(tr_smc.q_final[sl]).tolist(),
         },
         "beta": settings.beta,
-        "beta_limit": {
-            "sampled_loop_with_estimator": beta_lim,
-            "sampled_loop_with_estimator_delay_1": beta_lim_delay1,
-            "sampled_loop_without_rotor_inertia": beta_lim_bare,
-            "verify_linear_beta_max": _verify_beta_max(robot, smc_gains, plant, settings.delay_steps),
-            "beta_inside_limit": bool(settings.beta < beta_lim),
-        },
+        "beta_limit": {**lim.to_dict(), "beta_inside_bound": bool(settings.beta <= min(lim.bound))},
+        "beta_sweep_linear_settings": limit_sweep,
         "friction": fr.to_dict(),
         "start_poses_m": {"pd": poses_pd.tolist(), "smc": poses_smc.tolist()},
         "sim": {**cfg.to_dict(), "velocity_cutoff_hz": sim.DEFAULT_VELOCITY_CUTOFF_HZ,
@@ -398,6 +344,34 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     }
     first = jax.tree_util.tree_map(lambda x: _np(x)[sl], (tr_pd, tr_smc))
     return {"json": out, "traj": {"pd": first[0], "smc": first[1]}, "settings": settings}
+
+
+def _limit_sweep(model: RobotParams, robot: RobotParams, plant: PlantParams, gains: SMCGains,
+                 settings: ReproSettings) -> dict[str, Any]:
+    """The closed loop of :mod:`redpar.sim` with the β limit's own settings at the SMC target — no friction,
+    no quantisation, the plant the controller's model, no delay, the default estimator — at β =
+    ``settings.limit_sweep`` × the limit there, from one start pose 2 cm away: the first β that
+    :func:`chattering` and its ratio to the limit (module docstring)."""
+    fc = sim.DEFAULT_VELOCITY_CUTOFF_HZ
+    at = env.beta_scale(model, gains, np.asarray([SMC_TARGET]), sample_period=1e-3, velocity_cutoff_hz=fc)[0]
+    limit = float(at * np.asarray(gains.beta, float)[0])
+    betas = [limit * r for r in settings.limit_sweep]
+    cfg = sim.SimConfig(duration=settings.limit_sweep_s, dt=1e-3, substeps=settings.substeps, delay_steps=0,
+                        friction="none", quantize=False, saturate=True, compile=settings.compile)
+    bare = PlantParams(drive=plant.drive, friction=FrictionParams.none())
+    q0 = start_poses(SMC_TARGET, 1, 0.02)[0]
+    sc = sim.stack_scenarios([sim.Scenario.make(SMC_TARGET, q0, robot=robot, plant=bare) for _ in betas])
+    run = sim.make_batch_simulator(control.smc_controller, cfg, gains_batched=True, check=False)
+    tr = run(model, _stack([gains.replace(beta=np.full(2, b)) for b in betas]), sc)
+    s = np.asarray(gains.lam)[None, None, :] * (_np(tr.q_est) - np.asarray(SMC_TARGET)) + _np(tr.qd_est)
+    window = 250
+    chat = chattering(s, window)
+    first = next((b for b, c in zip(betas, chat, strict=True) if c), None)
+    return {"limit_at_target_s_per_m": limit, "beta": betas, "beta_over_limit": list(settings.limit_sweep),
+            "nyquist_rms_m_s": nyquist_rms(s, window).tolist(), "chattering": chat.tolist(),
+            "first_chattering_beta": first, "first_over_limit": None if first is None else first / limit,
+            "settings": "no friction, no quantisation, plant = the controller's model, no delay, "
+                        f"estimator {fc:g} Hz, {settings.limit_sweep_s:g} s from 2 cm, window 0.25 s"}
 
 
 # --------------------------------------------------------------------------- figures
@@ -494,7 +468,7 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6.5, 4))
     ax.loglog(bs["beta"], np.asarray(bs["steady_state_error_m"]) * 1e3, "C1o-", label="SMC mean error")
     ax.loglog(bs["beta"], np.asarray(bs["band_radius_m"]) * 1e3, "C1--", lw=1, label="band radius")
-    lim = js["beta_limit"]["sampled_loop_with_estimator"]
+    lim = js["beta_limit"]["beta_max_s_per_m"][0]
     ax.axvline(lim, color="r", ls=":", label=f"1 kHz stability limit β ≈ {lim:.0f}")
     ax.axvline(js["beta"], color="g", ls="-.", lw=1, label=f"β used = {js['beta']:g}")
     ax.set(xlabel="β [s/m]", ylabel="steady-state error [mm]", title="β sweep")
@@ -527,7 +501,8 @@ def register(group: click.Group) -> None:
     @group.command("reproduce")
     @out_option("out/reproduce")
     @click.option("--beta", type=float, default=None,
-                  help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, chosen inside the 1 kHz limit).")
+                  help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, inside the safe envelope's β limit, "
+                       "which reproduce.json reports as beta_limit).")
     @click.option("--quick", is_flag=True, help="Reduced sweeps: 4 β values, 3 friction scales.")
     @json_option
     def reproduce_cmd(out: Path, beta: float | None, quick: bool, json_out: bool) -> None:
@@ -552,8 +527,13 @@ def register(group: click.Group) -> None:
         echo(f"  SMC (Λ 7.5, K 8, β {settings.beta:g}) → {SMC_TARGET}: mean steady-state error "
              f"{smc['steady_state_error_m'] * 1e3:.4f} mm, RMS torque {smc['rms_torque_Nm']:.4f} N·m, "
              f"chattering {smc['chattering']:.3g} N·m/s")
-        echo(f"  β limit (1 kHz, linearised): {js['beta_limit']['sampled_loop_with_estimator']:.1f} s/m; "
-             f"acceptance: PD ≥ 1 mm {js['acceptance']['pd_error_at_least_1mm']}, "
+        echo(f"  {env.BetaLimit.from_dict(js['beta_limit']).line()}")
+        ls = js["beta_sweep_linear_settings"]
+        first = "none" if ls["first_chattering_beta"] is None else (
+            f"{ls['first_chattering_beta']:.1f} s/m = {ls['first_over_limit']:.3f} × the limit there")
+        echo(f"  closed loop with the limit's settings at {SMC_TARGET}: limit {ls['limit_at_target_s_per_m']:.1f} "
+             f"s/m, first chattering β {first}")
+        echo(f"  acceptance: PD ≥ 1 mm {js['acceptance']['pd_error_at_least_1mm']}, "
              f"SMC ≤ PD/10 {js['acceptance']['smc_at_most_tenth_of_pd']}")
         echo(f"  wrote {Path(out) / 'reproduce.json'} and {len(js.get('figures', []))} figures "
              f"in {js['seconds']['total']:.1f} s")

@@ -146,7 +146,11 @@ ALLOWED: dict[str, set[str]] = {
     "redpar._jaxcfg": set(),
     "redpar.params": _BASE,
     "redpar.schedule_format": set(),
-    "redpar.gain_limits": set(),
+    # the safe envelope and its records: JAX-free at import (the parameters, the region, the limits record
+    # and the schedule reader are loaded inside functions), the linear analysis and the certificate lazily
+    "redpar.spec": _BASE | {"redpar.deploy.region", "redpar.deploy.safety", "redpar.deploy.schedule_np"},
+    "redpar.envelope": _BASE | _MODEL | {"redpar.spec", "redpar.verify", "redpar.deploy.region",
+                                         "redpar.deploy.safety", "redpar.deploy.schedule_np"},
     # the model: private definitions behind two public faces, model_jax (one pose, matrices, checks)
     # and kernels (components of any shape)
     "redpar._numerics": {"redpar._types", "redpar._jaxcfg"},
@@ -161,7 +165,8 @@ ALLOWED: dict[str, set[str]] = {
                                        "redpar._cli_common"},
     "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
-                                       "redpar.schedule_format", "redpar.gain_limits"},
+                                       "redpar.schedule_format", "redpar.envelope", "redpar.spec",
+                                       "redpar.tuned", "redpar.deploy.schedule_np"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {

@@ -23,9 +23,9 @@ from .._cli_common import (
     parse_mode,
     parse_point,
 )
-from ..errors import EXIT_CODES, ArtifactError, BoardError, InvalidInputError, SafetyTrip, one_line
+from ..errors import EXIT_CODES, BoardError, InvalidInputError, SafetyTrip, one_line
 from ..params import DriveParams, RobotParams, SMCGains
-from .schedule_np import TunedGains
+from ..tuned import TunedGains
 
 __all__ = ["register"]
 
@@ -41,21 +41,15 @@ def _parse_channels(text: str, name: str) -> tuple[int, int, int]:
     return vals  # type: ignore[return-value]
 
 
-def _gains_file(path: Path, default_cutoff_hz: float) -> TunedGains:
-    """``--gains FILE``: the tuning output, constant gains or a gain schedule
-    (:func:`~redpar.deploy.schedule_np.load_tuned`), an input file like ``--params`` (errors are exit 3,
-    naming the option)."""
-    from .schedule_np import load_tuned
+def _gains_file(path: Path) -> TunedGains:
+    """``--gains FILE``: the tuning output, constant gains or a gain schedule (:func:`redpar.tuned.load_tuned`,
+    the one reader), an input file like ``--params`` (errors are exit 3, naming the option)."""
+    from ..tuned import load_tuned
 
     try:
-        return load_tuned(path, default_cutoff_hz)
-    except RecursionError:
-        raise InvalidInputError(f"--gains {path}: not a gains file: JSON nested too deeply") from None
+        return load_tuned(path)
     except InvalidInputError as exc:
         raise InvalidInputError(f"--gains: {one_line(str(exc))}") from exc
-    except ValueError as exc:  # e.g. a number of more digits than Python converts
-        msg = one_line(str(exc))
-        raise InvalidInputError(f"--gains {path}: not a usable JSON gains file: {msg}") from exc
 
 
 def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) -> object:
@@ -63,8 +57,22 @@ def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) 
 
     try:
         return load_artifact(path, hardware, allow_unsafe=allow_unsafe)  # type: ignore[arg-type]
-    except RecursionError:
-        raise ArtifactError(f"{path}: not an artifact: JSON nested too deeply") from None
+    except InvalidInputError as exc:  # a missing or unreadable file
+        raise InvalidInputError(f"--artifact: {one_line(str(exc))}") from exc
+
+
+def _beta_info(art: object) -> dict:
+    """The artifact's β limit for the JSON output (``beta_limit``: the keys of
+    :meth:`redpar.envelope.BetaLimit.to_dict`; ``None`` for a schedule, whose limit is per pose)."""
+    lim = getattr(art, "beta_limit", None)
+    return {"beta_limit": None if lim is None else lim.to_dict()}
+
+
+def _beta_line(art: object) -> str:
+    lim = getattr(art, "beta_limit", None)
+    if lim is None:
+        return "  β limit: per pose of the schedule (every pose of the region's grid inside its bound)"
+    return f"  {lim.line()}"
 
 
 def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, DriveParams]:
@@ -143,8 +151,9 @@ def export_cmd(
 ) -> None:
     """Export the SMC controller as a versioned, hashed JSON artifact for `redpar deploy`."""
     closed_loop_xla()
+    from ..envelope import check_allow_unsafe
     from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
-    from .artifact import build_artifact, check_allow_unsafe, save_artifact
+    from .artifact import build_artifact, save_artifact
     from .region import certified_cells, conservative_disc
 
     # every input is checked before any work, and nothing is written before all of them passed
@@ -160,10 +169,10 @@ def export_cmd(
     gains: SMCGains | None = None
     schedule = None
     if gains_path is not None:
-        tuned = _gains_file(gains_path, cutoff)
+        tuned = _gains_file(gains_path)
         source = f"file:{gains_path.name}"
         if velocity_cutoff_hz is None:  # the bandwidth the gains were tuned with
-            cutoff = tuned.velocity_cutoff_hz
+            cutoff = tuned.cutoff_or(cutoff)
             check_number(f"--gains {gains_path}: velocity_cutoff_hz", cutoff, 0.0, nyquist, lo_open=True,
                          hi_open=True, unit="Hz (below the Nyquist frequency of the drive's sample period)")
         if tuned.schedule is not None:
@@ -201,6 +210,8 @@ def export_cmd(
         "region": art.region.shape,
         "region_source": art.region.source,
         "limits": art.limits.to_dict(),
+        "velocity_cutoff_hz": art.velocity_cutoff_hz,
+        **_beta_info(art),
     }
     if json_out:
         emit_json(info)
@@ -218,6 +229,7 @@ def export_cmd(
         f"  limits: torque {list(art.limits.torque_nm)} N·m, |q̇| ≤ {art.limits.task_speed_m_s} m/s, "
         f"closure ≤ {art.limits.closure_residual_m} m, watchdog {art.limits.watchdog_s * 1e3:.0f} ms"
     )
+    click.echo(_beta_line(art))
 
 
 @click.command("deploy")
@@ -346,9 +358,10 @@ def deploy_cmd(
             raise
         summary = deploy(art, b, cfg, out_dir=out, plots=not no_plots, raise_on_stop=False, lock=lock)
     if json_out:
-        emit_json(summary)
+        emit_json({**summary, **_beta_info(art)})
     else:
         _print_summary(summary, out)
+        click.echo(_beta_line(art))
     reason = summary["stop_reason"]
     if reason in ("SIGINT", "SIGTERM"):
         sig = signal.Signals[reason]

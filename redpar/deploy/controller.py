@@ -135,7 +135,7 @@ class TickController:
 
     def __init__(self, art: ControllerArtifact) -> None:
         self.art = art
-        self.model = ScalarModel(art.robot)
+        self.model = ScalarModel(art.model)  # the model the controller believes (robot with N²J_m)
         self.decoder = EncoderDecoder(art.drive, bits=art.counter_bits)
         self.filter = VelocityFilter(art.velocity_cutoff_hz)
         self.dac = DacCodec.from_drive(art.drive)

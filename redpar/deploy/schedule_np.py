@@ -21,22 +21,19 @@ Document (``tuned.json``'s ``schedule``)::
 
 :func:`schedule_from_dict` validates it (:class:`~redpar.errors.InvalidInputError` naming the field);
 :meth:`ScheduleTable.gains_at` evaluates it once per target change (the basis is local: 4 × 4 control points
-contribute at any target).  :func:`load_tuned` reads a whole ``tuned.json`` — constant gains (``gains`` =
-{``lam``, ``k``, ``beta``}, or a bare such object) or a schedule (a ``schedule`` key as above, used in
-preference to ``gains``) — with its ``velocity_cutoff_hz``.
+contribute at any target).  A whole ``tuned.json`` is read by :mod:`redpar.tuned` (the one reader), which
+uses :func:`schedule_from_dict` and :func:`plain_gains_from`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, NamedTuple
 
 from ..errors import InvalidInputError
-from ..schedule_format import BASIS, DEGREE, DOMAIN_TOL_M, FIELDS
+from ..schedule_format import BASIS, DEGREE, DOMAIN_TOL_M, FIELDS, schedule_document
 
 __all__ = [
     "BASIS",
@@ -44,11 +41,9 @@ __all__ = [
     "FIELDS",
     "PlainGains",
     "ScheduleTable",
-    "TunedGains",
     "bspline_basis",
-    "load_tuned",
+    "plain_gains_from",
     "schedule_from_dict",
-    "tuned_from_dict",
 ]
 
 
@@ -104,6 +99,19 @@ class ScheduleTable:
         """(n_x, n_y) control points."""
         c = self.log_scale[0][0]
         return len(c), len(c[0])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The schedule document (:func:`redpar.schedule_format.schedule_document`): what
+        :func:`schedule_from_dict` reads back to this table."""
+        return schedule_document({f: getattr(self.base, f) for f in FIELDS}, self.log_scale, self.lo, self.hi)
+
+    def scaled(self, name: str, factor: Sequence[float]) -> ScheduleTable:
+        """This schedule with gain ``name`` (one of :data:`FIELDS`) multiplied by ``factor`` (x, y) everywhere
+        (its base scaled: the field's shape is kept)."""
+        f = FIELDS.index(name)
+        base = list(self.base)
+        base[f] = (base[f][0] * float(factor[0]), base[f][1] * float(factor[1]))
+        return ScheduleTable(base=PlainGains(*base), log_scale=self.log_scale, lo=self.lo, hi=self.hi)
 
     def contains(self, x: float, y: float) -> bool:
         """Whether (x, y) [m] lies in the domain (within :data:`DOMAIN_TOL_M`)."""
@@ -215,66 +223,9 @@ def schedule_from_dict(doc: Any, where: str = "schedule") -> ScheduleTable:
     return table
 
 
-@dataclass(frozen=True)
-class TunedGains:
-    """What a ``tuned.json`` says the controller uses: constant ``gains`` or a ``schedule`` (exactly one is
-    set) and the velocity estimator's bandwidth ``velocity_cutoff_hz`` [Hz]."""
-
-    gains: PlainGains | None
-    schedule: ScheduleTable | None
-    velocity_cutoff_hz: float
-
-    @property
-    def kind(self) -> str:
-        """"schedule" or "constant"."""
-        return "schedule" if self.schedule is not None else "constant"
-
-    def gains_at(self, x: float, y: float) -> PlainGains:
-        """The gains at the target (x, y) [m] (the constant ones anywhere; InvalidInputError for a target a
-        schedule does not cover or a non-finite one)."""
-        if self.schedule is not None:
-            return self.schedule.gains_at(x, y)
-        if not (math.isfinite(float(x)) and math.isfinite(float(y))):
-            raise InvalidInputError(f"target must be finite, got ({x!r}, {y!r})")
-        assert self.gains is not None
-        return self.gains
-
-
-def _gains_from(obj: Any, where: str) -> PlainGains:
+def plain_gains_from(obj: Any, where: str) -> PlainGains:
+    """Validated per-axis gains {``lam``, ``k``, ``beta``} (each a positive number or a pair) as
+    :class:`PlainGains`; InvalidInputError naming ``where`` otherwise."""
     if not isinstance(obj, Mapping) or not set(FIELDS) <= set(obj):
         raise InvalidInputError(f"{where}: expected gains with keys lam, k, beta, got {obj!r:.120}")
     return PlainGains(*(_pair(obj[f], f"{where}.{f}", positive=True) for f in FIELDS))
-
-
-def tuned_from_dict(doc: Any, default_cutoff_hz: float, where: str = "tuned.json") -> TunedGains:
-    """Validate a ``tuned.json`` document (module docstring) into :class:`TunedGains`; a missing
-    ``velocity_cutoff_hz`` is ``default_cutoff_hz``.  Raises InvalidInputError naming the field."""
-    if not isinstance(doc, Mapping):
-        raise InvalidInputError(f"{where}: expected a JSON object, got {type(doc).__name__}")
-    cutoff = _finite(doc.get("velocity_cutoff_hz", default_cutoff_hz), f"{where}: velocity_cutoff_hz",
-                     positive=True)
-    if "schedule" in doc:
-        if "gains" in doc:  # a consumer of constant gains reads these: they must be valid too
-            _gains_from(doc["gains"], f"{where}: gains")
-        return TunedGains(None, schedule_from_dict(doc["schedule"], f"{where}: schedule"), cutoff)
-    gains = doc["gains"] if "gains" in doc else doc
-    return TunedGains(_gains_from(gains, f"{where}: gains"), None, cutoff)
-
-
-def load_tuned(path: str | Path, default_cutoff_hz: float) -> TunedGains:
-    """Read ``tuned.json`` at ``path`` (:func:`tuned_from_dict`); InvalidInputError (CLI exit 3) for a
-    missing or unreadable file, malformed JSON or an invalid value, naming the file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise InvalidInputError(f"{path}: no such tuned-gains file") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InvalidInputError(f"{path}: cannot read the tuned-gains file: {exc}") from exc
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InvalidInputError(f"{path}: not valid JSON: {exc}") from exc
-    except RecursionError as exc:
-        raise InvalidInputError(f"{path}: JSON nested too deeply") from exc
-    return tuned_from_dict(doc, default_cutoff_hz, str(path))

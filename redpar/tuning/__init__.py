@@ -22,9 +22,8 @@ from .objective import ParamSpace as ParamSpace
 from .objective import ScenarioSet as ScenarioSet
 from .objective import ScenarioSpec as ScenarioSpec
 from .objective import aggregate as aggregate
-from .objective import beta_limit_constants as beta_limit_constants
 from .objective import beta_penalty as beta_penalty
-from .objective import chattering_limit as chattering_limit
+from .objective import chattering_scale as chattering_scale
 from .objective import controller_model as controller_model
 from .objective import embedding as embedding
 from .objective import friction_band as friction_band
@@ -43,7 +42,6 @@ from .tuner import OptimiseResult as OptimiseResult
 from .tuner import TuneConfig as TuneConfig
 from .tuner import TuneResult as TuneResult
 from .tuner import TuningProblem as TuningProblem
-from .tuner import chattering_scale as chattering_scale
 from .tuner import evaluate as evaluate
 from .tuner import make_objective as make_objective
 from .tuner import make_problem as make_problem

@@ -140,7 +140,8 @@ def tune_command(
     paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
     tuned = evaluate(problem, result.gains if result.schedule is None else result.schedule, result.cutoff_hz)
     elapsed = time.perf_counter() - t0
-    paths = write_outputs(out, problem, result, paper, tuned, seed, budget, extra={"total_wall_s": elapsed})
+    paths = write_outputs(out, problem, result, paper, tuned, seed, budget, extra={"total_wall_s": elapsed},
+                          params=None if params is None else str(params))
     from .report import acceptance
 
     acc = acceptance(paper, tuned)
@@ -149,6 +150,8 @@ def tune_command(
             {
                 "gains": {n: getattr(result.gains, n) for n in ("lam", "k", "beta")},
                 "velocity_cutoff_hz": result.cutoff_hz,
+                "adjustments": list(result.adjustments),
+                "beta_limit": None if result.beta_limit is None else result.beta_limit.to_dict(),
                 "space": problem.space.name,
                 "method": method,
                 "heldout": {"paper": paper.summary, "tuned": tuned.summary},
@@ -173,6 +176,10 @@ def tune_command(
         f"×{acc['loss_ratio']:.2f}; steady-state error {paper.summary['steady_state_error_m'] * 1e3:.4f} "
         f"-> {tuned.summary['steady_state_error_m'] * 1e3:.4f} mm, ×{acc['steady_state_error_ratio']:.2f}"
     )
+    for note in result.adjustments:
+        click.echo(f"  adjusted into the safe envelope: {note}")
+    if result.beta_limit is not None:
+        click.echo(f"  {result.beta_limit.line()}")
     click.echo(
         f"  acceptance {'passed' if acc['passed'] else 'NOT passed'}: "
         + ", ".join(f"{k}={v}" for k, v in acc.items() if isinstance(v, bool))

@@ -37,7 +37,7 @@ Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, d
       + w_tv_end· the same over the steady-state window     chattering at rest (a limit cycle) [N·m/s]
       + w_band  · ‖e_band‖                             the stick–slip friction band [m] (below)
       + w_torque· mean_k Σ_i max(|τ_cmd,i| − ρ τ_lim,i, 0)²   torque-limit violation [N²·m²]
-      + w_beta  · Σ_p Σ_axes max(β_a K_a / C(p) − (1 − margin), 0)²  β beyond the chattering limit
+      + w_beta  · Σ_p max(1/s*(p) − (1 − margin), 0)²    β beyond the chattering limit (below)
       + w_spread· Σ_f,a Σ_j (c_f,a,j − c̄_f,a)²        a schedule's spread about its mean (below)
       + w_lam   · Σ_p Σ_axes max(Λ_a(p)/Λ_max(f_c) − (1 − margin), 0)²   Λ beyond the envelope's bound
 ‖·‖ is evaluated as √(‖e‖² + (1 nm)²) so that its gradient is finite at e = 0 (it matches
@@ -54,28 +54,27 @@ the band |e_a| ≤ e_band,a = atanh(min(h_a/K_a, 1 − 1e-3)) / (β_a Λ_a) — 
 "error ≈ friction/(KβΛ)", exactly for the law at rest.  The term penalises the band's size
 ‖e_band‖, differentiable in the gains; h is computed once per scenario at its target.
 
-The chattering limit (a differentiable surrogate of :func:`redpar.verify.linear.beta_max`)
------------------------------------------------------------------------------------------
-Inside the boundary layer M̂ṡ ≈ −Kβs, and the sampled loop with one sample of delay is stable
-while KβT/m̂ < 1 (docs/model.md §6), so β_max ≈ C/K with C ∝ m̂/T depending on the pose and on Λ.
-Measured with the exact linear analysis (python-control / NumPy, :func:`beta_max_map`), the
-product K·β_max is independent of K and falls linearly in Λ:
+The chattering limit (the envelope's exact β limit, :func:`redpar.envelope.beta_limit`)
+--------------------------------------------------------------------------------------
+The loop linearised in its boundary layer depends on K and β only through K_aβ_a, so the limit
+at a point p is a factor s*(p) on the slopes: the gains are inside it iff s*(p) ≥ 1, and
+1/s*(p) = β_a/β_max,a(p).  The penalty keeps 1/s*(p) ≤ 1 − margin (margin
+:data:`redpar.envelope.BETA_MARGIN`, the one export refuses beyond) at every penalty point p —
+the nodes of the envelope's grid of the default export region (:func:`redpar.envelope.beta_points`)
+and the drawn targets — with the gains there (one gain set for constant gains, the schedule's
+value at p for scheduled ones) and sums the squared excess.  s* is computed exactly, with the
+envelope's assumptions (no delay, the filtered velocity at the tuned f_c, the controller's model
+as the plant), in NumPy inside the jitted objective (:func:`chattering_scale`:
+``jax.pure_callback``) with a ``jax.custom_vjp`` whose gradient is the envelope's central
+difference of s* in log Λ, log K_aβ_a and log f_c (:func:`redpar.envelope.scale_with_jacobian`),
+evaluated only at the points where the penalty is active.  The plant side of the linearisation
+at the points is computed once per problem (:func:`redpar.envelope.loop_at_points`).
 
-    K β_max(q, Λ) = C₀(q) · (1 − 1.5 Λ T)         (to 0.2 % for Λ ≤ 100 /s, K = 5.5–8 N)
-
-(``tests/test_tuning.py`` checks it).  :func:`beta_limit_constants` computes C₀ once, outside
-the gradient loop, at every drawn target and on a polar grid covering the target disc (the
-points p): the bound must hold wherever the robot may be sent, not only at the training
-targets.  The penalty keeps β_a(p) K_a(p) ≤ (1 − margin)·C₀(p)(1 − 1.5 Λ_a(p) T) per axis at
-every point, with the gains there — one gain set for constant gains, the schedule's value at p
-for scheduled ones — and sums the squared excess over the points.
-The tuned gains are re-checked with the exact β_max at every held-out target afterwards
-(:func:`redpar.tuning.tuner.evaluate`).
-
-The Λ term keeps the sliding surface inside the deploy envelope's bound (:func:`lambda_limit`,
-the numbers of :mod:`redpar.gain_limits`): Λ ≤ min(½·2π·f_c, 0.1/T) — the surface is built from
-the filtered velocity, so Λ must stay well below the filter's bandwidth, which the tuner also
-tunes; the tuner makes the bound hard at the end (:func:`redpar.tuning.tuner.tune`).
+The Λ term keeps the sliding surface inside the envelope's bound (:func:`lambda_limit`,
+:func:`redpar.envelope.lambda_max`): Λ ≤ min(½·2π·f_c, 0.1/T) — the surface is built from the
+filtered velocity, so Λ must stay well below the filter's bandwidth, which the tuner also tunes.
+The tuner ends with :func:`redpar.envelope.project`, which makes every gain bound hard
+(:func:`redpar.tuning.tuner.tune`).
 
 The spread term (:func:`schedule_spread`) is a prior for scheduled gains: the squared deviation
 of each gain's log-multipliers c_f,a,j from their mean over the control points, zero for a
@@ -90,6 +89,7 @@ a robust variant; ``"max"`` — the worst case.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -102,8 +102,8 @@ import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 from .. import sim
 from .._types import Array
 from ..errors import InvalidInputError
-from ..gain_limits import LAM_CUTOFF_FRACTION, LAM_T_MAX
-from ..params import DriveParams, FrictionParams, PlantParams, RobotParams, SMCGains
+from .. import envelope as env
+from ..params import DriveParams, PlantParams, RobotParams, SMCGains
 from ..schedule_format import FIELDS
 
 __all__ = [
@@ -116,10 +116,10 @@ __all__ = [
     "ScenarioSpec",
     "aggregate",
     "batched_gains",
-    "beta_limit_constants",
     "beta_penalty",
     "certified_region",
-    "chattering_limit",
+    "chattering_scale",
+    "penalty_loop",
     "target_disc_grid",
     "controller_model",
     "embedding",
@@ -159,7 +159,8 @@ class LossWeights:
     (× 1000), a steady-state error or friction band of 0.1 mm (× 1e4), mean τ² ≈ 0.15 N²m²
     (× 1), the paper's chattering during the transient, ~700 N·m/s (× 1e-3), and a limit cycle
     at rest of ~150–500 N·m/s (× 3e-3 more, ``tv_end``); the penalties are stiff (torque: 1000
-    per N²m² of excess over 0.8 × the limit, β: 10 per unit² of relative excess).  Chosen among
+    per N²m² of excess over 0.8 × the limit, β: 10 per unit² of relative excess; the β margin is
+    :data:`redpar.envelope.BETA_MARGIN`, the envelope's).  Chosen among
     (tv, tv_end, band) ∈ {(1e-3, 0, 1e4), (1e-2, 0, 1e4), (1e-2, 0, 3e4), (1e-2, 1e-2, 3e4),
     (3e-3, 1e-2, 3e4), (1e-3, 1e-2, 3e4), (1e-3, 3e-3, 1e4)} as the one whose tuned gains met
     the acceptance criteria (``redpar.tuning.report.acceptance``) on held-out scenarios for
@@ -178,8 +179,7 @@ class LossWeights:
     tv_end: float = 3.0e-3  #: per N·m/s of torque total variation in the steady-state window
     torque: float = 1.0e3  #: per N²·m² of mean squared excess over torque_margin × the limit
     torque_margin: float = 0.8  #: fraction ρ of the torque limit where the penalty starts
-    beta: float = 10.0  #: per unit² of relative excess of βK over the chattering limit
-    beta_margin: float = 0.1  #: keep βK below (1 − margin)·C
+    beta: float = 10.0  #: per unit² of relative excess of β over (1 − BETA_MARGIN) of the chattering limit
     sse_window_s: float = 0.3  #: the steady-state window at the end of the run [s]
     cvar_alpha: float = 0.75  #: CVaR level α of the robust aggregation
     spread: float = 1.0  #: per unit² of a schedule's spread Σ (c − c̄)² (0 for constant gains)
@@ -193,8 +193,6 @@ class LossWeights:
                 raise InvalidInputError(f"LossWeights.{f.name} must be a finite number >= 0, got {v!r}")
         if not 0 < self.torque_margin <= 1:
             raise InvalidInputError(f"LossWeights.torque_margin must be in (0, 1], got {self.torque_margin}")
-        if not 0 <= self.beta_margin < 1:
-            raise InvalidInputError(f"LossWeights.beta_margin must be in [0, 1), got {self.beta_margin}")
         if not 0 <= self.lam_margin < 1:
             raise InvalidInputError(f"LossWeights.lam_margin must be in [0, 1), got {self.lam_margin}")
         if not 0 <= self.cvar_alpha < 1:
@@ -389,10 +387,10 @@ def batched_gains(lam: Any, k: Any, beta: Any) -> SMCGains:
 
 
 def lambda_limit(cutoff_hz: Array, sample_period: float = 1e-3) -> Array:
-    """Λ_max [1/s] = min(LAM_CUTOFF_FRACTION·2π·f_c, LAM_T_MAX/T): the deploy envelope's bound on Λ
-    (:mod:`redpar.gain_limits`) for the velocity filter's bandwidth f_c [Hz] (any shape)."""
+    """Λ_max [1/s] = min(LAM_CUTOFF_FRACTION·2π·f_c, LAM_T_MAX/T): the envelope's bound on Λ
+    (:func:`redpar.envelope.lambda_max`, traceable) for the velocity filter's bandwidth f_c [Hz] (any shape)."""
     fc = jnp.asarray(cutoff_hz, jnp.float64)
-    return jnp.minimum(LAM_CUTOFF_FRACTION * 2.0 * math.pi * fc, LAM_T_MAX / sample_period)
+    return jnp.minimum(env.LAM_CUTOFF_FRACTION * 2.0 * math.pi * fc, env.LAM_T_MAX / sample_period)
 
 
 def lambda_penalty(lam: Array, cutoff_hz: Array, margin: float, sample_period: float = 1e-3) -> Array:
@@ -471,11 +469,11 @@ class ScenarioSet(NamedTuple):
 
 
 def controller_model(robot: RobotParams | None = None, drive: DriveParams | None = None) -> RobotParams:
-    """The robot the controller believes: Table I plus the nominal reflected rotor inertia N²J_m."""
-    robot = RobotParams.paper() if robot is None else robot
-    return PlantParams(drive=DriveParams() if drive is None else drive, friction=FrictionParams()).robot(
-        robot
-    )
+    """The robot the controller believes: Table I (or ``robot``) plus the nominal reflected rotor inertia
+    N²J_m (:func:`redpar.spec.controller_model`, the artifact's and the β limit's model alike)."""
+    from ..spec import controller_model as model_of
+
+    return model_of(RobotParams.paper() if robot is None else robot, DriveParams() if drive is None else drive)
 
 
 _REGION_CACHE: dict[tuple[Any, ...], Any] = {}
@@ -596,44 +594,75 @@ def with_cutoff(scenarios: sim.Scenario, cutoff_hz: Array) -> sim.Scenario:
 # --------------------------------------------------------------------------- chattering limit
 
 
-#: dβ_max/dΛ of the surrogate: K β_max = C₀ (1 − LAMBDA_SLOPE · Λ T) (module docstring).
-LAMBDA_SLOPE = 1.5
+def penalty_loop(model: RobotParams, points: Any, sample_period: float = 1e-3) -> env.LoopAtPoints:
+    """The plant side of the β limit at the penalty ``points`` (n, 2) [m]
+    (:func:`redpar.envelope.loop_at_points` of the controller's ``model``), computed once per problem."""
+    return env.loop_at_points(model, points, sample_period)
 
 
-def beta_limit_constants(
-    model: RobotParams,
-    gains: SMCGains,
-    points: Any,
-    delay_samples: int = 1,
-    sample_period: float = 1e-3,
-) -> np.ndarray:
-    """C₀ (n,) [N·s/m] at each of ``points`` (n, 2) [m]: K̄β_max / (1 − 1.5 Λ̄ T) (module docstring).
+def _scale_callback(margin: float, with_jacobian: bool) -> Any:
+    """The NumPy side of :func:`chattering_scale`: s* (P,) and, with the Jacobian, ∂s*/∂(Λ, K_aβ_a, f_c) at
+    the points where the penalty is active (1/s* > 1 − margin; zero elsewhere: the penalty's gradient is
+    zero there)."""
 
-    β_max from :func:`redpar.verify.linear.beta_max_map` at the reference ``gains`` (K̄, Λ̄ their
-    axis means) for the controller model ``model`` acting on the nominal plant ``model``, with
-    ``delay_samples`` samples of delay at period ``sample_period`` T [s].
-    """
-    from ..verify.linear import beta_max_map
+    def fn(lam: Any, kb: Any, fc: Any, points: Any, ad: Any, bd: Any, mass: Any, dgrav: Any, period: Any) -> Any:
+        loop = env.LoopAtPoints(np.asarray(points), np.asarray(ad), np.asarray(bd), np.asarray(mass),
+                                np.asarray(dgrav), float(period))
+        lam, kb, fc = np.asarray(lam, np.float64), np.asarray(kb, np.float64), float(fc)
+        s = env.scale_at(loop, lam, kb, fc)
+        if not with_jacobian:
+            return s
+        d_lam, d_kb, d_fc = np.zeros_like(lam), np.zeros_like(kb), np.zeros_like(s)
+        active = np.flatnonzero(~(s * (1.0 - margin) >= 1.0))  # a NaN s* counts as active
+        if active.size:
+            sub = env.LoopAtPoints(loop.points[active], loop.ad[active], loop.bd[active], loop.mass[active],
+                                   loop.dgrav[active], loop.sample_period)
+            _, a, b, c = env.scale_with_jacobian(sub, lam[active], kb[active], fc)
+            d_lam[active], d_kb[active], d_fc[active] = a / lam[active], b / kb[active], c / fc
+        return s, d_lam, d_kb, d_fc
 
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    bm = beta_max_map(
-        model, gains, pts, plant=model, delay_samples=delay_samples, sample_period=sample_period, rtol=1e-4
-    )
-    k = float(np.mean(np.asarray(gains.k)))
-    lam = float(np.mean(np.asarray(gains.lam)))
-    return k * np.asarray(bm) / (1.0 - LAMBDA_SLOPE * lam * sample_period)
-
-
-def chattering_limit(c0: Array, lam: Array, sample_period: float = 1e-3) -> Array:
-    """K·β_max ≈ C₀ (1 − 1.5 Λ T) [N·s/m] (per axis for Λ (2,))."""
-    return jnp.asarray(c0) * (1.0 - LAMBDA_SLOPE * jnp.asarray(lam) * sample_period)
+    return fn
 
 
-def beta_penalty(gains: SMCGains, c0: Array, margin: float, sample_period: float = 1e-3) -> Array:
-    """Σ_axes max(β_a K_a / (C₀(1 − 1.5 Λ_a T)) − (1 − margin), 0)² (a scalar for a scalar C₀;
-    (P,) for the gains at P points, leaves (P, 2), and their constants C₀ (P, 1))."""
-    ratio = gains.beta * gains.k / chattering_limit(c0, gains.lam, sample_period)
-    return jnp.sum(jnp.maximum(ratio - (1.0 - margin), 0.0) ** 2, axis=-1)
+def chattering_scale(lam: Array, kb: Array, cutoff_hz: Array, loop: env.LoopAtPoints,
+                     margin: float = env.BETA_MARGIN) -> Array:
+    """s* (P,) at the points of ``loop`` for Λ (P, 2), K_aβ_a (P, 2) and f_c (): the envelope's exact
+    chattering limit (:func:`redpar.envelope.scale_at`), traceable and differentiable in the three (module
+    docstring; the gradient is exact where the penalty with ``margin`` is active, zero elsewhere)."""
+    consts = (jnp.asarray(loop.points), jnp.asarray(loop.ad), jnp.asarray(loop.bd), jnp.asarray(loop.mass),
+              jnp.asarray(loop.dgrav), jnp.asarray(loop.sample_period))
+    return _chattering_scale(float(margin), lam, kb, cutoff_hz, *consts)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _chattering_scale(margin: float, lam: Array, kb: Array, fc: Array, *consts: Array) -> Array:
+    shape = jax.ShapeDtypeStruct(jnp.shape(lam)[:1], jnp.float64)
+    return jax.pure_callback(_scale_callback(margin, False), shape, lam, kb, fc, *consts,
+                             vmap_method="sequential")
+
+
+def _chattering_fwd(margin: float, lam: Array, kb: Array, fc: Array, *consts: Array) -> Any:
+    p = jnp.shape(lam)[0]
+    shapes = (jax.ShapeDtypeStruct((p,), jnp.float64), jax.ShapeDtypeStruct((p, 2), jnp.float64),
+              jax.ShapeDtypeStruct((p, 2), jnp.float64), jax.ShapeDtypeStruct((p,), jnp.float64))
+    s, d_lam, d_kb, d_fc = jax.pure_callback(_scale_callback(margin, True), shapes, lam, kb, fc, *consts,
+                                             vmap_method="sequential")
+    return s, (d_lam, d_kb, d_fc, consts)
+
+
+def _chattering_bwd(margin: float, res: Any, g: Array) -> Any:
+    d_lam, d_kb, d_fc, consts = res
+    return (g[:, None] * d_lam, g[:, None] * d_kb, jnp.sum(g * d_fc), *(jnp.zeros_like(c) for c in consts))
+
+
+_chattering_scale.defvjp(_chattering_fwd, _chattering_bwd)
+
+
+def beta_penalty(scale: Array, margin: float = env.BETA_MARGIN) -> Array:
+    """Σ_p max(1/s*_p − (1 − margin), 0)² over the penalty points, s* (P,) from :func:`chattering_scale`
+    (1/s* = β_a/β_max,a; a non-positive s* — unstable even at tiny slopes — counts as 1/s* = 1e6)."""
+    inv = jnp.where(scale > 1e-6, 1.0 / jnp.maximum(scale, 1e-6), 1e6)
+    return jnp.sum(jnp.maximum(inv - (1.0 - margin), 0.0) ** 2)
 
 
 def target_disc_grid(centre: Any, radius: float, rings: int = 4, per_ring: int = 12) -> np.ndarray:
@@ -710,7 +739,7 @@ def loss_components(
 def gain_terms(
     gains: SMCGains,
     gains_at_points: SMCGains,
-    c0_points: Array,
+    loop: env.LoopAtPoints,
     capacity: Array,
     cutoff_hz: Array,
     spread: Array,
@@ -718,15 +747,17 @@ def gain_terms(
     dt: float,
 ) -> dict[str, Array]:
     """The terms of the per-scenario loss that depend on the gains and the scenarios only (no run):
-    ``beta`` (:func:`beta_penalty` summed over the penalty points), ``band`` (:func:`friction_band`),
-    ``spread`` (a schedule's, :func:`schedule_spread`, given) and ``lam_limit``
+    ``beta`` (:func:`beta_penalty` of the exact :func:`chattering_scale` at the penalty points), ``band``
+    (:func:`friction_band`), ``spread`` (a schedule's, :func:`schedule_spread`, given) and ``lam_limit``
     (:func:`lambda_penalty` summed over the points), each (B,).
 
-    Args: gains — each scenario's, leaves (B, 2); gains_at_points — at the P penalty points, leaves
-    (P, 2); c0_points (P,) N·s/m; capacity (B, 2) N; cutoff_hz () Hz; spread ().
+    Args: gains — each scenario's, leaves (B, 2); gains_at_points — at the P penalty points of ``loop``,
+    leaves (P, 2); capacity (B, 2) N; cutoff_hz () Hz; spread ().
     """
     b = jnp.shape(jnp.asarray(capacity))[0]
-    beta = jnp.sum(beta_penalty(gains_at_points, jnp.asarray(c0_points)[:, None], weights.beta_margin, dt))
+    kb = jnp.asarray(gains_at_points.k) * jnp.asarray(gains_at_points.beta)
+    scale = chattering_scale(jnp.asarray(gains_at_points.lam), kb, cutoff_hz, loop)
+    beta = beta_penalty(scale)
     lam = jnp.sum(lambda_penalty(jnp.asarray(gains_at_points.lam), cutoff_hz, weights.lam_margin, dt))
     return {"beta": jnp.broadcast_to(beta, (b,)), "band": friction_band(gains, capacity),
             "spread": jnp.broadcast_to(jnp.asarray(spread, jnp.float64), (b,)),

@@ -1,16 +1,19 @@
 """``redpar tune``'s outputs: ``tuned.json`` (what deploy reads), ``tuning.json`` (the run) and
 the figures (loss curve, before/after trajectories, held-out error distribution).
 
-``tuned.json`` keys: ``gains`` = {"lam": [x, y], "k": [x, y], "beta": [x, y]} (1/s, N, s/m);
-``velocity_cutoff_hz``; ``reference`` (the paper's gains and β used as the baseline);
+``tuned.json`` is the contract of :mod:`redpar.tuned` (its schema, ``redpar/data/tuned.schema.json``, and its
+one reader): ``schema_version``; ``gains`` = {"lam": [x, y], "k": [x, y], "beta": [x, y]} (1/s, N, s/m);
+``velocity_cutoff_hz``; ``adjustments`` (what :func:`redpar.envelope.project` changed); ``beta_limit`` (the
+envelope's β limit of the tuned constant gains, :meth:`redpar.envelope.BetaLimit.to_dict`); ``provenance``;
+``reference`` (the paper's gains and β used as the baseline);
 ``heldout.paper`` and ``heldout.tuned`` (the :class:`~redpar.tuning.tuner.Evaluation` summaries:
 ``loss``, ``steady_state_error_m``, ``max_torque_ratio``, ``chattering_ok``, ...);
 ``heldout.improvement`` (paper / tuned ratios of the loss and the steady-state error);
 ``acceptance`` (the acceptance criteria, each a bool); ``seed``, ``budget``, ``space``.
 A scheduled tuning (``space`` "scheduled") adds ``schedule`` (the document
 :func:`redpar.tuning.schedule.schedule_to_dict` writes; ``gains`` are then its value at the
-centre of the targets) and ``schedule_check`` (the chattering limit per target over a grid of
-the region, :func:`redpar.tuning.schedule.beta_limit_check`), and a fourth figure,
+centre of the targets) and ``schedule_check`` (the envelope's chattering limit per target over a grid
+of the region, :func:`redpar.tuning.schedule.beta_limit_check`), and a fourth figure,
 ``schedule_map.png``.
 """
 
@@ -87,13 +90,19 @@ def acceptance(paper: Evaluation, tuned: Evaluation, factor: float = 2.0) -> dic
 
 
 def tuned_document(
-    problem: TuningProblem, result: TuneResult, paper: Evaluation, tuned: Evaluation, seed: int, budget: int
+    problem: TuningProblem, result: TuneResult, paper: Evaluation, tuned: Evaluation, seed: int, budget: int,
+    params: str | None = None,
 ) -> dict[str, Any]:
-    """The content of ``tuned.json`` (module docstring)."""
+    """The content of ``tuned.json`` (module docstring); ``params`` names the parameter file of the plant."""
+    from ..tuned import SCHEMA_VERSION, provenance
+
     acc = acceptance(paper, tuned)
     return {
+        "schema_version": SCHEMA_VERSION,
         "gains": _gains(result.gains),
         "velocity_cutoff_hz": float(result.cutoff_hz),
+        "beta_limit": None if result.beta_limit is None else result.beta_limit.to_dict(),
+        "provenance": provenance(problem.space.name, result.method, seed, budget, params),
         "reference": {
             "gains": _gains(problem.reference),
             "velocity_cutoff_hz": problem.reference_cutoff_hz,
@@ -126,14 +135,14 @@ def _schedule_sections(problem: TuningProblem, result: TuneResult) -> dict[str, 
     assert result.schedule is not None
     sc = result.schedule
     grid = sched.region_grid(problem.robot, sc.lo, sc.hi, step=0.005)
-    chk = sched.beta_limit_check(sc, problem.model, grid, reference=problem.reference,
-                                 margin=problem.weights.beta_margin, sample_period=problem.train_config.dt)
+    chk = sched.beta_limit_check(sc, problem.model, grid, velocity_cutoff_hz=result.cutoff_hz,
+                                 sample_period=problem.train_config.dt)
     return {
         "schedule": sched.schedule_to_dict(sc),
         "schedule_check": {"ok": chk.ok, "margin": chk.margin, "n_points": int(len(chk.points)),
                            "grid_step_m": 0.005, "worst_ratio": chk.worst_ratio,
                            "worst_point_m": chk.worst.tolist(),
-                           "limit": "beta/beta_max <= 1 - margin, beta_max of the tuning objective"},
+                           "limit": "beta/beta_max <= 1 - margin, beta_max the envelope's (redpar.envelope)"},
     }
 
 
@@ -165,7 +174,7 @@ def tuning_document(problem: TuningProblem, result: TuneResult, extra: dict[str,
         "best_train_loss": result.run.loss,
         "compile_s": result.compile_s,
         "wall_s": result.wall_s,
-        "beta_limit_constant_c0": problem.beta_c0,
+        "penalty_points": int(len(problem.penalty_points)),
         "environment": {
             "devices": [str(d) for d in jax.devices()],
             "cpu_count": os.cpu_count(),
@@ -274,12 +283,14 @@ def write_outputs(
     seed: int,
     budget: int,
     extra: dict[str, Any] | None = None,
+    params: str | None = None,
 ) -> dict[str, Path]:
     """Write tuned.json, tuning.json and the three PNGs into ``out``; returns their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    doc = tuned_document(problem, result, paper, tuned, seed, budget, params)
     paths = {
-        "tuned": write_json(out / "tuned.json", tuned_document(problem, result, paper, tuned, seed, budget)),
+        "tuned": write_json(out / "tuned.json", doc),
         "tuning": write_json(out / "tuning.json", tuning_document(problem, result, extra)),
         "loss_curve": plot_loss(result, out / "loss_curve.png"),
         "trajectories": plot_trajectories(paper, tuned, out / "trajectories.png"),

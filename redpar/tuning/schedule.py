@@ -18,13 +18,11 @@ pays for its cost.
   the deploy side evaluates the same schedule in plain Python with the local algorithm of
   :mod:`redpar.deploy.schedule_np` (the two are checked against each other by a hypothesis test).
 - :func:`beta_limit_check` — the sampled loop's chattering limit per target: at every point of a grid of
-  the region, β_a(q) K_a(q) ≤ (1 − margin)·C₀(q)(1 − 1.5 Λ_a(q) T), the limit of the tuning objective
-  (:func:`redpar.tuning.objective.beta_limit_constants`, :func:`~redpar.tuning.objective.chattering_limit`)
-  with the tuner's margin (:attr:`~redpar.tuning.objective.LossWeights.beta_margin`, the one export keeps
-  below β_max).
-- :func:`schedule_to_dict` — the ``schedule`` document of ``tuned.json``
-  (:mod:`redpar.deploy.schedule_np` reads it; :func:`from_table` turns what it read back into a
-  :class:`GainSchedule`).
+  the region, β_a(q) ≤ (1 − margin)·β_max,a(q) for the gains at q, the envelope's exact limit
+  (:func:`redpar.envelope.scale_at`) with its margin :data:`redpar.envelope.BETA_MARGIN`.
+- :func:`schedule_to_dict` — the ``schedule`` document of ``tuned.json`` (written by the one writer,
+  :func:`redpar.schedule_format.schedule_document`; :mod:`redpar.deploy.schedule_np` reads it and
+  :func:`from_table` turns what it read back into a :class:`GainSchedule`).
 """
 
 from __future__ import annotations
@@ -42,7 +40,8 @@ from .._pytree import is_concrete, pytree_dataclass
 from .._types import Array
 from ..errors import InvalidInputError
 from ..params import RobotParams, SMCGains
-from ..schedule_format import BASIS, DEGREE, DOMAIN_TOL_M, FIELDS
+from .. import envelope as env
+from ..schedule_format import BASIS, DEGREE, DOMAIN_TOL_M, FIELDS, schedule_document
 from . import objective as obj
 
 __all__ = [
@@ -253,9 +252,9 @@ def region_grid(robot: RobotParams, lo: Any, hi: Any, step: float = 0.005) -> np
 class BetaLimitCheck(NamedTuple):
     """Result of :func:`beta_limit_check`: ``ok`` iff every ratio ≤ 1 − ``margin``.
 
-    ``points`` (n, 2) m; ``ratio`` (n, 2) = β_a K_a / (C₀(1 − 1.5 Λ_a T)) = β_a/β_max,a at each point and
-    axis; ``beta`` (n, 2) s/m the schedule's β, ``beta_max`` (n, 2) s/m the limit there; ``worst`` the
-    point (2,) of the largest ratio and ``worst_ratio`` that ratio."""
+    ``points`` (n, 2) m; ``ratio`` (n, 2) = β_a/β_max,a = 1/s* at each point and axis; ``beta`` (n, 2) s/m
+    the schedule's β, ``beta_max`` (n, 2) s/m the limit there; ``worst`` the point (2,) of the largest ratio
+    and ``worst_ratio`` that ratio."""
 
     ok: bool
     margin: float
@@ -271,40 +270,25 @@ def beta_limit_check(
     schedule: GainSchedule,
     model: RobotParams,
     points: Any,
-    reference: SMCGains | None = None,
-    margin: float | None = None,
+    velocity_cutoff_hz: float,
     sample_period: float = 1e-3,
-    c0: Any = None,
 ) -> BetaLimitCheck:
     """The sampled loop's chattering limit at every one of ``points`` (n, 2) m (e.g. :func:`region_grid`):
-    β_a(q) ≤ (1 − margin)·β_max,a(q), with β_max,a(q) = C₀(q)(1 − 1.5 Λ_a(q) T)/K_a(q) the limit of the tuning
-    objective (:func:`~redpar.tuning.objective.chattering_limit`).
-
-    C₀(q) [N·s/m] comes from :func:`~redpar.tuning.objective.beta_limit_constants` for the controller
-    ``model`` at the ``reference`` gains (default the paper's; K β_max is independent of K and linear in Λ,
-    so any reference serves), one sample of delay, period ``sample_period`` T [s]; pass ``c0`` (n,) to reuse
-    constants already computed for these points.  ``margin`` defaults to the tuner's
-    (:attr:`~redpar.tuning.objective.LossWeights.beta_margin`).
-    """
+    β_a(q) ≤ (1 − :data:`~redpar.envelope.BETA_MARGIN`)·β_max,a(q), β_max,a(q) = s*(q)·β_a(q) the envelope's
+    exact limit for the gains at q (the controller's ``model`` as the plant, no delay, the filtered velocity
+    at ``velocity_cutoff_hz``, period ``sample_period`` T [s]; :func:`redpar.envelope.scale_at`)."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if pts.shape[0] == 0:
         raise InvalidInputError("beta_limit_check: no points to check (does the grid meet the certified "
                                 "region?)")
-    margin = obj.LossWeights().beta_margin if margin is None else float(margin)
-    if not 0 <= margin < 1:
-        raise InvalidInputError(f"beta_limit_check: margin must be in [0, 1), got {margin!r}")
-    if c0 is None:
-        reference = SMCGains.paper() if reference is None else reference
-        c0 = obj.beta_limit_constants(model, reference, pts, sample_period=sample_period)
-    c0 = np.asarray(c0, dtype=np.float64).reshape(-1)
-    if c0.shape != (pts.shape[0],):
-        raise InvalidInputError(f"beta_limit_check: c0 must have shape ({pts.shape[0]},), got {c0.shape}")
     g = evaluate_many(schedule, pts)
-    limit = np.asarray(obj.chattering_limit(c0[:, None], g["lam"], sample_period))  # K β_max (n, 2)
-    beta_max = limit / g["k"]
-    ratio = g["beta"] / beta_max
-    i = int(np.argmax(np.max(ratio, axis=1)))
-    worst = float(np.max(ratio))
+    loop = env.loop_at_points(model, pts, sample_period)
+    s = env.scale_at(loop, g["lam"], g["k"] * g["beta"], velocity_cutoff_hz)
+    ratio = np.repeat((1.0 / s)[:, None], 2, axis=1)
+    beta_max = s[:, None] * g["beta"]
+    i = int(np.argmax(ratio[:, 0]))
+    worst = float(ratio[i, 0])
+    margin = env.BETA_MARGIN
     return BetaLimitCheck(ok=bool(worst <= 1.0 - margin), margin=margin, points=pts, ratio=ratio,
                           beta=g["beta"], beta_max=beta_max, worst=pts[i], worst_ratio=worst)
 
@@ -313,15 +297,12 @@ def beta_limit_check(
 
 
 def schedule_to_dict(schedule: GainSchedule) -> dict[str, Any]:
-    """The ``schedule`` document of ``tuned.json`` (:mod:`redpar.deploy.schedule_np` reads it)."""
-    c = np.asarray(schedule.log_scale, dtype=np.float64)
+    """The ``schedule`` document of ``tuned.json`` (:func:`redpar.schedule_format.schedule_document`, the one
+    writer; :mod:`redpar.deploy.schedule_np` reads it)."""
     b = schedule.base
-    return {
-        "basis": BASIS,
-        "domain_m": {k: np.asarray(getattr(schedule, k), float).tolist() for k in ("lo", "hi")},
-        "base": {n: np.asarray(getattr(b, n), float).tolist() for n in FIELDS},
-        "log_scale": {n: c[i].tolist() for i, n in enumerate(FIELDS)},
-    }
+    base = {n: np.broadcast_to(np.asarray(getattr(b, n), float), (2,)).tolist() for n in FIELDS}
+    return schedule_document(base, np.asarray(schedule.log_scale, dtype=np.float64).tolist(),
+                             np.asarray(schedule.lo, float).tolist(), np.asarray(schedule.hi, float).tolist())
 
 
 def from_table(table: Any) -> GainSchedule:

@@ -72,9 +72,11 @@ from tqdm.auto import tqdm
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from .. import _xla, control, sim
+from .. import envelope as env
 from ..errors import InvalidInputError, TuningError
 from ..params import PlantParams, RobotParams, SMCGains
 from ..schedule_format import FIELDS
+from ..spec import DEFAULT_TARGET, ControllerSpec, Rig, default_limits
 from . import objective as obj
 from . import schedule as sched
 
@@ -86,7 +88,6 @@ __all__ = [
     "TuneConfig",
     "TuneResult",
     "TuningProblem",
-    "chattering_scale",
     "evaluate",
     "make_objective",
     "make_problem",
@@ -114,9 +115,11 @@ class TuningProblem:
     """Everything the objective needs, built by :func:`make_problem`.
 
     ``train`` is the training batch already placed (sharded) on the devices; the chattering
-    limit is penalised at ``penalty_points`` (P, 2) m (the drawn targets and a grid of the target
-    disc) with their constants ``penalty_c0`` (P,) N·s/m
-    (:func:`redpar.tuning.objective.beta_limit_constants`), ``beta_c0`` their smallest;
+    limit is penalised exactly at ``penalty_points`` (P, 2) m (the drawn targets and the nodes of
+    the envelope's grid of the default export region) through ``penalty_loop``, the plant side of
+    the linearisation there (:func:`redpar.tuning.objective.penalty_loop`); ``region`` is that
+    region (:func:`redpar.envelope.default_region` of ``robot``), on which :func:`tune` ends
+    inside the envelope;
     ``capacity_train``/``capacity_heldout`` (B, 2) N the friction capacities h of the band term;
     ``robot`` and ``plant`` the nominal robot and plant the scenarios perturb.
 
@@ -137,14 +140,14 @@ class TuningProblem:
     aggregate: str
     reference: SMCGains
     reference_cutoff_hz: float
-    beta_c0: float
     capacity_train: Any
     capacity_heldout: np.ndarray
     mesh: Mesh
     robot: RobotParams
     plant: PlantParams
     penalty_points: np.ndarray
-    penalty_c0: np.ndarray
+    penalty_loop: env.LoopAtPoints
+    region: Any
     log_offset: np.ndarray
     basis_train: Any
     basis_penalty: np.ndarray
@@ -205,10 +208,11 @@ def make_problem(
     scen = obj.make_scenarios(spec, robot=robot, plant=plant)
     from ..verify.singularity import region_contains
 
-    grid = obj.target_disc_grid(scen.centre, spec.target_radius)
-    grid = grid[region_contains(obj.certified_region(robot), grid)]
-    pts = np.vstack([scen.draws["target"], grid])
-    c0_pts = np.asarray(obj.beta_limit_constants(model, reference, pts, sample_period=train_config.dt))
+    region = env.default_region(robot)
+    targets = scen.draws["target"]
+    pts = np.vstack([targets[region_contains(obj.certified_region(robot), targets)],
+                     env.beta_points(region, None)])
+    pen_loop = obj.penalty_loop(model, pts, train_config.dt)
     mesh = Mesh(np.asarray(devs), ("batch",))
     train = shard_batch(scen.train, mesh)
     cap_train = shard_batch(jnp.asarray(obj.friction_capacity(scen.train)), mesh)
@@ -236,14 +240,14 @@ def make_problem(
         aggregate=aggregate,
         reference=reference,
         reference_cutoff_hz=sim.DEFAULT_VELOCITY_CUTOFF_HZ,
-        beta_c0=float(np.min(c0_pts)),
         capacity_train=cap_train,
         capacity_heldout=obj.friction_capacity(scen.heldout),
         mesh=mesh,
         robot=robot,
         plant=plant,
         penalty_points=pts,
-        penalty_c0=c0_pts,
+        penalty_loop=pen_loop,
+        region=region,
         log_offset=log_offset,
         basis_train=shard_batch(jnp.asarray(basis_train), mesh),
         basis_penalty=basis_pen,
@@ -264,9 +268,10 @@ def _objective_fns(
 ) -> tuple[Callable[..., Any], Callable[..., Any]]:
     """``(value, value_and_grad)`` of the training loss, jitted (see :func:`make_objective`).
 
-    Both take (θ_field, model, batch, log_offset, basis, basis_pen, c0_pen, cap) — θ in the
-    field coordinates of :func:`redpar.tuning.objective.field_gains` — and the gradient also
-    the per-scenario clipping factor κ (≤ 0: off)."""
+    Both take (θ_field, model, batch, log_offset, basis, basis_pen, pen_loop, cap) — θ in the
+    field coordinates of :func:`redpar.tuning.objective.field_gains`, ``pen_loop`` the arrays of the
+    penalty points' :class:`~redpar.envelope.LoopAtPoints` (points, ad, bd, mass, dgrav) — and the
+    gradient also the per-scenario clipping factor κ (≤ 0: off)."""
     cfg = dataclasses.replace(config, remat=remat)
     run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True,
                                    gravity=not horizontal)
@@ -277,7 +282,7 @@ def _objective_fns(
         return jnp.concatenate([logg.reshape(-1, 6), jnp.broadcast_to(theta[-1], (logg.shape[0], 1))], axis=1)
 
     def from_u(u: jax.Array, theta: jax.Array, model: RobotParams, batch: sim.Scenario, basis_pen: jax.Array,
-               log_offset: jax.Array, c0_pen: jax.Array, cap: jax.Array) -> tuple[jax.Array, Any]:
+               log_offset: jax.Array, pen_loop: jax.Array, cap: jax.Array) -> tuple[jax.Array, Any]:
         g = jnp.exp(u)
         gains = obj.batched_gains(g[:, 0:2], g[:, 2:4], g[:, 4:6])
         batch = batch.replace(velocity_cutoff_hz=g[:, 6])
@@ -286,7 +291,8 @@ def _objective_fns(
             ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
         )
         gains_pen, fc = obj.field_gains(log_offset, basis_pen, theta)  # the gains at the penalty points
-        comp.update(obj.gain_terms(gains, gains_pen, c0_pen, cap, fc,
+        loop = env.LoopAtPoints(*pen_loop, config.dt)
+        comp.update(obj.gain_terms(gains, gains_pen, loop, cap, fc,
                                    obj.schedule_spread(theta, basis_pen.shape[-1]), weights, config.dt))
         per = obj.weighted_loss(comp, weights)
         value = obj.aggregate(per, how, weights.cvar_alpha)
@@ -297,19 +303,19 @@ def _objective_fns(
         return value, aux
 
     def loss(theta: jax.Array, model: RobotParams, batch: sim.Scenario, log_offset: jax.Array,
-             basis: jax.Array, basis_pen: jax.Array, c0_pen: jax.Array,
+             basis: jax.Array, basis_pen: jax.Array, pen_loop: jax.Array,
              cap: jax.Array) -> tuple[jax.Array, Any]:
         u = per_scenario(theta, log_offset, basis)
-        return from_u(u, theta, model, batch, basis_pen, log_offset, c0_pen, cap)
+        return from_u(u, theta, model, batch, basis_pen, log_offset, pen_loop, cap)
 
     def value_and_grad(theta: jax.Array, model: RobotParams, batch: sim.Scenario, log_offset: jax.Array,
-                       basis: jax.Array, basis_pen: jax.Array, c0_pen: jax.Array, cap: jax.Array,
+                       basis: jax.Array, basis_pen: jax.Array, pen_loop: jax.Array, cap: jax.Array,
                        kappa: jax.Array) -> tuple[tuple[jax.Array, Any], jax.Array]:
         # reverse mode to each scenario's own gains u_b first (one backward pass: they are batched),
         # then the clipping of the scenarios' contributions, then back to θ through the field
         u, u_pullback = jax.vjp(lambda th: per_scenario(th, log_offset, basis), theta)
         value, pullback, aux = jax.vjp(
-            lambda uu, th: from_u(uu, th, model, batch, basis_pen, log_offset, c0_pen, cap), u, theta,
+            lambda uu, th: from_u(uu, th, model, batch, basis_pen, log_offset, pen_loop, cap), u, theta,
             has_aux=True)
         g_u, g_theta = pullback(jnp.ones_like(value))
         norms = jnp.sqrt(jnp.sum(g_u * g_u, axis=1))
@@ -327,8 +333,10 @@ def _objective_fns(
 
 def _objective_args(problem: TuningProblem) -> tuple[Any, ...]:
     """The arguments after θ of the compiled objective (:func:`_objective_fns`) for ``problem``."""
+    lp = problem.penalty_loop
+    pen_loop = tuple(jnp.asarray(a) for a in (lp.points, lp.ad, lp.bd, lp.mass, lp.dgrav))
     return (problem.model, problem.train, jnp.asarray(problem.log_offset), problem.basis_train,
-            jnp.asarray(problem.basis_penalty), jnp.asarray(problem.penalty_c0), problem.capacity_train)
+            jnp.asarray(problem.basis_penalty), pen_loop, problem.capacity_train)
 
 
 def make_objective(
@@ -651,8 +659,8 @@ class Evaluation(NamedTuple):
 
     Per-scenario arrays (B,): ``loss``, ``sse_m``, ``track_ms``, ``tv`` [N·m/s, whole run],
     ``tv_end`` [N·m/s, last 0.5 s], ``max_torque_ratio`` (max |τ_cmd| / τ_lim), ``saturated_ticks``,
-    ``diverged``; ``beta_max`` (B, 2) the exact per-axis chattering limit at each target
-    (:func:`chattering_scale` × β);
+    ``diverged``; ``beta_max`` (B, 2) the envelope's per-axis chattering limit at each target for
+    the gains there (s*·β, :func:`redpar.envelope.scale_at`);
     ``targets`` (B, 2) m;
     ``summary``: aggregates (dict of floats); ``trajectory``: the batched
     :class:`~redpar.sim.Trajectory` (for plots).
@@ -694,9 +702,10 @@ def evaluate(
     scenarios with ``problem.eval_config``.
 
     The loss is the training objective's formula (same weights, aggregation and β penalty at
-    the same points with the same C₀).  ``summary["chattering_ok"]``: the tanh slopes are within
-    the chattering limit at every target, exactly (:func:`chattering_scale` ≥ 1, with that
-    target's gains); ``beta_max`` (B, 2) are the per-axis limits β_a·scale;
+    the same points).  ``summary["chattering_ok"]``: the tanh slopes are within the envelope's
+    chattering limit at every target (s* ≥ 1 with that target's gains and ``cutoff_hz``, the
+    assumptions of :func:`redpar.envelope.beta_limit`); ``beta_max`` (B, 2) are the per-axis
+    limits s*·β_a;
     ``summary["limit_cycle_free"]``: in every scenario the torque variation over the last 0.5 s
     stays below ``tv_limit`` N·m/s (no chattering once the end point has arrived).
     """
@@ -719,18 +728,15 @@ def evaluate(
     if isinstance(gains, sched.GainSchedule):  # the training term, on the schedule's coefficients
         c = jnp.asarray(np.asarray(gains.log_scale, dtype=np.float64).ravel())
         spread = obj.schedule_spread(jnp.append(c, 0.0), c.size // 6)
-    comp.update(obj.gain_terms(per_target, _gains_at(gains, problem.penalty_points), problem.penalty_c0,
+    comp.update(obj.gain_terms(per_target, _gains_at(gains, problem.penalty_points), problem.penalty_loop,
                                jnp.asarray(cap), jnp.asarray(fc), spread, w, cfg.dt))
     per = np.asarray(obj.weighted_loss(comp, w))
     lim = np.asarray(batch.plant.drive.torque_limit)
     ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
     tv_end = np.asarray(sim.total_variation(traj.tau_cmd, cfg.dt, window_s=0.5))
-    if isinstance(gains, sched.GainSchedule):
-        scale = np.concatenate([chattering_scale(problem.model, SMCGains(
-            lam=per_target.lam[i], k=per_target.k[i], beta=per_target.beta[i]), targets[i:i + 1])
-            for i in range(len(targets))])
-    else:
-        scale = chattering_scale(problem.model, gains, targets)
+    loop = env.loop_at_points(problem.model, targets, problem.train_config.dt)
+    scale = env.scale_at(loop, np.asarray(per_target.lam),
+                         np.asarray(per_target.k) * np.asarray(per_target.beta), fc)
     bmax = scale[:, None] * np.asarray(per_target.beta)
     diverged = np.asarray(traj.diverged)
     sse = np.asarray(comp["sse"])
@@ -771,30 +777,8 @@ def evaluate(
     )
 
 
-def chattering_scale(model: RobotParams, gains: SMCGains, points: Any) -> np.ndarray:
-    """The largest factor s (n,) by which the slopes β_a (per axis) may be scaled at each of
-    ``points`` (n, 2) m before the sampled SMC loop loses stability (the chattering limit).
-
-    Linearised in its boundary layer the switching term −K_a tanh(β_a s_a) is −K_aβ_a s_a, so the
-    loop depends on K and β only through the products K_aβ_a.  The gain set (Λ, K_aβ_a, β = 1)
-    therefore has the same linearisation as ``gains`` at scale 1, and
-    :func:`redpar.verify.linear.beta_max_map` (one sample of delay, the nominal plant) on it
-    returns s directly.  ``gains`` are within the limit iff s ≥ 1; for equal axes
-    s = β_max/β.
-    """
-    from ..verify.linear import beta_max_map
-
-    kb = np.asarray(gains.k) * np.asarray(gains.beta)
-    equiv = SMCGains(lam=np.asarray(gains.lam), k=kb, beta=1.0)
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    return beta_max_map(model, equiv, pts, plant=model, delay_samples=1, rtol=1e-5, beta_lo=1e-3, beta_hi=1e3)
-
-
 # --------------------------------------------------------------------------- tune
 
-
-#: :func:`tune` leaves Λ at most this fraction of the envelope's bound (a tuned Λ beyond it is lowered).
-LAM_LIMIT_KEEP: float = 0.99
 
 #: Gradient optimisers of :func:`tune`: "adam" (:func:`optimise`) and "lbfgs" (:func:`optimise_lbfgs`).
 METHODS: tuple[str, ...] = ("adam", "lbfgs")
@@ -841,8 +825,10 @@ class TuneResult(NamedTuple):
     (``compile_s``), wall time of the whole call (``wall_s``) and the optimiser (``method``).
     In the scheduled space ``schedule`` is the tuned :class:`~redpar.tuning.schedule.GainSchedule`
     and ``gains`` its value at the centre of the target disc.  ``adjustments``: what :func:`tune`
-    changed after the optimiser (Λ lowered into the deploy envelope's bound, which the loss only
-    penalises), one sentence each."""
+    changed after the optimiser to end inside the safe envelope (:func:`redpar.envelope.project`: the
+    loss only penalises its bounds), one sentence each; ``beta_limit`` the envelope's β limit of the
+    constant gains on the default export region (:class:`redpar.envelope.BetaLimit`; ``None`` for a
+    schedule, whose limit is per pose)."""
 
     gains: SMCGains
     cutoff_hz: float
@@ -854,6 +840,35 @@ class TuneResult(NamedTuple):
     method: str = "adam"
     schedule: sched.GainSchedule | None = None
     adjustments: tuple[str, ...] = ()
+    beta_limit: env.BetaLimit | None = None
+
+
+def schedule_table(schedule: sched.GainSchedule) -> Any:
+    """The deploy side's validated table (:class:`~redpar.deploy.schedule_np.ScheduleTable`) of a schedule:
+    what an export carries and the envelope checks."""
+    from ..deploy.schedule_np import schedule_from_dict
+
+    return schedule_from_dict(sched.schedule_to_dict(schedule))
+
+
+def tuned_rig(problem: TuningProblem, domain: tuple[Any, Any] | None = None) -> Rig:
+    """The rig an export of the tuned gains runs on by default: the nominal robot and drives of the problem,
+    the default export region (for a schedule: its cells inside the schedule's ``domain`` (lo, hi), as
+    ``redpar export`` clips it) and the default limits."""
+    region = problem.region if domain is None else env.clip_region(problem.region, *domain)
+    drive = problem.plant.drive
+    return Rig(robot=problem.robot, drive=drive, limits=default_limits(drive, region), region=region)
+
+
+def export_target(rig: Rig) -> tuple[float, float]:
+    """The target an export uses by default (:data:`redpar.spec.DEFAULT_TARGET`) when the rig's region holds
+    it, else the region's centre-most grid node."""
+    if rig.region.contains(*DEFAULT_TARGET):
+        return DEFAULT_TARGET
+    pts = env.beta_points(rig.region, None)
+    c = np.asarray(rig.robot.base_positions, float).mean(axis=0)
+    p = pts[int(np.argmin(np.sum((pts - c) ** 2, axis=1)))]
+    return float(p[0]), float(p[1])
 
 
 def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any = None) -> TuneResult:
@@ -883,35 +898,31 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
     else:
         run = optimise(fun, theta0, learning_rate=config.learning_rate,
                        bounds=obj.theta_bounds(problem.space), **common)
-    schedule = None
-    fc_tuned = float(np.exp(run.theta[-1])) if problem.space.cutoff else problem.reference_cutoff_hz
-    lam_max = LAM_LIMIT_KEEP * float(obj.lambda_limit(fc_tuned, problem.train_config.dt))
-    adjustments: list[str] = []
     if problem.space.scheduled:
         schedule, fc = schedule_of(problem, run.theta)
-        # the envelope's Λ bound made hard: the Λ field lowered (a constant log shift per axis) until its
-        # largest value over a 5 mm grid of the region is inside it
-        pts = sched.region_grid(problem.robot, schedule.lo, schedule.hi, step=0.005)
-        top = np.max(sched.evaluate_many(schedule, pts)["lam"], axis=0)
-        if np.any(top > lam_max):
-            c = np.asarray(schedule.log_scale).copy()
-            c[0] -= np.log(np.maximum(top / lam_max, 1.0))[:, None, None]
-            schedule = schedule.with_log_scale(c)
-            factors = np.round(np.maximum(top / lam_max, 1.0), 4).tolist()
-            adjustments.append(f"Λ field lowered by the factors {factors} to {LAM_LIMIT_KEEP:g} of the "
-                               f"envelope's bound {lam_max / LAM_LIMIT_KEEP:.4g} 1/s")
-        at = _gains_at(schedule, np.asarray(problem.scenarios.centre).reshape(1, 2))
-        gains = SMCGains(lam=at.lam[0], k=at.k[0], beta=at.beta[0])
+        table = schedule_table(schedule)
+        gains = None
     else:
         g, fc_ = obj.unpack(problem.space, jnp.asarray(run.theta), problem.reference_cutoff_hz)
         gains, fc = SMCGains(lam=np.asarray(g.lam), k=np.asarray(g.k), beta=np.asarray(g.beta)), float(fc_)
-        if np.any(np.asarray(gains.lam) > lam_max):  # the envelope's Λ bound made hard
-            adjustments.append(f"Λ = {np.round(np.asarray(gains.lam), 3).tolist()} 1/s lowered to "
-                               f"{LAM_LIMIT_KEEP:g} of the envelope's bound "
-                               f"{lam_max / LAM_LIMIT_KEEP:.4g} 1/s")
-            gains = gains.replace(lam=np.minimum(np.asarray(gains.lam), lam_max))
+        table = None
+    rig = tuned_rig(problem, None if table is None else (table.lo, table.hi))
+    spec = ControllerSpec.build(rig, gains, export_target(rig), float(fc), "tune", table, problem.model)
+    spec, adjustments = env.project(rig, spec)  # the tuner ends inside the envelope
+    fc = spec.velocity_cutoff_hz
+    if spec.schedule is not None:
+        schedule = sched.from_table(spec.schedule)
+        at = _gains_at(schedule, np.asarray(problem.scenarios.centre).reshape(1, 2))
+        gains = SMCGains(lam=at.lam[0], k=at.k[0], beta=at.beta[0])
+        limit = None
+    else:
+        schedule = None
+        gains = spec.gains
+        limit = env.beta_limit(problem.model, gains, env.beta_points(rig.region, spec.target),
+                               sample_period=rig.sample_period, velocity_cutoff_hz=fc)
     return TuneResult(
         adjustments=tuple(adjustments),
+        beta_limit=limit,
         schedule=schedule,
         gains=gains,
         cutoff_hz=float(fc),

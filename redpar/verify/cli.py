@@ -34,7 +34,8 @@ __all__ = ["register", "verify"]
 def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out: bool) -> None:
     """Run every verification check; write report.md, report.json and PNG maps into --out.
 
-    Exits with status 1 (check failed) if any check fails.
+    Exits with status 1 (check failed) if any check fails — also when the configured SMC gains (the [smc]
+    table of --params, else the paper's) lie outside the safe envelope, naming the gain and its bound.
     """
     closed_loop_xla()
     from .report import run_verification, write_report
@@ -57,10 +58,17 @@ def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out
         cr = result["certified_region"]
         n = len(result["checks"])
         click.echo(f"redpar verify: {n - len(failed)}/{n} checks passed; certified area "
-                   f"{cr['area_m2']:.5f} m²; beta_max {result['beta_max']:.2f} s/m; erratum (28) detected: "
-                   f"{result['erratum_28_detected']}; {elapsed:.1f} s; report in {out}")
+                   f"{cr['area_m2']:.5f} m²; erratum (28) detected: {result['erratum_28_detected']}; "
+                   f"{elapsed:.1f} s; report in {out}")
+        b = result["beta_limit"]
+        if b is not None:
+            from ..envelope import BetaLimit
+
+            click.echo("  " + BetaLimit.from_dict(b).line())
     if failed:
-        raise CheckFailed(f"verification failed: {', '.join(failed)} (see {out / 'report.md'})")
+        outside = "; ".join(result["envelope"]["violations"])
+        why = f" — configured gains outside the safe envelope: {outside}" if outside else ""
+        raise CheckFailed(f"verification failed: {', '.join(failed)}{why} (see {out / 'report.md'})")
 
 
 def register(group: click.Group) -> None:

@@ -49,13 +49,11 @@ class VerifySettings:
     map_grid_m: float = 0.004
     redundancy_grid_m: float = 0.002
     beta_grid_m: float = 0.02
-    beta_rtol: float = linear.DEFAULT_BETA_RTOL
-    delay_samples: int = 1
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if not np.isfinite(v) or v < 0 or (v == 0 and f.name != "delay_samples"):
+            if not np.isfinite(v) or v <= 0:
                 raise InvalidInputError(f"VerifySettings.{f.name} must be > 0, got {v}")
 
 
@@ -79,8 +77,6 @@ SETTING_REASONS: dict[str, str] = {
     "map_grid_m": "grid of the margin maps (all working modes)",
     "redundancy_grid_m": "grid of the sampled singularity-free fractions",
     "beta_grid_m": "grid of the β_max map over the certified region",
-    "beta_rtol": "relative tolerance of the β_max bisection",
-    "delay_samples": "computation delay of the sampled loop (samples)",
 }
 
 
@@ -111,57 +107,27 @@ def _grid_in_region(region: singularity.CertifiedRegion, step: float) -> np.ndar
     return pts[singularity.region_contains(region, pts)]
 
 
-def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None = None,
-                     smc: SMCGains | None = None, pd: PDGains | None = None,
-                     settings: VerifySettings | None = None, seed: int = 0) -> dict[str, Any]:
-    """Run every verification check on robot ``p`` in its working mode; returns report.json's content.
-
-    ``plant`` supplies the friction (friction-gain bound), the torque limit (force maps) and the
-    rotor inertia (β_max with the plant's inertia, reported besides the nominal one).
-    """
-    t_start = time.perf_counter()
-    p = RobotParams.paper() if p is None else p
-    plant = PlantParams.default() if plant is None else plant
-    smc = SMCGains.paper() if smc is None else smc
-    pd = PDGains.paper() if pd is None else pd
-    s = VerifySettings() if settings is None else settings
-    for name, obj, typ in (("p", p, RobotParams), ("plant", plant, PlantParams), ("smc", smc, SMCGains),
-                           ("pd", pd, PDGains), ("settings", s, VerifySettings)):
-        if not isinstance(obj, typ):
-            raise InvalidInputError(f"{name}: expected {typ.__name__}, got {type(obj).__name__}")
-    friction: FrictionParams = plant.friction
-    drive: DriveParams = plant.drive
-    rng = np.random.default_rng(seed)
-    timings: dict[str, float] = {}
-    tick = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal tick
-        now = time.perf_counter()
-        timings[name] = now - tick
-        tick = now
-
-    # -- singularity-free regions and redundancy
+def _regions(p: RobotParams, s: VerifySettings) -> dict[str, Any]:
+    """The certified regions (all three arms and each pair), the margin maps of every working mode and whether
+    the paper's targets lie in the region."""
     rows, regions = singularity.redundancy_comparison(p, s.eps_sin, s.eps_u, h0=s.cell_h0_m,
                                                       levels=s.cell_levels, grid_step=s.redundancy_grid_m)
     region = regions["1-2-3"]
     lo, hi = singularity.workspace_box(p)
-    maps = {}
     xs = np.arange(lo[0], hi[0] + 1e-12, s.map_grid_m)
     ys = np.arange(lo[1], hi[1] + 1e-12, s.map_grid_m)
-    for m in singularity.WORKING_MODES:
-        maps[m] = singularity.margins_grid(p.replace(working_mode=m), xs, ys)
-    targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0])
-                  for k, v in PAPER_TARGETS.items()}
-    lap("regions")
+    maps = {m: singularity.margins_grid(p.replace(working_mode=m), xs, ys) for m in singularity.WORKING_MODES}
+    targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0]) for k, v in PAPER_TARGETS.items()}
+    return {"rows": rows, "regions": regions, "region": region, "maps": maps, "targets_in": targets_in}
 
-    # -- property checks on states drawn in the certified region
+
+def _property_checks(p: RobotParams, smc: SMCGains, friction: FrictionParams, s: VerifySettings,
+                     region: singularity.CertifiedRegion, rng: np.random.Generator) -> dict[str, Any]:
+    """The identities on states drawn in the certified region (M̂ ≻ 0, skew symmetry, Lyapunov (26) and the
+    erratum of (28), energy balance) and the switching gain against the friction bound."""
     n = s.n_states
-    q = sample_region(region, n, rng)
-    qd = _disc(n, s.max_speed_mps, rng)
-    q_des = sample_region(region, n, rng)
-    checks: list[properties.CheckResult] = []
-    checks.append(properties.check_mass_matrix(p, q, s.eps_u))
+    q, qd, q_des = sample_region(region, n, rng), _disc(n, s.max_speed_mps, rng), sample_region(region, n, rng)
+    checks = [properties.check_mass_matrix(p, q, s.eps_u)]
     mass_bound = properties.mass_matrix_lower_bound(p, float(region.sigma_u_lower.min()))
     checks.append(properties.check_skew_symmetry(p, q, qd, s.skew_rtol))
     lyap26 = properties.check_lyapunov(p, smc, q, qd, q_des, "eq26", s.lyapunov_rtol)
@@ -172,30 +138,34 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
         "erratum_28_detected", erratum, lyap28.worst_residual, lyap28.samples, s.lyapunov_rtol,
         "the law as printed in (28) must FAIL the Lyapunov identity (residual above the tolerance)"))
     nt = s.n_trajectories
-    q0 = sample_region(region, nt, rng)
-    qd0 = _disc(nt, 0.05, rng)
+    q0, qd0 = sample_region(region, nt, rng), _disc(nt, 0.05, rng)
     tq = np.zeros((nt, 4, 3))
     tq[:, 0] = rng.uniform(-1, 1, (nt, 3)) * s.energy_torque_nm
     tq[:, 1] = rng.uniform(0, 1, (nt, 3)) * s.energy_torque_nm
     tq[:, 2] = rng.uniform(1.0, 40.0, (nt, 3))
     tq[:, 3] = rng.uniform(0.0, 2 * np.pi, (nt, 3))
-    checks.append(properties.check_energy_balance(p, q0, qd0, tq, eps=min(s.eps_sin, s.eps_u),
-                                                  rtol=s.energy_rtol, step=s.energy_step_s,
-                                                  duration=s.energy_duration_s))
+    checks.append(properties.check_energy_balance(p, q0, qd0, tq, eps=min(s.eps_sin, s.eps_u), rtol=s.energy_rtol,
+                                                  step=s.energy_step_s, duration=s.energy_duration_s))
     centres = 0.5 * (region.cells[:, :2] + region.cells[:, 2:])
-    k_needed_cells = properties.friction_gain_bound(p, centres, friction, max_speed=s.max_speed_mps,
-                                                    layer_width=s.layer_width)
-    k_needed = float(k_needed_cells.max())
-    k_certified = properties.friction_gain_certified(p, region.sin_lower, friction, max_speed=s.max_speed_mps,
-                                                     layer_width=s.layer_width)
-    k_at_target = float(properties.friction_gain_bound(
-        p, np.array([PAPER_TARGETS["smc"]]), friction, max_speed=s.max_speed_mps,
-        layer_width=s.layer_width)[0])
-    checks.append(properties.check_friction_gain(p, smc, q, qd, q_des, friction, k_needed,
-                                                 max_speed=s.max_speed_mps, layer_width=s.layer_width))
-    lap("properties")
+    kw = {"max_speed": s.max_speed_mps, "layer_width": s.layer_width}
+    k_needed = float(properties.friction_gain_bound(p, centres, friction, **kw).max())
+    k_certified = properties.friction_gain_certified(p, region.sin_lower, friction, **kw)
+    k_at_target = float(properties.friction_gain_bound(p, np.array([PAPER_TARGETS["smc"]]), friction, **kw)[0])
+    checks.append(properties.check_friction_gain(p, smc, q, qd, q_des, friction, k_needed, **kw))
+    friction_gain = {"k_needed_region_max_N": k_needed, "k_needed_at_smc_target_N": k_at_target,
+                     "k_needed_region_certified_N": k_certified,
+                     "k_needed_region_max_is": "max over the certified cells' centres (sampled)",
+                     "k_configured_N": np.asarray(smc.k).tolist(),
+                     "coulomb_Nm": np.asarray(friction.coulomb).tolist(),
+                     "viscous_Nms": np.asarray(friction.viscous).tolist(),
+                     "max_speed_mps": s.max_speed_mps, "layer_width": s.layer_width}
+    return {"checks": checks, "mass_bound": mass_bound, "erratum": erratum, "friction_gain": friction_gain}
 
-    # -- torque-feasible workspace
+
+def _torque_feasible(p: RobotParams, drive: DriveParams, s: VerifySettings,
+                     region: singularity.CertifiedRegion) -> dict[str, Any]:
+    """The largest task force available in every direction (cvxpy LPs against the closed-form zonotope
+    inradius) over the certified region, for all three arms and each pair."""
     tau_max = np.asarray(drive.torque_limit)
     fpts = _grid_in_region(region, s.force_grid_m)
     force: dict[str, Any] = {"tau_max_Nm": tau_max.tolist(), "grid_m": s.force_grid_m, "points": len(fpts),
@@ -215,44 +185,136 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
                                "max_N": float(cf.max()), "lp_min_N": float(fm["lp"].min())}
         force_fine[name] = torque.force_map(p, fine_pts, tau_max, arms)["closed_form"]
     force_tol = 1e-6
-    checks.append(properties.CheckResult(
+    check = properties.CheckResult(
         "force_lp_vs_closed_form", worst_bracket <= force_tol, worst_bracket, 4 * len(fpts), force_tol,
-        "closed-form zonotope inradius inside the cvxpy LP bracket [t*cos(π/2m), t*] (solver tolerance)"))
-    lap("torque")
+        "closed-form zonotope inradius inside the cvxpy LP bracket [t*cos(π/2m), t*] (solver tolerance)")
+    return {"force": force, "check": check, "force_fine": force_fine, "fine_pts": fine_pts}
 
-    # -- linear analysis
-    tgt = PAPER_TARGETS["smc"]
-    plant_robot = plant.robot(p)
-    ts = float(drive.sample_period)
-    bmax = linear.beta_max(p, smc, tgt, delay_samples=s.delay_samples, rtol=s.beta_rtol, sample_period=ts)
-    bmax_nodelay = linear.beta_max(p, smc, tgt, delay_samples=0, rtol=s.beta_rtol, sample_period=ts)
-    bmax_plant = linear.beta_max(p, smc, tgt, plant=plant_robot, delay_samples=s.delay_samples,
-                                 rtol=s.beta_rtol, sample_period=ts)
+
+def _loop_json(a: linear.LoopAnalysis) -> dict[str, Any]:
+    return {"spectral_radius": a.spectral_radius, "stable": a.stable,
+            "poles_abs": np.sort(np.abs(a.poles)).tolist(), "min_damping": float(np.min(a.damping)),
+            "gain_margin": a.gain_margin.tolist(), "phase_margin_deg": a.phase_margin.tolist()}
+
+
+def _envelope(p: RobotParams, plant: PlantParams, smc: SMCGains, velocity_cutoff_hz: float) -> dict[str, Any]:
+    """The configured SMC gains against the safe envelope of the default export (:mod:`redpar.envelope`: the
+    rig of ``p`` and the plant's drives, the default region and limits, the paper's SMC target), with the β
+    limit every command reports, and the check that fails when a gain lies outside it."""
+    from .. import envelope as env
+    from ..spec import ControllerSpec, Rig, default_limits
+
+    region = env.default_region(p)
+    rig = Rig(robot=p, drive=plant.drive, limits=default_limits(plant.drive, region), region=region)
+    spec = ControllerSpec.build(rig, smc, PAPER_TARGETS["smc"], velocity_cutoff_hz, "verify")
+    result = env.check(rig, spec)
+    gain_rows = [v for v in result.violations if v.field in ("beta", "lam", "k", "estimator.cutoff_hz")]
+    check = properties.CheckResult(
+        "smc_gains_in_envelope", not gain_rows, float(len(gain_rows)), 1, 0.0,
+        "the configured SMC gains (Λ, K, β, f_c) inside the safe envelope of the default export: "
+        + ("; ".join(v.message for v in gain_rows) if gain_rows else "every bound holds"))
+    lim = result.beta
+    return {"check": check, "violations": [v.message for v in gain_rows], "model": spec.model,
+            "beta_limit": None if lim is None else lim.to_dict(), "limit": lim,
+            "bounds": {k: [None if b is None else np.asarray(b).tolist() for b in v]
+                       for k, v in result.bounds.items() if k in ("beta", "lam", "k")}}
+
+
+def _linear(p: RobotParams, plant: PlantParams, smc: SMCGains, pd: PDGains, s: VerifySettings,
+            region: singularity.CertifiedRegion, envelope: dict[str, Any], fc: float) -> dict[str, Any]:
+    """The linear analysis with the β limit's assumptions (no delay, the filtered velocity at ``fc``, the
+    controller's model as the plant): the β_max map over the certified region for the configured gains, the
+    python-control cross-check of the limit at its worst point, and the SMC and PD loops at their targets."""
+    from .. import envelope as env
+
+    model, ts = envelope["model"], float(plant.drive.sample_period)
     bpts = _grid_in_region(region, s.beta_grid_m)
-    bmap = linear.beta_max_map(p, smc, bpts, delay_samples=s.delay_samples, rtol=s.beta_rtol,
-                               sample_period=ts)
-    # independent cross-check with python-control: just inside / outside β_max
-    a_in = linear.analyse_loop(p, smc.replace(beta=np.full(2, bmax * (1 - 1e-3))), tgt,
-                               delay_samples=s.delay_samples, sample_period=ts)
-    a_out = linear.analyse_loop(p, smc.replace(beta=np.full(2, bmax * (1 + 1e-3))), tgt,
-                                delay_samples=s.delay_samples, sample_period=ts)
-    checks.append(properties.CheckResult(
-        "beta_max_bracket", bool(a_in.stable and not a_out.stable), abs(a_in.spectral_radius - 1.0), 2, 1e-3,
-        "python-control poles: stable at 0.999·β_max, unstable at 1.001·β_max (residual: 1 − ρ inside)"))
-    a_smc = linear.analyse_loop(p, smc, tgt, delay_samples=s.delay_samples, sample_period=ts)
-    a_pd = linear.analyse_loop(p, pd, PAPER_TARGETS["pd"], delay_samples=s.delay_samples,
-                               sample_period=ts)
+    loop = env.loop_at_points(model, bpts, ts)
+    beta = np.broadcast_to(np.asarray(smc.beta, float), (2,))
+    kb = np.asarray(smc.k, float) * beta
+    bmap = env.scale_at(loop, np.broadcast_to(np.asarray(smc.lam, float), (len(bpts), 2)),
+                        np.broadcast_to(kb, (len(bpts), 2)), fc) * float(beta.min())
+    kw = {"plant": model, "sample_period": ts, "velocity_cutoff_hz": fc}
+    checks = []
+    lim = envelope["limit"]
+    if lim is not None:  # independent cross-check with python-control: just inside / outside the limit
+        at = lim.worst_point
+        a_in = linear.analyse_loop(model, smc.replace(beta=beta * lim.scale * (1 - 1e-3)), at, **kw)
+        a_out = linear.analyse_loop(model, smc.replace(beta=beta * lim.scale * (1 + 1e-3)), at, **kw)
+        checks.append(properties.CheckResult(
+            "beta_max_bracket", bool(a_in.stable and not a_out.stable), abs(a_in.spectral_radius - 1.0), 2, 1e-3,
+            "python-control poles at the β limit's worst pose: stable at 0.999·β_max, unstable at 1.001·β_max "
+            "(residual: 1 − ρ inside)"))
+    a_smc = linear.analyse_loop(model, smc, PAPER_TARGETS["smc"], **kw)
+    a_pd = linear.analyse_loop(model, pd, PAPER_TARGETS["pd"], **kw)
     checks.append(properties.CheckResult(
         "pd_loop_stable", a_pd.stable, a_pd.spectral_radius, 1, 1.0,
         "sampled PD loop at (0.3, 0.15) with the paper's gains: spectral radius < 1"))
+    return {"checks": checks, "beta_points": bpts, "beta_map": bmap,
+            "linear": {"smc_at_target": _loop_json(a_smc), "pd_at_target": _loop_json(a_pd),
+                       "smc_beta": beta.tolist(), "delay_samples": 0, "velocity_cutoff_hz": fc},
+            "map": {"region_min": float(bmap.min()), "region_max": float(bmap.max()), "region_points": len(bpts)}}
+
+
+def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None = None,
+                     smc: SMCGains | None = None, pd: PDGains | None = None,
+                     settings: VerifySettings | None = None, seed: int = 0,
+                     velocity_cutoff_hz: float | None = None) -> dict[str, Any]:
+    """Run every verification check on robot ``p`` in its working mode; returns report.json's content.
+
+    ``plant`` supplies the friction (friction-gain bound), the torque limit (force maps, the envelope's K
+    bound) and the rotor inertia (the controller's model, :func:`redpar.spec.controller_model`, for the β
+    limit and the loop analysis); ``velocity_cutoff_hz`` the estimator's bandwidth (default
+    :data:`redpar.sim.DEFAULT_VELOCITY_CUTOFF_HZ`).  The configured ``smc`` gains outside the safe envelope
+    fail the check ``smc_gains_in_envelope``.
+    """
+    t_start = time.perf_counter()
+    p = RobotParams.paper() if p is None else p
+    plant = PlantParams.default() if plant is None else plant
+    smc = SMCGains.paper() if smc is None else smc
+    pd = PDGains.paper() if pd is None else pd
+    s = VerifySettings() if settings is None else settings
+    for name, obj, typ in (("p", p, RobotParams), ("plant", plant, PlantParams), ("smc", smc, SMCGains),
+                           ("pd", pd, PDGains), ("settings", s, VerifySettings)):
+        if not isinstance(obj, typ):
+            raise InvalidInputError(f"{name}: expected {typ.__name__}, got {type(obj).__name__}")
+    if velocity_cutoff_hz is None:
+        from ..spec import default_cutoff_hz
+
+        velocity_cutoff_hz = default_cutoff_hz()
+    rng = np.random.default_rng(seed)
+    timings: dict[str, float] = {}
+    tick = [time.perf_counter()]
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        timings[name] = now - tick[0]
+        tick[0] = now
+
+    reg = _regions(p, s)
+    lap("regions")
+    props = _property_checks(p, smc, plant.friction, s, reg["region"], rng)
+    lap("properties")
+    tf = _torque_feasible(p, plant.drive, s, reg["region"])
+    lap("torque")
+    envl = _envelope(p, plant, smc, float(velocity_cutoff_hz))
+    lin = _linear(p, plant, smc, pd, s, reg["region"], envl, float(velocity_cutoff_hz))
     lap("linear")
+    checks = [*props["checks"], tf["check"], envl["check"], *lin["checks"]]
+    result = _result(p, s, reg, props, tf, envl, lin, checks, timings)
+    result["_figures"] = {"maps": reg["maps"], "regions": reg["regions"], "force_points": tf["fine_pts"],
+                          "force": tf["force_fine"], "beta_points": lin["beta_points"], "beta_map": lin["beta_map"],
+                          "rows": reg["rows"]}
+    result["timings_s"]["total"] = time.perf_counter() - t_start
+    return result
 
-    def loop_json(a: linear.LoopAnalysis) -> dict[str, Any]:
-        return {"spectral_radius": a.spectral_radius, "stable": a.stable,
-                "poles_abs": np.sort(np.abs(a.poles)).tolist(), "min_damping": float(np.min(a.damping)),
-                "gain_margin": a.gain_margin.tolist(), "phase_margin_deg": a.phase_margin.tolist()}
 
-    result: dict[str, Any] = {
+def _result(p: RobotParams, s: VerifySettings, reg: dict[str, Any], props: dict[str, Any], tf: dict[str, Any],
+            envl: dict[str, Any], lin: dict[str, Any], checks: list[properties.CheckResult],
+            timings: dict[str, float]) -> dict[str, Any]:
+    """report.json's content from the steps' results."""
+    region, rows = reg["region"], reg["rows"]
+    return {
         "robot": {"working_mode": list(region.working_mode), "params": p.to_dict()},
         "settings": dataclasses.asdict(s),
         "setting_reasons": SETTING_REASONS,
@@ -266,36 +328,20 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
             "eps_sin": region.eps_sin, "eps_u": region.eps_u,
             "min_sin_alpha_lower": float(region.sin_lower.min()),
             "min_sigma_u_lower": float(region.sigma_u_lower.min()),
-            "mass_eig_lower_bound_kg": mass_bound,
-            "contains_paper_targets": targets_in,
+            "mass_eig_lower_bound_kg": props["mass_bound"],
+            "contains_paper_targets": reg["targets_in"],
         },
         "redundancy": rows,
-        "erratum_28_detected": erratum,
-        "beta_max": bmax,
-        "beta_max_detail": {
-            "target_m": list(tgt), "delay_samples": s.delay_samples, "sample_period_s": ts,
-            "lam": np.asarray(smc.lam).tolist(), "k": np.asarray(smc.k).tolist(),
-            "value": bmax, "no_delay": bmax_nodelay, "with_plant_rotor_inertia": bmax_plant,
-            "region_min": float(bmap.min()), "region_max": float(bmap.max()), "region_points": len(bpts),
-            "configured_beta": np.asarray(smc.beta).tolist(),
-            "configured_beta_inside_limit": bool(np.all(np.asarray(smc.beta) < bmax)),
-        },
-        "friction_gain": {"k_needed_region_max_N": k_needed, "k_needed_at_smc_target_N": k_at_target,
-                          "k_needed_region_certified_N": k_certified,
-                          "k_needed_region_max_is": "max over the certified cells' centres (sampled)",
-                          "k_configured_N": np.asarray(smc.k).tolist(),
-                          "coulomb_Nm": np.asarray(friction.coulomb).tolist(),
-                          "viscous_Nms": np.asarray(friction.viscous).tolist(),
-                          "max_speed_mps": s.max_speed_mps, "layer_width": s.layer_width},
-        "torque_feasible": force,
-        "linear": {"smc_at_target": loop_json(a_smc), "pd_at_target": loop_json(a_pd),
-                   "smc_beta": np.asarray(smc.beta).tolist()},
+        "erratum_28_detected": props["erratum"],
+        "beta_limit": envl["beta_limit"],
+        "envelope": {"violations": envl["violations"], "bounds": envl["bounds"],
+                     "model_actuator_inertia_kgm2": np.asarray(envl["model"].actuator_inertia).tolist()},
+        "beta_map": lin["map"],
+        "friction_gain": props["friction_gain"],
+        "torque_feasible": tf["force"],
+        "linear": lin["linear"],
         "timings_s": timings,
     }
-    result["_figures"] = {"maps": maps, "regions": regions, "force_points": fine_pts, "force": force_fine,
-                          "beta_points": bpts, "beta_map": bmap, "rows": rows}
-    result["timings_s"]["total"] = time.perf_counter() - t_start
-    return result
 
 
 def _fmt(v: float) -> str:
@@ -304,7 +350,7 @@ def _fmt(v: float) -> str:
 
 def _markdown(r: dict[str, Any]) -> str:
     cr = r["certified_region"]
-    b = r["beta_max_detail"]
+    b, bm, envl = r["beta_limit"], r["beta_map"], r["envelope"]
     fg = r["friction_gain"]
     lines = ["# redpar verify", "",
              f"Robot: the paper's parameters (Table I), working mode {tuple(r['robot']['working_mode'])}.",
@@ -340,14 +386,22 @@ def _markdown(r: dict[str, Any]) -> str:
     for name, v in tf["sets"].items():
         lines.append(f"| {name} | {v['min_N']:.3f} | {v['median_N']:.3f} | {v['max_N']:.3f} |")
     ls, lpd = r["linear"]["smc_at_target"], r["linear"]["pd_at_target"]
-    lines += ["", "## Linear analysis (1 kHz, zero-order hold, "
-              f"{b['delay_samples']} sample(s) of computation delay)", "",
-              f"- **β_max = {b['value']:.2f} s/m** at {tuple(b['target_m'])} m with Λ = {b['lam']}, "
-              f"K = {b['k']} (no delay: {b['no_delay']:.2f}; plant with rotor inertia: "
-              f"{b['with_plant_rotor_inertia']:.2f}); "
-              f"over the certified region {b['region_min']:.2f} … {b['region_max']:.2f} s/m",
-              f"- configured β = {b['configured_beta']}: inside the limit: "
-              f"{b['configured_beta_inside_limit']}",
+    if b is not None:
+        a = b["beta_limit_assumptions"]
+        limit = (f"- **β limit {b['beta_max_s_per_m'][0]:.2f}, {b['beta_max_s_per_m'][1]:.2f} s/m** (the one "
+                 f"every command reports: {a['loop']}, {a['hold']} hold at {a['sample_period_s'] * 1e3:g} ms, no "
+                 f"computation delay, the {a['velocity']} at {a['velocity_cutoff_hz']:g} Hz, {a['plant']}; "
+                 f"least over {b['points']} poses of the default export region at "
+                 f"{tuple(round(v, 4) for v in b['worst_point_m'])} m); the envelope's bound with the "
+                 f"{a['margin']:g} margin: {b['beta_bound_s_per_m'][0]:.2f}, {b['beta_bound_s_per_m'][1]:.2f} s/m")
+    else:
+        limit = "- β limit: undefined (no pose of the default region is certified)"
+    lines += ["", "## Linear analysis (1 kHz, zero-order hold, no computation delay, the filtered velocity)", "",
+              limit,
+              f"- over the certified region (ε = {cr['eps_sin']:g}) the limit for the configured gains ranges "
+              f"{bm['region_min']:.2f} … {bm['region_max']:.2f} s/m ({bm['region_points']} poses; beta_max.png)",
+              "- configured gains inside the safe envelope: "
+              + ("yes" if not envl["violations"] else "**NO**: " + "; ".join(envl["violations"]).replace("|", "\\|")),
               f"- SMC at the target with the configured β: spectral radius {ls['spectral_radius']:.5f} "
               f"(stable: {ls['stable']}), gain margins {np.round(ls['gain_margin'], 3).tolist()}, "
               f"phase margins {np.round(ls['phase_margin_deg'], 2).tolist()} deg",

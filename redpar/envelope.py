@@ -1,0 +1,1074 @@
+"""The safe envelope: the one definition of what may run, with the reason for every bound.
+
+Every command that decides whether a controller may run asks this module: ``redpar export`` and
+``redpar deploy`` (through :mod:`redpar.deploy.artifact`), ``redpar gains``, ``redpar verify`` (the
+configured gains), ``redpar tune`` (which ends with :func:`project`) and ``redpar reproduce`` (which reports
+the same β limit).  The envelope is a function of two records (:mod:`redpar.spec`): the :class:`~redpar.spec.Rig`
+(robot, drives, limits, region) and the :class:`~redpar.spec.ControllerSpec` (model, gains or schedule,
+estimator, target).
+
+- :data:`BOUNDS` — the table: each guarded field (the names ``--allow-unsafe FIELD`` takes), its bound and
+  its reason (``docs/envelope.md`` prints the same table).
+- :func:`violations` — every value outside its bound, as :class:`Violation` (one list: what export,
+  deploy, ``redpar gains`` and verify report); :func:`bounds` — the numeric bounds for a rig and spec;
+  :func:`refuse` — the one refusal (an :class:`~redpar.errors.ArtifactError`, CLI exit 4) for the fields not
+  allowed.
+- :func:`project` — the spec moved just inside the envelope (what the tuner ends with), with a sentence per
+  change.
+- :func:`beta_limit` — **the** β limit (:class:`BetaLimit`; JSON key ``beta_max_s_per_m`` beside its
+  ``beta_limit_assumptions``), with fixed assumptions (:func:`beta_assumptions`): the law (26) linearised in
+  its boundary layer, sampled at the rig's period T with a zero-order hold and **no computation delay** (the
+  deploy tick writes the DAC in the tick it reads the encoders: ~20 µs of 1 ms), the law acting on **the
+  velocity estimator that runs on the tick** (the first-order filtered difference at the spec's f_c), the
+  **plant the controller's own model** (the robot with N²J_m, no friction: viscous friction and extra inertia
+  only raise the limit, ``tests/test_envelope.py`` checks both), the **least over the nodes of a 0.02 m grid
+  of the region and the target**.  The loop depends on K and β only through K_aβ_a inside the boundary layer,
+  so β_max = s*·β with s* the least factor by which the slopes may be scaled (:func:`beta_scale`);
+  :mod:`redpar.verify.linear` is the engine.
+- :func:`rig_violations` — the rows that concern the rig alone (what ``redpar excite`` needs), including
+  the physical ranges of the robot and the drives and the **hard caps** of the limits: a hard cap is a
+  mechanism's own limit (a watchdog that can fire, a staleness trip that can trip, a trip limit that can
+  trip) and ``--allow-unsafe`` never passes it (:attr:`Violation.hard`).
+
+JAX-free at import; the checks load NumPy, the linear analysis and the singularity certificate when called
+(export, load and tuning time — never on the tick).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import warnings
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+from .errors import ArtifactError, InvalidInputError, RedparError
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    import numpy as np
+
+    from .deploy.region import Region
+    from .params import RobotParams, SMCGains
+    from .spec import ControllerSpec, Rig
+
+__all__ = [
+    "BETA_GRID_M",
+    "BETA_MARGIN",
+    "BOUNDS",
+    "HARD_FIELDS",
+    "LAM_CUTOFF_FRACTION",
+    "LAM_T_MAX",
+    "PROJECT_KEEP",
+    "UNSAFE_FIELDS",
+    "Bound",
+    "BetaLimit",
+    "EnvelopeCheck",
+    "LoopAtPoints",
+    "Violation",
+    "beta_assumptions",
+    "beta_limit",
+    "beta_points",
+    "beta_scale",
+    "bounds",
+    "check",
+    "check_allow_unsafe",
+    "clip_region",
+    "default_region",
+    "lambda_max",
+    "loop_at_points",
+    "project",
+    "refuse",
+    "rig_violations",
+    "scale_at",
+    "scale_with_jacobian",
+    "torque_reserve",
+    "violations",
+]
+
+# --------------------------------------------------------------------------- constants
+
+#: Relative margin kept below the sampled loop's chattering limit: β ≤ (1 − margin)·β_max.  The one margin:
+#: the tuner's penalty starts there and export refuses beyond it.
+BETA_MARGIN: float = 0.1
+#: Λ·T at most this: the sliding surface's time constant 1/Λ spans at least ten samples.
+LAM_T_MAX: float = 0.1
+#: Λ at most this fraction of the velocity estimator's bandwidth 2π·f_c (≤ 27° of filter lag at Λ).
+LAM_CUTOFF_FRACTION: float = 0.5
+#: β_max is evaluated on the nodes of a grid of this side over the region and at the target [m].
+BETA_GRID_M: float = 0.02
+#: The torque reserve behind K is evaluated on a grid of this side and along the region's boundary [m].
+FORCE_GRID_M: float = 2.0e-3
+#: The end point moves at most this far between two guard checks at the speed limit [m].
+SPEED_STEP_MAX_M: float = 2.0e-3
+#: Largest closure-residual limit [m]: a slipped encoder may not move the believed pose further unnoticed.
+CLOSURE_MAX_M: float = 5.0e-3
+#: Watchdog timeout range [s] and its least number of sample periods.
+WATCHDOG_MIN_S: float = 2.0e-3
+WATCHDOG_MAX_S: float = 0.2
+WATCHDOG_MIN_PERIODS: int = 3
+#: Margins assumed for a region that states none (those of :func:`default_region`).
+DEFAULT_REGION_MARGINS: dict[str, float] = {"min_sin_alpha": 0.3, "min_sigma_min_u": 0.3}
+#: :func:`project` leaves each projected quantity this fraction of its bound (Λ, K, f_c) or of the β
+#: bound (1 − BETA_MARGIN)·β_max: inside, not on, the bound (the bisection and a target between grid nodes).
+PROJECT_KEEP: float = 0.99
+
+#: The search range of the scale s* (a factor on the slopes β) and the bisection's relative tolerance.
+SCALE_LO, SCALE_HI, SCALE_RTOL = 1e-3, 1e3, 1e-7
+
+#: Hard caps [lo, hi] of the mechanisms the limits configure (no ``--allow-unsafe`` passes them): a watchdog
+#: that fires within a second, a staleness trip within a second, trip limits that can trip.
+HARD_CAPS: dict[str, tuple[float, float]] = {
+    "limits.watchdog_s": (1.0e-3, 1.0),
+    "limits.stale_after_s": (1.0e-4, 1.0),
+    "limits.max_stale_reads_s": (0.0, 1.0),  # n·T
+    "limits.task_speed_m_s": (0.0, 10.0),
+    "limits.closure_residual_m": (0.0, 0.02),
+    "limits.min_sin_alpha": (0.05, 1.0),
+    "limits.torque_nm": (0.0, 100.0),
+}
+
+#: Physically sensible ranges of the rig [lo, hi] (SI units), each with what it stands for; outside them the
+#: numbers do not describe a robot of this kind (a refusal names the field; no ``--allow-unsafe`` passes it).
+PHYSICAL_RANGES: dict[str, tuple[float, float, str]] = {
+    "robot.base_positions": (-5.0, 5.0, "base coordinates within ±5 m of the origin"),
+    "robot.proximal_length": (0.01, 2.0, "link length 1 cm to 2 m"),
+    "robot.distal_length": (0.01, 2.0, "link length 1 cm to 2 m"),
+    "robot.proximal_mass": (1.0e-3, 20.0, "link mass 1 g to 20 kg"),
+    "robot.distal_mass": (1.0e-3, 20.0, "link mass 1 g to 20 kg"),
+    "robot.proximal_inertia": (1.0e-8, 10.0, "link inertia 1e-8 to 10 kg·m²"),
+    "robot.distal_inertia": (1.0e-8, 10.0, "link inertia 1e-8 to 10 kg·m²"),
+    "robot.proximal_com": (0.0, 2.0, "centre of mass within 2 m of the joint"),
+    "robot.distal_com": (0.0, 2.0, "centre of mass within 2 m of the joint"),
+    "robot.actuator_inertia": (0.0, 1.0, "added joint inertia at most 1 kg·m²"),
+    "robot.end_effector_mass": (0.0, 20.0, "payload at most 20 kg"),
+    "robot.gravity": (-10.0, 10.0, "in-plane gravity at most g"),
+    "drive.gear_ratio": (1.0, 1000.0, "gear ratio 1 to 1000"),
+    "drive.encoder_cpr": (16.0, 1.0e6, "16 to 10⁶ counts per motor turn"),
+    "drive.rotor_inertia": (0.0, 1.0e-2, "rotor inertia at most 1e-2 kg·m²"),
+    "drive.torque_per_volt": (1.0e-4, 100.0, "1e-4 to 100 N·m/V at the joint"),
+    "drive.dac_range_v": (0.1, 50.0, "analog range 0.1 to 50 V"),
+    "drive.sample_period": (1.0e-4, 0.1, "control period 0.1 ms to 100 ms"),
+    "calibration.encoder.counter_bits": (16.0, 32.0, "16- to 32-bit counters (the s626's are 24-bit): the "
+                                                     "counter cannot wrap by half its range in one tick"),
+}
+
+
+@dataclass(frozen=True)
+class Bound:
+    """One row of the envelope's table: the guarded ``field`` (as ``--allow-unsafe`` names it), its ``bound``
+    and the ``reason`` for it."""
+
+    field: str
+    bound: str
+    reason: str
+
+
+#: The envelope's table (T the sample period, f_c the estimator's cutoff, τ̄_i the torque the controller may
+#: command on joint i: min(limits.torque_nm_i, dac_range_v·torque_per_volt_i)).
+BOUNDS: tuple[Bound, ...] = (
+    Bound("beta", "β_a ≤ (1 − 0.1)·β_max,a (beta_limit)",
+          "inside its boundary layer tanh(βs) is a high-gain loop that chatters, then goes unstable, above "
+          "β_max"),
+    Bound("lam", "Λ_a ≤ min(½·2π·f_c, 0.1/T)",
+          "the surface s = Λe + ė is built from the filtered velocity: Λ well below the filter's bandwidth "
+          "(≤ 27° of lag at Λ) and a surface time constant of ≥ 10 samples"),
+    Bound("k", "K_a ≤ min over the region of min_i τ̄_i/‖P_i(q)‖, P the minimum-norm distribution",
+          "a switching force of size K is deliverable in every direction at every pose of the region: the "
+          "torque limit clips transients, never the switching term"),
+    Bound("estimator.cutoff_hz", "f_c ≤ 1/(2T)", "a filter above the Nyquist frequency does not filter"),
+    Bound("limits.task_speed_m_s", "≤ 2 mm/T (hard cap 10 m/s)",
+          "the guards run once per tick: at the limit the end point moves ≤ 2 mm between two checks"),
+    Bound("limits.closure_residual_m", "l1·2π/(cpr·N) ≤ r ≤ 5 mm (hard cap 20 mm)",
+          "below one encoder count at the elbow it trips on quantisation; above 5 mm a slipped encoder moves "
+          "the believed pose that far unnoticed"),
+    Bound("limits.min_sin_alpha", "≥ the region's certified margin (hard cap ≥ 0.05)",
+          "the singularity trip backs up the region guard exactly where the certificate ends"),
+    Bound("limits.stale_after_s", "T ≤ s ≤ min(limits.watchdog_s, 200 ms) (hard cap 1 s)",
+          "below one period every sample is stale; above the watchdog timeout the watchdog acts first"),
+    Bound("limits.max_stale_reads", "n·T ≤ limits.watchdog_s (hard cap n·T ≤ 1 s)",
+          "more stale ticks than fit in one watchdog timeout never trip before the watchdog"),
+    Bound("limits.watchdog_s", "max(2 ms, 3T) ≤ w ≤ 200 ms (hard cap 1 ms ≤ w ≤ 1 s)",
+          "shorter fires on scheduler jitter and the watchdog's own polling; longer is slower than a person "
+          "at the emergency stop"),
+    Bound("region", "inside the certified singularity-free region at the margins it states (≥ verify's 0.1)",
+          "the model, the distribution and every bound above hold only there"),
+    Bound("target", "inside the region", "otherwise the loop trips when it arrives"),
+    Bound("schedule.beta", "β_a(q) ≤ (1 − 0.1)·β_max,a(q) at each grid pose q, for the gains at q",
+          "as beta, with the gains the controller uses when q is its target"),
+    Bound("schedule.lam", "Λ_a(q) ≤ the bound of lam", "as lam: the filter and T do not depend on the target"),
+    Bound("schedule.k", "K_a(q) ≤ the torque reserve of k",
+          "the reserve stays the least over the whole region: the robot crosses it towards any target"),
+    Bound("schedule.domain", "the schedule's domain covers the region",
+          "outside it the schedule defines no gains, so a target there could not be set"),
+)
+#: The guarded fields, as ``allow_unsafe`` / ``--allow-unsafe FIELD`` names them.
+UNSAFE_FIELDS: tuple[str, ...] = tuple(b.field for b in BOUNDS)
+#: Fields whose refusal nothing overrides: the physical ranges and the hard caps.
+HARD_FIELDS: tuple[str, ...] = tuple(sorted({*PHYSICAL_RANGES, *(k for k in HARD_CAPS if k != "limits.max_stale_reads_s"),
+                                              "limits.max_stale_reads"}))
+
+
+@dataclass(frozen=True)
+class Violation:
+    """A value outside the envelope: the ``field`` (one of :data:`UNSAFE_FIELDS`, or of :data:`HARD_FIELDS`
+    when ``hard``) and the ``message`` naming its value and the bound.  A ``hard`` violation is a physical
+    range or a mechanism's hard cap: ``--allow-unsafe`` never passes it."""
+
+    field: str
+    message: str
+    hard: bool = False
+
+
+def check_allow_unsafe(fields: Any) -> tuple[str, ...]:
+    """The sorted, de-duplicated ``allow_unsafe`` names; an unknown name raises
+    :class:`~redpar.errors.InvalidInputError` (CLI exit 3) listing the known ones."""
+    if isinstance(fields, str):
+        fields = (fields,)
+    out = set()
+    for f in fields:
+        if f not in UNSAFE_FIELDS:
+            raise InvalidInputError(f"--allow-unsafe: unknown field {f!r}; one of {', '.join(UNSAFE_FIELDS)}")
+        out.add(str(f))
+    return tuple(sorted(out))
+
+
+def _fmt(v: Any) -> str:
+    import numpy as np
+
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    text = ", ".join(f"{x:.4g}" for x in a)
+    return text if a.size == 1 else f"[{text}]"
+
+
+def _quiet() -> Any:
+    """A context in which NumPy's floating-point warnings stay silent: every overflow the envelope can meet
+    is checked and reported as a violation instead (errors are one line)."""
+    import contextlib
+
+    import numpy as np
+
+    stack = contextlib.ExitStack()
+    stack.enter_context(np.errstate(all="ignore"))
+    stack.enter_context(warnings.catch_warnings())
+    warnings.simplefilter("ignore", RuntimeWarning)
+    return stack
+
+
+# --------------------------------------------------------------------------- the β limit
+
+
+def beta_assumptions(sample_period: float, velocity_cutoff_hz: float) -> dict[str, Any]:
+    """The assumptions of :func:`beta_limit`, as reported beside ``beta_max_s_per_m``."""
+    return {
+        "loop": "law (26) linearised in its boundary layer (tanh'(0) = 1) at each point, the point its target",
+        "sample_period_s": float(sample_period),
+        "hold": "zero-order",
+        "computation_delay_samples": 0,
+        "velocity": "filtered difference (the tick's estimator)",
+        "velocity_cutoff_hz": float(velocity_cutoff_hz),
+        "plant": "the controller's own model (robot with N²J_m at the joints), no friction",
+        "points": f"the nodes of a {BETA_GRID_M:g} m grid of the region and the target; the least",
+        "margin": BETA_MARGIN,
+    }
+
+
+@dataclass(frozen=True)
+class LoopAtPoints:
+    """The plant side of the β limit at n points, computed once (JAX): the ZOH-discretised plant
+    ``ad`` (n, 4, 4), ``bd`` (n, 4, 2) of the controller's model, its task mass matrix ``mass`` (n, 2, 2) [kg]
+    and gravity gradient ``dgrav`` (n, 2, 2) [N/m] at each of ``points`` (n, 2) [m]; ``sample_period`` T [s].
+    The law's linearisation for gains (Λ, K_aβ_a) is then closed form (:func:`scale_at`)."""
+
+    points: np.ndarray
+    ad: np.ndarray
+    bd: np.ndarray
+    mass: np.ndarray
+    dgrav: np.ndarray
+    sample_period: float
+
+
+def loop_at_points(model: RobotParams, points: Any, sample_period: float) -> LoopAtPoints:
+    """:class:`LoopAtPoints` of the controller's ``model`` (also the plant: the β limit's assumption) at
+    ``points`` (n, 2) [m]; InvalidInputError for a point that is unreachable or singular."""
+    import numpy as np
+
+    from .params import SMCGains
+    from .verify import linear
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    unit = SMCGains(lam=1.0, k=1.0, beta=1.0)
+    ad, bd, g0, _ = linear.discretised_loop(model, unit, pts, plant=model, sample_period=sample_period)
+    # with Λ = K = 1 the law's gain is G₀ = [∂N̂_c/∂q, −M̂_c] (verify.linear's closed form)
+    return LoopAtPoints(pts, ad, bd, -g0[:, :, 2:], g0[:, :, :2].copy(), float(sample_period))
+
+
+def _gain_matrices(loop: LoopAtPoints, lam: np.ndarray, kb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """G₀, G₁ (n, 2, 4) of the law at slopes scaled by s: G(s) = G₀ + sG₁, with Λ (n, 2) and K_aβ_a (n, 2)."""
+    import numpy as np
+
+    n = len(loop.points)
+    g0 = np.concatenate([loop.dgrav, -loop.mass * lam[:, None, :]], axis=2)
+    eye = np.broadcast_to(np.eye(2), (n, 2, 2))
+    g1 = -kb[:, :, None] * np.concatenate([lam[:, None, :] * eye, eye], axis=2)
+    return g0, g1
+
+
+def _bracketed(loop: LoopAtPoints, g0: np.ndarray, g1: np.ndarray, est: tuple[float, float],
+               lo: np.ndarray, hi: np.ndarray, rtol: float) -> np.ndarray:
+    """Bisection of the stability boundary on [lo, hi] per point (stable at lo, unstable at hi)."""
+    import numpy as np
+
+    from .verify.linear import spectral_radius
+
+    lo, hi = lo.copy(), hi.copy()
+    while np.any(hi - lo > rtol * hi):
+        mid = 0.5 * (lo + hi)
+        bad = spectral_radius(loop.ad, loop.bd, g0 + mid[:, None, None] * g1, 0, est) >= 1.0
+        hi = np.where(bad, mid, hi)
+        lo = np.where(bad, lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def scale_at(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float, *,
+             guess: Any = None, rtol: float = SCALE_RTOL) -> np.ndarray:
+    """s* (n,): the least factor by which the slopes may be scaled before the sampled loop at each point loses
+    stability, for Λ (n, 2) [1/s], K_aβ_a (n, 2) [N·s/m] and the estimator at ``velocity_cutoff_hz``.  NumPy
+    only.  ``guess`` (n,): a nearby s* (the same point at slightly other gains) brackets the search (±1 %);
+    where it does not, the full search of :func:`redpar.verify.linear.stability_limit` runs."""
+    import numpy as np
+
+    from .verify.linear import filter_coefficient, spectral_radius, stability_limit
+
+    n = len(loop.points)
+    lam = np.broadcast_to(np.asarray(lam, float), (n, 2))
+    kb = np.broadcast_to(np.asarray(kb, float), (n, 2))
+    est = (filter_coefficient(velocity_cutoff_hz, loop.sample_period), loop.sample_period)
+    g0, g1 = _gain_matrices(loop, lam, kb)
+    out = np.full(n, np.nan)
+    todo = np.ones(n, dtype=bool)
+    if guess is not None:
+        lo, hi = 0.99 * np.asarray(guess, float), 1.01 * np.asarray(guess, float)
+        ok_lo = spectral_radius(loop.ad, loop.bd, g0 + lo[:, None, None] * g1, 0, est) < 1.0
+        ok_hi = spectral_radius(loop.ad, loop.bd, g0 + hi[:, None, None] * g1, 0, est) >= 1.0
+        good = ok_lo & ok_hi & np.isfinite(lo) & (lo > 0)
+        if np.any(good):
+            idx = np.flatnonzero(good)
+            out[idx] = _bracketed(_take(loop, idx), g0[idx], g1[idx], est, lo[idx], hi[idx], rtol)
+            todo = ~good
+    if np.any(todo):
+        idx = np.flatnonzero(todo)
+        out[idx] = stability_limit(loop.ad[idx], loop.bd[idx], g0[idx], g1[idx], delay_samples=0, estimator=est,
+                                   beta_lo=SCALE_LO, beta_hi=SCALE_HI, rtol=rtol)
+    return out
+
+
+def _take(loop: LoopAtPoints, idx: np.ndarray) -> LoopAtPoints:
+    return LoopAtPoints(loop.points[idx], loop.ad[idx], loop.bd[idx], loop.mass[idx], loop.dgrav[idx],
+                        loop.sample_period)
+
+
+#: Step in the log of Λ, K_aβ_a and f_c of :func:`scale_with_jacobian`'s central differences.
+JACOBIAN_STEP: float = 1e-4
+
+
+def scale_with_jacobian(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(s* (n,), ∂s*/∂log Λ (n, 2), ∂s*/∂log K_aβ_a (n, 2), ∂s*/∂log f_c (n,)) by central differences of
+    :func:`scale_at` (step :data:`JACOBIAN_STEP`; each perturbed search bracketed by s* itself).  s* is the
+    smallest root of ρ(s) = 1 over the loop's modes, a minimum of smooth functions: where two modes cross at
+    once the difference is the mean of the one-sided slopes."""
+    import numpy as np
+
+    lam = np.broadcast_to(np.asarray(lam, float), (len(loop.points), 2))
+    kb = np.broadcast_to(np.asarray(kb, float), (len(loop.points), 2))
+    s = scale_at(loop, lam, kb, velocity_cutoff_hz)
+    h = JACOBIAN_STEP
+    up, dn = math.exp(h), math.exp(-h)
+    d_lam = np.zeros_like(lam)
+    d_kb = np.zeros_like(kb)
+    for a in range(2):
+        for arr, out in ((lam, d_lam), (kb, d_kb)):
+            p, m = arr.copy(), arr.copy()
+            p[:, a] *= up
+            m[:, a] *= dn
+            args_p = (p, kb) if arr is lam else (lam, p)
+            args_m = (m, kb) if arr is lam else (lam, m)
+            out[:, a] = (scale_at(loop, *args_p, velocity_cutoff_hz, guess=s)
+                         - scale_at(loop, *args_m, velocity_cutoff_hz, guess=s)) / (2 * h)
+    d_fc = (scale_at(loop, lam, kb, velocity_cutoff_hz * up, guess=s)
+            - scale_at(loop, lam, kb, velocity_cutoff_hz * dn, guess=s)) / (2 * h)
+    return s, d_lam, d_kb, d_fc
+
+
+def beta_scale(model: RobotParams, gains: SMCGains, points: Any, *, sample_period: float,
+               velocity_cutoff_hz: float) -> np.ndarray:
+    """s* (n,) at each of ``points`` (n, 2) [m] for constant ``gains``: the sampled loop of the β limit
+    (:func:`beta_assumptions`) stays stable while every slope β_a is scaled by at most s* (β_a·s* is the
+    per-axis limit)."""
+    import numpy as np
+
+    loop = loop_at_points(model, points, sample_period)
+    lam = np.broadcast_to(np.asarray(gains.lam, float), (2,))
+    kb = np.broadcast_to(np.asarray(gains.k, float) * np.asarray(gains.beta, float), (2,))
+    return scale_at(loop, lam[None, :], kb[None, :], velocity_cutoff_hz)
+
+
+@dataclass(frozen=True)
+class BetaLimit:
+    """The β limit of constant gains (module docstring): ``beta_max`` (2,) [s/m] per axis = s*·β, ``scale`` s*,
+    the ``worst_point`` [m] where s* is least, the number of ``points`` and the assumptions' T and f_c."""
+
+    beta_max: tuple[float, float]
+    scale: float
+    worst_point: tuple[float, float]
+    points: int
+    sample_period: float
+    velocity_cutoff_hz: float
+
+    @property
+    def bound(self) -> tuple[float, float]:
+        """(1 − :data:`BETA_MARGIN`)·β_max [s/m]: the envelope's bound on β."""
+        return tuple((1.0 - BETA_MARGIN) * b for b in self.beta_max)  # type: ignore[return-value]
+
+    def line(self) -> str:
+        """The one-line statement every command prints."""
+        bm = ", ".join(f"{v:.1f}" for v in self.beta_max)
+        return (f"β limit {bm} s/m (no computation delay, the filtered velocity at {self.velocity_cutoff_hz:g} Hz, "
+                f"the controller's model as the plant, least over {self.points} poses of the region at "
+                f"({self.worst_point[0]:.3f}, {self.worst_point[1]:.3f}) m; bound with the {BETA_MARGIN:g} margin "
+                f"{', '.join(f'{v:.1f}' for v in self.bound)} s/m)")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> BetaLimit:
+        """The limit :meth:`to_dict` wrote (e.g. read back from a command's JSON)."""
+        a = d["beta_limit_assumptions"]
+        return cls(tuple(float(v) for v in d["beta_max_s_per_m"]), float(d["beta_scale"]),  # type: ignore[arg-type]
+                   tuple(float(v) for v in d["worst_point_m"]), int(d["points"]),  # type: ignore[arg-type]
+                   float(a["sample_period_s"]), float(a["velocity_cutoff_hz"]))
+
+    def to_dict(self) -> dict[str, Any]:
+        """``beta_max_s_per_m``, ``beta_bound_s_per_m``, ``beta_scale``, ``worst_point_m``, ``points`` and
+        ``beta_limit_assumptions``: the keys every command writes."""
+        return {
+            "beta_max_s_per_m": [float(v) for v in self.beta_max],
+            "beta_bound_s_per_m": [float(v) for v in self.bound],
+            "beta_scale": float(self.scale),
+            "worst_point_m": [float(v) for v in self.worst_point],
+            "points": int(self.points),
+            "beta_limit_assumptions": beta_assumptions(self.sample_period, self.velocity_cutoff_hz),
+        }
+
+
+def beta_points(region: Region, target: Sequence[float] | None) -> np.ndarray:
+    """(n, 2) [m]: the nodes of the :data:`BETA_GRID_M` grid inside ``region`` and the target (first)."""
+    import numpy as np
+
+    grid = region.sample_points(BETA_GRID_M, boundary=False)
+    if target is None:
+        return grid
+    return np.concatenate([np.asarray(target, float).reshape(1, 2), grid.reshape(-1, 2)])
+
+
+def beta_limit(model: RobotParams, gains: SMCGains, points: Any, *, sample_period: float,
+               velocity_cutoff_hz: float) -> BetaLimit:
+    """**The** β limit of constant ``gains`` for the controller's ``model`` over ``points`` (n, 2) [m] (e.g.
+    :func:`beta_points` of the region and the target): the assumptions of :func:`beta_assumptions`."""
+    import numpy as np
+
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if not len(pts):
+        raise InvalidInputError("beta_limit: no points (the region holds no grid node)")
+    s = beta_scale(model, gains, pts, sample_period=sample_period, velocity_cutoff_hz=velocity_cutoff_hz)
+    i = int(np.argmin(s))
+    beta = np.broadcast_to(np.asarray(gains.beta, float), (2,))
+    return BetaLimit(tuple(float(v) for v in s[i] * beta), float(s[i]), (float(pts[i, 0]), float(pts[i, 1])),
+                     len(pts), float(sample_period), float(velocity_cutoff_hz))  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- gain bounds
+
+
+def lambda_max(velocity_cutoff_hz: float, sample_period: float) -> float:
+    """Λ_max [1/s] = min(LAM_CUTOFF_FRACTION·2π·f_c, LAM_T_MAX/T): the bound on Λ (:data:`BOUNDS` ``lam``)."""
+    return min(LAM_CUTOFF_FRACTION * 2.0 * math.pi * float(velocity_cutoff_hz), LAM_T_MAX / float(sample_period))
+
+
+def torque_reserve(rig: Rig, points: Any) -> float:
+    """min over ``points`` (n, 2) [m] of min_i τ̄_i/‖P_i(q)‖ [N] (:data:`BOUNDS` ``k``): the largest switching
+    force deliverable in every direction at every point with the torques the controller may command."""
+    import numpy as np
+
+    d = rig.drive
+    full_scale = float(d.dac_range_v) * np.asarray(d.torque_per_volt, float)
+    tau = np.minimum(np.asarray(rig.limits.torque_nm, float), full_scale)
+    cols = _min_norm_columns(rig.robot, np.asarray(points, float).reshape(-1, 2))  # (n, 3, 2)
+    return float(np.min(tau[None, :] / np.linalg.norm(cols, axis=-1)))
+
+
+_MIN_NORM_COLUMNS: Any = None
+
+
+def _min_norm_columns(robot: RobotParams, points: np.ndarray) -> np.ndarray:
+    """The minimum-norm distribution (17)–(18) as a matrix at each of ``points`` (n, 2) [m]: (n, 3, 2), column
+    a the joint torques [N·m] that deliver a unit task force [N] along axis a.  Padded to a power of two so
+    that the jitted map compiles for few shapes."""
+    global _MIN_NORM_COLUMNS
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from . import model_jax as mj
+
+    if _MIN_NORM_COLUMNS is None:
+
+        def cols(p: RobotParams, q: Any) -> Any:
+            jac = mj.jacobian_active(p, q)
+            return jnp.stack([mj.min_norm_distribution(jac, jnp.array([1.0, 0.0])),
+                              mj.min_norm_distribution(jac, jnp.array([0.0, 1.0]))], axis=-1)
+
+        _MIN_NORM_COLUMNS = jax.jit(jax.vmap(cols, in_axes=(None, 0)))
+    n = len(points)
+    size = 1 << max(6, (n - 1).bit_length())
+    padded = np.concatenate([points, np.repeat(points[:1], size - n, axis=0)])
+    return np.asarray(_MIN_NORM_COLUMNS(robot, jnp.asarray(padded)))[:n]
+
+
+def default_region(robot: RobotParams, eps_sin: float = 0.3, eps_u: float = 0.3) -> Region:
+    """The region an export uses by default: the certified singularity-free cells of ``robot`` at margins
+    (ε₁, ε₂) (:func:`redpar.deploy.region.certified_cells`), cached per robot."""
+    from .deploy.region import certified_cells
+
+    key = (json.dumps(robot.to_dict(), sort_keys=True), float(eps_sin), float(eps_u))
+    if key not in _REGIONS:
+        _REGIONS[key] = certified_cells(robot, eps_sin, eps_u)
+    return _REGIONS[key]
+
+
+_REGIONS: dict[tuple[str, float, float], Any] = {}
+
+
+def clip_region(region: Region, lo: Sequence[float], hi: Sequence[float]) -> Region:
+    """A ``cells`` region restricted to its cells inside the box [lo, hi] [m] (e.g. a gain schedule's
+    domain: outside it the schedule defines no gains); any other shape, or a box that keeps no cell, is
+    returned as it is (the envelope then names what is wrong)."""
+    import numpy as np
+
+    from .deploy.region import Region
+
+    if region.shape != "cells":
+        return region
+    c = np.asarray(region.params["cells_m"], float)
+    tol = 1e-12
+    keep = ((c[:, 0] >= lo[0] - tol) & (c[:, 1] >= lo[1] - tol) & (c[:, 2] <= hi[0] + tol)
+            & (c[:, 3] <= hi[1] + tol))
+    if not np.any(keep) or np.all(keep):
+        return region
+    return Region(shape="cells", params={**dict(region.params), "cells_m": c[keep].tolist()},
+                  description=f"{region.description}, within x [{lo[0]:.4g}, {hi[0]:.4g}], y [{lo[1]:.4g}, "
+                              f"{hi[1]:.4g}] m", margins=dict(region.margins), source=region.source)
+
+
+# --------------------------------------------------------------------------- the checks
+
+
+class _Found:
+    """The violations and bounds one check collects (the steps below add to it)."""
+
+    def __init__(self) -> None:
+        self.violations: list[Violation] = []
+        self.bounds: dict[str, tuple[Any, Any]] = {}
+
+    def add(self, name: str, msg: str, hard: bool = False) -> None:
+        self.violations.append(Violation(name, f"{name}: {msg}", hard))
+
+
+def _physical(rig: Rig, found: _Found) -> None:
+    """The physical ranges of the robot, the drives and the counters (:data:`PHYSICAL_RANGES`; hard)."""
+    import numpy as np
+
+    for name, (lo, hi, what) in PHYSICAL_RANGES.items():
+        part, key = name.split(".", 1)
+        if part == "robot":
+            value = getattr(rig.robot, key)
+        elif part == "drive":
+            value = getattr(rig.drive, key)
+        else:
+            value = rig.counter_bits
+        v = np.asarray(value, dtype=float)
+        if not (np.all(np.isfinite(v)) and np.all(v >= lo) and np.all(v <= hi)):
+            found.add(name, f"{_fmt(v.ravel())} is outside [{lo:g}, {hi:g}] ({what})", hard=True)
+
+
+def _hard_caps(rig: Rig, found: _Found) -> None:
+    """The mechanisms' hard caps (:data:`HARD_CAPS`): a watchdog and a staleness trip that act within a
+    second, trip limits that can trip.  Checked before the soft bounds: nothing overrides them."""
+    lim, period = rig.limits, rig.sample_period
+    values = {"limits.watchdog_s": lim.watchdog_s, "limits.stale_after_s": lim.stale_after_s,
+              "limits.task_speed_m_s": lim.task_speed_m_s, "limits.closure_residual_m": lim.closure_residual_m,
+              "limits.min_sin_alpha": lim.min_sin_alpha}
+    for name, v in values.items():
+        lo, hi = HARD_CAPS[name]
+        if not (math.isfinite(v) and lo <= v <= hi):
+            found.add(name, f"{_fmt(v)} is beyond the hard cap [{lo:g}, {hi:g}] (a mechanism's own limit: no "
+                            "--allow-unsafe passes it)", hard=True)
+    span = lim.max_stale_reads * period
+    if not (math.isfinite(span) and span <= HARD_CAPS["limits.max_stale_reads_s"][1]):
+        found.add("limits.max_stale_reads", f"{lim.max_stale_reads} stale reads span {_fmt(span)} s, beyond the "
+                                            "hard cap of 1 s (no --allow-unsafe passes it)", hard=True)
+    top = max(lim.torque_nm)
+    if not (math.isfinite(top) and top <= HARD_CAPS["limits.torque_nm"][1]):
+        found.add("limits.torque_nm", f"{_fmt(list(lim.torque_nm))} N·m is beyond the hard cap "
+                                      f"{HARD_CAPS['limits.torque_nm'][1]:g} N·m", hard=True)
+
+
+def _timing(rig: Rig, found: _Found) -> None:
+    """The watchdog, staleness, speed and closure limits against T and each other (closed form)."""
+    lim, period = rig.limits, rig.sample_period
+    wd_lo = max(WATCHDOG_MIN_S, WATCHDOG_MIN_PERIODS * period)
+    found.bounds["limits.watchdog_s"] = (wd_lo, WATCHDOG_MAX_S)
+    stale_hi = min(lim.watchdog_s, WATCHDOG_MAX_S)
+    found.bounds["limits.stale_after_s"] = (period, stale_hi)
+    found.bounds["limits.max_stale_reads"] = (1, int(min(lim.watchdog_s, 1.0) / period * (1 + 1e-12)))
+    if not (wd_lo <= lim.watchdog_s <= WATCHDOG_MAX_S):
+        found.add("limits.watchdog_s", f"{_fmt(lim.watchdog_s)} s is outside [{_fmt(wd_lo)}, {_fmt(WATCHDOG_MAX_S)}] s "
+                  f"(at least {WATCHDOG_MIN_S * 1e3:g} ms and {WATCHDOG_MIN_PERIODS} sample periods, at most "
+                  f"{WATCHDOG_MAX_S * 1e3:g} ms)")
+    if not (period <= lim.stale_after_s <= stale_hi):
+        found.add("limits.stale_after_s", f"{_fmt(lim.stale_after_s)} s is outside [{_fmt(period)}, "
+                  f"{_fmt(stale_hi)}] s (one sample period to the watchdog timeout, at most "
+                  f"{WATCHDOG_MAX_S * 1e3:g} ms)")
+    if lim.max_stale_reads * period > lim.watchdog_s * (1 + 1e-12):
+        found.add("limits.max_stale_reads", f"{lim.max_stale_reads} stale reads span "
+                  f"{_fmt(lim.max_stale_reads * period)} s > the watchdog timeout {_fmt(lim.watchdog_s)} s (at "
+                  f"most {int(lim.watchdog_s / period + 1e-9)} at T = {_fmt(period)} s)")
+    v_max = SPEED_STEP_MAX_M / period
+    found.bounds["limits.task_speed_m_s"] = (None, v_max)
+    if lim.task_speed_m_s > v_max:
+        found.add("limits.task_speed_m_s", f"{_fmt(lim.task_speed_m_s)} m/s > {_fmt(v_max)} m/s "
+                  f"({SPEED_STEP_MAX_M * 1e3:g} mm per sample period)")
+    enc_step = 2.0 * math.pi / (float(rig.drive.encoder_cpr) * float(rig.drive.gear_ratio))
+    res_lo = float(rig.robot.proximal_length) * enc_step
+    found.bounds["limits.closure_residual_m"] = (res_lo, CLOSURE_MAX_M)
+    if not (res_lo <= lim.closure_residual_m <= CLOSURE_MAX_M):
+        found.add("limits.closure_residual_m", f"{_fmt(lim.closure_residual_m)} m is outside [{_fmt(res_lo)}, "
+                  f"{_fmt(CLOSURE_MAX_M)}] m (one encoder count at the elbow, l1·2π/(cpr·N), to "
+                  f"{CLOSURE_MAX_M * 1e3:g} mm)")
+
+
+def _region_margins(region: Region) -> tuple[float, float]:
+    m = {**DEFAULT_REGION_MARGINS, **{k: float(v) for k, v in region.margins.items()}}
+    return float(m["min_sin_alpha"]), float(m["min_sigma_min_u"])
+
+
+def _region(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
+    """The region inside the certified region at its margins, and the singularity trip at that margin;
+    returns (the certified region or None, whether the region lies inside it)."""
+    from .verify.singularity import DEFAULT_EPS_SIN, DEFAULT_EPS_U
+
+    region, lim = rig.region, rig.limits
+    eps_sin, eps_u = _region_margins(region)
+    found.bounds["limits.min_sin_alpha"] = (eps_sin, None)
+    if lim.min_sin_alpha < eps_sin:
+        found.add("limits.min_sin_alpha",
+                  f"{_fmt(lim.min_sin_alpha)} < the region's certified margin min|sin α| ≥ {_fmt(eps_sin)}")
+    if not (DEFAULT_EPS_SIN <= eps_sin < 1.0 and DEFAULT_EPS_U <= eps_u < 1.0):
+        found.add("region", f"its margins min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)} are outside "
+                  f"[{_fmt(DEFAULT_EPS_SIN)}, 1) × [{_fmt(DEFAULT_EPS_U)}, 1) (redpar verify's thresholds)")
+        return None, False
+    try:
+        cert = default_region(rig.robot, eps_sin, eps_u)
+    except RedparError as exc:
+        found.add("region", f"no certified region at its margins ({exc})")
+        return None, False
+    rb, cb, tol = region.bounds(), cert.bounds(), 1e-9
+    if rb[0] < cb[0] - tol or rb[1] < cb[1] - tol or rb[2] > cb[2] + tol or rb[3] > cb[3] + tol:
+        found.add("region", f"{region.shape} region spans x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, "
+                  f"{_fmt(rb[3])}] m, beyond the certified region (x [{_fmt(cb[0])}, {_fmt(cb[2])}], y "
+                  f"[{_fmt(cb[1])}, {_fmt(cb[3])}] m; min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)})")
+        return cert, False
+    step = 0.5 * float(cert.params["grid_m"])
+    pts = region.sample_points(step)
+    out = pts[~cert.contains_many(pts)]
+    if len(out):
+        found.add("region", f"{len(out)} of {len(pts)} points sampled every {_fmt(step)} m leave the certified "
+                  f"region (min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)}), e.g. {_fmt(out[0])} m")
+        return cert, False
+    return cert, True
+
+
+def _rig_checks(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
+    """Every row that concerns the rig alone; returns :func:`_region`'s result (None when the physical
+    ranges already fail: nothing downstream is meaningful for such a model)."""
+    _physical(rig, found)
+    _hard_caps(rig, found)
+    if any(v.hard for v in found.violations):
+        return None, False
+    _timing(rig, found)
+    return _region(rig, found)
+
+
+def rig_violations(rig: Rig) -> list[Violation]:
+    """The violations of the rows that concern the rig alone (:data:`BOUNDS` ``limits.*`` and ``region``, the
+    physical ranges and the hard caps): what ``redpar excite`` checks before it runs."""
+    found = _Found()
+    with _quiet():
+        _rig_checks(rig, found)
+    return found.violations
+
+
+def _gain_points(rig: Rig, spec: ControllerSpec, cert: Region | None, region_ok: bool
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """(force points, β points) [m]: where K's torque reserve and the β limit are evaluated — the region's
+    2 mm grid and boundary, and its 0.02 m grid, each with the target first (inside the certified region
+    only: elsewhere the model is singular)."""
+    import numpy as np
+
+    region = rig.region
+    if cert is None:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    if region_ok:
+        force_pts = region.sample_points(FORCE_GRID_M)
+        beta_pts = region.sample_points(BETA_GRID_M, boundary=False)
+    else:
+        force_pts = cert.sample_points(FORCE_GRID_M)
+        force_pts = force_pts[region.contains_many(force_pts)] if len(force_pts) else force_pts
+        beta_pts = force_pts[:: max(1, len(force_pts) // 256)]
+    tx, ty = spec.target
+    if cert.contains(tx, ty):
+        beta_pts = np.concatenate([np.array([[tx, ty]]), beta_pts.reshape(-1, 2)])
+        force_pts = np.concatenate([np.array([[tx, ty]]), force_pts.reshape(-1, 2)])
+    return force_pts, beta_pts
+
+
+def _estimator_and_lam(rig: Rig, spec: ControllerSpec, found: _Found) -> float:
+    """The estimator's cutoff below Nyquist and Λ's bound (constant gains: checked here); returns Λ_max."""
+    import numpy as np
+
+    period, cutoff = rig.sample_period, spec.velocity_cutoff_hz
+    nyquist = 0.5 / period
+    found.bounds["estimator.cutoff_hz"] = (None, nyquist)
+    if not (math.isfinite(cutoff) and 0 < cutoff <= nyquist):
+        found.add("estimator.cutoff_hz", f"{_fmt(cutoff)} Hz > the Nyquist frequency {_fmt(nyquist)} Hz")
+    lam_max = lambda_max(cutoff, period)
+    found.bounds["lam"] = (None, np.full(2, lam_max))
+    lam = np.broadcast_to(np.asarray(spec.gains.lam, float), (2,))
+    if spec.schedule is not None:
+        found.bounds["schedule.lam"] = (None, np.full(2, lam_max))
+    elif np.any(lam > lam_max):
+        found.add("lam", f"Λ = {_fmt(lam)} 1/s > {_fmt(lam_max)} 1/s = min({LAM_CUTOFF_FRACTION:g}·2π·f_c, "
+                         f"{LAM_T_MAX:g}/T) (f_c = {_fmt(cutoff)} Hz, T = {_fmt(period)} s)")
+    return lam_max
+
+
+def _constant_gains(rig: Rig, spec: ControllerSpec, force_pts: np.ndarray, beta_pts: np.ndarray,
+                    found: _Found) -> BetaLimit | None:
+    """K against the torque reserve and β against the β limit, for constant gains; returns the limit."""
+    import numpy as np
+
+    if not len(force_pts):
+        found.add("beta", "no pose of the region lies in the certified region: the chattering limit is undefined")
+        found.add("k", "no pose of the region lies in the certified region: the torque reserve is undefined")
+        return None
+    k = np.broadcast_to(np.asarray(spec.gains.k, float), (2,))
+    beta = np.broadcast_to(np.asarray(spec.gains.beta, float), (2,))
+    reserve = torque_reserve(rig, force_pts)
+    found.bounds["k"] = (None, np.full(2, reserve))
+    if np.any(k > reserve):
+        found.add("k", f"K = {_fmt(k)} N > {_fmt(reserve)} N, the task force the torque limits deliver in every "
+                       f"direction through the minimum-norm distribution at the worst of {len(force_pts)} poses "
+                       "of the region")
+    kb = k * beta
+    if not np.all(np.isfinite(kb)):
+        found.add("beta", f"K·β = {_fmt(kb)} N·s/m overflows (K = {_fmt(k)} N, β = {_fmt(beta)} s/m): the "
+                          "switching term's gain is not a number")
+        return None
+    lim = beta_limit(spec.model, spec.gains, beta_pts, sample_period=rig.sample_period,
+                     velocity_cutoff_hz=spec.velocity_cutoff_hz)
+    bound = np.asarray(lim.bound)
+    found.bounds["beta"] = (None, bound)
+    if np.any(beta > bound):
+        found.add("beta", f"β = {_fmt(beta)} s/m > (1 − {BETA_MARGIN:g})·β_max = {_fmt(bound)} s/m (β_max = "
+                          f"{_fmt(lim.beta_max)} s/m: {_limit_words(lim)})")
+    return lim
+
+
+def _limit_words(lim: BetaLimit) -> str:
+    return (f"the sampled loop's chattering limit, least over {lim.points} poses of the region at "
+            f"{_fmt(lim.worst_point)} m, no computation delay, the filtered velocity at "
+            f"{_fmt(lim.velocity_cutoff_hz)} Hz, the controller's model as the plant, T = {_fmt(lim.sample_period)} s")
+
+
+def _schedule_gains(spec: ControllerSpec, points: np.ndarray) -> np.ndarray:
+    """The schedule's gains (n, 3, 2) — Λ [1/s], K [N], β [s/m] per axis — at ``points`` (n, 2) [m], by the
+    deploy tick's own evaluator."""
+    import numpy as np
+
+    assert spec.schedule is not None
+    out = np.empty((len(points), 3, 2))
+    for i, (x, y) in enumerate(points):
+        g = spec.schedule.gains_at(float(x), float(y))
+        out[i] = (g.lam, g.k, g.beta)
+    return out
+
+
+def _schedule_domain(rig: Rig, spec: ControllerSpec, boundary_pts: np.ndarray, found: _Found) -> None:
+    """``schedule.domain``: the domain box covers the region (its bounding box, exact; the worst of
+    ``boundary_pts`` or of the box's corners named)."""
+    import numpy as np
+
+    assert spec.schedule is not None
+    lo, hi = np.asarray(spec.schedule.lo, float), np.asarray(spec.schedule.hi, float)
+    rb = rig.region.bounds()
+    short = max(lo[0] - rb[0], lo[1] - rb[1], rb[2] - hi[0], rb[3] - hi[1])
+    if short > 1e-9:
+        cand = boundary_pts if len(boundary_pts) else np.array([[rb[0], rb[1]], [rb[2], rb[3]]])
+        w = int(np.argmax(np.max(np.maximum(lo[None, :] - cand, cand - hi[None, :]), axis=1)))
+        found.add("schedule.domain",
+                  f"the domain x [{_fmt(lo[0])}, {_fmt(hi[0])}], y [{_fmt(lo[1])}, {_fmt(hi[1])}] m does not "
+                  f"cover the region (x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, {_fmt(rb[3])}] m): "
+                  f"{_fmt(short)} m short, worst at {_fmt(cand[w])} m — no gains are defined for a target there")
+
+
+def _schedule_scale(spec: ControllerSpec, g: np.ndarray, pts: np.ndarray, period: float) -> np.ndarray:
+    """s*(q) (n,) at each of ``pts`` for the schedule's gains there (each pose the loop's own target)."""
+    loop = loop_at_points(spec.model, pts, period)
+    return scale_at(loop, g[:, 0], g[:, 1] * g[:, 2], spec.velocity_cutoff_hz)
+
+
+def _schedule_rows(rig: Rig, spec: ControllerSpec, beta_pts: np.ndarray, reserve: float | None,
+                   lam_max: float, found: _Found) -> None:
+    """``schedule.lam``, ``schedule.k`` and ``schedule.beta`` at the poses of ``beta_pts`` inside the domain,
+    with the schedule's gains at each (the refusal names the worst pose and how many exceed)."""
+    import numpy as np
+
+    assert spec.schedule is not None
+    inside = np.array([spec.schedule.contains(float(x), float(y)) for x, y in beta_pts], dtype=bool)
+    pts = beta_pts[inside] if len(beta_pts) else beta_pts
+    if not len(beta_pts):
+        found.add("schedule.beta", "no pose of the region lies in the certified region: the chattering limit "
+                                   "is undefined")
+    elif not len(pts):
+        found.add("schedule.beta", "no pose of the region's grid lies in the schedule's domain")
+    if reserve is None:
+        found.add("schedule.k", "no pose of the region lies in the certified region: the torque reserve is "
+                                "undefined")
+    if not len(pts):
+        return
+    g = _schedule_gains(spec, pts)
+    n = len(pts)
+
+    def worst(excess: np.ndarray) -> tuple[int, int]:
+        return int(np.argmax(np.max(excess, axis=1))), int(np.sum(np.any(excess > 0, axis=1)))
+
+    for name, sym, vals, cap, unit, what in (
+            ("schedule.lam", "Λ", g[:, 0], lam_max, "1/s", "the bound of lam"),
+            ("schedule.k", "K", g[:, 1], reserve, "N", "the torque reserve of k")):
+        if cap is not None and np.any(vals > cap):
+            i, m = worst(vals / cap - 1.0)
+            found.add(name, f"{sym}(q) = {_fmt(vals[i])} {unit} > {_fmt(cap)} {unit} ({what}) at q = "
+                            f"{_fmt(pts[i])} m, the worst of {n} poses of the region ({m} exceed)")
+    if not np.all(np.isfinite(g[:, 1] * g[:, 2])):
+        found.add("schedule.beta", "K(q)·β(q) overflows at some pose of the region")
+        return
+    s = _schedule_scale(spec, g, pts, rig.sample_period)
+    limit = s[:, None] * g[:, 2]
+    cap_b = (1.0 - BETA_MARGIN) * limit
+    if np.any(g[:, 2] > cap_b):
+        ratio = np.where(cap_b > 0, g[:, 2] / np.where(cap_b > 0, cap_b, 1.0), np.inf)
+        i, m = worst(ratio - 1.0)
+        found.add("schedule.beta",
+                  f"β(q) = {_fmt(g[i, 2])} s/m > (1 − {BETA_MARGIN:g})·β_max(q) = {_fmt(cap_b[i])} s/m at q = "
+                  f"{_fmt(pts[i])} m (β_max(q) = {_fmt(limit[i])} s/m: the sampled loop's chattering limit for "
+                  f"the gains at q, no computation delay, the filtered velocity at "
+                  f"{_fmt(spec.velocity_cutoff_hz)} Hz, T = {_fmt(rig.sample_period)} s), the worst of {n} poses "
+                  f"of the region ({m} exceed)")
+
+
+@dataclass(frozen=True)
+class EnvelopeCheck:
+    """The result of :func:`check`: every :class:`Violation`, the numeric ``bounds`` (field → (lower, upper),
+    ``None`` for an open side; per-axis (2,) arrays for ``beta``, ``lam``, ``k``) and, for constant gains, the
+    :class:`BetaLimit`."""
+
+    violations: tuple[Violation, ...]
+    bounds: Mapping[str, tuple[Any, Any]]
+    beta: BetaLimit | None = None
+
+
+def _check(rig: Rig, spec: ControllerSpec) -> EnvelopeCheck:
+    import numpy as np
+
+    found = _Found()
+    cert, region_ok = _rig_checks(rig, found)
+    if any(v.hard for v in found.violations):
+        return EnvelopeCheck(tuple(found.violations), dict(found.bounds))
+    tx, ty = spec.target
+    if not rig.region.contains(tx, ty):
+        found.add("target", f"{_fmt([tx, ty])} m lies outside the artifact's region ({rig.region.shape})")
+    lam_max = _estimator_and_lam(rig, spec, found)
+    force_pts, beta_pts = _gain_points(rig, spec, cert, region_ok)
+    if spec.schedule is None:
+        lim = _constant_gains(rig, spec, force_pts, beta_pts, found)
+        return EnvelopeCheck(tuple(found.violations), dict(found.bounds), lim)
+    reserve = torque_reserve(rig, force_pts) if len(force_pts) else None
+    if reserve is not None:
+        found.bounds["k"] = found.bounds["schedule.k"] = (None, np.full(2, reserve))
+    _schedule_domain(rig, spec, force_pts if region_ok else np.zeros((0, 2)), found)
+    _schedule_rows(rig, spec, beta_pts, reserve, lam_max, found)
+    return EnvelopeCheck(tuple(found.violations), dict(found.bounds))
+
+
+_CACHE: dict[str, EnvelopeCheck] = {}
+
+
+def _key(rig: Rig, spec: ControllerSpec) -> str:
+    body = {"rig": rig.to_dict(), "controller": spec.to_dict()}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=True)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+def check(rig: Rig, spec: ControllerSpec) -> EnvelopeCheck:
+    """Check ``spec`` on ``rig`` against every row of the envelope (module docstring; the table
+    :data:`BOUNDS`).  Runs JAX and the linear analysis (export, load, tuning and verify time); cached by
+    content.  NumPy's floating-point warnings are silenced: an overflow is a violation, reported by name."""
+    key = _key(rig, spec)
+    if key not in _CACHE:
+        if len(_CACHE) >= 64:
+            _CACHE.pop(next(iter(_CACHE)))
+        with _quiet():
+            _CACHE[key] = _check(rig, spec)
+    return _CACHE[key]
+
+
+def violations(rig: Rig, spec: ControllerSpec) -> list[Violation]:
+    """Every value of ``spec`` on ``rig`` outside the envelope (:func:`check`)."""
+    return list(check(rig, spec).violations)
+
+
+def bounds(rig: Rig, spec: ControllerSpec) -> dict[str, tuple[Any, Any]]:
+    """The numeric bounds (lower, upper) of each guarded field with one (:class:`EnvelopeCheck`)."""
+    return dict(check(rig, spec).bounds)
+
+
+def refuse(found: Iterable[Violation], allow_unsafe: Any = (), source: str = "artifact") -> tuple[str, ...]:
+    """The one refusal: raise :class:`~redpar.errors.ArtifactError` (CLI exit 4) naming every violation whose
+    field is not in ``allow_unsafe`` — and every hard one, which nothing allows — with its bound; return one
+    warning line per violation that was allowed."""
+    allowed = check_allow_unsafe(allow_unsafe)
+    found = list(found)
+    refused = [v for v in found if v.hard or v.field not in allowed]
+    if refused:
+        soft = list(dict.fromkeys(v.field for v in refused if not v.hard))
+        hint = (" (--allow-unsafe " + " --allow-unsafe ".join(soft) + " overrides, for experiments)") if soft else ""
+        raise ArtifactError(f"{source}: outside the safe envelope: " + "; ".join(v.message for v in refused) + hint)
+    return tuple(f"{source}: unsafe (allowed): {v.message}" for v in found)
+
+
+# --------------------------------------------------------------------------- projection
+
+
+def project(rig: Rig, spec: ControllerSpec) -> tuple[ControllerSpec, tuple[str, ...]]:
+    """``spec`` moved just inside the gain rows of the envelope (what the tuner ends with), and one sentence
+    per change: f_c to :data:`PROJECT_KEEP` of Nyquist, Λ (or the Λ field) to that fraction of its bound, K
+    to that fraction of the torque reserve, then β (or the β field, by one factor for both axes: the loop's
+    stability depends on K·β only, so the limit s* scales exactly) to that fraction of (1 − BETA_MARGIN)·β_max
+    over the region's grid and the target.  The rig's rows and the schedule's domain cannot be moved by
+    changing gains: they are left to :func:`check`."""
+    notes: list[str] = []
+    with _quiet():
+        spec = _project_cutoff(rig, spec, notes)
+        spec = _project_lam_k(rig, spec, notes)
+        spec = _project_beta(rig, spec, notes)
+    return spec, tuple(notes)
+
+
+def _project_cutoff(rig: Rig, spec: ControllerSpec, notes: list[str]) -> ControllerSpec:
+    nyquist = 0.5 / rig.sample_period
+    if spec.velocity_cutoff_hz <= nyquist:
+        return spec
+    new = PROJECT_KEEP * nyquist
+    notes.append(f"f_c = {spec.velocity_cutoff_hz:.4g} Hz lowered to {new:.4g} Hz ({PROJECT_KEEP:g} of the "
+                 f"Nyquist frequency {nyquist:.4g} Hz)")
+    return replace(spec, velocity_cutoff_hz=new)
+
+
+def _field_top(spec: ControllerSpec, points: np.ndarray, row: int) -> np.ndarray:
+    """The largest value (2,) of gain row ``row`` (0 Λ, 1 K, 2 β) over ``points`` (the constant gains'
+    without a schedule)."""
+    import numpy as np
+
+    if spec.schedule is None:
+        g = spec.gains
+        return np.broadcast_to(np.asarray((g.lam, g.k, g.beta)[row], float), (2,)).copy()
+    inside = np.array([spec.schedule.contains(float(x), float(y)) for x, y in points], dtype=bool)
+    return np.max(_schedule_gains(spec, points[inside])[:, row], axis=0)
+
+
+def _scaled(spec: ControllerSpec, row: int, factor: Any) -> ControllerSpec:
+    """``spec`` with gain row ``row`` multiplied by ``factor`` (2,) (a schedule: its log field shifted)."""
+    import numpy as np
+
+    from .spec import schedule_gains_at
+
+    f = np.broadcast_to(np.asarray(factor, float), (2,))
+    name = ("lam", "k", "beta")[row]
+    if spec.schedule is None:
+        gains = spec.gains.replace(**{name: np.broadcast_to(np.asarray(getattr(spec.gains, name), float), (2,)) * f})
+        return replace(spec, gains=gains)
+    sched = spec.schedule.scaled(name, f)
+    return replace(spec, schedule=sched, gains=schedule_gains_at(sched, spec.target, "controller.schedule"))
+
+
+def _project_lam_k(rig: Rig, spec: ControllerSpec, notes: list[str]) -> ControllerSpec:
+    import numpy as np
+
+    cert, region_ok = _rig_checks(rig, _Found())
+    force_pts, beta_pts = _gain_points(rig, spec, cert, region_ok)
+    lam_cap = PROJECT_KEEP * lambda_max(spec.velocity_cutoff_hz, rig.sample_period)
+    top = _field_top(spec, beta_pts, 0)
+    if np.any(top > lam_cap):
+        f = np.minimum(lam_cap / top, 1.0)
+        notes.append(f"Λ{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} 1/s "
+                     f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the envelope's bound "
+                     f"{lam_cap / PROJECT_KEEP:.4g} 1/s")
+        spec = _scaled(spec, 0, f)
+    if len(force_pts):
+        k_cap = PROJECT_KEEP * torque_reserve(rig, force_pts)
+        top = _field_top(spec, beta_pts, 1)
+        if np.any(top > k_cap):
+            f = np.minimum(k_cap / top, 1.0)
+            notes.append(f"K{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} N "
+                         f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the torque "
+                         f"reserve {k_cap / PROJECT_KEEP:.4g} N")
+            spec = _scaled(spec, 1, f)
+    return spec
+
+
+def _project_beta(rig: Rig, spec: ControllerSpec, notes: list[str]) -> ControllerSpec:
+    import numpy as np
+
+    cert, region_ok = _rig_checks(rig, _Found())
+    _, pts = _gain_points(rig, spec, cert, region_ok)
+    if not len(pts):
+        return spec
+    if spec.schedule is None:
+        g = np.array([[np.broadcast_to(np.asarray(v, float), (2,)) for v in (spec.gains.lam, spec.gains.k,
+                                                                             spec.gains.beta)]])
+        g = np.repeat(g, len(pts), axis=0)
+    else:
+        pts = pts[np.array([spec.schedule.contains(float(x), float(y)) for x, y in pts], dtype=bool)]
+        if not len(pts):
+            return spec
+        g = _schedule_gains(spec, pts)
+    s = _schedule_scale(spec, g, pts, rig.sample_period)
+    need = float(np.min(s)) * (1.0 - BETA_MARGIN) * PROJECT_KEEP  # the factor that puts the worst point inside
+    if need >= 1.0:
+        return spec
+    i = int(np.argmin(s))
+    notes.append(f"β{' field' if spec.schedule is not None else ''} lowered by the factor {need:.4g} (both axes): "
+                 f"β = {np.round(g[i, 2], 3).tolist()} s/m at {np.round(pts[i], 4).tolist()} m was "
+                 f"{1.0 / float(s[i]):.4g} of β_max there; now {PROJECT_KEEP:g} of (1 − {BETA_MARGIN:g})·β_max")
+    return _scaled(spec, 2, np.full(2, need))
+
