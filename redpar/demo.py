@@ -120,12 +120,6 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
         if st.name == "export" and not (out / "tune" / "tuned.json").exists():
             st.args = [a for a in st.args if a not in ("--gains", str(out / "tune" / "tuned.json"))]
             echo("demo: no tuned.json — exporting the paper's gains instead")
-        elif st.name == "export":
-            capped_path = out / "tune" / "tuned_for_export.json"
-            capped = _beta_within_envelope(out / "tune" / "tuned.json", capped_path)
-            if capped is not None:
-                st.args[st.args.index("--gains") + 1] = str(capped_path)
-                echo(capped)
         if st.name == "deploy" and not (out / "controller.json").exists():
             st.exit_code = first_failure or 3
             echo("demo: no controller.json — skipping deploy")
@@ -147,44 +141,6 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
     return first_failure, summary
 
 
-def _beta_within_envelope(tuned: Path, capped: Path) -> str | None:
-    """The tuner keeps β below its chattering-limit surrogate (fitted at the reference gains, over the
-    targets' disc); the artifact's safe envelope checks the exact sampled-loop limit over the whole region.
-    Where the tuned β lies beyond the envelope's bound, write ``capped`` — ``tuned`` with β lowered to just
-    inside the bound (the loop's stability depends on K·β only, so the bound does not move with β) — and
-    return the line that says so; ``None`` when β is inside (or the file is not constant gains)."""
-    import numpy as np
-
-    from .deploy.artifact import UNSAFE_FIELDS, build_artifact, envelope_bounds
-    from .errors import RedparError
-    from .params import SMCGains
-    from .sim import DEFAULT_VELOCITY_CUTOFF_HZ
-
-    try:
-        doc = json.loads(tuned.read_text(encoding="utf-8"))
-        g = doc.get("gains") if isinstance(doc, dict) else None
-        if not (isinstance(g, dict) and {"lam", "k", "beta"} <= set(g) and "schedule" not in doc):
-            return None
-        gains = SMCGains(lam=g["lam"], k=g["k"], beta=g["beta"])
-        cutoff = float(doc.get("velocity_cutoff_hz", DEFAULT_VELOCITY_CUTOFF_HZ))
-        # every other field allowed: only β's bound is wanted here; export itself checks everything
-        art = build_artifact(gains=gains, velocity_cutoff_hz=cutoff, allow_unsafe=UNSAFE_FIELDS,
-                             gains_source="demo check")
-        bound = np.asarray(envelope_bounds(art.doc)["beta"][1], float)
-    except (OSError, ValueError, TypeError, KeyError, RedparError):
-        return None  # export reads the file itself and reports what is wrong with it
-    beta = np.broadcast_to(np.asarray(g["beta"], float), bound.shape)
-    if np.all(beta <= bound):
-        return None
-    new_beta = np.minimum(beta, bound * (1.0 - 1e-3))  # 0.1 % inside: the bound's bisection is to 1e-5
-    doc = dict(doc, gains=dict(g, beta=new_beta.tolist()), beta_capped_from=beta.tolist())
-    write_json(capped, doc)
-    return (f"demo: the tuned β {np.round(beta, 2).tolist()} s/m exceeds the safe envelope's "
-            f"{np.round(bound, 2).tolist()} s/m (the exact sampled-loop limit over the region, which the "
-            f"tuner's surrogate approximates) — exporting β = {np.round(new_beta, 2).tolist()} s/m "
-            f"({capped.name})")
-
-
 def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
     ver = _read_json(out / "verify" / "report.json")
     rep = _read_json(out / "reproduce" / "reproduce.json")
@@ -202,7 +158,7 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
             "certified_area_m2": _get(ver, "certified_region.area_m2"),
             "certified_description": _get(ver, "certified_region.description"),
             "erratum_28_detected": ver.get("erratum_28_detected"),
-            "beta_max": ver.get("beta_max"),
+            "beta_max": _get(ver, "beta_limit.beta_max_s_per_m"),
         },
         "reproduce": {
             "pd_steady_state_error_m": _get(rep, "pd.steady_state_error_m"),
@@ -211,10 +167,12 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
             "smc_rms_torque_Nm": _get(rep, "smc.rms_torque_Nm"),
             "smc_chattering": _get(rep, "smc.chattering"),
             "beta": rep.get("beta"),
-            "beta_limit_same_tick": _get(rep, "beta_limit.sampled_loop_with_estimator"),
+            "beta_limit": _get(rep, "beta_limit.beta_max_s_per_m"),
         },
         "tune": {
             "gains": tun.get("gains"),
+            "adjustments": tun.get("adjustments"),
+            "beta_max": _get(tun, "beta_limit.beta_max_s_per_m"),
             "paper_loss": _get(tun, "heldout.paper.loss"),
             "tuned_loss": _get(tun, "heldout.tuned.loss"),
             "paper_sse_m": _get(tun, "heldout.paper.steady_state_error_m"),
@@ -254,7 +212,7 @@ def _summary_lines(s: dict[str, Any]) -> list[str]:
         f" verify       {v['checks_passed']}/{v['checks_total']} checks passed"
         + (f"; failed: {', '.join(map(str, v['failed']))}" if v["failed"] else "")
         + f"; erratum (28) detected: {v['erratum_28_detected']};"
-        f" β_max = {_fmt(v['beta_max'], '.1f')} s/m (one sample of delay)",
+        f" β limit {_vec(v['beta_max'])} s/m",
         f" region       certified singularity-free area {_fmt(v['certified_area_m2'], '.4f', 1.0, ' m²')}",
         f" reproduce    steady-state error PD {_fmt(r['pd_steady_state_error_m'], '.3g', 1e3, ' mm')}"
         f" vs SMC {_fmt(r['smc_steady_state_error_m'], '.3g', 1e3, ' mm')};"
@@ -296,10 +254,10 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
     lines += ["", "## 1. Verification", "",
               f"{v['checks_passed']} of {v['checks_total']} checks passed. The erratum in eq. (28) was "
               f"{'detected' if v['erratum_28_detected'] else 'NOT detected'}. "
-              f"Largest stable tanh slope at 1 kHz: β_max = {_fmt(v['beta_max'], '.1f')} s/m with one "
-              "sample of computation delay (the conservative case; the reproduction's loop, which "
-              "writes in the tick it reads as the deploy loop does, is stable up to "
-              f"{_fmt(r['beta_limit_same_tick'], '.1f')} s/m and uses β = {_fmt(r['beta'], '.3g')}). "
+              f"The β limit of the paper's gains, the one every command reports: {_vec(v['beta_max'])} s/m "
+              "(the sampled loop at 1 kHz without computation delay, the law on the tick's filtered "
+              "velocity, the controller's own model as the plant, least over the default export region); "
+              f"the reproduction uses β = {_fmt(r['beta'], '.3g')}. "
               f"Certified region: {v['certified_description'] or 'n/a'} "
               f"(area {_fmt(v['certified_area_m2'], '.4f', 1.0, ' m²')}). "
               "Full report: [verify/report.md](verify/report.md).", "",

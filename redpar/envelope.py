@@ -581,6 +581,8 @@ class _Found:
         self.bounds: dict[str, tuple[Any, Any]] = {}
 
     def add(self, name: str, msg: str, hard: bool = False) -> None:
+        if not hard and any(v.field == name and v.hard for v in self.violations):
+            return  # beyond its hard cap already: the soft bound adds nothing
         self.violations.append(Violation(name, f"{name}: {msg}", hard))
 
 
@@ -608,15 +610,18 @@ def _hard_caps(rig: Rig, found: _Found) -> None:
     values = {"limits.watchdog_s": lim.watchdog_s, "limits.stale_after_s": lim.stale_after_s,
               "limits.task_speed_m_s": lim.task_speed_m_s, "limits.closure_residual_m": lim.closure_residual_m,
               "limits.min_sin_alpha": lim.min_sin_alpha}
+    units = {"limits.watchdog_s": " s", "limits.stale_after_s": " s", "limits.task_speed_m_s": " m/s",
+             "limits.closure_residual_m": " m", "limits.min_sin_alpha": ""}
     for name, v in values.items():
         lo, hi = HARD_CAPS[name]
         if not (math.isfinite(v) and lo <= v <= hi):
-            found.add(name, f"{_fmt(v)} is beyond the hard cap [{lo:g}, {hi:g}] (a mechanism's own limit: no "
-                            "--allow-unsafe passes it)", hard=True)
+            u = units[name]
+            found.add(name, f"{_fmt(v)}{u} is beyond the hard cap [{lo:g}, {hi:g}]{u} (a mechanism's own limit, "
+                            "never overridden)", hard=True)
     span = lim.max_stale_reads * period
     if not (math.isfinite(span) and span <= HARD_CAPS["limits.max_stale_reads_s"][1]):
         found.add("limits.max_stale_reads", f"{lim.max_stale_reads} stale reads span {_fmt(span)} s, beyond the "
-                                            "hard cap of 1 s (no --allow-unsafe passes it)", hard=True)
+                                            "hard cap of 1 s (never overridden)", hard=True)
     top = max(lim.torque_nm)
     if not (math.isfinite(top) and top <= HARD_CAPS["limits.torque_nm"][1]):
         found.add("limits.torque_nm", f"{_fmt(list(lim.torque_nm))} N·m is beyond the hard cap "
@@ -702,9 +707,9 @@ def _rig_checks(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
     """Every row that concerns the rig alone; returns :func:`_region`'s result (None when the physical
     ranges already fail: nothing downstream is meaningful for such a model)."""
     _physical(rig, found)
-    _hard_caps(rig, found)
-    if any(v.hard for v in found.violations):
+    if found.violations:
         return None, False
+    _hard_caps(rig, found)
     _timing(rig, found)
     return _region(rig, found)
 
@@ -902,7 +907,7 @@ def _check(rig: Rig, spec: ControllerSpec) -> EnvelopeCheck:
 
     found = _Found()
     cert, region_ok = _rig_checks(rig, found)
-    if any(v.hard for v in found.violations):
+    if any(v.field in PHYSICAL_RANGES for v in found.violations):
         return EnvelopeCheck(tuple(found.violations), dict(found.bounds))
     tx, ty = spec.target
     if not rig.region.contains(tx, ty):

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import redpar  # noqa: F401
+from redpar import envelope as env_mod
 from redpar import model_jax as mj
 from redpar.cli import main
 from redpar.deploy import (
@@ -28,7 +29,7 @@ from redpar.deploy import (
     read_log,
     save_artifact,
 )
-from redpar.deploy.artifact import BETA_MARGIN, UNSAFE_FIELDS, envelope_bounds
+from redpar.envelope import BETA_MARGIN, UNSAFE_FIELDS
 from redpar.errors import EXIT_CODES, ArtifactError, InvalidInputError
 from redpar.params import DriveParams, RobotParams, SMCGains
 from tests.deploy_helpers import CENTROID, TEST_DISC
@@ -83,12 +84,15 @@ def test_tampered_artifact_is_refused(path):
 @pytest.mark.parametrize(
     "edit, match",
     [
-        (lambda d: d.pop("limits"), "malformed.*limits"),
+        (lambda d: d["rig"].pop("limits"), "malformed.*limits"),
         (lambda d: d["controller"]["gains"].__setitem__("beta", [40.0]), "malformed.*beta"),
-        (lambda d: d["robot"].__setitem__("working_mode", [1.0, 0.0, 1.0]), "malformed.*working_mode"),
+        (lambda d: d["rig"]["robot"].__setitem__("working_mode", [1.0, 0.0, 1.0]), "malformed.*working_mode"),
         (lambda d: d.__setitem__("extra", 1), "malformed"),
-        (lambda d: d["limits"].__setitem__("torque_nm", [2.0, -1.0, 2.0]), "malformed.*torque_nm"),
-        (lambda d: d["robot"].__setitem__("proximal_mass", [0.1, 0.1, "heavy"]), "malformed.*proximal_mass"),
+        (lambda d: d["rig"]["limits"].__setitem__("torque_nm", [2.0, -1.0, 2.0]), "malformed.*torque_nm"),
+        (lambda d: d["rig"]["robot"].__setitem__("proximal_mass", [0.1, 0.1, "heavy"]),
+         "malformed.*proximal_mass"),
+        (lambda d: d["controller"].pop("model"), "malformed.*model"),
+        (lambda d: d["controller"]["model"].__setitem__("proximal_length", 0.25), "model differs from rig.robot"),
     ],
 )
 def test_malformed_artifacts_are_refused(path, edit, match):
@@ -111,7 +115,7 @@ def test_not_json_nan_and_missing_are_refused(tmp_path, path):
     bad.write_text(path.read_text().replace('"dac_range_v": 10.0', '"dac_range_v": NaN'))
     with pytest.raises(ArtifactError, match="not valid JSON"):
         load_artifact(bad)
-    with pytest.raises(ArtifactError, match="no such artifact"):
+    with pytest.raises(InvalidInputError, match="no such artifact"):  # a missing file is bad input (exit 3)
         load_artifact(tmp_path / "missing.json")
 
 
@@ -139,13 +143,13 @@ def test_gains_file_shapes(tmp_path):
     f.write_text(
         json.dumps({"gains": {"lam": [6.0, 7.0], "k": [9.0, 10.0], "beta": [35.0, 45.0]}, "objective": 0.1})
     )
-    g = gains_from_file(f)
+    g = gains_from_file(f)  # the one reader of tuned.json (redpar.tuned), errors exit 3
     np.testing.assert_array_equal(np.asarray(g.k), [9.0, 10.0])
     f.write_text(json.dumps({"gains": {"lam": [6.0, 7.0], "k": [9.0, -1.0], "beta": [35.0, 45.0]}}))
-    with pytest.raises(ArtifactError, match="k must be > 0"):
+    with pytest.raises(InvalidInputError, match="gains/k"):
         gains_from_file(f)
     f.write_text(json.dumps({"gains": {"lam": [6.0, 7.0]}}))
-    with pytest.raises(ArtifactError, match="lam, k, beta"):
+    with pytest.raises(InvalidInputError, match="'k' is a required property"):
         gains_from_file(f)
 
 
@@ -212,7 +216,7 @@ def test_cli_export_and_refusal_exit_code(tmp_path):
     art = load_artifact(out)
     assert art.gains_source == "file:tuned.json" and np.asarray(art.gains.beta).tolist() == [45.0, 45.0]
     assert art.region.shape == "disc"
-    _rewrite(out, lambda d: d["limits"].__setitem__("task_speed_m_s", 100.0))
+    _rewrite(out, lambda d: d["rig"]["limits"].__setitem__("task_speed_m_s", 100.0))
     code = main(["deploy", "--artifact", str(out), "--duration", "0.1", "--out", str(tmp_path / "run")])
     assert code == EXIT_CODES["artifact"] == 4
     assert not (tmp_path / "run" / "summary.json").exists()  # refused before anything ran
@@ -229,7 +233,7 @@ ENV_GAINS = SMCGains(lam=7.5, k=5.0, beta=20.0)
 def env():
     art = build_artifact(gains=ENV_GAINS, region=DISC, created_utc="2026-01-01T00:00:00Z",
                          gains_source="test")
-    return json.loads(json.dumps(art.doc)), envelope_bounds(art.doc)
+    return json.loads(json.dumps(art.doc)), env_mod.bounds(art.rig, art.controller)
 
 
 def _edited(base, edits, path):
@@ -281,48 +285,48 @@ ENVELOPE_CASES = {
         lambda b: {"controller.gains.k": _axes(b["k"][1] * 0.999)},
     ),
     "estimator.cutoff_hz": (
-        lambda b: {"estimator.cutoff_hz": 500.5},
-        lambda b: {"estimator.cutoff_hz": 500.0},
+        lambda b: {"controller.estimator.cutoff_hz": 500.5},
+        lambda b: {"controller.estimator.cutoff_hz": 500.0},
     ),
     "limits.task_speed_m_s": (
-        lambda b: {"limits.task_speed_m_s": 2.002},
-        lambda b: {"limits.task_speed_m_s": 2.0},
+        lambda b: {"rig.limits.task_speed_m_s": 2.002},
+        lambda b: {"rig.limits.task_speed_m_s": 2.0},
     ),
     "limits.closure_residual_m/upper": (
-        lambda b: {"limits.closure_residual_m": 5.01e-3},
-        lambda b: {"limits.closure_residual_m": 5.0e-3},
+        lambda b: {"rig.limits.closure_residual_m": 5.01e-3},
+        lambda b: {"rig.limits.closure_residual_m": 5.0e-3},
     ),
     "limits.closure_residual_m/lower": (
-        lambda b: {"limits.closure_residual_m": b["limits.closure_residual_m"][0] * 0.99},
-        lambda b: {"limits.closure_residual_m": b["limits.closure_residual_m"][0] * 1.01},
+        lambda b: {"rig.limits.closure_residual_m": b["limits.closure_residual_m"][0] * 0.99},
+        lambda b: {"rig.limits.closure_residual_m": b["limits.closure_residual_m"][0] * 1.01},
     ),
     "limits.min_sin_alpha": (
-        lambda b: {"limits.min_sin_alpha": 0.299},
-        lambda b: {"limits.min_sin_alpha": 0.3},
+        lambda b: {"rig.limits.min_sin_alpha": 0.299},
+        lambda b: {"rig.limits.min_sin_alpha": 0.3},
     ),
     "limits.stale_after_s/lower": (
-        lambda b: {"limits.stale_after_s": 0.99e-3},
-        lambda b: {"limits.stale_after_s": 1.0e-3},
+        lambda b: {"rig.limits.stale_after_s": 0.99e-3},
+        lambda b: {"rig.limits.stale_after_s": 1.0e-3},
     ),
     "limits.stale_after_s/upper": (
-        lambda b: {"limits.stale_after_s": 0.0501},
-        lambda b: {"limits.stale_after_s": 0.05},
+        lambda b: {"rig.limits.stale_after_s": 0.0501},
+        lambda b: {"rig.limits.stale_after_s": 0.05},
     ),
     "limits.max_stale_reads": (
-        lambda b: {"limits.max_stale_reads": 51},
-        lambda b: {"limits.max_stale_reads": 50},
+        lambda b: {"rig.limits.max_stale_reads": 51},
+        lambda b: {"rig.limits.max_stale_reads": 50},
     ),
     "limits.watchdog_s/upper": (
-        lambda b: {"limits.watchdog_s": 0.2002},
-        lambda b: {"limits.watchdog_s": 0.2},
+        lambda b: {"rig.limits.watchdog_s": 0.2002},
+        lambda b: {"rig.limits.watchdog_s": 0.2},
     ),
     "limits.watchdog_s/lower": (  # 3 periods; staleness and stale reads moved inside the shorter timeout
-        lambda b: {"limits.watchdog_s": 2.99e-3, "limits.stale_after_s": 1e-3, "limits.max_stale_reads": 2},
-        lambda b: {"limits.watchdog_s": 3.0e-3, "limits.stale_after_s": 1e-3, "limits.max_stale_reads": 2},
+        lambda b: {"rig.limits.watchdog_s": 2.99e-3, "rig.limits.stale_after_s": 1e-3, "rig.limits.max_stale_reads": 2},
+        lambda b: {"rig.limits.watchdog_s": 3.0e-3, "rig.limits.stale_after_s": 1e-3, "rig.limits.max_stale_reads": 2},
     ),
     "region": (
-        lambda b: {"region": _certified_plus_one_cell()[1]},
-        lambda b: {"region": _certified_plus_one_cell()[0]},
+        lambda b: {"rig.region": _certified_plus_one_cell()[1]},
+        lambda b: {"rig.region": _certified_plus_one_cell()[0]},
     ),
     "target": (
         lambda b: {"controller.target_m": [CENTROID[0] + _TARGET_EDGE + 1e-6, CENTROID[1]]},
@@ -353,24 +357,29 @@ def test_envelope_bound_refuses_outside_accepts_inside(env, tmp_path, case):
 
 def test_every_guard_disabled_is_refused_naming_each(env, tmp_path):
     """The issue's case: speed and closure 1e100, min|sin α| 0, staleness and watchdog 1e100 s, a ±1e9 m
-    region — validly re-hashed."""
+    region — validly re-hashed.  The limits are beyond their hard caps (named, with no --allow-unsafe hint:
+    nothing passes them); the region is a soft bound (named with its --allow-unsafe hint)."""
     base, _ = env
     edits = {
-        "limits.task_speed_m_s": 1e100,
-        "limits.closure_residual_m": 1e100,
-        "limits.min_sin_alpha": 0.0,
-        "limits.stale_after_s": 1e100,
-        "limits.watchdog_s": 1e100,
-        "region": {"shape": "box", "description": "", "params": {"lo_m": [-1e9, -1e9], "hi_m": [1e9, 1e9]},
+        "rig.limits.task_speed_m_s": 1e100,
+        "rig.limits.closure_residual_m": 1e100,
+        "rig.limits.min_sin_alpha": 0.0,
+        "rig.limits.stale_after_s": 1e100,
+        "rig.limits.watchdog_s": 1e100,
+        "rig.region": {"shape": "box", "description": "", "params": {"lo_m": [-1e9, -1e9], "hi_m": [1e9, 1e9]},
                    "margins": {"min_sin_alpha": 0.3}, "source": ""},
     }
     path = _edited(base, edits, tmp_path / "open.json")
     with pytest.raises(ArtifactError) as err:
         load_artifact(path)
     named = set(re.findall(r"--allow-unsafe (\S+)", str(err.value)))
-    assert named == {"limits.task_speed_m_s", "limits.closure_residual_m", "limits.min_sin_alpha",
-                     "limits.stale_after_s", "limits.watchdog_s", "region"}
+    assert named == {"region"}
+    for hard in ("limits.task_speed_m_s", "limits.closure_residual_m", "limits.min_sin_alpha",
+                 "limits.stale_after_s", "limits.watchdog_s"):
+        assert f"{hard}: " in str(err.value) and "hard cap" in str(err.value)
     assert "beyond the certified region" in str(err.value)
+    with pytest.raises(ArtifactError, match="limits.watchdog_s: 1e\\+100 s is beyond the hard cap"):
+        load_artifact(path, allow_unsafe=UNSAFE_FIELDS)  # no flag passes a hard cap
     code = main(["deploy", "--artifact", str(path), "--duration", "0.1", "--out", str(tmp_path / "run")])
     assert code == EXIT_CODES["artifact"]
     assert not (tmp_path / "run" / "summary.json").exists()
@@ -381,8 +390,8 @@ def test_region_claiming_margins_outside_verify_range_is_refused(env, tmp_path, 
     """A region may not claim margins below ``redpar verify``'s 0.1 (the certificate would mean little)
     nor of 1 or more (no pose has them): refused naming the region and the range."""
     base, _ = env
-    region = dict(base["region"], margins={"min_sin_alpha": margin})
-    path = _edited(base, {"region": region, "limits.min_sin_alpha": max(margin, 0.3) if margin < 1 else 0.3},
+    region = dict(base["rig"]["region"], margins={"min_sin_alpha": margin})
+    path = _edited(base, {"rig.region": region, "rig.limits.min_sin_alpha": max(margin, 0.3) if margin < 1 else 0.3},
                    tmp_path / "m.json")
     with pytest.raises(ArtifactError, match=r"region: its margins .* outside \[0\.1, 1\)"):
         load_artifact(path)
@@ -408,25 +417,23 @@ def test_build_artifact_checks_the_envelope_and_records_allowed():
     assert content_hash(art.doc) == art.content_hash
 
 
-def test_beta_margin_is_the_tuners():
-    from redpar.tuning.objective import LossWeights
-
-    assert BETA_MARGIN == LossWeights().beta_margin
-
-
-def test_beta_bound_is_verify_beta_max_with_the_margin(env):
-    """With equal axes the bound is (1 − margin) × the least :func:`beta_max_map` (no delay) over the
-    region's 0.02 m grid and the target, computed here directly with the gains (not the K·β equivalence the
-    artifact uses for unequal axes); and at most (1 − margin) × β_max at the target, the value ``redpar
-    verify`` reports."""
+def test_beta_bound_is_the_linear_beta_max_with_the_limits_assumptions(env):
+    """With equal axes the bound is (1 − margin) × the least :func:`beta_max_map` over the region's 0.02 m
+    grid and the target, computed here directly with the gains (not the K·β equivalence the envelope uses
+    for unequal axes) and the β limit's assumptions spelled out: no delay, the filtered velocity at the
+    artifact's 100 Hz, the controller's model (the robot with N²J_m) as the plant."""
+    from redpar.spec import controller_model
     from redpar.verify.linear import beta_max, beta_max_map
 
     base, bounds = env
+    model = controller_model(PAPER, DriveParams())
+    assert np.allclose(model.actuator_inertia, 50.0**2 * 1e-6)  # N²J_m = 2.5e-3 kg·m²
     pts = np.concatenate([[[0.3, 0.1]], DISC.sample_points(0.02, boundary=False)])
-    direct = beta_max_map(PAPER, ENV_GAINS, pts, delay_samples=0, rtol=1e-6)
-    np.testing.assert_allclose(bounds["beta"][1], (1 - BETA_MARGIN) * direct.min(), rtol=5e-5)  # both bisect
-    at_target = beta_max(PAPER, ENV_GAINS, (0.3, 0.1), delay_samples=0)
-    assert bounds["beta"][1][0] <= (1 - BETA_MARGIN) * at_target * (1 + 1e-5)
+    direct = beta_max_map(model, ENV_GAINS, pts, plant=model, delay_samples=0, velocity_cutoff_hz=100.0,
+                          rtol=1e-7)
+    np.testing.assert_allclose(bounds["beta"][1], (1 - BETA_MARGIN) * direct.min(), rtol=5e-6)  # both bisect
+    at_target = beta_max(model, ENV_GAINS, (0.3, 0.1), plant=model, velocity_cutoff_hz=100.0)
+    assert bounds["beta"][1][0] <= (1 - BETA_MARGIN) * at_target * (1 + 1e-6)
     # K·β_max is independent of K: the paper's K = 8 gives 5/8 of this K = 5 bound, still above β = 40
     assert 40.0 < bounds["beta"][1][0] * 5.0 / 8.0
 
@@ -465,7 +472,7 @@ def test_cli_export_refuses_unsafe_beta_and_allow_unsafe_records_it(tmp_path, ca
     code = main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out),
                  "--allow-unsafe", "bogus"])
     assert code == EXIT_CODES["invalid_input"] and "unknown field 'bogus'" in capsys.readouterr().err
-    # β = 60 s/m: outside the envelope (bound ≈ 46 s/m at K = 8 N) but below the delay-free limit ≈ 62 s/m
+    # β = 60 s/m: outside the envelope (bound ≈ 57 s/m at K = 8 N on the disc) but inside the limit at the target
     gains.write_text(json.dumps({"gains": {"lam": [7.5, 7.5], "k": [8.0, 8.0], "beta": [60.0, 60.0]}}))
     assert main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out), "--allow-unsafe",
                  "beta"]) == 0
@@ -618,20 +625,20 @@ def test_box_region_out_of_the_certified_region_on_one_side_only_is_refused(env,
     else:
         hi[axis] = (x1, y1)[axis] + 0.05
     box = {"shape": "box", "description": "test box", "params": {"lo_m": lo, "hi_m": hi},
-           "margins": base["region"]["margins"], "source": "test"}
-    bad = _edited(base, {"region": box, "controller.target_m": [cx, cy]}, tmp_path / "box.json")
+           "margins": base["rig"]["region"]["margins"], "source": "test"}
+    bad = _edited(base, {"rig.region": box, "controller.target_m": [cx, cy]}, tmp_path / "box.json")
     with pytest.raises(ArtifactError, match="outside the safe envelope") as err:
         load_artifact(bad)
     assert re.findall(r"--allow-unsafe (\S+)", str(err.value)) == ["region"]
 
 
 def test_envelope_bounds_name_every_bounded_field_with_its_closed_form(env):
-    """The bounds ``envelope_bounds`` reports are keyed by the ``--allow-unsafe`` field names (the same names
-    the refusals use) and, where the bound is closed form, equal it: T = 1 ms on the test artifact."""
-    from redpar.deploy import artifact as am
-
+    """The bounds :func:`redpar.envelope.bounds` reports are keyed by the ``--allow-unsafe`` field names (the
+    same names the refusals use) and, where the bound is closed form, equal it: T = 1 ms on the test
+    artifact."""
+    am = env_mod
     base, bounds = env
-    period = base["sample_period_s"]
+    period = base["rig"]["sample_period_s"]
     assert set(bounds) == {"beta", "lam", "k", "estimator.cutoff_hz", "limits.task_speed_m_s",
                            "limits.closure_residual_m", "limits.min_sin_alpha", "limits.stale_after_s",
                            "limits.watchdog_s", "limits.max_stale_reads"}
@@ -644,25 +651,27 @@ def test_envelope_bounds_name_every_bounded_field_with_its_closed_form(env):
 
 def test_beta_bound_is_taken_over_the_target_and_the_regions_inner_grid_nodes(env, monkeypatch):
     """β_max is evaluated at the target and on the nodes of the region's ``BETA_GRID_M`` grid that lie
-    strictly inside (the grid ``redpar verify`` maps), nothing else: the points reaching the β-limit are
+    strictly inside (the grid ``redpar verify`` maps), nothing else: the points reaching the β limit are
     recorded and compared with that set."""
-    from redpar.deploy import artifact as am
+    from redpar.deploy import load_artifact as _load
 
     base, _ = env
     seen = []
-    real = am._beta_limit
+    real = env_mod.beta_limit
 
-    def spy(robot, gains, pts, period):
+    def spy(model, gains, pts, **kw):
         seen.append(np.array(pts))
-        return real(robot, gains, pts, period)
+        return real(model, gains, pts, **kw)
 
-    monkeypatch.setattr(am, "_beta_limit", spy)
-    monkeypatch.setattr(am, "_ENVELOPE_CACHE", {})
-    am._envelope(base)
+    monkeypatch.setattr(env_mod, "beta_limit", spy)
+    monkeypatch.setattr(env_mod, "_CACHE", {})
+    art = build_artifact(gains=ENV_GAINS, region=DISC, created_utc="2026-01-01T00:00:00Z", gains_source="test")
+    del _load
     (pts,) = seen
     target = np.array([base["controller"]["target_m"]])
-    expected = np.concatenate([target, DISC.sample_points(am.BETA_GRID_M, boundary=False)])
+    expected = np.concatenate([target, DISC.sample_points(env_mod.BETA_GRID_M, boundary=False)])
     np.testing.assert_array_equal(pts, expected)
+    assert art.beta_limit.points == len(expected)
 
 
 def test_region_whose_margins_certify_nothing_is_refused_naming_the_region(env, tmp_path):
@@ -670,8 +679,8 @@ def test_region_whose_margins_certify_nothing_is_refused_naming_the_region(env, 
     there is no certified region to compare with, refused naming ``region`` (and the gains, whose bounds are
     then undefined)."""
     base, _ = env
-    region = dict(base["region"], margins={"min_sin_alpha": 0.99, "min_sigma_min_u": 0.3})
-    path = _edited(base, {"region": region, "limits.min_sin_alpha": 0.99}, tmp_path / "m99.json")
+    region = dict(base["rig"]["region"], margins={"min_sin_alpha": 0.99, "min_sigma_min_u": 0.3})
+    path = _edited(base, {"rig.region": region, "rig.limits.min_sin_alpha": 0.99}, tmp_path / "m99.json")
     with pytest.raises(ArtifactError, match=r"region: no certified region at its margins") as err:
         load_artifact(path)
     assert re.findall(r"--allow-unsafe (\S+)", str(err.value)) == ["region", "beta", "k"]

@@ -1,4 +1,4 @@
-"""Gain schedules on the deploy side: the artifact carries ``controller.schedule`` (schema version 2), the
+"""Gain schedules on the deploy side: the artifact carries ``controller.schedule`` (schema version 2 on), the
 safe envelope checks it per pose of the region, ``redpar export --gains tuned.json`` puts it in, and the
 deploy tick runs the schedule's gains at its target."""
 
@@ -17,7 +17,10 @@ import numpy as np
 import pytest
 
 import redpar  # noqa: F401  (x64)
+from pathlib import Path
+
 from redpar import control
+from redpar import envelope as env
 from redpar import model_jax as mj
 from redpar.cli import main
 from redpar.deploy import (
@@ -67,11 +70,11 @@ SMOOTH = sch.GainSchedule.constant(GAINS, LO, HI).with_log_scale(_smooth_log_sca
 
 
 def _spiked() -> sch.GainSchedule:
-    """SMOOTH with β raised e^4 at control point (1, 1) on the x axis: up to e^(4·(4/9)²) ≈ 2.2× near
-    (u, v) = (1/3, 1/3) — far above the chattering limit there — and only e^0.16 at the target (u ≈ 0.8,
+    """SMOOTH with β raised e^6 at control point (1, 1) on the x axis: up to e^(6·(4/9)²) ≈ 3.3× near
+    (u, v) = (1/3, 1/3) — far above the chattering limit there — and only e^0.24 at the target (u ≈ 0.8,
     v ≈ 0.44), whose own gains stay inside the envelope."""
     c = _smooth_log_scale()
-    c[2, 0, 1, 1] += 4.0
+    c[2, 0, 1, 1] += 6.0
     return SMOOTH.with_log_scale(c)
 
 
@@ -79,6 +82,14 @@ def _build(schedule, **kw):
     kw.setdefault("region", TEST_DISC)
     kw.setdefault("created_utc", TEST_CREATED_UTC)
     return build_artifact(schedule=None if schedule is None else sch.schedule_to_dict(schedule), **kw)
+
+
+def allowed_model() -> RobotParams:
+    """The model the exported controller believes (the paper's robot with the default drives' N²J_m)."""
+    from redpar.params import DriveParams
+    from redpar.spec import controller_model
+
+    return controller_model(PAPER, DriveParams())
 
 
 def _jax_gains(schedule: sch.GainSchedule, q) -> np.ndarray:
@@ -101,10 +112,10 @@ def art():
 
 
 def test_round_trip_with_a_schedule(art, tmp_path):
-    """Version 2, schema-valid, hashed over the schedule; the load gives back the same table and the gains at
+    """Version 3, schema-valid, hashed over the schedule; the load gives back the same table and the gains at
     the target (by the JAX evaluator, to 1e-12 relative: both sum the same 16 terms in another order)."""
     doc = json.loads(json.dumps(art.doc))
-    assert doc["schema_version"] == af.SCHEMA_VERSION == 2
+    assert doc["schema_version"] == af.SCHEMA_VERSION == 3
     jsonschema.validate(doc, af.ARTIFACT_SCHEMA)
     assert doc["controller"]["schedule"] == sch.schedule_to_dict(SMOOTH)  # the tuning side's document
     path = save_artifact(art, tmp_path / "controller.json")
@@ -122,11 +133,12 @@ def test_round_trip_with_a_schedule(art, tmp_path):
         load_artifact(path)
 
 
-def test_schedule_document_is_the_tuning_writer():
-    """The deploy side's writer (the deploy layer may not import the tuning one) gives the same document."""
+def test_schedule_document_has_one_writer_for_both_sides():
+    """The tuning side's document and the deploy side's table write through the one writer
+    (:func:`redpar.schedule_format.schedule_document`): the table read back writes the same document."""
     for s in (SMOOTH, _spiked(), sch.GainSchedule.constant(GAINS, LO, HI, (5, 7))):
         doc = sch.schedule_to_dict(s)
-        assert af.schedule_document(snp.schedule_from_dict(doc)) == doc
+        assert snp.schedule_from_dict(doc).to_dict() == doc
 
 
 @pytest.mark.parametrize(
@@ -157,30 +169,45 @@ def test_malformed_schedules_are_refused(art, tmp_path, edit, match):
 def test_gains_beside_a_schedule_must_be_its_gains_at_the_target(art):
     doc = json.loads(json.dumps(art.doc))
     doc["controller"]["gains"]["beta"][0] *= 1.001
-    with pytest.raises(ArtifactError, match=r"controller\.gains\.beta .* differs from the schedule's"):
+    with pytest.raises(ArtifactError, match=r"gains\.beta = .* differs from the schedule's"):
         af.artifact_from_doc(_rehash(doc))
 
 
-def test_version_1_documents_still_load(tmp_path):
-    """Today's layout (no schedule) relabelled version 1 loads with constant gains; a schedule needs 2."""
-    const = _build(None, gains=GAINS)
-    doc = _rehash({**json.loads(json.dumps(const.doc)), "schema_version": 1})
-    path = tmp_path / "v1.json"
-    path.write_text(json.dumps(doc))
-    back = load_artifact(path)
-    assert back.schedule is None and back.doc["schema_version"] == 1
-    assert back.content_hash == content_hash(doc) != const.content_hash
-    assert TickController(back).gains == TickGains(7.5, 7.5, 8.0, 8.0, 40.0, 40.0)
-    # the constant artifact has no schedule key at all: the version-1 layout exactly
-    assert "schedule" not in const.doc["controller"]
-    sched = _rehash({**json.loads(json.dumps(_build(SMOOTH).doc)), "schema_version": 1})
-    path.write_text(json.dumps(sched))
-    with pytest.raises(ArtifactError, match="needs schema_version 2"):
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def test_files_of_every_earlier_version_still_load():
+    """Fixture files written by the earlier layouts (``tests/data``: version 1 with constant gains, version 2
+    with a schedule) load: their controller believed the bare robot, which becomes its model, and the tick runs
+    their gains."""
+    v1 = load_artifact(DATA / "artifact_v1.json")
+    assert v1.schema_version == 1 and v1.schedule is None
+    # no reflected inertia in the law of a version-1 controller: its model is the bare robot
+    assert v1.model.to_dict() == v1.robot.to_dict() == PAPER.to_dict()
+    assert TickController(v1).gains == TickGains(7.0, 8.0, 8.0, 7.5, 40.0, 35.0)
+    v2 = load_artifact(DATA / "artifact_v2_schedule.json")
+    assert v2.schema_version == 2 and v2.schedule is not None and v2.velocity_cutoff_hz == 100.0
+    g = v2.schedule.gains_at(*v2.target)
+    assert TickController(v2).gains == TickGains.from_gains(g)
+
+
+def test_layout_versions_are_checked(tmp_path):
+    """A schedule in a version-1 document is malformed; a version this redpar does not read is refused."""
+    doc = json.loads((DATA / "artifact_v2_schedule.json").read_text())
+    path = tmp_path / "v.json"
+    path.write_text(json.dumps(_rehash({**doc, "schema_version": 1})))
+    with pytest.raises(ArtifactError, match="needs schema_version 2 or later"):
         load_artifact(path)
-    for bad in (0, 3, True, "2"):
-        path.write_text(json.dumps(_rehash({**sched, "schema_version": bad})))
+    for bad in (0, 4, True, "2"):
+        path.write_text(json.dumps(_rehash({**doc, "schema_version": bad})))
         with pytest.raises(ArtifactError, match="incompatible schema_version"):
             load_artifact(path)
+    # the version-3 layout under an earlier version number fails that version's schema
+    new = json.loads(json.dumps(_build(None, gains=GAINS).doc))
+    path.write_text(json.dumps(_rehash({**new, "schema_version": 2})))
+    with pytest.raises(ArtifactError, match="malformed artifact"):
+        load_artifact(path)
+    assert "schedule" not in new["controller"]  # constant gains: no schedule key at all
 
 
 # --------------------------------------------------------------------------- the envelope
@@ -191,8 +218,8 @@ _POINT = re.compile(r"at q = \[([-0-9.e]+), ([-0-9.e]+)\] m")
 
 def test_a_schedule_within_the_envelope_passes_every_row(art):
     assert art.allowed_unsafe == () and art.envelope_warnings == ()
-    assert af.envelope_violations(art.doc) == []
-    bounds = af.envelope_bounds(art.doc)
+    assert env.violations(art.rig, art.controller) == []
+    bounds = env.bounds(art.rig, art.controller)
     # Λ, K of the schedule against the constant rows' bounds; no single β bound: it is per pose
     assert {"schedule.lam", "schedule.k"} <= set(bounds) and "beta" not in bounds
     np.testing.assert_array_equal(bounds["schedule.k"][1], bounds["k"][1])
@@ -216,8 +243,9 @@ def test_beta_above_the_limit_at_some_poses_is_refused_naming_the_worst():
     np.testing.assert_allclose([float(v) for v in printed], beta_q, rtol=1e-3)  # printed to 4 digits
     # the target's own gains are within the limit there: only the other poses fail
     at = _jax_gains(spiked, TARGET)
-    lim = af._beta_limit(PAPER, SMCGains(lam=at[0], k=at[1], beta=at[2]), np.array([TARGET]), 1e-3)
-    assert np.all(at[2] <= 0.9 * lim)
+    lim = env.beta_limit(allowed_model(), SMCGains(lam=at[0], k=at[1], beta=at[2]), np.array([TARGET]),
+                         sample_period=1e-3, velocity_cutoff_hz=100.0)
+    assert np.all(at[2] <= np.asarray(lim.bound))
     allowed = _build(spiked, allow_unsafe=["schedule.beta"])
     assert allowed.allowed_unsafe == ("schedule.beta",) and allowed.doc["allowed_unsafe"] == ["schedule.beta"]
     assert len(allowed.envelope_warnings) == 1
@@ -239,7 +267,7 @@ def test_k_and_lam_of_the_schedule_are_checked_per_pose():
     every = ["schedule.k", "schedule.lam", "schedule.beta"]
     ok = _build(s, allow_unsafe=every)
     assert {"schedule.k", "schedule.lam"} <= set(ok.allowed_unsafe)
-    bounds = af.envelope_bounds(ok.doc)
+    bounds = env.bounds(ok.rig, ok.controller)
     for name, row, axis in (("lam", 0, 0), ("k", 1, 1)):
         m = _POINT.search(msg.split(f"schedule.{name}:")[1])
         q = np.array([float(v) for v in m.groups()])
@@ -261,9 +289,9 @@ def test_a_domain_not_covering_the_region_is_refused():
 
 
 def test_schedule_fields_are_allow_unsafe_names():
-    assert {"schedule.beta", "schedule.k", "schedule.lam", "schedule.domain"} <= set(af.UNSAFE_FIELDS)
+    assert {"schedule.beta", "schedule.k", "schedule.lam", "schedule.domain"} <= set(env.UNSAFE_FIELDS)
     with pytest.raises(InvalidInputError, match="unknown field"):
-        af.check_allow_unsafe(["schedule.gamma"])
+        env.check_allow_unsafe(["schedule.gamma"])
     with pytest.raises(InvalidInputError, match="gains or a schedule"):
         build_artifact(gains=GAINS, schedule=sch.schedule_to_dict(SMOOTH), region=TEST_DISC)
 
@@ -292,7 +320,7 @@ def test_tick_uses_the_schedules_gains_at_the_target(art):
     ctrl.reset()
     for raw in raws:
         ctrl.step(*raw, 1e-3)
-        tau = np.asarray(_SMC_JAX(PAPER, g, jnp.asarray([ctrl.x, ctrl.y]), jnp.asarray([ctrl.vx, ctrl.vy]),
+        tau = np.asarray(_SMC_JAX(art.model, g, jnp.asarray([ctrl.x, ctrl.y]), jnp.asarray([ctrl.vx, ctrl.vy]),
                                   jnp.asarray(TARGET)))
         np.testing.assert_allclose([ctrl.tau_cmd1, ctrl.tau_cmd2, ctrl.tau_cmd3], tau, rtol=0, atol=1e-9)
     # a target change: the gains there, evaluated once (the tick reads the stored TickGains)
@@ -373,4 +401,4 @@ def test_export_reads_a_tuned_schedule(tmp_path):
     tuned.write_text(json.dumps({"schedule": doc}))
     code, _, err = _cli(["export", "--gains", str(tuned), "--region", "disc",
                          "--out", str(tmp_path / "d.json")])
-    assert code == EXIT_CODES["invalid_input"] and "log_scale.beta[0][0][0]" in err, err
+    assert code == EXIT_CODES["invalid_input"] and "schedule/log_scale/beta/0/0/0" in err, err

@@ -64,6 +64,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "ControllerArtifact",
     "HardwareProfile",
+    "RigRun",
     "artifact_from_doc",
     "build_artifact",
     "build_rig",
@@ -73,6 +74,7 @@ __all__ = [
     "default_region",
     "gains_from_file",
     "load_artifact",
+    "rig_run",
     "save_artifact",
 ]
 
@@ -322,6 +324,58 @@ def build_artifact(
     return artifact_from_doc(doc, allow_unsafe=allowed, source="export")
 
 
+@dataclass(frozen=True)
+class RigRun:
+    """A run on a rig by a controller that is not the artifact's SMC (``redpar excite``'s tracker): the
+    :class:`~redpar.spec.Rig`, the set point ``target`` [m] and the estimator's ``velocity_cutoff_hz``, with
+    the attributes the deploy loop, the boards and the tick's estimation read of an artifact (``gains`` and
+    ``schedule`` are ``None``: the run's controller brings its own law).  ``doc`` is its document — the
+    ``rig`` section, ``target_m`` and ``estimator`` — and ``content_hash`` the hash of that."""
+
+    rig: Rig
+    target: tuple[float, float]
+    velocity_cutoff_hz: float
+    doc: Mapping[str, Any]
+    envelope_warnings: tuple[str, ...] = ()
+    gains = None
+    schedule = None
+
+    robot = property(lambda self: self.rig.robot, doc="The robot as built.")
+    drive = property(lambda self: self.rig.drive, doc="The drives.")
+    limits = property(lambda self: self.rig.limits, doc="The safety limits of the loop.")
+    region = property(lambda self: self.rig.region, doc="The workspace region.")
+    counter_bits = property(lambda self: self.rig.counter_bits, doc="The encoder counters' width.")
+
+    @property
+    def model(self) -> RobotParams:
+        """The rig's robot with the drives' reflected rotor inertia (the estimation's kinematics)."""
+        from ..spec import controller_model
+
+        return controller_model(self.rig.robot, self.rig.drive)
+
+    @property
+    def content_hash(self) -> str:
+        return str(self.doc["content_hash"]["value"])
+
+    @property
+    def sample_period(self) -> float:
+        return float(self.rig.drive.sample_period)
+
+
+def rig_run(rig: Rig, target: tuple[float, float], velocity_cutoff_hz: float | None = None,
+            warnings: tuple[str, ...] = ()) -> RigRun:
+    """The :class:`RigRun` of ``rig`` (checked by :func:`build_rig`) at ``target``, which must lie in the rig's
+    region (ArtifactError otherwise), with the estimator at ``velocity_cutoff_hz`` (default the simulator's)."""
+    tgt = (float(target[0]), float(target[1]))
+    if not rig.region.contains(*tgt):
+        raise ArtifactError(f"rig: target: {list(tgt)} m lies outside the rig's region ({rig.region.shape})")
+    cutoff = DEFAULT_VELOCITY_CUTOFF_HZ if velocity_cutoff_hz is None else float(velocity_cutoff_hz)
+    doc: dict[str, Any] = {"rig": rig.to_dict(), "target_m": list(tgt),
+                           "estimator": {"velocity": ESTIMATOR, "cutoff_hz": cutoff}}
+    doc["content_hash"] = {"algorithm": "sha256", "value": content_hash(doc)}
+    return RigRun(rig=rig, target=tgt, velocity_cutoff_hz=cutoff, doc=doc, envelope_warnings=warnings)
+
+
 def _version(doc: Mapping[str, Any], source: str) -> int:
     ver = doc.get("schema_version")
     if isinstance(ver, bool) or ver not in READABLE_VERSIONS:
@@ -383,12 +437,12 @@ def artifact_from_doc(
         raise ArtifactError(f"{source}: not a JSON object")
     ver = _version(doc, source)
     _validate(doc, ver, source)
+    rig, spec = _records(doc, source)  # before the hash, which needs finite numbers: a bad value is named
     want = content_hash(doc)
     if doc["content_hash"]["value"] != want:
         raise ArtifactError(
             f"{source}: content hash mismatch (file says {doc['content_hash']['value'][:12]}…, content hashes "
             f"to {want[:12]}…): the artifact was modified after export")
-    rig, spec = _records(doc, source)
     result = env.check(rig, spec)
     warns = env.refuse(result.violations, allowed, source)
     art = ControllerArtifact(rig=rig, controller=spec, doc=dict(doc), allowed_unsafe=allowed,

@@ -67,7 +67,7 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
         truth: the simulated plant (``None``: the prior itself); recorded in ``excitation.json``.
     """
     from .. import _signals
-    from ..deploy.artifact import build_artifact
+    from ..deploy.artifact import build_rig, rig_run
     from ..deploy.loop import LoopConfig
     from ..deploy.region import certified_cells
     from ..deploy.runlock import RunLock
@@ -80,8 +80,8 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
     region = _REGIONS.get(key)
     if region is None:
         region = _REGIONS[key] = certified_cells(robot)
-    art = build_artifact(robot, prior.drive, target=(float(centre[0]), float(centre[1])), region=region,
-                         gains_source="excitation (tracking controller)")
+    rig, warns = build_rig(robot, prior.drive, region=region, source="excite")  # the rig alone: no SMC
+    art = rig_run(rig, (float(centre[0]), float(centre[1])), warnings=warns)
     exc = design(robot, prior.pi, (float(centre[0]), float(centre[1])), region, art.limits.task_speed_m_s,
                  min(art.limits.torque_nm), spec)
     ctrl = TrackingController(art, exc, prior.friction)

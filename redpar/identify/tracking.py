@@ -32,8 +32,9 @@ import numpy as np
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from .. import model_jax as mj
-from ..deploy.artifact import ControllerArtifact
+from ..deploy.artifact import ControllerArtifact, RigRun
 from ..deploy.controller import TickController
+from ..deploy.model_np import TickTarget
 from ..errors import InvalidInputError
 from ..params import FrictionParams, PlantParams
 from . import regressor as reg
@@ -47,7 +48,7 @@ DEFAULT_KP = 400.0
 DEFAULT_KV = 20.0
 
 
-def reference_table(art: ControllerArtifact, exc: Excitation, friction: FrictionParams) -> list[tuple]:
+def reference_table(art: ControllerArtifact | RigRun, exc: Excitation, friction: FrictionParams) -> list[tuple]:
     """Per tick k = 0..N (N = duration / period): (x_d, y_d, ẋ_d, ẏ_d, τ_ff1..3, G (3×2) row-major).
 
     The prior model: ``art.robot`` with the reflected rotor inertia of ``art.drive`` and ``friction``.
@@ -76,13 +77,14 @@ class TrackingController(TickController):
     """PD + feedforward tracking of an :class:`~redpar.identify.excitation.Excitation` (module docstring).
 
     Args:
-        art: the artifact (robot model, drive calibration, limits, region, velocity filter).
+        art: the rig to run on (:class:`~redpar.deploy.artifact.RigRun`: robot, drive calibration, limits,
+            region, velocity filter), or an artifact (its SMC gains are not used).
         exc: the trajectory; its start pose should be where the robot is when the loop starts.
         friction: the prior friction for the feedforward (default :class:`~redpar.params.FrictionParams`).
         kp, kv: task-space PD gains [N/m], [N·s/m].
     """
 
-    def __init__(self, art: ControllerArtifact, exc: Excitation, friction: FrictionParams | None = None,
+    def __init__(self, art: ControllerArtifact | RigRun, exc: Excitation, friction: FrictionParams | None = None,
                  kp: float = DEFAULT_KP, kv: float = DEFAULT_KV) -> None:
         if not (kp > 0 and kv >= 0 and math.isfinite(kp) and math.isfinite(kv)):
             raise InvalidInputError(f"tracking gains must be kp > 0, kv >= 0, got {kp}, {kv}")
@@ -95,6 +97,10 @@ class TrackingController(TickController):
         self.n_ref = len(self.table) - 1
         self.period = art.sample_period
         super().__init__(art)
+
+    def _use_target(self, x: float, y: float) -> None:
+        """The set point only: the tracker's law is its own PD + feedforward, not the artifact's SMC gains."""
+        self.target = TickTarget(x, y)
 
     def reset(self) -> None:
         super().reset()
