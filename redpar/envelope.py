@@ -76,6 +76,7 @@ __all__ = [
     "check_allow_unsafe",
     "clip_region",
     "default_region",
+    "default_target",
     "lambda_max",
     "loop_at_points",
     "project",
@@ -115,7 +116,9 @@ DEFAULT_REGION_MARGINS: dict[str, float] = {"min_sin_alpha": 0.3, "min_sigma_min
 PROJECT_KEEP: float = 0.99
 
 #: The search range of the scale s* (a factor on the slopes β) and the bisection's relative tolerance.
-SCALE_LO, SCALE_HI, SCALE_RTOL = 1e-3, 1e3, 1e-7
+SCALE_LO, SCALE_HI, SCALE_RTOL = 1e-3, 1e3, 1e-9
+#: The tolerance of the bisections behind :func:`scale_with_jacobian`'s differences (their step is 1e-4).
+JACOBIAN_RTOL = 1e-11
 
 #: Hard caps [lo, hi] of the mechanisms the limits configure (no ``--allow-unsafe`` passes them): a watchdog
 #: that fires within a second, a staleness trip within a second, trip limits that can trip.
@@ -383,7 +386,8 @@ def scale_with_jacobian(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_h
 
     lam = np.broadcast_to(np.asarray(lam, float), (len(loop.points), 2))
     kb = np.broadcast_to(np.asarray(kb, float), (len(loop.points), 2))
-    s = scale_at(loop, lam, kb, velocity_cutoff_hz)
+    rt = JACOBIAN_RTOL
+    s = scale_at(loop, lam, kb, velocity_cutoff_hz, rtol=rt)
     h = JACOBIAN_STEP
     up, dn = math.exp(h), math.exp(-h)
     d_lam = np.zeros_like(lam)
@@ -395,10 +399,10 @@ def scale_with_jacobian(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_h
             m[:, a] *= dn
             args_p = (p, kb) if arr is lam else (lam, p)
             args_m = (m, kb) if arr is lam else (lam, m)
-            out[:, a] = (scale_at(loop, *args_p, velocity_cutoff_hz, guess=s)
-                         - scale_at(loop, *args_m, velocity_cutoff_hz, guess=s)) / (2 * h)
-    d_fc = (scale_at(loop, lam, kb, velocity_cutoff_hz * up, guess=s)
-            - scale_at(loop, lam, kb, velocity_cutoff_hz * dn, guess=s)) / (2 * h)
+            out[:, a] = (scale_at(loop, *args_p, velocity_cutoff_hz, guess=s, rtol=rt)
+                         - scale_at(loop, *args_m, velocity_cutoff_hz, guess=s, rtol=rt)) / (2 * h)
+    d_fc = (scale_at(loop, lam, kb, velocity_cutoff_hz * up, guess=s, rtol=rt)
+            - scale_at(loop, lam, kb, velocity_cutoff_hz * dn, guess=s, rtol=rt)) / (2 * h)
     return s, d_lam, d_kb, d_fc
 
 
@@ -503,10 +507,16 @@ def torque_reserve(rig: Rig, points: Any) -> float:
     d = rig.drive
     full_scale = float(d.dac_range_v) * np.asarray(d.torque_per_volt, float)
     tau = np.minimum(np.asarray(rig.limits.torque_nm, float), full_scale)
-    cols = _min_norm_columns(rig.robot, np.asarray(points, float).reshape(-1, 2))  # (n, 3, 2)
-    return float(np.min(tau[None, :] / np.linalg.norm(cols, axis=-1)))
+    pts = np.ascontiguousarray(np.asarray(points, float).reshape(-1, 2))
+    key = geometry_key(rig.robot) + hashlib.sha256(pts.tobytes()).hexdigest()
+    if key not in _ROW_NORMS:  # the distribution depends on the geometry only: cached per (geometry, points)
+        if len(_ROW_NORMS) >= 16:
+            _ROW_NORMS.pop(next(iter(_ROW_NORMS)))
+        _ROW_NORMS[key] = np.linalg.norm(_min_norm_columns(rig.robot, pts), axis=-1)  # (n, 3) N·m per N
+    return float(np.min(tau[None, :] / _ROW_NORMS[key]))
 
 
+_ROW_NORMS: dict[str, Any] = {}
 _MIN_NORM_COLUMNS: Any = None
 
 
@@ -535,18 +545,46 @@ def _min_norm_columns(robot: RobotParams, points: np.ndarray) -> np.ndarray:
     return np.asarray(_MIN_NORM_COLUMNS(robot, jnp.asarray(padded)))[:n]
 
 
+def geometry_key(robot: RobotParams) -> str:
+    """What the singularity margins of ``robot`` depend on — the bases, the link lengths, the working mode — as
+    a cache key (the masses and inertias do not move a singularity)."""
+    d = robot.to_dict()
+    return json.dumps({k: d[k] for k in ("base_positions", "proximal_length", "distal_length", "working_mode")},
+                      sort_keys=True)
+
+
 def default_region(robot: RobotParams, eps_sin: float = 0.3, eps_u: float = 0.3) -> Region:
     """The region an export uses by default: the certified singularity-free cells of ``robot`` at margins
-    (ε₁, ε₂) (:func:`redpar.deploy.region.certified_cells`), cached per robot."""
+    (ε₁, ε₂) (:func:`redpar.deploy.region.certified_cells`), cached per geometry."""
     from .deploy.region import certified_cells
 
-    key = (json.dumps(robot.to_dict(), sort_keys=True), float(eps_sin), float(eps_u))
+    key = (geometry_key(robot), float(eps_sin), float(eps_u))
     if key not in _REGIONS:
         _REGIONS[key] = certified_cells(robot, eps_sin, eps_u)
     return _REGIONS[key]
 
 
 _REGIONS: dict[tuple[str, float, float], Any] = {}
+#: :func:`_region`'s result per (geometry, region, margins): the containment check samples the region every
+#: half finest cell, and nothing in it depends on the gains, the drives or the masses.
+_REGION_CHECKS: dict[str, tuple[Any, bool, tuple[Violation, ...]]] = {}
+
+
+def default_target(robot: RobotParams, region: Region) -> tuple[float, float]:
+    """The target an export uses unless told otherwise: :data:`redpar.spec.DEFAULT_TARGET` (the paper's SMC
+    target) when ``region`` holds it, else the node of the region's β grid nearest the base centroid."""
+    import numpy as np
+
+    from .spec import DEFAULT_TARGET
+
+    if region.contains(*DEFAULT_TARGET):
+        return DEFAULT_TARGET
+    pts = beta_points(region, None)
+    if not len(pts):
+        return DEFAULT_TARGET  # the envelope names the empty region
+    c = np.asarray(robot.base_positions, float).mean(axis=0)
+    p = pts[int(np.argmin(np.sum((pts - c) ** 2, axis=1)))]
+    return float(p[0]), float(p[1])
 
 
 def clip_region(region: Region, lo: Sequence[float], hi: Sequence[float]) -> Region:
@@ -669,15 +707,33 @@ def _region_margins(region: Region) -> tuple[float, float]:
 
 def _region(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
     """The region inside the certified region at its margins, and the singularity trip at that margin;
-    returns (the certified region or None, whether the region lies inside it)."""
-    from .verify.singularity import DEFAULT_EPS_SIN, DEFAULT_EPS_U
-
+    returns (the certified region or None, whether the region lies inside it).  The containment is cached
+    per (geometry, region)."""
     region, lim = rig.region, rig.limits
-    eps_sin, eps_u = _region_margins(region)
+    eps_sin, _ = _region_margins(region)
     found.bounds["limits.min_sin_alpha"] = (eps_sin, None)
     if lim.min_sin_alpha < eps_sin:
         found.add("limits.min_sin_alpha",
                   f"{_fmt(lim.min_sin_alpha)} < the region's certified margin min|sin α| ≥ {_fmt(eps_sin)}")
+    key = hashlib.sha256((geometry_key(rig.robot) + json.dumps(region.to_dict(), sort_keys=True))
+                         .encode()).hexdigest()
+    if key not in _REGION_CHECKS:
+        if len(_REGION_CHECKS) >= 64:
+            _REGION_CHECKS.pop(next(iter(_REGION_CHECKS)))
+        sub = _Found()
+        cert, ok = _region_containment(rig, sub)
+        _REGION_CHECKS[key] = (cert, ok, tuple(sub.violations))
+    cert, ok, found_here = _REGION_CHECKS[key]
+    found.violations.extend(found_here)
+    return cert, ok
+
+
+def _region_containment(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
+    """The region's margins in verify's range and its points inside the certified region at them."""
+    from .verify.singularity import DEFAULT_EPS_SIN, DEFAULT_EPS_U
+
+    region = rig.region
+    eps_sin, eps_u = _region_margins(region)
     if not (DEFAULT_EPS_SIN <= eps_sin < 1.0 and DEFAULT_EPS_U <= eps_u < 1.0):
         found.add("region", f"its margins min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)} are outside "
                   f"[{_fmt(DEFAULT_EPS_SIN)}, 1) × [{_fmt(DEFAULT_EPS_U)}, 1) (redpar verify's thresholds)")

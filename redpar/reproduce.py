@@ -90,6 +90,7 @@ __all__ = [
     "band_radius",
     "chattering",
     "friction_band_vertices",
+    "limit_sweep",
     "nyquist_rms",
     "register",
     "reproduce",
@@ -280,7 +281,7 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     r_smc = band_radius(jac_smc, coul, "smc", smc_gains)
     lim = env.beta_limit(model, smc_gains, env.beta_points(env.default_region(robot), SMC_TARGET),
                          sample_period=dt, velocity_cutoff_hz=sim.DEFAULT_VELOCITY_CUTOFF_HZ)
-    limit_sweep = _limit_sweep(model, robot, plant, smc_gains, settings)
+    lsweep = limit_sweep(model, robot, plant, smc_gains, settings)
 
     sl = slice(0, n)
     nb = len(betas)
@@ -315,7 +316,7 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
         },
         "beta": settings.beta,
         "beta_limit": {**lim.to_dict(), "beta_inside_bound": bool(settings.beta <= min(lim.bound))},
-        "beta_sweep_linear_settings": limit_sweep,
+        "beta_sweep_linear_settings": lsweep,
         "friction": fr.to_dict(),
         "start_poses_m": {"pd": poses_pd.tolist(), "smc": poses_smc.tolist()},
         "sim": {**cfg.to_dict(), "velocity_cutoff_hz": sim.DEFAULT_VELOCITY_CUTOFF_HZ,
@@ -346,7 +347,7 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     return {"json": out, "traj": {"pd": first[0], "smc": first[1]}, "settings": settings}
 
 
-def _limit_sweep(model: RobotParams, robot: RobotParams, plant: PlantParams, gains: SMCGains,
+def limit_sweep(model: RobotParams, robot: RobotParams, plant: PlantParams, gains: SMCGains,
                  settings: ReproSettings) -> dict[str, Any]:
     """The closed loop of :mod:`redpar.sim` with the β limit's own settings at the SMC target — no friction,
     no quantisation, the plant the controller's model, no delay, the default estimator — at β =

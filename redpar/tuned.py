@@ -154,7 +154,7 @@ def load_tuned(path: str | Path) -> TunedGains:
     except FileNotFoundError as exc:
         raise InvalidInputError(f"{path}: no such tuned-gains file") from exc
     except IsADirectoryError as exc:
-        raise InvalidInputError(f"{path}: is a directory, not a tuned-gains file") from exc
+        raise InvalidInputError(f"{path}: cannot read the tuned-gains file: it is a directory") from exc
     except (OSError, UnicodeDecodeError) as exc:
         raise InvalidInputError(f"{path}: cannot read the tuned-gains file: {exc}") from exc
     try:

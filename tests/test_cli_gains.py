@@ -133,3 +133,30 @@ def test_missing_file_directory_and_usage(tmp_path, capsys):
     assert "cannot read" in capsys.readouterr().err
     assert main(["gains", "--tuned", str(_write(tmp_path, CONSTANT))]) == 2  # --target is required
     assert "Missing option" in capsys.readouterr().err
+
+
+def test_gains_outside_the_envelope_are_warned_about_with_the_beta_limit(tmp_path, capsys):
+    """The gains at the target are checked against the safe envelope of the default export (the one list of
+    violations export and deploy refuse): each violation is a warning line; the β limit is printed; the JSON
+    keeps exactly its four keys."""
+    doc = {"gains": {"lam": [7.5, 7.5], "k": [8.0, 8.0], "beta": [200.0, 200.0]}, "velocity_cutoff_hz": 100.0}
+    p = _write(tmp_path, doc)
+    assert main(["gains", "--tuned", str(p), "--target", TARGET]) == 0
+    cap = capsys.readouterr()
+    assert "warning: outside the safe envelope: beta: β = [200, 200] s/m > (1 − 0.1)·β_max" in cap.err
+    assert "β limit 59.5, 59.5 s/m" in cap.out  # the paper's Λ, K: the number verify and export print
+    assert set(_json(["gains", "--tuned", str(p), "--target", TARGET, "--json"], capsys)) == KEYS
+
+
+def test_version_1_file_loads(capsys):
+    """A tuned.json written before the contract had a version (``tests/data/tuned_v1.json``) loads as
+    version 1."""
+    from pathlib import Path
+
+    from redpar.tuned import load_tuned
+
+    path = Path(__file__).resolve().parent / "data" / "tuned_v1.json"
+    t = load_tuned(path)
+    assert t.schema_version == 1 and t.kind == "constant" and t.velocity_cutoff_hz == 85.0
+    out = _json(["gains", "--tuned", str(path), "--target", TARGET, "--json"], capsys)
+    assert out == {"lam": [9.5, 11.25], "k": [6.5, 7.0], "beta": [33.0, 29.5], "velocity_cutoff_hz": 85.0}

@@ -23,7 +23,7 @@ def _fake_runner(fail: str | None = None):
             (out / "report.json").write_text(json.dumps({
                 "checks": [{"name": "a", "passed": True}, {"name": "b", "passed": True}],
                 "certified_region": {"description": "cells", "area_m2": 0.1043},
-                "erratum_28_detected": True, "beta_max": 31.0}))
+                "erratum_28_detected": True, "beta_limit": {"beta_max_s_per_m": [59.47, 59.47]}}))
             (out / "map.png").write_bytes(b"\x89PNG")
         elif cmd == "reproduce":
             out.mkdir(parents=True)
@@ -71,6 +71,7 @@ def test_demo_runs_stages_in_order_and_summarises(tmp_path):
     assert summary["deploy"]["ticks"] == 10000
     text = "\n".join(lines)
     assert "3.6 mm" in text and "0.18 mm" in text and "2/2 checks passed" in text
+    assert "β limit (59.5, 59.5) s/m" in text  # the verify report's beta_limit, the one every command prints
     report = (tmp_path / "out" / "report.md").read_text()
     assert "![map](verify/map.png)" in report
     assert "### Scheduled gains" in report and "steady-state error 0.1 mm (constant 0.1 mm)" in report
@@ -90,34 +91,14 @@ def test_demo_reports_first_failure_and_carries_on(tmp_path):
     assert any("FAILED(1)" in line for line in lines)
 
 
-def test_demo_exports_a_tuned_beta_beyond_the_envelope_capped_just_inside_it(tmp_path):
-    """The tuner's β constraint is a surrogate; where its β exceeds the artifact envelope's exact bound the
-    demo exports β lowered to 0.1 % inside that bound (and says so), which then exports and loads; a β inside
-    is exported as tuned."""
-    import json
+def test_demo_exports_the_tuned_json_as_tune_wrote_it(tmp_path):
+    """The demo has no β cap of its own: the export stage's command line is exactly ``export --gains
+    tune/tuned.json`` (tune ends inside the safe envelope: tests/test_tune_exports.py)."""
+    runner, calls = _fake_runner()
+    run_demo(tmp_path / "out", runner=runner, echo=lambda _: None)
+    export = next(c for c in calls if c[0] == "export")
+    assert export == ["export", "--gains", str(tmp_path / "out" / "tune" / "tuned.json"),
+                      "--out", str(tmp_path / "out" / "controller.json")]
+    import redpar.demo as demo
 
-    import numpy as np
-
-    from redpar.demo import _beta_within_envelope
-    from redpar.deploy.artifact import build_artifact, envelope_bounds, load_artifact, save_artifact
-    from redpar.params import SMCGains
-
-    lam, k = [39.3, 40.5], [4.0, 5.4]
-    base = build_artifact(gains=SMCGains(lam=lam, k=k, beta=10.0), velocity_cutoff_hz=22.0)
-    bound = np.asarray(envelope_bounds(base.doc)["beta"][1], float)
-    tuned = tmp_path / "tuned.json"
-    capped = tmp_path / "capped.json"
-    tuned.write_text(json.dumps({"gains": {"lam": lam, "k": k, "beta": (1.05 * bound).tolist()},
-                                 "velocity_cutoff_hz": 22.0}))
-    line = _beta_within_envelope(tuned, capped)
-    assert line is not None and "exceeds the safe envelope" in line
-    doc = json.loads(capped.read_text())
-    # the bound depends on K·β only, up to its bisection's tolerance (rtol 1e-5 of the scale factor)
-    np.testing.assert_allclose(doc["gains"]["beta"], bound * (1 - 1e-3), rtol=1e-4)
-    assert doc["gains"]["lam"] == lam and doc["gains"]["k"] == k
-    art = build_artifact(gains=SMCGains(**doc["gains"]), velocity_cutoff_hz=22.0)  # inside: no allow_unsafe
-    save_artifact(art, tmp_path / "c.json")
-    assert load_artifact(tmp_path / "c.json").content_hash == art.content_hash
-    tuned.write_text(json.dumps({"gains": {"lam": lam, "k": k, "beta": (0.9 * bound).tolist()},
-                                 "velocity_cutoff_hz": 22.0}))
-    assert _beta_within_envelope(tuned, tmp_path / "no.json") is None and not (tmp_path / "no.json").exists()
+    assert not hasattr(demo, "_beta_within_envelope")

@@ -6,16 +6,15 @@ from __future__ import annotations
 import dataclasses
 import json
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from redpar import control, sim
 from redpar import model_jax as mj
 from redpar import reproduce as rp
 from redpar.cli import main
 from redpar.params import PlantParams, RobotParams, SMCGains
+from redpar.spec import controller_model
 
 SETTINGS = rp.ReproSettings.quick()
 
@@ -32,7 +31,7 @@ def result(tmp_path_factory):
 def test_acceptance_physics(result):
     _, js = result
     pd, smc = js["pd"]["steady_state_error_m"], js["smc"]["steady_state_error_m"]
-    assert js["beta"] < js["beta_limit"]["sampled_loop_with_estimator"]
+    assert js["beta"] <= min(js["beta_limit"]["beta_bound_s_per_m"]) and js["beta_limit"]["beta_inside_bound"]
     assert pd >= 1e-3  # PD cannot remove the friction offset
     assert smc <= 0.1 * pd  # SMC inside the β limit: a band ≈ K_p/(KβΛ) = 1/22 of PD's
     assert js["acceptance"] == {"pd_error_at_least_1mm": True, "smc_at_most_tenth_of_pd": True}
@@ -76,7 +75,7 @@ def test_beta_sweep_regimes(result):
     beta = np.asarray(bs["beta"])
     tv = np.asarray(bs["chattering"])
     err = np.asarray(bs["steady_state_error_m"])
-    lim = js["beta_limit"]["sampled_loop_with_estimator"]
+    lim = js["beta_sweep_linear_settings"]["limit_at_target_s_per_m"]  # the sweep's target
     inside, beyond = beta < 0.6 * lim, beta > 1.2 * lim
     assert inside.any() and beyond.any()
     assert np.all(tv[inside] == 0.0)  # stuck: the torque is constant
@@ -93,28 +92,38 @@ def test_figures_written(result):
         assert n in names and (out / n).stat().st_size > 5000
 
 
-def test_beta_limit_matches_the_simulated_loop():
-    """The linearised limit against the simulator itself (frictionless, unquantised, 0.6 s):
-    a small offset decays at 0.9 β_lim and grows into a sustained 500 Hz alternation at 1.1 β_lim."""
-    robot = RobotParams.paper()
-    lim = rp.beta_stability_limit(robot, SMCGains.paper(), delay_steps=SETTINGS.delay_steps)
-    cfg = dataclasses.replace(SETTINGS.sim_config(), duration=0.6, friction="none", quantize=False)
-    plant0 = PlantParams(drive=PlantParams.default().drive, friction=PlantParams.default().friction.scaled(0))
-    q0 = np.asarray(rp.SMC_TARGET) + [4e-4, -3e-4]
-    sc = sim.stack_scenarios([sim.Scenario.make(rp.SMC_TARGET, q0, plant=plant0)] * 2)
-    gains = jax.tree_util.tree_map(lambda *x: jnp.stack(x), SMCGains.paper(beta=0.9 * lim),
-                                   SMCGains.paper(beta=1.1 * lim))
-    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True)
-    tr = run(robot, gains, sc)
-    jumps = np.abs(np.diff(np.asarray(tr.tau), axis=1)).max(axis=2)  # (2, T-1)
-    early, late = jumps[:, 50:100].max(axis=1), jumps[:, -50:].max(axis=1)
-    assert late[0] < 1e-2 * early[0]  # stable: the oscillation dies out
-    # unstable: it grows until tanh saturates and then alternates by ≈ 2K·|J⁺| per tick for good
-    assert late[1] > 0.5 and late[1] > 1e3 * late[0]
-    # and the closed form of docs/model.md §6 is the right order: 2 m̂ / (K T) with the plant's m̂
-    m_hat = np.linalg.eigvalsh(np.asarray(mj.mass_matrix_task(PlantParams.default().robot(robot),
-                                                                jnp.asarray(rp.SMC_TARGET))))[0]
-    assert lim == pytest.approx(2 * m_hat / (8.0 * 1e-3), rel=0.1)
+def test_first_chattering_beta_of_the_closed_loop_is_the_linear_limit():
+    """The closed loop of redpar.sim with the β limit's own settings (no friction, no quantisation, the plant
+    the controller's model, no delay, the 100 Hz estimator) at β around the limit at the SMC target: below it
+    the Nyquist oscillation of s decays, above it it is sustained (tanh bounds it: a limit cycle), and the
+    first chattering β lies within +1 % of the linear limit (the grid's 0.5 % step and the zero growth rate
+    right at the limit, which a 0.25 s window cannot resolve, make up the gap; measured 1.005)."""
+    robot, plant = RobotParams.paper(), PlantParams.default()
+    model = controller_model(robot, plant.drive)
+    settings = dataclasses.replace(SETTINGS, limit_sweep=(0.97, 0.99, 0.995, 1.005, 1.01, 1.02, 1.05))
+    ls = rp.limit_sweep(model, robot, plant, SMCGains.paper(), settings)
+    chat, ratio = np.asarray(ls["chattering"]), np.asarray(ls["beta_over_limit"])
+    assert not chat[ratio < 1].any() and chat[ratio > 1.005].all()
+    assert 1.0 < ls["first_over_limit"] <= 1.01
+    amp = np.asarray(ls["nyquist_rms_m_s"])
+    assert amp[ratio < 1].max() < 1e-3 * amp[ratio > 1.01].min() or amp[0] < 1e-6  # decayed vs sustained
+    # the closed form of docs/model.md §6 is the right order: 2 m̂ / (K T) with the model's m̂
+    m_hat = np.linalg.eigvalsh(np.asarray(mj.mass_matrix_task(model, jnp.asarray(rp.SMC_TARGET))))[0]
+    assert ls["limit_at_target_s_per_m"] == pytest.approx(2 * m_hat / (8.0 * 1e-3), rel=0.1)
+
+
+def test_chattering_is_a_sustained_nyquist_oscillation():
+    """The definition on synthetic signals: a decaying 500 Hz alternation does not chatter, a sustained one
+    does, a smooth ramp (no Nyquist content) and pure rounding do not."""
+    k = np.arange(1000)
+    alt = (-1.0) ** k
+    s = np.zeros((4, 1000, 2))
+    s[0, :, 0] = 1e-3 * alt * 0.999**k  # decays by e^-0.25 per window
+    s[1, :, 0] = 1e-3 * alt  # sustained
+    s[2, :, 1] = 1e-3 * k  # a ramp: Δ² = 0
+    s[3, :, 0] = 1e-15 * alt  # rounding
+    assert rp.chattering(s, 250).tolist() == [False, True, False, False]
+    np.testing.assert_allclose(rp.nyquist_rms(s[1:2], 250), [1e-3], rtol=1e-12)
 
 
 def test_band_radius_and_bad_input():

@@ -222,54 +222,48 @@ _SMALL_LO, _SMALL_HI = sch.default_domain(CENTRE, 0.04)
 
 @pytest.fixture(scope="module")
 def beta_grid():
-    """A 5 × 5 grid of the small domain in the certified region and its chattering constants C₀."""
+    """A 5 × 5 grid of the small domain in the certified region, the controller's model and the envelope's
+    scale s* there for slopes β = (1, 1) (the limit of slopes c·(1, 1) is then s*/c: it scales exactly)."""
+    from redpar import envelope as env
+
     pts = sch.region_grid(ROBOT, _SMALL_LO, _SMALL_HI, step=0.02)
     model = obj.controller_model(ROBOT)
-    return pts, model, obj.beta_limit_constants(model, SMCGains.paper(), pts)
-
-
-def test_margin_is_the_one_export_uses():
-    from redpar.deploy.artifact import BETA_MARGIN
-
-    assert obj.LossWeights().beta_margin == BETA_MARGIN
+    s1 = env.beta_scale(model, SMCGains(lam=(7.5, 9.0), k=(8.0, 6.5), beta=1.0), pts, sample_period=1e-3,
+                        velocity_cutoff_hz=100.0)
+    return pts, model, s1
 
 
 def test_beta_limit_check_rejects_one_grid_point_above_the_limit(beta_grid):
-    pts, model, c0 = beta_grid
+    from redpar import envelope as env
+
+    pts, model, s1 = beta_grid
     assert len(pts) == 25  # the whole small box lies in the certified region
     corner = np.asarray(_SMALL_LO)
     i_corner = int(np.argmin(np.linalg.norm(pts - corner, axis=1)))
     assert np.allclose(pts[i_corner], corner)
-    lam, k = np.array([7.5, 9.0]), np.array([8.0, 6.5])
-    limit = np.asarray(obj.chattering_limit(c0[:, None], lam[None, :])) / k[None, :]  # β_max (n, 2)
-    beta = 0.5 * np.min(limit, axis=0)  # half the least limit on each axis: every ratio <= 0.5
-    s = sch.GainSchedule.constant(SMCGains(lam=lam, k=k, beta=beta), _SMALL_LO, _SMALL_HI)
-    ok = sch.beta_limit_check(s, model, pts, c0=c0)
-    assert ok.ok and ok.margin == pytest.approx(0.1)
-    np.testing.assert_allclose(ok.ratio, beta[None, :] / limit, rtol=1e-12)
-    assert ok.worst_ratio == pytest.approx(0.5, rel=1e-12)
-    # raise β_x at the corner control point so that the corner's ratio is 0.95 > 1 − 0.1; one grid step
-    # (u = 1/4) away the bump is at most (3/4)³·κ, so every other ratio stays below 0.9
+    c = 0.5 * float(np.min(s1))  # slopes c·(1, 1): every ratio c/s*(p) <= 0.5
+    s = sch.GainSchedule.constant(SMCGains(lam=(7.5, 9.0), k=(8.0, 6.5), beta=c), _SMALL_LO, _SMALL_HI)
+    ok = sch.beta_limit_check(s, model, pts, velocity_cutoff_hz=100.0)
+    assert ok.ok and ok.margin == env.BETA_MARGIN == pytest.approx(0.1)
+    np.testing.assert_allclose(ok.ratio[:, 0], c / s1, rtol=1e-6)  # the bisection's tolerance
+    assert ok.worst_ratio == pytest.approx(0.5, rel=1e-6)
+    # raise both slopes at the corner control point so that the corner's ratio is 0.95 > 1 − 0.1; one grid
+    # step (u = 1/4) away the bump is at most (3/4)³·κ, so every other ratio stays below 0.9
     kappa = float(np.log(0.95 / ok.ratio[i_corner, 0]))
-    c = np.zeros((3, 2, 4, 4))
-    c[2, 0, 0, 0] = kappa
-    bad = sch.beta_limit_check(s.with_log_scale(c), model, pts, c0=c0)
+    bump = np.zeros((3, 2, 4, 4))
+    bump[2, :, 0, 0] = kappa
+    bad = sch.beta_limit_check(s.with_log_scale(bump), model, pts, velocity_cutoff_hz=100.0)
     assert not bad.ok
-    assert bad.ratio[i_corner, 0] == pytest.approx(0.95, rel=1e-12)
-    assert np.argwhere(bad.ratio > 0.9).tolist() == [[i_corner, 0]]
+    assert bad.ratio[i_corner, 0] == pytest.approx(0.95, rel=1e-6)
+    assert np.argwhere(bad.ratio[:, 0] > 0.9).ravel().tolist() == [i_corner]
     np.testing.assert_allclose(bad.worst, corner)
-    # the same schedule passes with no margin (0.95 <= 1), and the constants computed inside agree
-    assert sch.beta_limit_check(s.with_log_scale(c), model, pts, c0=c0, margin=0.0).ok
-    inside = sch.beta_limit_check(s.with_log_scale(c), model, pts[:3])
-    np.testing.assert_allclose(inside.ratio, bad.ratio[:3], rtol=1e-9)
+    np.testing.assert_allclose(bad.beta_max, bad.beta / bad.ratio, rtol=1e-12)
 
 
 def test_beta_limit_check_input_errors(beta_grid):
-    pts, model, c0 = beta_grid
+    pts, model, _ = beta_grid
     s = sch.GainSchedule.constant(GAINS, _SMALL_LO, _SMALL_HI)
     with pytest.raises(InvalidInputError):
-        sch.beta_limit_check(s, model, np.zeros((0, 2)))
+        sch.beta_limit_check(s, model, np.zeros((0, 2)), velocity_cutoff_hz=100.0)
     with pytest.raises(InvalidInputError):
-        sch.beta_limit_check(s, model, pts, c0=c0[:-1])
-    with pytest.raises(InvalidInputError):
-        sch.beta_limit_check(s, model, pts, c0=c0, margin=1.0)
+        sch.beta_limit_check(s, model, pts, velocity_cutoff_hz=-1.0)

@@ -1,6 +1,6 @@
 """Gradient tuning (redpar.tuning): the rematerialised loop against the simulator, the gradient
 against finite differences, step rejection, early stopping, determinism, the scenario batch,
-the chattering-limit surrogate, the robust aggregations, the baselines and ``redpar tune``.
+the exact chattering-limit penalty, the robust aggregations, the baselines and ``redpar tune``.
 
 Kept small (2 scenarios, 0.15 s horizons): the compiled value-and-gradient is shared through
 ``redpar.tuning.tuner``'s cache by every test that uses the module's problem.
@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from redpar import control, sim
+from redpar import envelope as env
 from redpar.cli import main as cli_main
 from redpar.errors import InvalidInputError, TuningError
 from redpar.params import DriveParams, FrictionParams, PlantParams, RobotParams, SMCGains
@@ -31,9 +32,7 @@ from redpar.tuning import (
     ScenarioSpec,
     TuneConfig,
     aggregate,
-    beta_limit_constants,
     beta_penalty,
-    chattering_limit,
     chattering_scale,
     controller_model,
     embedding,
@@ -179,30 +178,66 @@ def test_aggregations():
         aggregate(losses, "median")
 
 
-def test_beta_limit_surrogate_tracks_exact_limit():
-    """K·β_max = C₀(1 − 1.5ΛT): C₀ from the reference gains predicts the exact limit elsewhere."""
+PTS = np.array([[0.205, 0.118], [0.24, 0.10], [0.17, 0.15], [0.3, 0.1]])
+
+
+@pytest.fixture(scope="module")
+def pen_loop():
+    return env.loop_at_points(controller_model(), PTS, 1e-3)
+
+
+def test_penalty_scale_is_the_envelopes_exact_limit(pen_loop):
+    """The scale the loss penalises (the NumPy callback inside jit) is the envelope's s* at each point, which
+    is β_max/β of :func:`redpar.verify.linear.beta_max_map` with the β limit's assumptions (an independent
+    bisection on the gains themselves), depends on K·β only, and is higher for a softer axis."""
     model = controller_model()
-    pts = np.array([[0.205, 0.118], [0.24, 0.10], [0.17, 0.15]])
-    c0 = beta_limit_constants(model, SMCGains.paper(), pts)
-    exact_ref = beta_max_map(model, SMCGains.paper(), pts, plant=model, rtol=1e-4)
-    np.testing.assert_allclose(np.asarray(chattering_limit(c0, 7.5)) / 8.0, exact_ref, rtol=1e-12)
-    for lam, k in ((40.0, 8.0), (90.0, 5.5), (20.0, 12.0)):
-        exact = beta_max_map(model, SMCGains(lam=lam, k=k, beta=1.0), pts, plant=model, rtol=1e-4)
-        np.testing.assert_allclose(np.asarray(chattering_limit(c0, lam)) / k, exact, rtol=0.01)
-    # penalty: zero inside (1 − margin)·limit, quadratic beyond, per axis
-    c = float(c0.min())
-    lim = float(chattering_limit(c, 7.5))
-    g_in = SMCGains(lam=7.5, k=8.0, beta=0.5 * lim / 8.0)
-    g_out = SMCGains(lam=7.5, k=8.0, beta=1.2 * lim / 8.0)
-    assert float(beta_penalty(g_in, c, 0.1)) == 0.0
-    assert float(beta_penalty(g_out, c, 0.1)) == pytest.approx(2 * (1.2 - 0.9) ** 2, rel=1e-12)
-    # the exact check used on held-out scenarios depends on K·β only, and is β_max/β for equal axes
-    s_paper = chattering_scale(model, SMCGains.paper(), pts)
-    np.testing.assert_allclose(s_paper, exact_ref / SMCGains.PAPER_BETA, rtol=1e-4)
-    np.testing.assert_allclose(chattering_scale(model, SMCGains(lam=7.5, k=4.0, beta=80.0), pts), s_paper,
-                               rtol=1e-4)
-    s_axes = chattering_scale(model, SMCGains(lam=7.5, k=(8.0, 4.0), beta=(40.0, 40.0)), pts)
-    assert np.all(s_axes > s_paper)  # a softer y axis leaves more room
+    lam, kb = jnp.asarray(np.tile([[20.0, 35.0]], (4, 1))), jnp.asarray(np.tile([[320.0, 250.0]], (4, 1)))
+    s = np.asarray(jax.jit(lambda a, b, f: chattering_scale(a, b, f, pen_loop))(lam, kb, 80.0))
+    np.testing.assert_allclose(s, env.scale_at(pen_loop, np.asarray(lam), np.asarray(kb), 80.0), rtol=1e-12)
+    paper = np.asarray(chattering_scale(jnp.full((4, 2), 7.5), jnp.full((4, 2), 320.0), 100.0, pen_loop))
+    direct = beta_max_map(model, SMCGains.paper(), PTS, plant=model, velocity_cutoff_hz=100.0, rtol=1e-7)
+    np.testing.assert_allclose(paper, direct / SMCGains.PAPER_BETA, rtol=1e-6)  # both bisect to 1e-7
+    half_k = env.beta_scale(model, SMCGains(lam=7.5, k=4.0, beta=80.0), PTS, sample_period=1e-3,
+                            velocity_cutoff_hz=100.0)
+    np.testing.assert_allclose(half_k, paper, rtol=1e-6)
+    soft_y = env.beta_scale(model, SMCGains(lam=7.5, k=(8.0, 4.0), beta=40.0), PTS, sample_period=1e-3,
+                            velocity_cutoff_hz=100.0)
+    assert np.all(soft_y > paper)
+
+
+def test_penalty_gradient_is_the_implicit_derivative_of_the_limit(pen_loop):
+    """The custom VJP of the penalty against central differences of the penalty through the envelope's
+    s* bisected to 1e-11 (step 1e-4 in log; both errors below 1e-6 relative); zero where the penalty is
+    inactive; the penalty itself zero inside (1 − margin)·β_max and quadratic beyond."""
+    def penalty(lam, kb, fc):
+        return beta_penalty(chattering_scale(lam, kb, fc, pen_loop))
+
+    def penalty_np(lam, kb, fc):
+        sc = env.scale_at(pen_loop, lam, kb, fc, rtol=1e-11)
+        return float(np.sum(np.maximum(1.0 / sc - 0.9, 0.0) ** 2))
+
+    s1 = env.scale_at(pen_loop, np.full((4, 2), 20.0), np.full((4, 2), 1.0), 60.0)  # s* of K·β = 1 N·s/m
+    kb = np.tile([[1.0, 0.9]], (4, 1)) * np.min(s1) * 1.05  # beyond the limit at the worst point only
+    lam = np.full((4, 2), 20.0)
+    grads = jax.grad(penalty, argnums=(0, 1, 2))(jnp.asarray(lam), jnp.asarray(kb), jnp.asarray(60.0))
+    h = 1e-4
+    for which, base in ((0, lam), (1, kb)):
+        fd = np.zeros_like(base)
+        for idx in np.ndindex(base.shape):
+            up, dn = base.copy(), base.copy()
+            up[idx] *= math.exp(h)
+            dn[idx] *= math.exp(-h)
+            args_u = (up, kb, 60.0) if which == 0 else (lam, up, 60.0)
+            args_d = (dn, kb, 60.0) if which == 0 else (lam, dn, 60.0)
+            fd[idx] = (penalty_np(*args_u) - penalty_np(*args_d)) / (2 * h) / base[idx]
+        np.testing.assert_allclose(np.asarray(grads[which]), fd, rtol=1e-3, atol=1e-9 * np.abs(fd).max())
+    fd_fc = (penalty_np(lam, kb, 60.0 * math.exp(h)) - penalty_np(lam, kb, 60.0 * math.exp(-h))) / (2 * h) / 60.0
+    assert float(grads[2]) == pytest.approx(fd_fc, rel=1e-3)
+    active = 1.0 / env.scale_at(pen_loop, lam, kb, 60.0) > 0.9
+    assert 0 < active.sum() < 4 and np.all(np.asarray(grads[1])[~active] == 0.0)
+    # the penalty: zero inside (1 − margin)·limit, quadratic beyond
+    assert float(beta_penalty(jnp.asarray([2.0, 1.2]))) == 0.0
+    assert float(beta_penalty(jnp.asarray([1.0 / 1.2, 2.0]))) == pytest.approx((1.2 - 0.9) ** 2, rel=1e-12)
 
 
 # --------------------------------------------------------------------------- gradient
@@ -444,6 +479,19 @@ def test_cli_tune_writes_outputs(tmp_path: Path, problem, monkeypatch):
     for who in ("paper", "tuned"):
         assert doc["heldout"][who]["loss"] > 0 and doc["heldout"][who]["steady_state_error_m"] > 0
     assert doc["reference"]["gains"]["beta"] == [SMCGains.PAPER_BETA] * 2
+    # the tuned-gains contract: versioned, schema-valid, read back by the one reader, inside the envelope
+    import jsonschema
+
+    from redpar.tuned import SCHEMA_VERSION, load_tuned, tuned_schema
+
+    assert doc["schema_version"] == SCHEMA_VERSION == 2
+    jsonschema.validate(doc, tuned_schema())
+    tuned = load_tuned(out / "tuned.json")
+    assert tuned.velocity_cutoff_hz == doc["velocity_cutoff_hz"] and list(tuned.adjustments) == doc["adjustments"]
+    assert doc["provenance"]["seed"] == 1 and doc["provenance"]["space"] == "full"
+    b = doc["beta_limit"]
+    assert np.all(np.asarray(doc["gains"]["beta"]) <= np.asarray(b["beta_bound_s_per_m"]))
+    assert b["beta_limit_assumptions"]["computation_delay_samples"] == 0
     run = json.loads((out / "tuning.json").read_text())
     assert len(run["history"]) == 2 and run["space"]["names"][0] == "log_lam_x"
     for png in ("loss_curve.png", "trajectories.png", "heldout_errors.png"):

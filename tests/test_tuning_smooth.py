@@ -292,6 +292,11 @@ def test_cli_tune_scheduled_writes_the_schedule(tmp_path: Path):
     # the gains a target gets, read back by `redpar gains` from the same file
     rc = cli_main(["gains", "--tuned", str(out / "tuned.json"), "--target", "0.2,0.12", "--json"])
     assert rc == 0
+    # the tuned schedule exports as tune wrote it: on the certified cells inside its domain, at a default
+    # target inside them, with no --allow-unsafe (tune ended inside the envelope)
+    assert cli_main(["export", "--gains", str(out / "tuned.json"), "--out", str(tmp_path / "c.json")]) == 0
+    art = json.loads((tmp_path / "c.json").read_text())
+    assert "schedule" in art["controller"] and "allowed_unsafe" not in art
 
 
 def test_schedule_spread_is_zero_for_constant_fields_and_shrinks_a_schedule():
@@ -307,13 +312,13 @@ def test_schedule_spread_is_zero_for_constant_fields_and_shrinks_a_schedule():
     assert float(obj.schedule_spread(jnp.asarray(np.arange(7.0)), 1)) == 0.0
 
 
-def test_lambda_limit_is_the_deploy_envelopes_bound():
-    """The tuner's Λ bound is the artifact envelope's (the same constants, redpar.gain_limits): at
-    f_c = 14.01 Hz the envelope refused Λ above 44.01 /s; above 31.8 Hz the 0.1/T bound (100 /s) rules."""
-    from redpar.deploy import artifact
-    from redpar.gain_limits import LAM_CUTOFF_FRACTION, LAM_T_MAX
+def test_lambda_limit_is_the_envelopes_bound():
+    """The tuner's Λ bound is the envelope's (redpar.envelope.lambda_max, traced): at f_c = 14.01 Hz the
+    envelope refuses Λ above 44.01 /s; above 31.8 Hz the 0.1/T bound (100 /s) rules."""
+    from redpar import envelope as env
 
-    assert (artifact.LAM_CUTOFF_FRACTION, artifact.LAM_T_MAX) == (LAM_CUTOFF_FRACTION, LAM_T_MAX)
+    for fc in (14.01, 31.0, 200.0):
+        assert float(obj.lambda_limit(fc)) == pytest.approx(env.lambda_max(fc, 1e-3), rel=1e-15)
     assert float(obj.lambda_limit(14.01)) == pytest.approx(44.01, abs=0.005)
     assert float(obj.lambda_limit(200.0)) == pytest.approx(100.0)
     inside = obj.lambda_penalty(jnp.asarray([40.0, 41.0]), 14.01, 0.05)

@@ -26,15 +26,21 @@ def test_verify_passes_and_writes_everything(report):
     assert data["all_passed"] is True
     names = {c["name"] for c in data["checks"]}
     assert {"mass_matrix_spd", "skew_symmetry", "lyapunov_eq26", "erratum_28_detected", "energy_balance",
-            "friction_gain", "force_lp_vs_closed_form", "beta_max_bracket", "pd_loop_stable"} <= names
+            "friction_gain", "force_lp_vs_closed_form", "beta_max_bracket", "pd_loop_stable",
+            "smc_gains_in_envelope"} <= names
     for c in data["checks"]:
         assert set(c) >= {"name", "passed", "worst_residual", "samples"} and c["samples"] > 0
     by = {c["name"]: c for c in data["checks"]}
     assert by["skew_symmetry"]["worst_residual"] < 1e-10
     assert by["lyapunov_eq26"]["worst_residual"] < 1e-10
     assert data["erratum_28_detected"] is True
-    assert 30.0 < data["beta_max"] < 32.0
-    assert 61.5 < data["beta_max_detail"]["no_delay"] < 63.5
+    # the β limit every command reports (redpar.envelope.beta_limit): the paper's gains on the default export
+    # region with the nominal N²J_m, no delay, the 100 Hz estimator; 53.5 s/m with the 0.1 margin
+    b = data["beta_limit"]
+    assert b["beta_max_s_per_m"] == pytest.approx([59.47, 59.47], rel=1e-3)
+    assert b["beta_limit_assumptions"]["computation_delay_samples"] == 0
+    assert b["beta_limit_assumptions"]["velocity_cutoff_hz"] == 100.0
+    assert data["envelope"]["violations"] == []
     cr = data["certified_region"]
     assert 0.09 < cr["area_m2"] < cr["reachable_area_m2"] and cr["description"]
     assert cr["contains_paper_targets"] == {"pd": True, "smc": True}
@@ -55,6 +61,23 @@ def test_failing_check_exits_1(tmp_path, report):
     data = json.loads((tmp_path / "o" / "report.json").read_text())
     failed = [c["name"] for c in data["checks"] if not c["passed"]]
     assert failed == ["pd_loop_stable"]
+
+
+def test_smc_gains_outside_the_envelope_fail_naming_the_gain_and_bound(tmp_path, capsys, report):
+    """The [smc] table of --params beyond the β limit (β = 100 s/m > the bound 53.5 s/m) and the Λ bound:
+    exit 1, the gain and its bound named on stderr and in report.md, not a False inside a PASS."""
+    params = tmp_path / "p.toml"
+    params.write_text("[smc]\nlam = 120.0\nk = 8.0\nbeta = 100.0\n")
+    out = tmp_path / "o"
+    rc = main(["verify", "--out", str(out), "--params", str(params)])
+    err = capsys.readouterr().err
+    assert rc == EXIT_CODES["check_failed"]
+    assert "smc_gains_in_envelope" in err and "beta: β = [100, 100] s/m > (1 − 0.1)·β_max" in err
+    assert "lam: Λ = [120, 120] 1/s > 100 1/s" in err
+    assert len(err.strip().splitlines()) == 1
+    data = json.loads((out / "report.json").read_text())
+    assert [c["name"] for c in data["checks"] if not c["passed"]] == ["smc_gains_in_envelope"]
+    assert data["all_passed"] is False and "**FAIL**" in (out / "report.md").read_text()
 
 
 def test_bad_mode_is_a_one_line_error(tmp_path, capsys):

@@ -118,7 +118,9 @@ def _warn_unsafe(art: object) -> None:
     show_default=True,
     help="Artifact file to write.",
 )
-@click.option("--target", default="0.3,0.1", show_default=True, help="Set point x,y [m].")
+@click.option("--target", default=None,
+              help="Set point x,y [m] (default 0.3,0.1, the paper's SMC target, when the region holds it, else "
+                   "the region's grid node nearest the base centroid).")
 @click.option(
     "--velocity-cutoff-hz",
     type=float,
@@ -141,7 +143,7 @@ def _warn_unsafe(art: object) -> None:
 def export_cmd(
     gains_path: Path | None,
     out: Path,
-    target: str,
+    target: str | None,
     velocity_cutoff_hz: float | None,
     region_kind: str,
     params: Path | None,
@@ -151,14 +153,14 @@ def export_cmd(
 ) -> None:
     """Export the SMC controller as a versioned, hashed JSON artifact for `redpar deploy`."""
     closed_loop_xla()
-    from ..envelope import check_allow_unsafe
+    from ..envelope import check_allow_unsafe, clip_region, default_region, default_target
     from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
     from .artifact import build_artifact, save_artifact
-    from .region import certified_cells, conservative_disc
+    from .region import conservative_disc
 
     # every input is checked before any work, and nothing is written before all of them passed
     check_allow_unsafe(allow_unsafe)  # an unknown FIELD is exit 3 before any work
-    xy = parse_point(target, "--target")
+    xy = None if target is None else parse_point(target, "--target")
     check_output_file(out)
     robot, drive = _hardware(params, mode)
     sec = load_sections(params)
@@ -186,7 +188,11 @@ def export_cmd(
         gains, source = sec["smc"], f"params:{params.name if params else ''}[smc]"
     else:
         gains, source = SMCGains.paper(), "paper (Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA)"
-    region = certified_cells(robot) if region_kind == "certified" else conservative_disc(robot)
+    region = default_region(robot) if region_kind == "certified" else conservative_disc(robot)
+    if schedule is not None:  # the schedule defines gains inside its domain only: the region's cells there
+        region = clip_region(region, schedule.lo, schedule.hi)
+    if xy is None:
+        xy = default_target(robot, region)
     art = build_artifact(
         robot,
         drive,

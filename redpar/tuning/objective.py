@@ -480,10 +480,11 @@ _REGION_CACHE: dict[tuple[Any, ...], Any] = {}
 
 
 def certified_region(robot: RobotParams) -> Any:
-    """The certified region of ``robot`` (ε = 0.1), computed once per robot and cached."""
+    """The certified region of ``robot`` (ε = 0.1), computed once per geometry and cached (the margins depend
+    on the geometry and the working mode only, not on the masses)."""
     from ..verify.singularity import certify_region
 
-    key = tuple(np.asarray(leaf).tobytes() for leaf in jax.tree_util.tree_leaves(robot))
+    key = env.geometry_key(robot)
     if key not in _REGION_CACHE:
         _REGION_CACHE[key] = certify_region(robot)
     return _REGION_CACHE[key]

@@ -76,7 +76,7 @@ from .. import envelope as env
 from ..errors import InvalidInputError, TuningError
 from ..params import PlantParams, RobotParams, SMCGains
 from ..schedule_format import FIELDS
-from ..spec import DEFAULT_TARGET, ControllerSpec, Rig, default_limits
+from ..spec import ControllerSpec, Rig, default_limits
 from . import objective as obj
 from . import schedule as sched
 
@@ -208,25 +208,28 @@ def make_problem(
     scen = obj.make_scenarios(spec, robot=robot, plant=plant)
     from ..verify.singularity import region_contains
 
+    pspace = obj.param_space(space)
+    domain = sched.default_domain(scen.centre, spec.target_radius) if pspace.scheduled else None
+    # the penalty points: the drawn targets and the export region's β grid (a schedule's: inside its domain)
     region = env.default_region(robot)
     targets = scen.draws["target"]
     pts = np.vstack([targets[region_contains(obj.certified_region(robot), targets)],
-                     env.beta_points(region, None)])
+                     env.beta_points(region if domain is None else env.clip_region(region, *domain), None)])
+    if domain is not None:
+        inside = np.all((pts >= domain[0] - 1e-12) & (pts <= domain[1] + 1e-12), axis=1)
+        pts = pts[inside]
     pen_loop = obj.penalty_loop(model, pts, train_config.dt)
     mesh = Mesh(np.asarray(devs), ("batch",))
     train = shard_batch(scen.train, mesh)
     cap_train = shard_batch(jnp.asarray(obj.friction_capacity(scen.train)), mesh)
-    pspace = obj.param_space(space)
     train_targets = np.asarray(scen.train.target)
-    if pspace.scheduled:
+    if domain is not None:
         assert pspace.schedule_shape is not None
-        domain = sched.default_domain(scen.centre, spec.target_radius)
         basis_train = np.asarray(sched.tensor_basis(pspace.schedule_shape, *domain, train_targets))
         basis_pen = np.asarray(sched.tensor_basis(pspace.schedule_shape, *domain, pts))
         log_offset = np.log(np.stack([np.broadcast_to(np.asarray(getattr(reference, f), float), (2,))
                                       for f in FIELDS]))
     else:
-        domain = None
         basis_train, basis_pen = np.ones((len(train_targets), 1)), np.ones((len(pts), 1))
         log_offset = np.zeros((3, 2))
     return TuningProblem(
@@ -860,17 +863,6 @@ def tuned_rig(problem: TuningProblem, domain: tuple[Any, Any] | None = None) -> 
     return Rig(robot=problem.robot, drive=drive, limits=default_limits(drive, region), region=region)
 
 
-def export_target(rig: Rig) -> tuple[float, float]:
-    """The target an export uses by default (:data:`redpar.spec.DEFAULT_TARGET`) when the rig's region holds
-    it, else the region's centre-most grid node."""
-    if rig.region.contains(*DEFAULT_TARGET):
-        return DEFAULT_TARGET
-    pts = env.beta_points(rig.region, None)
-    c = np.asarray(rig.robot.base_positions, float).mean(axis=0)
-    p = pts[int(np.argmin(np.sum((pts - c) ** 2, axis=1)))]
-    return float(p[0]), float(p[1])
-
-
 def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any = None) -> TuneResult:
     """Optimise θ from the reference gains (or ``theta0``) with :func:`optimise` (Adam) or
     :func:`optimise_lbfgs` (``config.method``)."""
@@ -907,7 +899,8 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         gains, fc = SMCGains(lam=np.asarray(g.lam), k=np.asarray(g.k), beta=np.asarray(g.beta)), float(fc_)
         table = None
     rig = tuned_rig(problem, None if table is None else (table.lo, table.hi))
-    spec = ControllerSpec.build(rig, gains, export_target(rig), float(fc), "tune", table, problem.model)
+    spec = ControllerSpec.build(rig, gains, env.default_target(rig.robot, rig.region), float(fc), "tune", table,
+                                problem.model)
     spec, adjustments = env.project(rig, spec)  # the tuner ends inside the envelope
     fc = spec.velocity_cutoff_hz
     if spec.schedule is not None:
