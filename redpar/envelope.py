@@ -117,6 +117,10 @@ PROJECT_KEEP: float = 0.99
 
 #: The search range of the scale s* (a factor on the slopes β) and the bisection's relative tolerance.
 SCALE_LO, SCALE_HI, SCALE_RTOL = 1e-3, 1e3, 1e-9
+#: Steps of the logarithmic sweep of s over [SCALE_LO, SCALE_HI] before the bisection (a ratio of 1.21
+#: between neighbours: the loop is stable below its limit and unstable above, and no narrower window of
+#: instability below it was seen on any grid; ``redpar verify``'s β_max map sweeps 161 steps over 10⁵).
+SCALE_SWEEP = 73
 #: The tolerance of the bisections behind :func:`scale_with_jacobian`'s differences (their step is 1e-4).
 JACOBIAN_RTOL = 1e-11
 
@@ -363,7 +367,7 @@ def scale_at(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float, *
     if np.any(todo):
         idx = np.flatnonzero(todo)
         out[idx] = stability_limit(loop.ad[idx], loop.bd[idx], g0[idx], g1[idx], delay_samples=0, estimator=est,
-                                   beta_lo=SCALE_LO, beta_hi=SCALE_HI, rtol=rtol)
+                                   beta_lo=SCALE_LO, beta_hi=SCALE_HI, rtol=rtol, sweep_steps=SCALE_SWEEP)
     return out
 
 

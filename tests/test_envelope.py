@@ -45,6 +45,9 @@ def test_friction_and_extra_inertia_only_raise_the_limit(i, lam, k, fc, b, extra
     heavy = linear.beta_max(MODEL, g, q, plant=heavier, **kw)
     assert viscous >= base * (1 - 1e-7) and heavy >= base * (1 - 1e-7)
     assert heavy > base  # strictly: the lightest direction's mass grows
+    # the envelope's coarser sweep (73 steps over 10⁶) finds the limit the fine one (161 over 10⁵) finds
+    s = env.beta_scale(MODEL, g, q[None, :], sample_period=1e-3, velocity_cutoff_hz=fc)[0]
+    assert s == pytest.approx(base, rel=1e-7)
 
 
 def test_the_limit_is_the_linear_engine_with_the_assumptions_spelled_out():
@@ -93,7 +96,7 @@ def test_hard_caps_are_refused_whatever_is_allowed(field, limits):
 
 @pytest.mark.parametrize(("field", "robot", "drive", "bits"), [
     ("robot.proximal_mass", PAPER.replace(proximal_mass=1e6), None, 24),
-    ("robot.proximal_length", PAPER.replace(proximal_length=1e6, distal_length=1e6), None, 24),
+    ("robot.proximal_length", PAPER.replace(proximal_length=1e6), None, 24),
     ("calibration.encoder.counter_bits", PAPER, None, 8),
     ("drive.gear_ratio", PAPER, DriveParams(gear_ratio=1e5), 24),
     ("drive.torque_per_volt", PAPER, DriveParams(torque_per_volt=1e9), 24),

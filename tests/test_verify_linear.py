@@ -170,3 +170,23 @@ def test_estimator_loop_equals_an_independent_writing():
     true_vel = linear.beta_max(heavy, G, TARGET, plant=heavy)
     assert with_est < true_vel  # the filter's lag costs stability margin: 77.4 vs 79.3 s/m
     assert with_est == pytest.approx(77.35, rel=2e-3) and true_vel == pytest.approx(79.28, rel=2e-3)
+
+
+def test_closed_form_discretisation_of_the_frictionless_plant_is_the_matrix_exponential():
+    """Without friction and gravity the ZOH discretisation is the block series to T² (a nilpotent block
+    matrix); it equals scipy's expm to rounding."""
+    import scipy.linalg
+
+    heavy = PlantParams.default().robot(P)
+    lm = linear.linearise_loop(heavy, G, np.array([TARGET, (0.2, 0.12)]), plant=heavy)
+    ad, bd = linear._discretise(np.asarray(lm.a), np.asarray(lm.b), T)
+    for i in range(2):
+        blk = np.zeros((6, 6))
+        blk[:4, :4], blk[:4, 4:] = lm.a[i], lm.b[i]
+        e = scipy.linalg.expm(blk * T)
+        np.testing.assert_allclose(ad[i], e[:4, :4], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(bd[i], e[:4, 4:], rtol=1e-12, atol=0)
+    # with viscous friction the general path runs (and differs)
+    lv = linear.linearise_loop(heavy, G, np.array([TARGET]), plant=heavy, viscous=0.05)
+    adv, _ = linear._discretise(np.asarray(lv.a), np.asarray(lv.b), T)
+    assert not np.allclose(adv[0], ad[0], rtol=0, atol=1e-12)

@@ -698,7 +698,8 @@ def friction_band(gains: SMCGains, capacity: Array) -> Array:
     bl = jnp.atleast_2d(jnp.asarray(gains.beta) * jnp.asarray(gains.lam))
     ratio = jnp.minimum(jnp.asarray(capacity) / k, 1.0 - 1e-3)
     band = jnp.arctanh(ratio) / bl
-    return jnp.sqrt(jnp.sum(band**2, axis=-1))
+    # (1 pm)² under the root: its gradient stays finite where a plant without Coulomb friction has no band
+    return jnp.sqrt(jnp.sum(band**2, axis=-1) + 1e-24)
 
 
 # --------------------------------------------------------------------------- loss

@@ -259,8 +259,17 @@ def linearise_loop(p: RobotParams, gains: SMCGains | PDGains, points: Any, *,
 
 
 def _discretise(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold (A_d, B_d) of stacked (…, 4, 4), (…, 4, 2) systems (matrix exponential)."""
+    """Zero-order-hold (A_d, B_d) of stacked (…, 4, 4), (…, 4, 2) systems (matrix exponential).
+
+    A plant without friction and gravity, A = [[0, I], [0, 0]], B = [[0], [M̂⁻¹]], has a nilpotent block
+    matrix, so the exponential is its series to the second power, exactly: A_d = [[I, T I], [0, I]],
+    B_d = [[T²/2 M̂⁻¹], [T M̂⁻¹]] (the β limit's plant; scipy's expm loops over the stack in Python)."""
     n, m = a.shape[-1], b.shape[-1]
+    if n == 4 and not np.any(a[..., 2:, :]) and not np.any(b[..., :2, :]) and np.array_equal(
+            a[..., :2, :], np.broadcast_to(np.hstack([np.zeros((2, 2)), np.eye(2)]), a[..., :2, :].shape)):
+        ad = np.broadcast_to(np.block([[np.eye(2), t * np.eye(2)], [np.zeros((2, 2)), np.eye(2)]]), a.shape).copy()
+        minv = b[..., 2:, :]
+        return ad, np.concatenate([0.5 * t * t * minv, t * minv], axis=-2)
     blk = np.zeros(a.shape[:-2] + (n + m, n + m))
     blk[..., :n, :n] = a
     blk[..., :n, n:] = b
@@ -379,31 +388,30 @@ def spectral_radius(ad: np.ndarray, bd: np.ndarray, gain: np.ndarray, delay_samp
 
 def stability_limit(ad: np.ndarray, bd: np.ndarray, g0: np.ndarray, g1: np.ndarray, *, delay_samples: int = 0,
                     estimator: tuple[float, float] | None = None, beta_lo: float = DEFAULT_BETA_LO,
-                    beta_hi: float = DEFAULT_BETA_HI, rtol: float = DEFAULT_BETA_RTOL) -> np.ndarray:
+                    beta_hi: float = DEFAULT_BETA_HI, rtol: float = DEFAULT_BETA_RTOL,
+                    sweep_steps: int = 161) -> np.ndarray:
     """The largest β (n,) for which the sampled loops G₀ + βG₁ (leading axis n on every argument) are
-    stable for every β′ in [beta_lo, β]: a logarithmic sweep to the first unstable value, then bisection
-    to ``rtol`` (module docstring).  ``beta_hi`` where still stable there, 0 where unstable at
-    ``beta_lo``."""
+    stable for every β′ in [beta_lo, β]: a logarithmic sweep of ``sweep_steps`` values to the first unstable
+    one (each point only until it is found), then bisection to ``rtol`` (module docstring).  ``beta_hi``
+    where still stable there, 0 where unstable at ``beta_lo``."""
     _check_search(1.0, beta_lo, beta_hi, rtol)
 
-    def unstable(beta: np.ndarray, idx: Any = slice(None)) -> np.ndarray:
+    def unstable(beta: np.ndarray, idx: Any) -> np.ndarray:
         gain = g0[idx] + beta[:, None, None] * g1[idx]
         return spectral_radius(ad[idx], bd[idx], gain, delay_samples, estimator) >= 1.0
 
     n = ad.shape[0]
-    sweep = np.geomspace(beta_lo, beta_hi, 161)  # ratio 1.074 between neighbours
-    lo = np.full(n, np.nan)
+    sweep = np.geomspace(beta_lo, beta_hi, int(sweep_steps))
+    lo = np.zeros(n)
     hi = np.full(n, np.nan)
-    prev = np.zeros(n)
+    todo = np.arange(n)
     for beta in sweep:
-        todo = np.isnan(hi)
-        if not np.any(todo):
+        if not todo.size:
             break
-        bad = unstable(np.full(n, beta))
-        newly = todo & bad
-        hi[newly] = beta
-        lo[newly] = prev[newly]
-        prev = np.where(todo & ~bad, beta, prev)
+        bad = unstable(np.full(todo.size, beta), todo)
+        hi[todo[bad]] = beta
+        lo[todo[~bad]] = beta
+        todo = todo[~bad]
     result = np.where(np.isnan(hi), beta_hi, 0.0)
     idx = np.flatnonzero(~np.isnan(hi) & (lo > 0))
     if idx.size:
