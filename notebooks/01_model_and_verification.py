@@ -96,9 +96,20 @@ print("erratum (28) detected:", not printed.passed)
 
 # %% [markdown]
 # ## The chattering limit β_max of the 1 kHz SMC loop
-# Boundary-layer linearisation at (0.3, 0.1), zero-order hold, one sample of computation delay.
+# The β limit every command reports (`redpar.envelope.beta_limit`): the boundary-layer linearisation,
+# zero-order hold, no computation delay, the law on the tick's filtered velocity (100 Hz), the
+# controller's model (the robot with N²J_m) as the plant, least over the default export region.  The
+# engine, `redpar.verify.linear`, also answers other questions: one sample of delay, the true velocity.
 
 # %%
-b1 = linear.beta_max(robot, gains, (0.3, 0.1))
-b0 = linear.beta_max(robot, gains, (0.3, 0.1), delay_samples=0)
-print(f"β_max = {b1:.2f} s/m with one sample of delay, {b0:.2f} s/m without")
+from redpar import envelope
+from redpar.params import DriveParams
+from redpar.spec import controller_model
+
+model = controller_model(robot, DriveParams())
+lim = envelope.beta_limit(model, gains, envelope.beta_points(envelope.default_region(robot), (0.3, 0.1)),
+                          sample_period=1e-3, velocity_cutoff_hz=100.0)
+print(lim.line())
+b1 = linear.beta_max(model, gains, (0.3, 0.1), plant=model, velocity_cutoff_hz=100.0, delay_samples=1)
+b0 = linear.beta_max(model, gains, (0.3, 0.1), plant=model, velocity_cutoff_hz=100.0)
+print(f"at (0.3, 0.1): {b0:.2f} s/m without delay, {b1:.2f} s/m with one sample of delay (an analysis option)")

@@ -38,14 +38,21 @@ print("friction (defaults):", FrictionParams().to_dict())
 
 # %% [markdown]
 # ## Choosing β by analysis
-# The SMC loop linearised in its boundary layer at (0.3, 0.1), sampled at 1 kHz with the velocity
-# estimator, loses stability at β_lim (no computation delay: the reproduction's setting; with one
-# sample of delay the limit halves).  β = 40 keeps a gain margin of about 2.
+# The β limit every command reports (`redpar.envelope.beta_limit`: the SMC loop linearised in its
+# boundary layer, sampled at 1 kHz with the velocity estimator and no computation delay, the
+# controller's model as the plant), least over the default export region; β = 40 lies inside its
+# bound with the 0.1 margin.
 
 # %%
+from redpar import envelope
+from redpar.params import DriveParams
+from redpar.spec import controller_model
+
 robot = RobotParams.paper()
-for delay in (0, 1):
-    print(f"delay {delay}: β_lim = {rp.beta_stability_limit(robot, SMCGains.paper(), delay_steps=delay):.1f} s/m")
+model = controller_model(robot, DriveParams())
+lim = envelope.beta_limit(model, SMCGains.paper(), envelope.beta_points(envelope.default_region(robot), rp.SMC_TARGET),
+                          sample_period=1e-3, velocity_cutoff_hz=100.0)
+print(lim.line())
 
 # %% [markdown]
 # ## Run both experiments and the sweeps (two compiled batched simulations)
@@ -81,5 +88,8 @@ for name in ("fig05_pd_path.png", "fig08_smc_x.png", "fig09_smc_phase_x.png", "b
 bs = js["beta_sweep"]
 for b, e, tv in zip(bs["beta"], bs["steady_state_error_m"], bs["chattering"], strict=True):
     print(f"β = {b:6.1f}: error {e * 1e6:7.1f} µm, chattering {tv:8.1f} N·m/s")
-print("β limit:", round(js["beta_limit"]["sampled_loop_with_estimator"], 1), "s/m;",
+ls = js["beta_sweep_linear_settings"]
+print(f"β limit {js['beta_limit']['beta_max_s_per_m'][0]:.1f} s/m over the region, "
+      f"{ls['limit_at_target_s_per_m']:.1f} at the target; the closed loop with the limit's settings first "
+      f"chatters at {ls['first_over_limit']} × it;",
       "friction sweep PD errors [mm]:", np.round(np.asarray(js["friction_sweep"]["pd_steady_state_error_m"]) * 1e3, 3))

@@ -6,7 +6,7 @@
 #       extension: .py
 #       format_name: percent
 #       format_version: '1.3'
-#       jupytext_version: 1.19.7
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -44,7 +44,6 @@ from redpar.tuning import (
     LossWeights,
     ScenarioSpec,
     TuneConfig,
-    chattering_limit,
     evaluate,
     make_objective,
     make_problem,
@@ -136,14 +135,18 @@ plt.show()
 # %% [markdown]
 # ## A grid over β (the black-box way of choosing the slope)
 # Paper Λ and K, one shared β; the same training objective.  Past the sampled-loop limit
-# (β_max ≈ C/K, computed by `redpar.verify.linear`) the β penalty and the chattering term rise.
+# (the envelope's exact β_max over the penalty points, `redpar.envelope.beta_limit`) the β penalty
+# and the chattering term rise.
 
 # %%
 grid = beta_grid(problem, betas=np.geomspace(8.0, 80.0, 5))
 plt.figure(figsize=(5, 3))
 plt.semilogx(grid.betas, grid.losses, "o-")
-beta_lim = float(chattering_limit(problem.beta_c0, 7.5)) / 8.0
-plt.axvline(beta_lim, color="k", ls="--", label="β_max ≈ C₀(1 − 1.5ΛT)/K")
+from redpar import envelope
+
+beta_lim = envelope.beta_limit(problem.model, SMCGains.paper(), problem.penalty_points, sample_period=1e-3,
+                               velocity_cutoff_hz=problem.reference_cutoff_hz).beta_max[0]
+plt.axvline(beta_lim, color="k", ls="--", label="β_max (the envelope's limit)")
 plt.xlabel("β [s/m]")
 plt.ylabel("training loss")
 plt.legend()

@@ -3,7 +3,8 @@
 Every command that decides whether a controller may run asks this module: ``redpar export`` and
 ``redpar deploy`` (through :mod:`redpar.deploy.artifact`), ``redpar gains``, ``redpar verify`` (the
 configured gains), ``redpar tune`` (which ends with :func:`project`) and ``redpar reproduce`` (which reports
-the same β limit).  The envelope is a function of two records (:mod:`redpar.spec`): the :class:`~redpar.spec.Rig`
+the same β limit).  The envelope is a function of two records (:mod:`redpar.spec`): the
+:class:`~redpar.spec.Rig`
 (robot, drives, limits, region) and the :class:`~redpar.spec.ControllerSpec` (model, gains or schedule,
 estimator, target).
 
@@ -79,6 +80,7 @@ __all__ = [
     "default_target",
     "lambda_max",
     "loop_at_points",
+    "physical_violations",
     "project",
     "refuse",
     "rig_violations",
@@ -157,8 +159,12 @@ PHYSICAL_RANGES: dict[str, tuple[float, float, str]] = {
     "drive.torque_per_volt": (1.0e-4, 100.0, "1e-4 to 100 N·m/V at the joint"),
     "drive.dac_range_v": (0.1, 50.0, "analog range 0.1 to 50 V"),
     "drive.sample_period": (1.0e-4, 0.1, "control period 0.1 ms to 100 ms"),
-    "calibration.encoder.counter_bits": (16.0, 32.0, "16- to 32-bit counters (the s626's are 24-bit): the "
-                                                     "counter cannot wrap by half its range in one tick"),
+    "calibration.encoder.counter_bits": (
+        16.0,
+        32.0,
+        "16- to 32-bit counters (the s626's are 24-bit): the "
+        "counter cannot wrap by half its range in one tick",
+    ),
 }
 
 
@@ -175,46 +181,94 @@ class Bound:
 #: The envelope's table (T the sample period, f_c the estimator's cutoff, τ̄_i the torque the controller may
 #: command on joint i: min(limits.torque_nm_i, dac_range_v·torque_per_volt_i)).
 BOUNDS: tuple[Bound, ...] = (
-    Bound("beta", "β_a ≤ (1 − 0.1)·β_max,a (beta_limit)",
-          "inside its boundary layer tanh(βs) is a high-gain loop that chatters, then goes unstable, above "
-          "β_max"),
-    Bound("lam", "Λ_a ≤ min(½·2π·f_c, 0.1/T)",
-          "the surface s = Λe + ė is built from the filtered velocity: Λ well below the filter's bandwidth "
-          "(≤ 27° of lag at Λ) and a surface time constant of ≥ 10 samples"),
-    Bound("k", "K_a ≤ min over the region of min_i τ̄_i/‖P_i(q)‖, P the minimum-norm distribution",
-          "a switching force of size K is deliverable in every direction at every pose of the region: the "
-          "torque limit clips transients, never the switching term"),
+    Bound(
+        "beta",
+        "β_a ≤ (1 − 0.1)·β_max,a (beta_limit)",
+        "inside its boundary layer tanh(βs) is a high-gain loop that chatters, then goes unstable, above "
+        "β_max",
+    ),
+    Bound(
+        "lam",
+        "Λ_a ≤ min(½·2π·f_c, 0.1/T)",
+        "the surface s = Λe + ė is built from the filtered velocity: Λ well below the filter's bandwidth "
+        "(≤ 27° of lag at Λ) and a surface time constant of ≥ 10 samples",
+    ),
+    Bound(
+        "k",
+        "K_a ≤ min over the region of min_i τ̄_i/‖P_i(q)‖, P the minimum-norm distribution",
+        "a switching force of size K is deliverable in every direction at every pose of the region: the "
+        "torque limit clips transients, never the switching term",
+    ),
     Bound("estimator.cutoff_hz", "f_c ≤ 1/(2T)", "a filter above the Nyquist frequency does not filter"),
-    Bound("limits.task_speed_m_s", "≤ 2 mm/T (hard cap 10 m/s)",
-          "the guards run once per tick: at the limit the end point moves ≤ 2 mm between two checks"),
-    Bound("limits.closure_residual_m", "l1·2π/(cpr·N) ≤ r ≤ 5 mm (hard cap 20 mm)",
-          "below one encoder count at the elbow it trips on quantisation; above 5 mm a slipped encoder moves "
-          "the believed pose that far unnoticed"),
-    Bound("limits.min_sin_alpha", "≥ the region's certified margin (hard cap ≥ 0.05)",
-          "the singularity trip backs up the region guard exactly where the certificate ends"),
-    Bound("limits.stale_after_s", "T ≤ s ≤ min(limits.watchdog_s, 200 ms) (hard cap 1 s)",
-          "below one period every sample is stale; above the watchdog timeout the watchdog acts first"),
-    Bound("limits.max_stale_reads", "n·T ≤ limits.watchdog_s (hard cap n·T ≤ 1 s)",
-          "more stale ticks than fit in one watchdog timeout never trip before the watchdog"),
-    Bound("limits.watchdog_s", "max(2 ms, 3T) ≤ w ≤ 200 ms (hard cap 1 ms ≤ w ≤ 1 s)",
-          "shorter fires on scheduler jitter and the watchdog's own polling; longer is slower than a person "
-          "at the emergency stop"),
-    Bound("region", "inside the certified singularity-free region at the margins it states (≥ verify's 0.1)",
-          "the model, the distribution and every bound above hold only there"),
+    Bound(
+        "limits.task_speed_m_s",
+        "≤ 2 mm/T (hard cap 10 m/s)",
+        "the guards run once per tick: at the limit the end point moves ≤ 2 mm between two checks",
+    ),
+    Bound(
+        "limits.closure_residual_m",
+        "l1·2π/(cpr·N) ≤ r ≤ 5 mm (hard cap 20 mm)",
+        "below one encoder count at the elbow it trips on quantisation; above 5 mm a slipped encoder moves "
+        "the believed pose that far unnoticed",
+    ),
+    Bound(
+        "limits.min_sin_alpha",
+        "≥ the region's certified margin (hard cap ≥ 0.05)",
+        "the singularity trip backs up the region guard exactly where the certificate ends",
+    ),
+    Bound(
+        "limits.stale_after_s",
+        "T ≤ s ≤ min(limits.watchdog_s, 200 ms) (hard cap 1 s)",
+        "below one period every sample is stale; above the watchdog timeout the watchdog acts first",
+    ),
+    Bound(
+        "limits.max_stale_reads",
+        "n·T ≤ limits.watchdog_s (hard cap n·T ≤ 1 s)",
+        "more stale ticks than fit in one watchdog timeout never trip before the watchdog",
+    ),
+    Bound(
+        "limits.watchdog_s",
+        "max(2 ms, 3T) ≤ w ≤ 200 ms (hard cap 1 ms ≤ w ≤ 1 s)",
+        "shorter fires on scheduler jitter and the watchdog's own polling; longer is slower than a person "
+        "at the emergency stop",
+    ),
+    Bound(
+        "region",
+        "inside the certified singularity-free region at the margins it states (≥ verify's 0.1)",
+        "the model, the distribution and every bound above hold only there",
+    ),
     Bound("target", "inside the region", "otherwise the loop trips when it arrives"),
-    Bound("schedule.beta", "β_a(q) ≤ (1 − 0.1)·β_max,a(q) at each grid pose q, for the gains at q",
-          "as beta, with the gains the controller uses when q is its target"),
-    Bound("schedule.lam", "Λ_a(q) ≤ the bound of lam", "as lam: the filter and T do not depend on the target"),
-    Bound("schedule.k", "K_a(q) ≤ the torque reserve of k",
-          "the reserve stays the least over the whole region: the robot crosses it towards any target"),
-    Bound("schedule.domain", "the schedule's domain covers the region",
-          "outside it the schedule defines no gains, so a target there could not be set"),
+    Bound(
+        "schedule.beta",
+        "β_a(q) ≤ (1 − 0.1)·β_max,a(q) at each grid pose q, for the gains at q",
+        "as beta, with the gains the controller uses when q is its target",
+    ),
+    Bound(
+        "schedule.lam", "Λ_a(q) ≤ the bound of lam", "as lam: the filter and T do not depend on the target"
+    ),
+    Bound(
+        "schedule.k",
+        "K_a(q) ≤ the torque reserve of k",
+        "the reserve stays the least over the whole region: the robot crosses it towards any target",
+    ),
+    Bound(
+        "schedule.domain",
+        "the schedule's domain covers the region",
+        "outside it the schedule defines no gains, so a target there could not be set",
+    ),
 )
 #: The guarded fields, as ``allow_unsafe`` / ``--allow-unsafe FIELD`` names them.
 UNSAFE_FIELDS: tuple[str, ...] = tuple(b.field for b in BOUNDS)
 #: Fields whose refusal nothing overrides: the physical ranges and the hard caps.
-HARD_FIELDS: tuple[str, ...] = tuple(sorted({*PHYSICAL_RANGES, *(k for k in HARD_CAPS if k != "limits.max_stale_reads_s"),
-                                              "limits.max_stale_reads"}))
+HARD_FIELDS: tuple[str, ...] = tuple(
+    sorted(
+        {
+            *PHYSICAL_RANGES,
+            *(k for k in HARD_CAPS if k != "limits.max_stale_reads_s"),
+            "limits.max_stale_reads",
+        }
+    )
+)
 
 
 @dataclass(frozen=True)
@@ -269,7 +323,8 @@ def _quiet() -> Any:
 def beta_assumptions(sample_period: float, velocity_cutoff_hz: float) -> dict[str, Any]:
     """The assumptions of :func:`beta_limit`, as reported beside ``beta_max_s_per_m``."""
     return {
-        "loop": "law (26) linearised in its boundary layer (tanh'(0) = 1) at each point, the point its target",
+        "loop": "law (26) linearised in its boundary layer (tanh'(0) = 1) at each point, the point its "
+                "target",
         "sample_period_s": float(sample_period),
         "hold": "zero-order",
         "computation_delay_samples": 0,
@@ -322,8 +377,15 @@ def _gain_matrices(loop: LoopAtPoints, lam: np.ndarray, kb: np.ndarray) -> tuple
     return g0, g1
 
 
-def _bracketed(loop: LoopAtPoints, g0: np.ndarray, g1: np.ndarray, est: tuple[float, float],
-               lo: np.ndarray, hi: np.ndarray, rtol: float) -> np.ndarray:
+def _bracketed(
+    loop: LoopAtPoints,
+    g0: np.ndarray,
+    g1: np.ndarray,
+    est: tuple[float, float],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    rtol: float,
+) -> np.ndarray:
     """Bisection of the stability boundary on [lo, hi] per point (stable at lo, unstable at hi)."""
     import numpy as np
 
@@ -338,8 +400,15 @@ def _bracketed(loop: LoopAtPoints, g0: np.ndarray, g1: np.ndarray, est: tuple[fl
     return 0.5 * (lo + hi)
 
 
-def scale_at(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float, *,
-             guess: Any = None, rtol: float = SCALE_RTOL) -> np.ndarray:
+def scale_at(
+    loop: LoopAtPoints,
+    lam: Any,
+    kb: Any,
+    velocity_cutoff_hz: float,
+    *,
+    guess: Any = None,
+    rtol: float = SCALE_RTOL,
+) -> np.ndarray:
     """s* (n,): the least factor by which the slopes may be scaled before the sampled loop at each point loses
     stability, for Λ (n, 2) [1/s], K_aβ_a (n, 2) [N·s/m] and the estimator at ``velocity_cutoff_hz``.  NumPy
     only.  ``guess`` (n,): a nearby s* (the same point at slightly other gains) brackets the search (±1 %);
@@ -366,22 +435,34 @@ def scale_at(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float, *
             todo = ~good
     if np.any(todo):
         idx = np.flatnonzero(todo)
-        out[idx] = stability_limit(loop.ad[idx], loop.bd[idx], g0[idx], g1[idx], delay_samples=0, estimator=est,
-                                   beta_lo=SCALE_LO, beta_hi=SCALE_HI, rtol=rtol, sweep_steps=SCALE_SWEEP)
+        out[idx] = stability_limit(
+            loop.ad[idx],
+            loop.bd[idx],
+            g0[idx],
+            g1[idx],
+            delay_samples=0,
+            estimator=est,
+            beta_lo=SCALE_LO,
+            beta_hi=SCALE_HI,
+            rtol=rtol,
+            sweep_steps=SCALE_SWEEP,
+        )
     return out
 
 
 def _take(loop: LoopAtPoints, idx: np.ndarray) -> LoopAtPoints:
-    return LoopAtPoints(loop.points[idx], loop.ad[idx], loop.bd[idx], loop.mass[idx], loop.dgrav[idx],
-                        loop.sample_period)
+    return LoopAtPoints(
+        loop.points[idx], loop.ad[idx], loop.bd[idx], loop.mass[idx], loop.dgrav[idx], loop.sample_period
+    )
 
 
 #: Step in the log of Λ, K_aβ_a and f_c of :func:`scale_with_jacobian`'s central differences.
 JACOBIAN_STEP: float = 1e-4
 
 
-def scale_with_jacobian(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def scale_with_jacobian(
+    loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(s* (n,), ∂s*/∂log Λ (n, 2), ∂s*/∂log K_aβ_a (n, 2), ∂s*/∂log f_c (n,)) by central differences of
     :func:`scale_at` (step :data:`JACOBIAN_STEP`; each perturbed search bracketed by s* itself).  s* is the
     smallest root of ρ(s) = 1 over the loop's modes, a minimum of smooth functions: where two modes cross at
@@ -403,15 +484,20 @@ def scale_with_jacobian(loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_h
             m[:, a] *= dn
             args_p = (p, kb) if arr is lam else (lam, p)
             args_m = (m, kb) if arr is lam else (lam, m)
-            out[:, a] = (scale_at(loop, *args_p, velocity_cutoff_hz, guess=s, rtol=rt)
-                         - scale_at(loop, *args_m, velocity_cutoff_hz, guess=s, rtol=rt)) / (2 * h)
-    d_fc = (scale_at(loop, lam, kb, velocity_cutoff_hz * up, guess=s, rtol=rt)
-            - scale_at(loop, lam, kb, velocity_cutoff_hz * dn, guess=s, rtol=rt)) / (2 * h)
+            out[:, a] = (
+                scale_at(loop, *args_p, velocity_cutoff_hz, guess=s, rtol=rt)
+                - scale_at(loop, *args_m, velocity_cutoff_hz, guess=s, rtol=rt)
+            ) / (2 * h)
+    d_fc = (
+        scale_at(loop, lam, kb, velocity_cutoff_hz * up, guess=s, rtol=rt)
+        - scale_at(loop, lam, kb, velocity_cutoff_hz * dn, guess=s, rtol=rt)
+    ) / (2 * h)
     return s, d_lam, d_kb, d_fc
 
 
-def beta_scale(model: RobotParams, gains: SMCGains, points: Any, *, sample_period: float,
-               velocity_cutoff_hz: float) -> np.ndarray:
+def beta_scale(
+    model: RobotParams, gains: SMCGains, points: Any, *, sample_period: float, velocity_cutoff_hz: float
+) -> np.ndarray:
     """s* (n,) at each of ``points`` (n, 2) [m] for constant ``gains``: the sampled loop of the β limit
     (:func:`beta_assumptions`) stays stable while every slope β_a is scaled by at most s* (β_a·s* is the
     per-axis limit)."""
@@ -425,7 +511,8 @@ def beta_scale(model: RobotParams, gains: SMCGains, points: Any, *, sample_perio
 
 @dataclass(frozen=True)
 class BetaLimit:
-    """The β limit of constant gains (module docstring): ``beta_max`` (2,) [s/m] per axis = s*·β, ``scale`` s*,
+    """The β limit of constant gains (module docstring): ``beta_max`` (2,) [s/m] per axis = s*·β, ``scale``
+    s*,
     the ``worst_point`` [m] where s* is least, the number of ``points`` and the assumptions' T and f_c."""
 
     beta_max: tuple[float, float]
@@ -443,18 +530,25 @@ class BetaLimit:
     def line(self) -> str:
         """The one-line statement every command prints."""
         bm = ", ".join(f"{v:.1f}" for v in self.beta_max)
-        return (f"β limit {bm} s/m (no computation delay, the filtered velocity at {self.velocity_cutoff_hz:g} Hz, "
-                f"the controller's model as the plant, least over {self.points} poses of the region at "
-                f"({self.worst_point[0]:.3f}, {self.worst_point[1]:.3f}) m; bound with the {BETA_MARGIN:g} margin "
-                f"{', '.join(f'{v:.1f}' for v in self.bound)} s/m)")
+        return (
+            f"β limit {bm} s/m (no computation delay, the filtered velocity at "
+            f"{self.velocity_cutoff_hz:g} Hz, the controller's model as the plant, least over {self.points} "
+            f"poses of the region at ({self.worst_point[0]:.3f}, {self.worst_point[1]:.3f}) m; bound with "
+            f"the {BETA_MARGIN:g} margin {', '.join(f'{v:.1f}' for v in self.bound)} s/m)"
+        )
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> BetaLimit:
         """The limit :meth:`to_dict` wrote (e.g. read back from a command's JSON)."""
         a = d["beta_limit_assumptions"]
-        return cls(tuple(float(v) for v in d["beta_max_s_per_m"]), float(d["beta_scale"]),  # type: ignore[arg-type]
-                   tuple(float(v) for v in d["worst_point_m"]), int(d["points"]),  # type: ignore[arg-type]
-                   float(a["sample_period_s"]), float(a["velocity_cutoff_hz"]))
+        return cls(
+            tuple(float(v) for v in d["beta_max_s_per_m"]),
+            float(d["beta_scale"]),  # type: ignore[arg-type]
+            tuple(float(v) for v in d["worst_point_m"]),
+            int(d["points"]),  # type: ignore[arg-type]
+            float(a["sample_period_s"]),
+            float(a["velocity_cutoff_hz"]),
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """``beta_max_s_per_m``, ``beta_bound_s_per_m``, ``beta_scale``, ``worst_point_m``, ``points`` and
@@ -479,8 +573,9 @@ def beta_points(region: Region, target: Sequence[float] | None) -> np.ndarray:
     return np.concatenate([np.asarray(target, float).reshape(1, 2), grid.reshape(-1, 2)])
 
 
-def beta_limit(model: RobotParams, gains: SMCGains, points: Any, *, sample_period: float,
-               velocity_cutoff_hz: float) -> BetaLimit:
+def beta_limit(
+    model: RobotParams, gains: SMCGains, points: Any, *, sample_period: float, velocity_cutoff_hz: float
+) -> BetaLimit:
     """**The** β limit of constant ``gains`` for the controller's ``model`` over ``points`` (n, 2) [m] (e.g.
     :func:`beta_points` of the region and the target): the assumptions of :func:`beta_assumptions`."""
     import numpy as np
@@ -491,8 +586,14 @@ def beta_limit(model: RobotParams, gains: SMCGains, points: Any, *, sample_perio
     s = beta_scale(model, gains, pts, sample_period=sample_period, velocity_cutoff_hz=velocity_cutoff_hz)
     i = int(np.argmin(s))
     beta = np.broadcast_to(np.asarray(gains.beta, float), (2,))
-    return BetaLimit(tuple(float(v) for v in s[i] * beta), float(s[i]), (float(pts[i, 0]), float(pts[i, 1])),
-                     len(pts), float(sample_period), float(velocity_cutoff_hz))  # type: ignore[arg-type]
+    return BetaLimit(
+        tuple(float(v) for v in s[i] * beta),
+        float(s[i]),
+        (float(pts[i, 0]), float(pts[i, 1])),
+        len(pts),
+        float(sample_period),
+        float(velocity_cutoff_hz),
+    )  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------- gain bounds
@@ -500,7 +601,9 @@ def beta_limit(model: RobotParams, gains: SMCGains, points: Any, *, sample_perio
 
 def lambda_max(velocity_cutoff_hz: float, sample_period: float) -> float:
     """Λ_max [1/s] = min(LAM_CUTOFF_FRACTION·2π·f_c, LAM_T_MAX/T): the bound on Λ (:data:`BOUNDS` ``lam``)."""
-    return min(LAM_CUTOFF_FRACTION * 2.0 * math.pi * float(velocity_cutoff_hz), LAM_T_MAX / float(sample_period))
+    return min(
+        LAM_CUTOFF_FRACTION * 2.0 * math.pi * float(velocity_cutoff_hz), LAM_T_MAX / float(sample_period)
+    )
 
 
 def torque_reserve(rig: Rig, points: Any) -> float:
@@ -539,8 +642,13 @@ def _min_norm_columns(robot: RobotParams, points: np.ndarray) -> np.ndarray:
 
         def cols(p: RobotParams, q: Any) -> Any:
             jac = mj.jacobian_active(p, q)
-            return jnp.stack([mj.min_norm_distribution(jac, jnp.array([1.0, 0.0])),
-                              mj.min_norm_distribution(jac, jnp.array([0.0, 1.0]))], axis=-1)
+            return jnp.stack(
+                [
+                    mj.min_norm_distribution(jac, jnp.array([1.0, 0.0])),
+                    mj.min_norm_distribution(jac, jnp.array([0.0, 1.0])),
+                ],
+                axis=-1,
+            )
 
         _MIN_NORM_COLUMNS = jax.jit(jax.vmap(cols, in_axes=(None, 0)))
     n = len(points)
@@ -550,11 +658,14 @@ def _min_norm_columns(robot: RobotParams, points: np.ndarray) -> np.ndarray:
 
 
 def geometry_key(robot: RobotParams) -> str:
-    """What the singularity margins of ``robot`` depend on — the bases, the link lengths, the working mode — as
+    """What the singularity margins of ``robot`` depend on — the bases, the link lengths, the working mode —
+    as
     a cache key (the masses and inertias do not move a singularity)."""
     d = robot.to_dict()
-    return json.dumps({k: d[k] for k in ("base_positions", "proximal_length", "distal_length", "working_mode")},
-                      sort_keys=True)
+    return json.dumps(
+        {k: d[k] for k in ("base_positions", "proximal_length", "distal_length", "working_mode")},
+        sort_keys=True,
+    )
 
 
 def default_region(robot: RobotParams, eps_sin: float = 0.3, eps_u: float = 0.3) -> Region:
@@ -603,13 +714,22 @@ def clip_region(region: Region, lo: Sequence[float], hi: Sequence[float]) -> Reg
         return region
     c = np.asarray(region.params["cells_m"], float)
     tol = 1e-12
-    keep = ((c[:, 0] >= lo[0] - tol) & (c[:, 1] >= lo[1] - tol) & (c[:, 2] <= hi[0] + tol)
-            & (c[:, 3] <= hi[1] + tol))
+    keep = (
+        (c[:, 0] >= lo[0] - tol)
+        & (c[:, 1] >= lo[1] - tol)
+        & (c[:, 2] <= hi[0] + tol)
+        & (c[:, 3] <= hi[1] + tol)
+    )
     if not np.any(keep) or np.all(keep):
         return region
-    return Region(shape="cells", params={**dict(region.params), "cells_m": c[keep].tolist()},
-                  description=f"{region.description}, within x [{lo[0]:.4g}, {hi[0]:.4g}], y [{lo[1]:.4g}, "
-                              f"{hi[1]:.4g}] m", margins=dict(region.margins), source=region.source)
+    return Region(
+        shape="cells",
+        params={**dict(region.params), "cells_m": c[keep].tolist()},
+        description=f"{region.description}, within x [{lo[0]:.4g}, {hi[0]:.4g}], y [{lo[1]:.4g}, "
+        f"{hi[1]:.4g}] m",
+        margins=dict(region.margins),
+        source=region.source,
+    )
 
 
 # --------------------------------------------------------------------------- the checks
@@ -628,18 +748,27 @@ class _Found:
         self.violations.append(Violation(name, f"{name}: {msg}", hard))
 
 
-def _physical(rig: Rig, found: _Found) -> None:
-    """The physical ranges of the robot, the drives and the counters (:data:`PHYSICAL_RANGES`; hard)."""
+def physical_violations(robot: RobotParams, drive: Any, counter_bits: int = 24) -> list[Violation]:
+    """The robot's, the drives' and the counters' values outside their physically sensible ranges
+    (:data:`PHYSICAL_RANGES`; hard violations, one per field) — checked first, before anything is computed
+    with them, so that an absurd model is a named refusal and never a cascade of NumPy warnings."""
+    found = _Found()
+    with _quiet():
+        _physical(robot, drive, counter_bits, found)
+    return found.violations
+
+
+def _physical(robot: RobotParams, drive: Any, counter_bits: int, found: _Found) -> None:
     import numpy as np
 
     for name, (lo, hi, what) in PHYSICAL_RANGES.items():
         part, key = name.split(".", 1)
         if part == "robot":
-            value = getattr(rig.robot, key)
+            value = getattr(robot, key)
         elif part == "drive":
-            value = getattr(rig.drive, key)
+            value = getattr(drive, key)
         else:
-            value = rig.counter_bits
+            value = counter_bits
         v = np.asarray(value, dtype=float)
         if not (np.all(np.isfinite(v)) and np.all(v >= lo) and np.all(v <= hi)):
             found.add(name, f"{_fmt(v.ravel())} is outside [{lo:g}, {hi:g}] ({what})", hard=True)
@@ -649,25 +778,46 @@ def _hard_caps(rig: Rig, found: _Found) -> None:
     """The mechanisms' hard caps (:data:`HARD_CAPS`): a watchdog and a staleness trip that act within a
     second, trip limits that can trip.  Checked before the soft bounds: nothing overrides them."""
     lim, period = rig.limits, rig.sample_period
-    values = {"limits.watchdog_s": lim.watchdog_s, "limits.stale_after_s": lim.stale_after_s,
-              "limits.task_speed_m_s": lim.task_speed_m_s, "limits.closure_residual_m": lim.closure_residual_m,
-              "limits.min_sin_alpha": lim.min_sin_alpha}
-    units = {"limits.watchdog_s": " s", "limits.stale_after_s": " s", "limits.task_speed_m_s": " m/s",
-             "limits.closure_residual_m": " m", "limits.min_sin_alpha": ""}
+    values = {
+        "limits.watchdog_s": lim.watchdog_s,
+        "limits.stale_after_s": lim.stale_after_s,
+        "limits.task_speed_m_s": lim.task_speed_m_s,
+        "limits.closure_residual_m": lim.closure_residual_m,
+        "limits.min_sin_alpha": lim.min_sin_alpha,
+    }
+    units = {
+        "limits.watchdog_s": " s",
+        "limits.stale_after_s": " s",
+        "limits.task_speed_m_s": " m/s",
+        "limits.closure_residual_m": " m",
+        "limits.min_sin_alpha": "",
+    }
     for name, v in values.items():
         lo, hi = HARD_CAPS[name]
         if not (math.isfinite(v) and lo <= v <= hi):
             u = units[name]
-            found.add(name, f"{_fmt(v)}{u} is beyond the hard cap [{lo:g}, {hi:g}]{u} (a mechanism's own limit, "
-                            "never overridden)", hard=True)
+            found.add(
+                name,
+                f"{_fmt(v)}{u} is beyond the hard cap [{lo:g}, {hi:g}]{u} (a mechanism's own limit, "
+                "never overridden)",
+                hard=True,
+            )
     span = lim.max_stale_reads * period
     if not (math.isfinite(span) and span <= HARD_CAPS["limits.max_stale_reads_s"][1]):
-        found.add("limits.max_stale_reads", f"{lim.max_stale_reads} stale reads span {_fmt(span)} s, beyond the "
-                                            "hard cap of 1 s (never overridden)", hard=True)
+        found.add(
+            "limits.max_stale_reads",
+            f"{lim.max_stale_reads} stale reads span {_fmt(span)} s, beyond the "
+            "hard cap of 1 s (never overridden)",
+            hard=True,
+        )
     top = max(lim.torque_nm)
     if not (math.isfinite(top) and top <= HARD_CAPS["limits.torque_nm"][1]):
-        found.add("limits.torque_nm", f"{_fmt(list(lim.torque_nm))} N·m is beyond the hard cap "
-                                      f"{HARD_CAPS['limits.torque_nm'][1]:g} N·m", hard=True)
+        found.add(
+            "limits.torque_nm",
+            f"{_fmt(list(lim.torque_nm))} N·m is beyond the hard cap "
+            f"{HARD_CAPS['limits.torque_nm'][1]:g} N·m",
+            hard=True,
+        )
 
 
 def _timing(rig: Rig, found: _Found) -> None:
@@ -679,29 +829,44 @@ def _timing(rig: Rig, found: _Found) -> None:
     found.bounds["limits.stale_after_s"] = (period, stale_hi)
     found.bounds["limits.max_stale_reads"] = (1, int(min(lim.watchdog_s, 1.0) / period * (1 + 1e-12)))
     if not (wd_lo <= lim.watchdog_s <= WATCHDOG_MAX_S):
-        found.add("limits.watchdog_s", f"{_fmt(lim.watchdog_s)} s is outside [{_fmt(wd_lo)}, {_fmt(WATCHDOG_MAX_S)}] s "
-                  f"(at least {WATCHDOG_MIN_S * 1e3:g} ms and {WATCHDOG_MIN_PERIODS} sample periods, at most "
-                  f"{WATCHDOG_MAX_S * 1e3:g} ms)")
+        found.add(
+            "limits.watchdog_s",
+            f"{_fmt(lim.watchdog_s)} s is outside [{_fmt(wd_lo)}, {_fmt(WATCHDOG_MAX_S)}] s "
+            f"(at least {WATCHDOG_MIN_S * 1e3:g} ms and {WATCHDOG_MIN_PERIODS} sample periods, at most "
+            f"{WATCHDOG_MAX_S * 1e3:g} ms)",
+        )
     if not (period <= lim.stale_after_s <= stale_hi):
-        found.add("limits.stale_after_s", f"{_fmt(lim.stale_after_s)} s is outside [{_fmt(period)}, "
-                  f"{_fmt(stale_hi)}] s (one sample period to the watchdog timeout, at most "
-                  f"{WATCHDOG_MAX_S * 1e3:g} ms)")
+        found.add(
+            "limits.stale_after_s",
+            f"{_fmt(lim.stale_after_s)} s is outside [{_fmt(period)}, "
+            f"{_fmt(stale_hi)}] s (one sample period to the watchdog timeout, at most "
+            f"{WATCHDOG_MAX_S * 1e3:g} ms)",
+        )
     if lim.max_stale_reads * period > lim.watchdog_s * (1 + 1e-12):
-        found.add("limits.max_stale_reads", f"{lim.max_stale_reads} stale reads span "
-                  f"{_fmt(lim.max_stale_reads * period)} s > the watchdog timeout {_fmt(lim.watchdog_s)} s (at "
-                  f"most {int(lim.watchdog_s / period + 1e-9)} at T = {_fmt(period)} s)")
+        found.add(
+            "limits.max_stale_reads",
+            f"{lim.max_stale_reads} stale reads span "
+            f"{_fmt(lim.max_stale_reads * period)} s > the watchdog timeout {_fmt(lim.watchdog_s)} s (at "
+            f"most {int(lim.watchdog_s / period + 1e-9)} at T = {_fmt(period)} s)",
+        )
     v_max = SPEED_STEP_MAX_M / period
     found.bounds["limits.task_speed_m_s"] = (None, v_max)
     if lim.task_speed_m_s > v_max:
-        found.add("limits.task_speed_m_s", f"{_fmt(lim.task_speed_m_s)} m/s > {_fmt(v_max)} m/s "
-                  f"({SPEED_STEP_MAX_M * 1e3:g} mm per sample period)")
+        found.add(
+            "limits.task_speed_m_s",
+            f"{_fmt(lim.task_speed_m_s)} m/s > {_fmt(v_max)} m/s "
+            f"({SPEED_STEP_MAX_M * 1e3:g} mm per sample period)",
+        )
     enc_step = 2.0 * math.pi / (float(rig.drive.encoder_cpr) * float(rig.drive.gear_ratio))
     res_lo = float(rig.robot.proximal_length) * enc_step
     found.bounds["limits.closure_residual_m"] = (res_lo, CLOSURE_MAX_M)
     if not (res_lo <= lim.closure_residual_m <= CLOSURE_MAX_M):
-        found.add("limits.closure_residual_m", f"{_fmt(lim.closure_residual_m)} m is outside [{_fmt(res_lo)}, "
-                  f"{_fmt(CLOSURE_MAX_M)}] m (one encoder count at the elbow, l1·2π/(cpr·N), to "
-                  f"{CLOSURE_MAX_M * 1e3:g} mm)")
+        found.add(
+            "limits.closure_residual_m",
+            f"{_fmt(lim.closure_residual_m)} m is outside [{_fmt(res_lo)}, "
+            f"{_fmt(CLOSURE_MAX_M)}] m (one encoder count at the elbow, l1·2π/(cpr·N), to "
+            f"{CLOSURE_MAX_M * 1e3:g} mm)",
+        )
 
 
 def _region_margins(region: Region) -> tuple[float, float]:
@@ -717,10 +882,13 @@ def _region(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
     eps_sin, _ = _region_margins(region)
     found.bounds["limits.min_sin_alpha"] = (eps_sin, None)
     if lim.min_sin_alpha < eps_sin:
-        found.add("limits.min_sin_alpha",
-                  f"{_fmt(lim.min_sin_alpha)} < the region's certified margin min|sin α| ≥ {_fmt(eps_sin)}")
-    key = hashlib.sha256((geometry_key(rig.robot) + json.dumps(region.to_dict(), sort_keys=True))
-                         .encode()).hexdigest()
+        found.add(
+            "limits.min_sin_alpha",
+            f"{_fmt(lim.min_sin_alpha)} < the region's certified margin min|sin α| ≥ {_fmt(eps_sin)}",
+        )
+    key = hashlib.sha256(
+        (geometry_key(rig.robot) + json.dumps(region.to_dict(), sort_keys=True)).encode()
+    ).hexdigest()
     if key not in _REGION_CHECKS:
         if len(_REGION_CHECKS) >= 64:
             _REGION_CHECKS.pop(next(iter(_REGION_CHECKS)))
@@ -739,8 +907,11 @@ def _region_containment(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
     region = rig.region
     eps_sin, eps_u = _region_margins(region)
     if not (DEFAULT_EPS_SIN <= eps_sin < 1.0 and DEFAULT_EPS_U <= eps_u < 1.0):
-        found.add("region", f"its margins min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)} are outside "
-                  f"[{_fmt(DEFAULT_EPS_SIN)}, 1) × [{_fmt(DEFAULT_EPS_U)}, 1) (redpar verify's thresholds)")
+        found.add(
+            "region",
+            f"its margins min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)} are outside "
+            f"[{_fmt(DEFAULT_EPS_SIN)}, 1) × [{_fmt(DEFAULT_EPS_U)}, 1) (redpar verify's thresholds)",
+        )
         return None, False
     try:
         cert = default_region(rig.robot, eps_sin, eps_u)
@@ -749,16 +920,22 @@ def _region_containment(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
         return None, False
     rb, cb, tol = region.bounds(), cert.bounds(), 1e-9
     if rb[0] < cb[0] - tol or rb[1] < cb[1] - tol or rb[2] > cb[2] + tol or rb[3] > cb[3] + tol:
-        found.add("region", f"{region.shape} region spans x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, "
-                  f"{_fmt(rb[3])}] m, beyond the certified region (x [{_fmt(cb[0])}, {_fmt(cb[2])}], y "
-                  f"[{_fmt(cb[1])}, {_fmt(cb[3])}] m; min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)})")
+        found.add(
+            "region",
+            f"{region.shape} region spans x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, "
+            f"{_fmt(rb[3])}] m, beyond the certified region (x [{_fmt(cb[0])}, {_fmt(cb[2])}], y "
+            f"[{_fmt(cb[1])}, {_fmt(cb[3])}] m; min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)})",
+        )
         return cert, False
     step = 0.5 * float(cert.params["grid_m"])
     pts = region.sample_points(step)
     out = pts[~cert.contains_many(pts)]
     if len(out):
-        found.add("region", f"{len(out)} of {len(pts)} points sampled every {_fmt(step)} m leave the certified "
-                  f"region (min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)}), e.g. {_fmt(out[0])} m")
+        found.add(
+            "region",
+            f"{len(out)} of {len(pts)} points sampled every {_fmt(step)} m leave the certified "
+            f"region (min|sin α| ≥ {_fmt(eps_sin)}, σ_min(U) ≥ {_fmt(eps_u)}), e.g. {_fmt(out[0])} m",
+        )
         return cert, False
     return cert, True
 
@@ -766,7 +943,7 @@ def _region_containment(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
 def _rig_checks(rig: Rig, found: _Found) -> tuple[Region | None, bool]:
     """Every row that concerns the rig alone; returns :func:`_region`'s result (None when the physical
     ranges already fail: nothing downstream is meaningful for such a model)."""
-    _physical(rig, found)
+    _physical(rig.robot, rig.drive, rig.counter_bits, found)
     if found.violations:
         return None, False
     _hard_caps(rig, found)
@@ -783,8 +960,9 @@ def rig_violations(rig: Rig) -> list[Violation]:
     return found.violations
 
 
-def _gain_points(rig: Rig, spec: ControllerSpec, cert: Region | None, region_ok: bool
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def _gain_points(
+    rig: Rig, spec: ControllerSpec, cert: Region | None, region_ok: bool
+) -> tuple[np.ndarray, np.ndarray]:
     """(force points, β points) [m]: where K's torque reserve and the β limit are evaluated — the region's
     2 mm grid and boundary, and its 0.02 m grid, each with the target first (inside the certified region
     only: elsewhere the model is singular)."""
@@ -822,18 +1000,24 @@ def _estimator_and_lam(rig: Rig, spec: ControllerSpec, found: _Found) -> float:
     if spec.schedule is not None:
         found.bounds["schedule.lam"] = (None, np.full(2, lam_max))
     elif np.any(lam > lam_max):
-        found.add("lam", f"Λ = {_fmt(lam)} 1/s > {_fmt(lam_max)} 1/s = min({LAM_CUTOFF_FRACTION:g}·2π·f_c, "
-                         f"{LAM_T_MAX:g}/T) (f_c = {_fmt(cutoff)} Hz, T = {_fmt(period)} s)")
+        found.add(
+            "lam",
+            f"Λ = {_fmt(lam)} 1/s > {_fmt(lam_max)} 1/s = min({LAM_CUTOFF_FRACTION:g}·2π·f_c, "
+            f"{LAM_T_MAX:g}/T) (f_c = {_fmt(cutoff)} Hz, T = {_fmt(period)} s)",
+        )
     return lam_max
 
 
-def _constant_gains(rig: Rig, spec: ControllerSpec, force_pts: np.ndarray, beta_pts: np.ndarray,
-                    found: _Found) -> BetaLimit | None:
+def _constant_gains(
+    rig: Rig, spec: ControllerSpec, force_pts: np.ndarray, beta_pts: np.ndarray, found: _Found
+) -> BetaLimit | None:
     """K against the torque reserve and β against the β limit, for constant gains; returns the limit."""
     import numpy as np
 
     if not len(force_pts):
-        found.add("beta", "no pose of the region lies in the certified region: the chattering limit is undefined")
+        found.add(
+            "beta", "no pose of the region lies in the certified region: the chattering limit is undefined"
+        )
         found.add("k", "no pose of the region lies in the certified region: the torque reserve is undefined")
         return None
     k = np.broadcast_to(np.asarray(spec.gains.k, float), (2,))
@@ -841,28 +1025,45 @@ def _constant_gains(rig: Rig, spec: ControllerSpec, force_pts: np.ndarray, beta_
     reserve = torque_reserve(rig, force_pts)
     found.bounds["k"] = (None, np.full(2, reserve))
     if np.any(k > reserve):
-        found.add("k", f"K = {_fmt(k)} N > {_fmt(reserve)} N, the task force the torque limits deliver in every "
-                       f"direction through the minimum-norm distribution at the worst of {len(force_pts)} poses "
-                       "of the region")
+        found.add(
+            "k",
+            f"K = {_fmt(k)} N > {_fmt(reserve)} N, the task force the torque limits deliver in every "
+            f"direction through the minimum-norm distribution at the worst of {len(force_pts)} poses "
+            "of the region",
+        )
     kb = k * beta
     if not np.all(np.isfinite(kb)):
-        found.add("beta", f"K·β = {_fmt(kb)} N·s/m overflows (K = {_fmt(k)} N, β = {_fmt(beta)} s/m): the "
-                          "switching term's gain is not a number")
+        found.add(
+            "beta",
+            f"K·β = {_fmt(kb)} N·s/m overflows (K = {_fmt(k)} N, β = {_fmt(beta)} s/m): the "
+            "switching term's gain is not a number",
+        )
         return None
-    lim = beta_limit(spec.model, spec.gains, beta_pts, sample_period=rig.sample_period,
-                     velocity_cutoff_hz=spec.velocity_cutoff_hz)
+    lim = beta_limit(
+        spec.model,
+        spec.gains,
+        beta_pts,
+        sample_period=rig.sample_period,
+        velocity_cutoff_hz=spec.velocity_cutoff_hz,
+    )
     bound = np.asarray(lim.bound)
     found.bounds["beta"] = (None, bound)
     if np.any(beta > bound):
-        found.add("beta", f"β = {_fmt(beta)} s/m > (1 − {BETA_MARGIN:g})·β_max = {_fmt(bound)} s/m (β_max = "
-                          f"{_fmt(lim.beta_max)} s/m: {_limit_words(lim)})")
+        found.add(
+            "beta",
+            f"β = {_fmt(beta)} s/m > (1 − {BETA_MARGIN:g})·β_max = {_fmt(bound)} s/m (β_max = "
+            f"{_fmt(lim.beta_max)} s/m: {_limit_words(lim)})",
+        )
     return lim
 
 
 def _limit_words(lim: BetaLimit) -> str:
-    return (f"the sampled loop's chattering limit, least over {lim.points} poses of the region at "
-            f"{_fmt(lim.worst_point)} m, no computation delay, the filtered velocity at "
-            f"{_fmt(lim.velocity_cutoff_hz)} Hz, the controller's model as the plant, T = {_fmt(lim.sample_period)} s")
+    return (
+        f"the sampled loop's chattering limit, least over {lim.points} poses of the region at "
+        f"{_fmt(lim.worst_point)} m, no computation delay, the filtered velocity at "
+        f"{_fmt(lim.velocity_cutoff_hz)} Hz, the controller's model as the plant, T = "
+        f"{_fmt(lim.sample_period)} s"
+    )
 
 
 def _schedule_gains(spec: ControllerSpec, points: np.ndarray) -> np.ndarray:
@@ -890,10 +1091,12 @@ def _schedule_domain(rig: Rig, spec: ControllerSpec, boundary_pts: np.ndarray, f
     if short > 1e-9:
         cand = boundary_pts if len(boundary_pts) else np.array([[rb[0], rb[1]], [rb[2], rb[3]]])
         w = int(np.argmax(np.max(np.maximum(lo[None, :] - cand, cand - hi[None, :]), axis=1)))
-        found.add("schedule.domain",
-                  f"the domain x [{_fmt(lo[0])}, {_fmt(hi[0])}], y [{_fmt(lo[1])}, {_fmt(hi[1])}] m does not "
-                  f"cover the region (x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, {_fmt(rb[3])}] m): "
-                  f"{_fmt(short)} m short, worst at {_fmt(cand[w])} m — no gains are defined for a target there")
+        found.add(
+            "schedule.domain",
+            f"the domain x [{_fmt(lo[0])}, {_fmt(hi[0])}], y [{_fmt(lo[1])}, {_fmt(hi[1])}] m does not "
+            f"cover the region (x [{_fmt(rb[0])}, {_fmt(rb[2])}], y [{_fmt(rb[1])}, {_fmt(rb[3])}] m): "
+            f"{_fmt(short)} m short, worst at {_fmt(cand[w])} m — no gains are defined for a target there",
+        )
 
 
 def _schedule_scale(spec: ControllerSpec, g: np.ndarray, pts: np.ndarray, period: float) -> np.ndarray:
@@ -902,8 +1105,9 @@ def _schedule_scale(spec: ControllerSpec, g: np.ndarray, pts: np.ndarray, period
     return scale_at(loop, g[:, 0], g[:, 1] * g[:, 2], spec.velocity_cutoff_hz)
 
 
-def _schedule_rows(rig: Rig, spec: ControllerSpec, beta_pts: np.ndarray, reserve: float | None,
-                   lam_max: float, found: _Found) -> None:
+def _schedule_rows(
+    rig: Rig, spec: ControllerSpec, beta_pts: np.ndarray, reserve: float | None, lam_max: float, found: _Found
+) -> None:
     """``schedule.lam``, ``schedule.k`` and ``schedule.beta`` at the poses of ``beta_pts`` inside the domain,
     with the schedule's gains at each (the refusal names the worst pose and how many exceed)."""
     import numpy as np
@@ -912,13 +1116,17 @@ def _schedule_rows(rig: Rig, spec: ControllerSpec, beta_pts: np.ndarray, reserve
     inside = np.array([spec.schedule.contains(float(x), float(y)) for x, y in beta_pts], dtype=bool)
     pts = beta_pts[inside] if len(beta_pts) else beta_pts
     if not len(beta_pts):
-        found.add("schedule.beta", "no pose of the region lies in the certified region: the chattering limit "
-                                   "is undefined")
+        found.add(
+            "schedule.beta",
+            "no pose of the region lies in the certified region: the chattering limit is undefined",
+        )
     elif not len(pts):
         found.add("schedule.beta", "no pose of the region's grid lies in the schedule's domain")
     if reserve is None:
-        found.add("schedule.k", "no pose of the region lies in the certified region: the torque reserve is "
-                                "undefined")
+        found.add(
+            "schedule.k",
+            "no pose of the region lies in the certified region: the torque reserve is undefined",
+        )
     if not len(pts):
         return
     g = _schedule_gains(spec, pts)
@@ -928,12 +1136,16 @@ def _schedule_rows(rig: Rig, spec: ControllerSpec, beta_pts: np.ndarray, reserve
         return int(np.argmax(np.max(excess, axis=1))), int(np.sum(np.any(excess > 0, axis=1)))
 
     for name, sym, vals, cap, unit, what in (
-            ("schedule.lam", "Λ", g[:, 0], lam_max, "1/s", "the bound of lam"),
-            ("schedule.k", "K", g[:, 1], reserve, "N", "the torque reserve of k")):
+        ("schedule.lam", "Λ", g[:, 0], lam_max, "1/s", "the bound of lam"),
+        ("schedule.k", "K", g[:, 1], reserve, "N", "the torque reserve of k"),
+    ):
         if cap is not None and np.any(vals > cap):
             i, m = worst(vals / cap - 1.0)
-            found.add(name, f"{sym}(q) = {_fmt(vals[i])} {unit} > {_fmt(cap)} {unit} ({what}) at q = "
-                            f"{_fmt(pts[i])} m, the worst of {n} poses of the region ({m} exceed)")
+            found.add(
+                name,
+                f"{sym}(q) = {_fmt(vals[i])} {unit} > {_fmt(cap)} {unit} ({what}) at q = "
+                f"{_fmt(pts[i])} m, the worst of {n} poses of the region ({m} exceed)",
+            )
     if not np.all(np.isfinite(g[:, 1] * g[:, 2])):
         found.add("schedule.beta", "K(q)·β(q) overflows at some pose of the region")
         return
@@ -943,12 +1155,14 @@ def _schedule_rows(rig: Rig, spec: ControllerSpec, beta_pts: np.ndarray, reserve
     if np.any(g[:, 2] > cap_b):
         ratio = np.where(cap_b > 0, g[:, 2] / np.where(cap_b > 0, cap_b, 1.0), np.inf)
         i, m = worst(ratio - 1.0)
-        found.add("schedule.beta",
-                  f"β(q) = {_fmt(g[i, 2])} s/m > (1 − {BETA_MARGIN:g})·β_max(q) = {_fmt(cap_b[i])} s/m at q = "
-                  f"{_fmt(pts[i])} m (β_max(q) = {_fmt(limit[i])} s/m: the sampled loop's chattering limit for "
-                  f"the gains at q, no computation delay, the filtered velocity at "
-                  f"{_fmt(spec.velocity_cutoff_hz)} Hz, T = {_fmt(rig.sample_period)} s), the worst of {n} poses "
-                  f"of the region ({m} exceed)")
+        found.add(
+            "schedule.beta",
+            f"β(q) = {_fmt(g[i, 2])} s/m > (1 − {BETA_MARGIN:g})·β_max(q) = {_fmt(cap_b[i])} s/m at q = "
+            f"{_fmt(pts[i])} m (β_max(q) = {_fmt(limit[i])} s/m: the sampled loop's chattering limit for "
+            f"the gains at q, no computation delay, the filtered velocity at "
+            f"{_fmt(spec.velocity_cutoff_hz)} Hz, T = {_fmt(rig.sample_period)} s), the worst of {n} poses "
+            f"of the region ({m} exceed)",
+        )
 
 
 @dataclass(frozen=True)
@@ -1026,8 +1240,14 @@ def refuse(found: Iterable[Violation], allow_unsafe: Any = (), source: str = "ar
     refused = [v for v in found if v.hard or v.field not in allowed]
     if refused:
         soft = list(dict.fromkeys(v.field for v in refused if not v.hard))
-        hint = (" (--allow-unsafe " + " --allow-unsafe ".join(soft) + " overrides, for experiments)") if soft else ""
-        raise ArtifactError(f"{source}: outside the safe envelope: " + "; ".join(v.message for v in refused) + hint)
+        hint = (
+            (" (--allow-unsafe " + " --allow-unsafe ".join(soft) + " overrides, for experiments)")
+            if soft
+            else ""
+        )
+        raise ArtifactError(
+            f"{source}: outside the safe envelope: " + "; ".join(v.message for v in refused) + hint
+        )
     return tuple(f"{source}: unsafe (allowed): {v.message}" for v in found)
 
 
@@ -1054,8 +1274,10 @@ def _project_cutoff(rig: Rig, spec: ControllerSpec, notes: list[str]) -> Control
     if spec.velocity_cutoff_hz <= nyquist:
         return spec
     new = PROJECT_KEEP * nyquist
-    notes.append(f"f_c = {spec.velocity_cutoff_hz:.4g} Hz lowered to {new:.4g} Hz ({PROJECT_KEEP:g} of the "
-                 f"Nyquist frequency {nyquist:.4g} Hz)")
+    notes.append(
+        f"f_c = {spec.velocity_cutoff_hz:.4g} Hz lowered to {new:.4g} Hz ({PROJECT_KEEP:g} of the "
+        f"Nyquist frequency {nyquist:.4g} Hz)"
+    )
     return replace(spec, velocity_cutoff_hz=new)
 
 
@@ -1080,7 +1302,9 @@ def _scaled(spec: ControllerSpec, row: int, factor: Any) -> ControllerSpec:
     f = np.broadcast_to(np.asarray(factor, float), (2,))
     name = ("lam", "k", "beta")[row]
     if spec.schedule is None:
-        gains = spec.gains.replace(**{name: np.broadcast_to(np.asarray(getattr(spec.gains, name), float), (2,)) * f})
+        gains = spec.gains.replace(
+            **{name: np.broadcast_to(np.asarray(getattr(spec.gains, name), float), (2,)) * f}
+        )
         return replace(spec, gains=gains)
     sched = spec.schedule.scaled(name, f)
     return replace(spec, schedule=sched, gains=schedule_gains_at(sched, spec.target, "controller.schedule"))
@@ -1095,18 +1319,22 @@ def _project_lam_k(rig: Rig, spec: ControllerSpec, notes: list[str]) -> Controll
     top = _field_top(spec, beta_pts, 0)
     if np.any(top > lam_cap):
         f = np.minimum(lam_cap / top, 1.0)
-        notes.append(f"Λ{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} 1/s "
-                     f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the envelope's bound "
-                     f"{lam_cap / PROJECT_KEEP:.4g} 1/s")
+        notes.append(
+            f"Λ{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} 1/s "
+            f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the envelope's bound "
+            f"{lam_cap / PROJECT_KEEP:.4g} 1/s"
+        )
         spec = _scaled(spec, 0, f)
     if len(force_pts):
         k_cap = PROJECT_KEEP * torque_reserve(rig, force_pts)
         top = _field_top(spec, beta_pts, 1)
         if np.any(top > k_cap):
             f = np.minimum(k_cap / top, 1.0)
-            notes.append(f"K{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} N "
-                         f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the torque "
-                         f"reserve {k_cap / PROJECT_KEEP:.4g} N")
+            notes.append(
+                f"K{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} N "
+                f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the torque "
+                f"reserve {k_cap / PROJECT_KEEP:.4g} N"
+            )
             spec = _scaled(spec, 1, f)
     return spec
 
@@ -1119,8 +1347,14 @@ def _project_beta(rig: Rig, spec: ControllerSpec, notes: list[str]) -> Controlle
     if not len(pts):
         return spec
     if spec.schedule is None:
-        g = np.array([[np.broadcast_to(np.asarray(v, float), (2,)) for v in (spec.gains.lam, spec.gains.k,
-                                                                             spec.gains.beta)]])
+        g = np.array(
+            [
+                [
+                    np.broadcast_to(np.asarray(v, float), (2,))
+                    for v in (spec.gains.lam, spec.gains.k, spec.gains.beta)
+                ]
+            ]
+        )
         g = np.repeat(g, len(pts), axis=0)
     else:
         pts = pts[np.array([spec.schedule.contains(float(x), float(y)) for x, y in pts], dtype=bool)]
@@ -1128,12 +1362,15 @@ def _project_beta(rig: Rig, spec: ControllerSpec, notes: list[str]) -> Controlle
             return spec
         g = _schedule_gains(spec, pts)
     s = _schedule_scale(spec, g, pts, rig.sample_period)
-    need = float(np.min(s)) * (1.0 - BETA_MARGIN) * PROJECT_KEEP  # the factor that puts the worst point inside
+    need = (
+        float(np.min(s)) * (1.0 - BETA_MARGIN) * PROJECT_KEEP
+    )  # the factor that puts the worst point inside
     if need >= 1.0:
         return spec
     i = int(np.argmin(s))
-    notes.append(f"β{' field' if spec.schedule is not None else ''} lowered by the factor {need:.4g} (both axes): "
-                 f"β = {np.round(g[i, 2], 3).tolist()} s/m at {np.round(pts[i], 4).tolist()} m was "
-                 f"{1.0 / float(s[i]):.4g} of β_max there; now {PROJECT_KEEP:g} of (1 − {BETA_MARGIN:g})·β_max")
+    notes.append(
+        f"β{' field' if spec.schedule is not None else ''} lowered by the factor {need:.4g} (both axes): "
+        f"β = {np.round(g[i, 2], 3).tolist()} s/m at {np.round(pts[i], 4).tolist()} m was "
+        f"{1.0 / float(s[i]):.4g} of β_max there; now {PROJECT_KEEP:g} of (1 − {BETA_MARGIN:g})·β_max"
+    )
     return _scaled(spec, 2, np.full(2, need))
-

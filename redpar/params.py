@@ -244,7 +244,7 @@ class RobotParams(_Params):
                 dist = float(np.hypot(*(b[i] - b[j])))
                 _require(dist > 1e-6, f"{n}.base_positions: bases A{i + 1} and A{j + 1} coincide "
                                       f"(distance {dist:.3g} m)")
-        reach = float(self.proximal_length + self.distal_length)
+        reach = float(self.proximal_length) + float(self.distal_length)  # Python floats: inf, no warning
         for i in range(3):
             for j in range(i + 1, 3):
                 dist = float(np.hypot(*(b[i] - b[j])))

@@ -235,6 +235,29 @@ def _np(x: Any) -> np.ndarray:
     return np.asarray(x)
 
 
+def _simulate(settings: ReproSettings, robot: RobotParams, plant: PlantParams, model: RobotParams
+              ) -> tuple[Any, Any, np.ndarray, np.ndarray]:
+    """The two batched runs: PD (the experiment at the default friction, then the friction sweep) and SMC
+    (the experiment, the β sweep, the friction sweep; one gain set per scenario).  Returns (PD trajectories,
+    SMC trajectories, PD start poses, SMC start poses)."""
+    n, cfg = settings.n_poses, settings.sim_config()
+    scales = tuple(settings.friction_scales)
+    plants_f = [PlantParams(drive=plant.drive, friction=plant.friction.scaled(s)) for s in scales]
+    smc_gains = SMCGains.paper(beta=settings.beta)
+    poses_pd = start_poses(PD_TARGET, n, settings.radius)
+    poses_smc = start_poses(SMC_TARGET, n, settings.radius)
+    pd_run = sim.make_batch_simulator(control.pd_controller, cfg)
+    tr_pd = pd_run(model, PDGains.paper(), _scenarios(PD_TARGET, poses_pd, robot, [plant, *plants_f]))
+    betas = tuple(settings.beta_sweep)
+    smc_list = [smc_gains] * n + [SMCGains.paper(beta=b) for b in betas for _ in range(n)] \
+        + [smc_gains] * (n * len(scales))
+    sc_smc = _scenarios(SMC_TARGET, poses_smc, robot, [plant] * (1 + len(betas)) + plants_f)
+    smc_run = sim.make_batch_simulator(control.smc_controller, cfg, gains_batched=True)
+    tr_smc = smc_run(model, _stack(smc_list), sc_smc)
+    jax.block_until_ready((tr_pd.q, tr_smc.q))
+    return tr_pd, tr_smc, poses_pd, poses_smc
+
+
 def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotParams | None = None,
                      plant: PlantParams | None = None) -> dict[str, Any]:
     """Run both experiments and the sweeps; return the results (JSON-ready parts under
@@ -246,25 +269,11 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     cfg = settings.sim_config()
     fr = plant.friction
     scales = tuple(settings.friction_scales)
-    plants_f = [PlantParams(drive=plant.drive, friction=fr.scaled(s)) for s in scales]
+    betas = tuple(settings.beta_sweep)
     pd_gains = PDGains.paper()
     smc_gains = SMCGains.paper(beta=settings.beta)
-    poses_pd = start_poses(PD_TARGET, n, settings.radius)
-    poses_smc = start_poses(SMC_TARGET, n, settings.radius)
-
-    # PD: the experiment (default friction), then the friction sweep, in one batch
-    pd_run = sim.make_batch_simulator(control.pd_controller, cfg)
-    sc_pd = _scenarios(PD_TARGET, poses_pd, robot, [plant, *plants_f])
     model = controller_model(robot, plant.drive)  # the controller believes the robot with N²J_m
-    tr_pd = pd_run(model, pd_gains, sc_pd)
-    # SMC: the experiment, the β sweep, the friction sweep, one gain set per scenario
-    betas = tuple(settings.beta_sweep)
-    smc_list = [smc_gains] * n + [SMCGains.paper(beta=b) for b in betas for _ in range(n)] \
-        + [smc_gains] * (n * len(scales))
-    sc_smc = _scenarios(SMC_TARGET, poses_smc, robot, [plant] * (1 + len(betas)) + plants_f)
-    smc_run = sim.make_batch_simulator(control.smc_controller, cfg, gains_batched=True)
-    tr_smc = smc_run(model, _stack(smc_list), sc_smc)
-    jax.block_until_ready((tr_pd.q, tr_smc.q))
+    tr_pd, tr_smc, poses_pd, poses_smc = _simulate(settings, robot, plant, model)
     t_sim = time.perf_counter() - t_start
 
     w, dt = settings.window_s, cfg.dt
@@ -532,7 +541,8 @@ def register(group: click.Group) -> None:
         ls = js["beta_sweep_linear_settings"]
         first = "none" if ls["first_chattering_beta"] is None else (
             f"{ls['first_chattering_beta']:.1f} s/m = {ls['first_over_limit']:.3f} × the limit there")
-        echo(f"  closed loop with the limit's settings at {SMC_TARGET}: limit {ls['limit_at_target_s_per_m']:.1f} "
+        echo(f"  closed loop with the limit's settings at {SMC_TARGET}: limit "
+             f"{ls['limit_at_target_s_per_m']:.1f} "
              f"s/m, first chattering β {first}")
         echo(f"  acceptance: PD ≥ 1 mm {js['acceptance']['pd_error_at_least_1mm']}, "
              f"SMC ≤ PD/10 {js['acceptance']['smc_at_most_tenth_of_pd']}")

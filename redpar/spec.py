@@ -79,8 +79,11 @@ def default_limits(drive: DriveParams, region: Region) -> SafetyLimits:
     from .deploy.safety import SafetyLimits
 
     margin = float(dict(region.margins).get("min_sin_alpha", 0.3))
-    return SafetyLimits(torque_nm=tuple(np.asarray(drive.torque_limit, float).tolist()),
-                        min_sin_alpha=margin, stale_after_s=3.0 * float(drive.sample_period))
+    return SafetyLimits(
+        torque_nm=tuple(np.asarray(drive.torque_limit, float).tolist()),
+        min_sin_alpha=margin,
+        stale_after_s=3.0 * float(drive.sample_period),
+    )
 
 
 def gains_from_mapping(obj: Any, where: str) -> SMCGains:
@@ -101,7 +104,9 @@ def gains_from_mapping(obj: Any, where: str) -> SMCGains:
 def _gains_dict(gains: SMCGains) -> dict[str, list[float]]:
     import numpy as np
 
-    return {k: np.broadcast_to(np.asarray(getattr(gains, k), float), (2,)).tolist() for k in ("lam", "k", "beta")}
+    return {
+        k: np.broadcast_to(np.asarray(getattr(gains, k), float), (2,)).tolist() for k in ("lam", "k", "beta")
+    }
 
 
 @dataclass(frozen=True)
@@ -157,14 +162,24 @@ class Rig:
         try:
             enc, amp = doc["calibration"]["encoder"], doc["calibration"]["amplifier"]
             drive = DriveParams(
-                gear_ratio=enc["gear_ratio"], encoder_cpr=enc["encoder_cpr"], home_offset=enc["home_offset"],
-                encoder_sign=enc["encoder_sign"], torque_per_volt=amp["torque_per_volt"],
-                dac_range_v=amp["dac_range_v"], dac_bits=float(amp["dac_bits"]),
+                gear_ratio=enc["gear_ratio"],
+                encoder_cpr=enc["encoder_cpr"],
+                home_offset=enc["home_offset"],
+                encoder_sign=enc["encoder_sign"],
+                torque_per_volt=amp["torque_per_volt"],
+                dac_range_v=amp["dac_range_v"],
+                dac_bits=float(amp["dac_bits"]),
                 rotor_inertia=doc["calibration"]["motor"]["rotor_inertia"],
-                torque_limit=doc["limits"]["torque_nm"], sample_period=doc["sample_period_s"])
-            return cls(robot=RobotParams.from_dict(doc["robot"]), drive=drive,
-                       limits=SafetyLimits.from_dict(doc["limits"]), region=Region.from_dict(doc["region"]),
-                       counter_bits=int(enc["counter_bits"]))
+                torque_limit=doc["limits"]["torque_nm"],
+                sample_period=doc["sample_period_s"],
+            )
+            return cls(
+                robot=RobotParams.from_dict(doc["robot"]),
+                drive=drive,
+                limits=SafetyLimits.from_dict(doc["limits"]),
+                region=Region.from_dict(doc["region"]),
+                counter_bits=int(enc["counter_bits"]),
+            )
         except (ParameterError, ArtifactError, TypeError, KeyError, ValueError, OverflowError) as exc:
             raise ArtifactError(f"{where}: invalid parameters: {exc}") from exc
 
@@ -185,9 +200,17 @@ class ControllerSpec:
     task: Mapping[str, Any] | None = field(default=None, compare=False)
 
     @classmethod
-    def build(cls, rig: Rig, gains: SMCGains | None, target: tuple[float, float], velocity_cutoff_hz: float,
-              gains_source: str = "", schedule: ScheduleTable | None = None,
-              model: RobotParams | None = None, task: Mapping[str, Any] | None = None) -> ControllerSpec:
+    def build(
+        cls,
+        rig: Rig,
+        gains: SMCGains | None,
+        target: tuple[float, float],
+        velocity_cutoff_hz: float,
+        gains_source: str = "",
+        schedule: ScheduleTable | None = None,
+        model: RobotParams | None = None,
+        task: Mapping[str, Any] | None = None,
+    ) -> ControllerSpec:
         """The spec for ``rig``: ``model`` defaults to :func:`controller_model` of the rig; with a
         ``schedule`` the gains are its gains at ``target`` (``gains`` must then be ``None``).  Raises
         InvalidInputError (both given) or ArtifactError (the schedule does not cover the target)."""
@@ -196,13 +219,22 @@ class ControllerSpec:
         tgt = (float(target[0]), float(target[1]))
         if schedule is not None:
             if gains is not None:
-                raise InvalidInputError("give gains or a schedule, not both (with a schedule the gains are "
-                                        "the schedule's at the target)")
+                raise InvalidInputError(
+                    "give gains or a schedule, not both (with a schedule the gains are "
+                    "the schedule's at the target)"
+                )
             gains = schedule_gains_at(schedule, tgt, "controller.schedule")
         gains = SMCGains.paper() if gains is None else gains
         model = controller_model(rig.robot, rig.drive) if model is None else model
-        return cls(model=model, gains=gains, target=tgt, velocity_cutoff_hz=float(velocity_cutoff_hz),
-                   gains_source=str(gains_source), schedule=schedule, task=task)
+        return cls(
+            model=model,
+            gains=gains,
+            target=tgt,
+            velocity_cutoff_hz=float(velocity_cutoff_hz),
+            gains_source=str(gains_source),
+            schedule=schedule,
+            task=task,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The ``controller`` section of the artifact document."""
@@ -228,8 +260,11 @@ class ControllerSpec:
         from .params import RobotParams
 
         try:
-            sched = None if doc.get("schedule") is None else schedule_from_dict(doc["schedule"],
-                                                                                f"{where}.schedule")
+            sched = (
+                None
+                if doc.get("schedule") is None
+                else schedule_from_dict(doc["schedule"], f"{where}.schedule")
+            )
         except InvalidInputError as exc:
             raise ArtifactError(f"{where}: malformed: {exc}") from exc
         try:
@@ -238,10 +273,16 @@ class ControllerSpec:
             raise ArtifactError(f"{where}.model: invalid parameters: {exc}") from exc
         gains = gains_from_mapping(doc["gains"], f"{where}.gains")
         target = (float(doc["target_m"][0]), float(doc["target_m"][1]))
-        spec = cls(model=model, gains=gains, target=target,
-                   velocity_cutoff_hz=float(doc["estimator"]["cutoff_hz"]),
-                   gains_source=str(doc.get("gains_source", "")), schedule=sched, law=str(doc["law"]),
-                   task=doc.get("task"))
+        spec = cls(
+            model=model,
+            gains=gains,
+            target=target,
+            velocity_cutoff_hz=float(doc["estimator"]["cutoff_hz"]),
+            gains_source=str(doc.get("gains_source", "")),
+            schedule=sched,
+            law=str(doc["law"]),
+            task=doc.get("task"),
+        )
         if sched is not None:
             spec.check_gains_at_target(where)
         return spec
@@ -260,8 +301,9 @@ class ControllerSpec:
             if not np.allclose(a, b, rtol=GAINS_AT_TARGET_RTOL, atol=0.0):
                 raise ArtifactError(
                     f"{where}: invalid parameters: gains.{name} = {a.tolist()} differs from the schedule's "
-                    f"{b.tolist()} at the target {list(self.target)} m (gains must be the schedule's at the "
-                    "target)")
+                    f"{b.tolist()} at the target {list(self.target)} m (gains must be the schedule's at "
+                    "the target)"
+                )
 
 
 #: ``gains`` beside a schedule must equal the schedule's gains at the target to this relative tolerance (the

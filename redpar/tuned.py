@@ -40,8 +40,15 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
     from .deploy.schedule_np import PlainGains, ScheduleTable
     from .params import SMCGains
 
-__all__ = ["SCHEMA_PATH", "SCHEMA_VERSION", "TunedGains", "load_tuned", "provenance", "tuned_from_dict",
-           "tuned_schema"]
+__all__ = [
+    "SCHEMA_PATH",
+    "SCHEMA_VERSION",
+    "TunedGains",
+    "load_tuned",
+    "provenance",
+    "tuned_from_dict",
+    "tuned_schema",
+]
 
 #: The version :mod:`redpar.tuning` writes (1: any earlier file, which has no ``schema_version``).
 SCHEMA_VERSION = 2
@@ -80,7 +87,7 @@ class TunedGains:
 
     @property
     def kind(self) -> str:
-        """"schedule" or "constant"."""
+        """ "schedule" or "constant"."""
         return "schedule" if self.schedule is not None else "constant"
 
     def cutoff_or(self, default_hz: float) -> float:
@@ -132,11 +139,17 @@ def tuned_from_dict(doc: Any, where: str = "tuned.json") -> TunedGains:
     version = int(doc.get("schema_version", 1))
     cutoff = doc.get("velocity_cutoff_hz")
     if cutoff is not None and not (isinstance(cutoff, int | float) and math.isfinite(cutoff) and cutoff > 0):
-        raise InvalidInputError(f"{where}: velocity_cutoff_hz: expected a finite positive number, got {cutoff!r}")
-    common = {"velocity_cutoff_hz": None if cutoff is None else float(cutoff), "schema_version": version,
-              "adjustments": tuple(str(a) for a in doc.get("adjustments", ())),
-              "provenance": dict(doc.get("provenance", {})), "beta_limit": doc.get("beta_limit"),
-              "task": doc.get("task")}
+        raise InvalidInputError(
+            f"{where}: velocity_cutoff_hz: expected a finite positive number, got {cutoff!r}"
+        )
+    common = {
+        "velocity_cutoff_hz": None if cutoff is None else float(cutoff),
+        "schema_version": version,
+        "adjustments": tuple(str(a) for a in doc.get("adjustments", ())),
+        "provenance": dict(doc.get("provenance", {})),
+        "beta_limit": doc.get("beta_limit"),
+        "task": doc.get("task"),
+    }
     if "schedule" in doc:
         if "gains" in doc:  # a reader of constant gains sees these: they must be valid too
             plain_gains_from(doc["gains"], f"{where}: gains")
@@ -173,9 +186,15 @@ def provenance(space: str, method: str, seed: int, budget: int, params: str | No
 
     from . import __version__
 
-    return {"redpar_version": __version__, "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "space": str(space), "method": str(method), "seed": int(seed), "budget": int(budget),
-            "params": None if params is None else str(params)}
+    return {
+        "redpar_version": __version__,
+        "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "space": str(space),
+        "method": str(method),
+        "seed": int(seed),
+        "budget": int(budget),
+        "params": None if params is None else str(params),
+    }
 
 
 def _reject_constant(name: str) -> Any:

@@ -428,22 +428,22 @@ def _set(doc: dict, dotted: str, value) -> None:
 
 #: Semantically unsafe or impossible values (each outside the artifact's safe envelope or schema).
 UNSAFE = {
-    "limits.task_speed_m_s": [1e300, 1e3, 0.0, -1.0],
-    "limits.watchdog_s": [1e100, 10.0, 1e-5, 0.0],
-    "limits.closure_residual_m": [1e100, 1.0, -1e-3],
-    "limits.min_sin_alpha": [0.0, -0.5, 1.5],
-    "limits.stale_after_s": [1e100, 0.0],
-    "limits.max_stale_reads": [10**6, 0, -3],
-    "limits.torque_nm": [[1e9, 1e9, 1e9], [0.0, 0.0, 0.0], [-1.0, 2.0, 2.0]],
+    "rig.limits.task_speed_m_s": [1e300, 1e3, 0.0, -1.0],
+    "rig.limits.watchdog_s": [1e100, 10.0, 1e-5, 0.0],
+    "rig.limits.closure_residual_m": [1e100, 1.0, -1e-3],
+    "rig.limits.min_sin_alpha": [0.0, -0.5, 1.5],
+    "rig.limits.stale_after_s": [1e100, 0.0],
+    "rig.limits.max_stale_reads": [10**6, 0, -3],
+    "rig.limits.torque_nm": [[1e9, 1e9, 1e9], [0.0, 0.0, 0.0], [-1.0, 2.0, 2.0]],
     "controller.gains.beta": [[1e6, 1e6], [1e9, 1e9], [-1.0, -1.0], [0.0, 40.0]],
     "controller.gains.k": [[1e9, 1e9], [-8.0, 8.0]],
     "controller.gains.lam": [[1e6, 1e6], [-7.5, 7.5]],
     "controller.target_m": [[1e3, 1e3], [10.0, 0.1], [0.3]],
-    "sample_period_s": [1e-9, 1.0, 0.0],
-    "estimator.cutoff_hz": [1e9, 0.0, 600.0],
-    "robot.proximal_length": [1e300, -0.2],
-    "robot.proximal_mass": [[-1.0, 0.1, 0.1], [True, True, True]],
-    "schema_version": [3, 0, "1"],
+    "rig.sample_period_s": [1e-9, 1.0, 0.0],
+    "controller.estimator.cutoff_hz": [1e9, 0.0, 600.0],
+    "rig.robot.proximal_length": [1e300, -0.2],
+    "rig.robot.proximal_mass": [[-1.0, 0.1, 0.1], [True, True, True]],
+    "schema_version": [4, 0, "1"],
 }
 
 

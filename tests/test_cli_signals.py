@@ -146,7 +146,7 @@ def artifact(tmp_path_factory, jax_cache) -> Path:
     )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(path.read_text())
-    doc["limits"]["watchdog_s"] = 0.2
+    doc["rig"]["limits"]["watchdog_s"] = 0.2
     doc["content_hash"]["value"] = content_hash(doc)
     path.write_text(json.dumps(doc))
     return path

@@ -92,7 +92,8 @@ def test_tampered_artifact_is_refused(path):
         (lambda d: d["rig"]["robot"].__setitem__("proximal_mass", [0.1, 0.1, "heavy"]),
          "malformed.*proximal_mass"),
         (lambda d: d["controller"].pop("model"), "malformed.*model"),
-        (lambda d: d["controller"]["model"].__setitem__("proximal_length", 0.25), "model differs from rig.robot"),
+        (lambda d: d["controller"]["model"].__setitem__("proximal_length", 0.25),
+            "model differs from rig.robot"),
     ],
 )
 def test_malformed_artifacts_are_refused(path, edit, match):
@@ -321,8 +322,10 @@ ENVELOPE_CASES = {
         lambda b: {"rig.limits.watchdog_s": 0.2},
     ),
     "limits.watchdog_s/lower": (  # 3 periods; staleness and stale reads moved inside the shorter timeout
-        lambda b: {"rig.limits.watchdog_s": 2.99e-3, "rig.limits.stale_after_s": 1e-3, "rig.limits.max_stale_reads": 2},
-        lambda b: {"rig.limits.watchdog_s": 3.0e-3, "rig.limits.stale_after_s": 1e-3, "rig.limits.max_stale_reads": 2},
+        lambda b: {"rig.limits.watchdog_s": 2.99e-3, "rig.limits.stale_after_s": 1e-3,
+            "rig.limits.max_stale_reads": 2},
+        lambda b: {"rig.limits.watchdog_s": 3.0e-3, "rig.limits.stale_after_s": 1e-3,
+            "rig.limits.max_stale_reads": 2},
     ),
     "region": (
         lambda b: {"rig.region": _certified_plus_one_cell()[1]},
@@ -366,7 +369,8 @@ def test_every_guard_disabled_is_refused_naming_each(env, tmp_path):
         "rig.limits.min_sin_alpha": 0.0,
         "rig.limits.stale_after_s": 1e100,
         "rig.limits.watchdog_s": 1e100,
-        "rig.region": {"shape": "box", "description": "", "params": {"lo_m": [-1e9, -1e9], "hi_m": [1e9, 1e9]},
+        "rig.region": {"shape": "box", "description": "", "params": {"lo_m": [-1e9, -1e9], "hi_m": [1e9,
+            1e9]},
                    "margins": {"min_sin_alpha": 0.3}, "source": ""},
     }
     path = _edited(base, edits, tmp_path / "open.json")
@@ -391,7 +395,8 @@ def test_region_claiming_margins_outside_verify_range_is_refused(env, tmp_path, 
     nor of 1 or more (no pose has them): refused naming the region and the range."""
     base, _ = env
     region = dict(base["rig"]["region"], margins={"min_sin_alpha": margin})
-    path = _edited(base, {"rig.region": region, "rig.limits.min_sin_alpha": max(margin, 0.3) if margin < 1 else 0.3},
+    path = _edited(base, {"rig.region": region, "rig.limits.min_sin_alpha": max(margin,
+        0.3) if margin < 1 else 0.3},
                    tmp_path / "m.json")
     with pytest.raises(ArtifactError, match=r"region: its margins .* outside \[0\.1, 1\)"):
         load_artifact(path)
@@ -472,7 +477,8 @@ def test_cli_export_refuses_unsafe_beta_and_allow_unsafe_records_it(tmp_path, ca
     code = main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out),
                  "--allow-unsafe", "bogus"])
     assert code == EXIT_CODES["invalid_input"] and "unknown field 'bogus'" in capsys.readouterr().err
-    # β = 60 s/m: outside the envelope (bound ≈ 57 s/m at K = 8 N on the disc) but inside the limit at the target
+    # β = 60 s/m: outside the envelope (bound ≈ 57 s/m at K = 8 N on the disc) but inside the limit at the
+    # target
     gains.write_text(json.dumps({"gains": {"lam": [7.5, 7.5], "k": [8.0, 8.0], "beta": [60.0, 60.0]}}))
     assert main(["export", "--gains", str(gains), "--region", "disc", "--out", str(out), "--allow-unsafe",
                  "beta"]) == 0
@@ -665,7 +671,8 @@ def test_beta_bound_is_taken_over_the_target_and_the_regions_inner_grid_nodes(en
 
     monkeypatch.setattr(env_mod, "beta_limit", spy)
     monkeypatch.setattr(env_mod, "_CACHE", {})
-    art = build_artifact(gains=ENV_GAINS, region=DISC, created_utc="2026-01-01T00:00:00Z", gains_source="test")
+    art = build_artifact(gains=ENV_GAINS, region=DISC, created_utc="2026-01-01T00:00:00Z",
+        gains_source="test")
     del _load
     (pts,) = seen
     target = np.array([base["controller"]["target_m"]])

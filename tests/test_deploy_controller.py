@@ -205,12 +205,12 @@ def test_full_tick_matches_the_jax_pipeline(art):
             v = np.asarray(v)
         np.testing.assert_allclose([ctrl.x, ctrl.y], q, atol=1e-12)
         np.testing.assert_allclose([ctrl.vx, ctrl.vy], v, atol=1e-9)
-        tau, _ = _SMC_JAX(art.robot, art.gains, jnp.asarray(q), jnp.asarray(v), jnp.asarray(art.target))
+        tau, _ = _SMC_JAX(art.model, art.gains, jnp.asarray(q), jnp.asarray(v), jnp.asarray(art.target))
         tau = np.clip(np.asarray(tau), -2.0, 2.0)
         codes = np.clip(8192 + np.round(tau / 0.2 / 10.0 * 8192), 0, 16383).astype(int)
         assert ctrl.codes == codes.tolist()
         assert bool(flags & SATURATED) == bool(np.any(np.abs(np.asarray(_SMC_JAX(
-            art.robot, art.gains, jnp.asarray(q), jnp.asarray(v), jnp.asarray(art.target))[0])) > 2.0))
+            art.model, art.gains, jnp.asarray(q), jnp.asarray(v), jnp.asarray(art.target))[0])) > 2.0))
         assert not flags & TRIP_MASK
 
 

@@ -9,6 +9,7 @@ import io
 import json
 import math
 import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -17,8 +18,6 @@ import numpy as np
 import pytest
 
 import redpar  # noqa: F401  (x64)
-from pathlib import Path
-
 from redpar import control
 from redpar import envelope as env
 from redpar import model_jax as mj
@@ -178,7 +177,8 @@ DATA = Path(__file__).resolve().parent / "data"
 
 def test_files_of_every_earlier_version_still_load():
     """Fixture files written by the earlier layouts (``tests/data``: version 1 with constant gains, version 2
-    with a schedule) load: their controller believed the bare robot, which becomes its model, and the tick runs
+    with a schedule) load: their controller believed the bare robot, which becomes its model, and the tick
+    runs
     their gains."""
     v1 = load_artifact(DATA / "artifact_v1.json")
     assert v1.schema_version == 1 and v1.schedule is None
@@ -320,7 +320,8 @@ def test_tick_uses_the_schedules_gains_at_the_target(art):
     ctrl.reset()
     for raw in raws:
         ctrl.step(*raw, 1e-3)
-        tau = np.asarray(_SMC_JAX(art.model, g, jnp.asarray([ctrl.x, ctrl.y]), jnp.asarray([ctrl.vx, ctrl.vy]),
+        tau = np.asarray(_SMC_JAX(art.model, g, jnp.asarray([ctrl.x, ctrl.y]), jnp.asarray([ctrl.vx,
+            ctrl.vy]),
                                   jnp.asarray(TARGET)))
         np.testing.assert_allclose([ctrl.tau_cmd1, ctrl.tau_cmd2, ctrl.tau_cmd3], tau, rtol=0, atol=1e-9)
     # a target change: the gains there, evaluated once (the tick reads the stored TickGains)

@@ -25,13 +25,24 @@ POSES = np.array([[0.3, 0.1], [0.205, 0.118], [0.15, 0.16], [0.26, 0.2]])
 
 def _rig(robot=PAPER, drive=None, limits=None, region=TEST_DISC, bits=24):
     drive = DriveParams() if drive is None else drive
-    return Rig(robot=robot, drive=drive, limits=default_limits(drive, region) if limits is None else limits,
-               region=region, counter_bits=bits)
+    return Rig(
+        robot=robot,
+        drive=drive,
+        limits=default_limits(drive, region) if limits is None else limits,
+        region=region,
+        counter_bits=bits,
+    )
 
 
 @settings(max_examples=12, deadline=None)
-@given(i=st.integers(0, len(POSES) - 1), lam=st.floats(2.0, 60.0), k=st.floats(2.0, 12.0),
-       fc=st.floats(20.0, 400.0), b=st.floats(1e-3, 0.05), extra=st.floats(0.1, 1.0))
+@given(
+    i=st.integers(0, len(POSES) - 1),
+    lam=st.floats(2.0, 60.0),
+    k=st.floats(2.0, 12.0),
+    fc=st.floats(20.0, 400.0),
+    b=st.floats(1e-3, 0.05),
+    extra=st.floats(0.1, 1.0),
+)
 def test_friction_and_extra_inertia_only_raise_the_limit(i, lam, k, fc, b, extra):
     """The β limit assumes the plant is the controller's own model without friction.  A plant with viscous
     friction at the joints, or with more rotor inertia than the model holds (a heavier plant), is stable at
@@ -75,14 +86,17 @@ def test_the_table_names_every_guarded_field_with_a_reason():
     assert env.BETA_MARGIN == 0.1
 
 
-@pytest.mark.parametrize(("field", "limits"), [
-    ("limits.watchdog_s", {"watchdog_s": 1e300, "stale_after_s": 3e-3}),
-    ("limits.stale_after_s", {"stale_after_s": 5.0, "watchdog_s": 0.05}),
-    ("limits.max_stale_reads", {"max_stale_reads": 10**6}),
-    ("limits.task_speed_m_s", {"task_speed_m_s": 1e9}),
-    ("limits.closure_residual_m", {"closure_residual_m": 1.0}),
-    ("limits.min_sin_alpha", {"min_sin_alpha": 0.0}),
-])
+@pytest.mark.parametrize(
+    ("field", "limits"),
+    [
+        ("limits.watchdog_s", {"watchdog_s": 1e300, "stale_after_s": 3e-3}),
+        ("limits.stale_after_s", {"stale_after_s": 5.0, "watchdog_s": 0.05}),
+        ("limits.max_stale_reads", {"max_stale_reads": 10**6}),
+        ("limits.task_speed_m_s", {"task_speed_m_s": 1e9}),
+        ("limits.closure_residual_m", {"closure_residual_m": 1.0}),
+        ("limits.min_sin_alpha", {"min_sin_alpha": 0.0}),
+    ],
+)
 def test_hard_caps_are_refused_whatever_is_allowed(field, limits):
     """A mechanism's own limit — a watchdog that fires, a staleness trip that trips, trip limits that trip —
     is refused naming the field even with every --allow-unsafe field given."""
@@ -94,14 +108,17 @@ def test_hard_caps_are_refused_whatever_is_allowed(field, limits):
         env.refuse(env.rig_violations(rig), env.UNSAFE_FIELDS, "test")
 
 
-@pytest.mark.parametrize(("field", "robot", "drive", "bits"), [
-    ("robot.proximal_mass", PAPER.replace(proximal_mass=1e6), None, 24),
-    ("robot.proximal_length", PAPER.replace(proximal_length=1e6), None, 24),
-    ("calibration.encoder.counter_bits", PAPER, None, 8),
-    ("drive.gear_ratio", PAPER, DriveParams(gear_ratio=1e5), 24),
-    ("drive.torque_per_volt", PAPER, DriveParams(torque_per_volt=1e9), 24),
-    ("robot.distal_inertia", PAPER.replace(distal_inertia=50.0), None, 24),
-])
+@pytest.mark.parametrize(
+    ("field", "robot", "drive", "bits"),
+    [
+        ("robot.proximal_mass", PAPER.replace(proximal_mass=1e6), None, 24),
+        ("robot.proximal_length", PAPER.replace(proximal_length=1e6), None, 24),
+        ("calibration.encoder.counter_bits", PAPER, None, 8),
+        ("drive.gear_ratio", PAPER, DriveParams(gear_ratio=1e5), 24),
+        ("drive.torque_per_volt", PAPER, DriveParams(torque_per_volt=1e9), 24),
+        ("robot.distal_inertia", PAPER.replace(distal_inertia=50.0), None, 24),
+    ],
+)
 def test_absurd_models_are_refused_naming_the_field_and_silently(field, robot, drive, bits):
     """Physically absurd rigs are refused naming the field, before anything is computed for them, and no
     NumPy warning is raised on the way (errors are one line)."""

@@ -148,7 +148,8 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.schedule_format": set(),
     # the safe envelope and its records: JAX-free at import (the parameters, the region, the limits record
     # and the schedule reader are loaded inside functions), the linear analysis and the certificate lazily
-    "redpar.spec": _BASE | {"redpar.deploy.region", "redpar.deploy.safety", "redpar.deploy.schedule_np"},
+    "redpar.spec": _BASE | {"redpar.deploy.region", "redpar.deploy.safety", "redpar.deploy.schedule_np",
+                            "redpar.sim"},
     "redpar.envelope": _BASE | _MODEL | {"redpar.spec", "redpar.verify", "redpar.deploy.region",
                                          "redpar.deploy.safety", "redpar.deploy.schedule_np"},
     # the model: private definitions behind two public faces, model_jax (one pose, matrices, checks)
@@ -162,7 +163,7 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.control": _BASE | _MODEL | {"redpar.distribution"},
     "redpar.sim": _BASE | _MODEL | {"redpar.control", "redpar._xla"},
     "redpar.verify": _BASE | _MODEL | {"redpar.control", "redpar.distribution", "redpar.verify",
-                                       "redpar._cli_common"},
+                                       "redpar._cli_common", "redpar.envelope", "redpar.spec"},
     "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
                                        "redpar.schedule_format", "redpar.envelope", "redpar.spec",
@@ -266,3 +267,30 @@ def test_private_name_finder_sees_a_use(tmp_path):
     src = "from redpar import model_jax as mj\nx = mj._arm_geometry\ny = mj.SINGULAR_TOL\n"
     (pkg / "a.py").write_text(src)
     assert _private_model_uses(pkg) == ["pkg/a.py:2: mj._arm_geometry"]
+
+
+#: Modules whose every function is a named step of at most :data:`MAX_FUNCTION_LINES` lines: the envelope's
+#: checks (formerly one 179-line function of the artifact), the artifact codec, the records and the
+#: tuned-gains
+#: reader, and the verification report (formerly one 185-line ``run_verification``).
+SHORT_FUNCTION_MODULES = ("redpar.envelope", "redpar.spec", "redpar.tuned", "redpar.deploy.artifact",
+                          "redpar.verify.report")
+MAX_FUNCTION_LINES = 80
+
+
+def _long_functions(path: Path, limit: int) -> list[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return [f"{path.name}:{n.lineno} {n.name} ({n.end_lineno - n.lineno + 1} lines)" for n in ast.walk(tree)
+            if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef) and n.end_lineno - n.lineno + 1 > limit]
+
+
+def test_named_steps_stay_short():
+    found = [f for m in SHORT_FUNCTION_MODULES for f in _long_functions(MODULES[m], MAX_FUNCTION_LINES)]
+    assert found == []
+
+
+def test_function_length_rule_sees_a_long_function(tmp_path):
+    body = "\n".join(f"    x{i} = {i}" for i in range(MAX_FUNCTION_LINES))
+    (tmp_path / "m.py").write_text(f"def f():\n{body}\n\n\ndef g():\n    return 1\n")
+    assert _long_functions(tmp_path / "m.py",
+        MAX_FUNCTION_LINES) == [f"m.py:1 f ({MAX_FUNCTION_LINES + 1} lines)"]

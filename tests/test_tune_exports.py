@@ -29,14 +29,16 @@ from redpar.tuning import objective as obj
 TRAIN = sim.SimConfig(duration=0.05, substeps=2, friction="smooth", quantizer="uniform")
 EVAL = sim.SimConfig(duration=0.1, substeps=2, friction="stick_slip")
 
-plants = st.fixed_dictionaries({
-    "coulomb": st.lists(st.floats(0.0, 0.15), min_size=3, max_size=3),
-    "viscous": st.lists(st.floats(0.0, 0.03), min_size=3, max_size=3),
-    "payload": st.floats(0.0, 0.5),
-    "rotor": st.floats(0.5, 2.0),
-    "seed": st.integers(0, 2**16),
-    "u": st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7),  # the start in the box, per coordinate
-})
+plants = st.fixed_dictionaries(
+    {
+        "coulomb": st.lists(st.floats(0.0, 0.15), min_size=3, max_size=3),
+        "viscous": st.lists(st.floats(0.0, 0.03), min_size=3, max_size=3),
+        "payload": st.floats(0.0, 0.5),
+        "rotor": st.floats(0.5, 2.0),
+        "seed": st.integers(0, 2**16),
+        "u": st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7),  # the start in the box, per coordinate
+    }
+)
 
 
 def _tuned_json(result, path) -> None:
@@ -44,10 +46,16 @@ def _tuned_json(result, path) -> None:
     from redpar.tuned import provenance
 
     g = result.gains
-    doc = {"schema_version": 2,
-           "gains": {k: np.broadcast_to(np.asarray(getattr(g, k), float), (2,)).tolist() for k in ("lam", "k", "beta")},
-           "velocity_cutoff_hz": float(result.cutoff_hz), "adjustments": list(result.adjustments),
-           "beta_limit": result.beta_limit.to_dict(), "provenance": provenance("full", "adam", 0, 2, "lab.toml")}
+    doc = {
+        "schema_version": 2,
+        "gains": {
+            k: np.broadcast_to(np.asarray(getattr(g, k), float), (2,)).tolist() for k in ("lam", "k", "beta")
+        },
+        "velocity_cutoff_hz": float(result.cutoff_hz),
+        "adjustments": list(result.adjustments),
+        "beta_limit": result.beta_limit.to_dict(),
+        "provenance": provenance("full", "adam", 0, 2, "lab.toml"),
+    }
     path.write_text(json.dumps(doc))
 
 
@@ -57,9 +65,14 @@ def test_tune_then_export_never_refuses(p, tmp_path_factory):
     robot = RobotParams.paper().replace(end_effector_mass=p["payload"])
     drive = DriveParams(rotor_inertia=1.0e-6 * p["rotor"])
     friction = FrictionParams(viscous=p["viscous"], coulomb=p["coulomb"])
-    problem = make_problem(ScenarioSpec(n_train=2, n_heldout=1, seed=p["seed"]), space="full",
-                           train_config=TRAIN, eval_config=EVAL, robot=robot,
-                           plant=PlantParams(drive=drive, friction=friction))
+    problem = make_problem(
+        ScenarioSpec(n_train=2, n_heldout=1, seed=p["seed"]),
+        space="full",
+        train_config=TRAIN,
+        eval_config=EVAL,
+        robot=robot,
+        plant=PlantParams(drive=drive, friction=friction),
+    )
     lo, hi = obj.theta_bounds(problem.space)
     theta0 = lo + np.asarray(p["u"]) * (hi - lo)
     result = tune(problem, TuneConfig(budget=2, progress=False), theta0=theta0)

@@ -231,7 +231,8 @@ def test_penalty_gradient_is_the_implicit_derivative_of_the_limit(pen_loop):
             args_d = (dn, kb, 60.0) if which == 0 else (lam, dn, 60.0)
             fd[idx] = (penalty_np(*args_u) - penalty_np(*args_d)) / (2 * h) / base[idx]
         np.testing.assert_allclose(np.asarray(grads[which]), fd, rtol=1e-3, atol=1e-9 * np.abs(fd).max())
-    fd_fc = (penalty_np(lam, kb, 60.0 * math.exp(h)) - penalty_np(lam, kb, 60.0 * math.exp(-h))) / (2 * h) / 60.0
+    fd_fc = (penalty_np(lam, kb, 60.0 * math.exp(h)) - penalty_np(lam, kb,
+        60.0 * math.exp(-h))) / (2 * h) / 60.0
     assert float(grads[2]) == pytest.approx(fd_fc, rel=1e-3)
     active = 1.0 / env.scale_at(pen_loop, lam, kb, 60.0) > 0.9
     assert 0 < active.sum() < 4 and np.all(np.asarray(grads[1])[~active] == 0.0)
@@ -487,7 +488,8 @@ def test_cli_tune_writes_outputs(tmp_path: Path, problem, monkeypatch):
     assert doc["schema_version"] == SCHEMA_VERSION == 2
     jsonschema.validate(doc, tuned_schema())
     tuned = load_tuned(out / "tuned.json")
-    assert tuned.velocity_cutoff_hz == doc["velocity_cutoff_hz"] and list(tuned.adjustments) == doc["adjustments"]
+    assert tuned.velocity_cutoff_hz == doc["velocity_cutoff_hz"]
+    assert list(tuned.adjustments) == doc["adjustments"]
     assert doc["provenance"]["seed"] == 1 and doc["provenance"]["space"] == "full"
     b = doc["beta_limit"]
     assert np.all(np.asarray(doc["gains"]["beta"]) <= np.asarray(b["beta_bound_s_per_m"]))

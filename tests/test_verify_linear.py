@@ -92,7 +92,8 @@ def test_python_control_poles_match_the_state_matrix():
         closed, _ = linear.discrete_loop(lm, 20.0, T, d, velocity_cutoff_hz=fc)
         poles = np.sort_complex(np.asarray(control.poles(closed)))
         est = None if fc is None else (linear.filter_coefficient(fc, T), T)
-        mine = np.sort_complex(np.linalg.eigvals(linear.closed_loop_matrix(ad, bd, lm.g0 + 20.0 * lm.g1, d, est)))
+        mine = np.sort_complex(np.linalg.eigvals(linear.closed_loop_matrix(ad, bd, lm.g0 + 20.0 * lm.g1, d,
+            est)))
         np.testing.assert_allclose(poles, mine, atol=1e-9)
 
 

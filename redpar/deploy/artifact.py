@@ -10,7 +10,8 @@ Layout (``schema_version`` 3; :data:`ARTIFACT_SCHEMA` is the JSON Schema, valida
   built), ``sample_period_s``, ``calibration`` {``encoder`` {``gear_ratio``, ``encoder_cpr``, ``home_offset``
   (3,) rad, ``encoder_sign`` (3,), ``counter_bits``}, ``amplifier`` {``torque_per_volt`` (3,) N·m/V,
   ``dac_range_v``, ``dac_bits``}, ``motor`` {``rotor_inertia``}}, ``limits``
-  (:class:`~redpar.deploy.safety.SafetyLimits`), ``region`` (:class:`~redpar.deploy.region.Region`: {``shape``,
+  (:class:`~redpar.deploy.safety.SafetyLimits`), ``region`` (:class:`~redpar.deploy.region.Region`:
+  {``shape``,
   ``description``, ``params``, ``margins``, ``source``}).
 - ``controller`` (:class:`~redpar.spec.ControllerSpec`): ``law`` (``"smc_tanh_eq26"``), ``model`` (the robot
   the law evaluates: the rig's robot with N²J_m at the joints), ``gains`` {``lam``, ``k``, ``beta``: per-axis
@@ -92,78 +93,164 @@ def _vec(n: int, item: Mapping[str, Any] = _NUM) -> dict[str, Any]:
 
 
 def _obj(props: Mapping[str, Any], required: list[str] | None = None, extra: bool = False) -> dict[str, Any]:
-    return {"type": "object", "properties": dict(props),
-            "required": list(props) if required is None else required, "additionalProperties": extra}
+    return {
+        "type": "object",
+        "properties": dict(props),
+        "required": list(props) if required is None else required,
+        "additionalProperties": extra,
+    }
 
 
-_ROBOT = _obj({
-    "base_positions": {"type": "array", "items": _vec(2), "minItems": 3, "maxItems": 3},
-    "proximal_length": _POS, "distal_length": _POS, "proximal_mass": _vec(3, _POS), "proximal_com": _vec(3),
-    "proximal_inertia": _vec(3, _POS), "distal_mass": _vec(3, _POS), "distal_com": _vec(3),
-    "distal_inertia": _vec(3, _POS), "actuator_inertia": _vec(3), "end_effector_mass": _NUM,
-    "gravity": _vec(2), "working_mode": _vec(3, {"enum": [-1.0, 1.0]}),
-})
+_ROBOT = _obj(
+    {
+        "base_positions": {"type": "array", "items": _vec(2), "minItems": 3, "maxItems": 3},
+        "proximal_length": _POS,
+        "distal_length": _POS,
+        "proximal_mass": _vec(3, _POS),
+        "proximal_com": _vec(3),
+        "proximal_inertia": _vec(3, _POS),
+        "distal_mass": _vec(3, _POS),
+        "distal_com": _vec(3),
+        "distal_inertia": _vec(3, _POS),
+        "actuator_inertia": _vec(3),
+        "end_effector_mass": _NUM,
+        "gravity": _vec(2),
+        "working_mode": _vec(3, {"enum": [-1.0, 1.0]}),
+    }
+)
 _GRID = {  # the log-multipliers of one gain on one axis: n_x rows of n_y numbers (n >= 4)
-    "type": "array", "minItems": DEGREE + 1, "items": {"type": "array", "minItems": DEGREE + 1, "items": _NUM}}
-_SCHEDULE = _obj({
-    "basis": {"const": BASIS}, "domain_m": _obj({"lo": _vec(2), "hi": _vec(2)}),
-    "base": _obj({f: _vec(2, _POS) for f in FIELDS}), "log_scale": _obj({f: _vec(2, _GRID) for f in FIELDS}),
-})
+    "type": "array",
+    "minItems": DEGREE + 1,
+    "items": {"type": "array", "minItems": DEGREE + 1, "items": _NUM},
+}
+_SCHEDULE = _obj(
+    {
+        "basis": {"const": BASIS},
+        "domain_m": _obj({"lo": _vec(2), "hi": _vec(2)}),
+        "base": _obj({f: _vec(2, _POS) for f in FIELDS}),
+        "log_scale": _obj({f: _vec(2, _GRID) for f in FIELDS}),
+    }
+)
 _GAINS = _obj({"lam": _vec(2, _POS), "k": _vec(2, _POS), "beta": _vec(2, _POS)})
-_CALIBRATION = _obj({
-    "encoder": _obj({"gear_ratio": _POS, "encoder_cpr": _POS, "home_offset": _vec(3),
-                     "encoder_sign": _vec(3, {"enum": [-1.0, 1.0]}),
-                     "counter_bits": {"type": "integer", "minimum": 8, "maximum": 64}}),
-    "amplifier": _obj({"torque_per_volt": _vec(3, _POS), "dac_range_v": _POS,
-                       "dac_bits": {"type": "integer", "minimum": 8, "maximum": 24}}),
-    "motor": _obj({"rotor_inertia": {"type": "number", "minimum": 0}}),
-})
+_CALIBRATION = _obj(
+    {
+        "encoder": _obj(
+            {
+                "gear_ratio": _POS,
+                "encoder_cpr": _POS,
+                "home_offset": _vec(3),
+                "encoder_sign": _vec(3, {"enum": [-1.0, 1.0]}),
+                "counter_bits": {"type": "integer", "minimum": 8, "maximum": 64},
+            }
+        ),
+        "amplifier": _obj(
+            {
+                "torque_per_volt": _vec(3, _POS),
+                "dac_range_v": _POS,
+                "dac_bits": {"type": "integer", "minimum": 8, "maximum": 24},
+            }
+        ),
+        "motor": _obj({"rotor_inertia": {"type": "number", "minimum": 0}}),
+    }
+)
 _ESTIMATOR = _obj({"velocity": {"const": ESTIMATOR}, "cutoff_hz": _POS})
-_LIMITS = _obj({
-    "torque_nm": _vec(3, _POS), "task_speed_m_s": _POS, "closure_residual_m": _POS,
-    "min_sin_alpha": {"type": "number", "minimum": 0, "exclusiveMaximum": 1}, "stale_after_s": _POS,
-    "max_stale_reads": {"type": "integer", "minimum": 1}, "watchdog_s": _POS,
-})
-_REGION = _obj({
-    "shape": {"enum": ["disc", "box", "polygon", "cells"]}, "description": {"type": "string"},
-    "params": {"type": "object"}, "margins": {"type": "object", "additionalProperties": _NUM},
-    "source": {"type": "string"},
-})
+_LIMITS = _obj(
+    {
+        "torque_nm": _vec(3, _POS),
+        "task_speed_m_s": _POS,
+        "closure_residual_m": _POS,
+        "min_sin_alpha": {"type": "number", "minimum": 0, "exclusiveMaximum": 1},
+        "stale_after_s": _POS,
+        "max_stale_reads": {"type": "integer", "minimum": 1},
+        "watchdog_s": _POS,
+    }
+)
+_REGION = _obj(
+    {
+        "shape": {"enum": ["disc", "box", "polygon", "cells"]},
+        "description": {"type": "string"},
+        "params": {"type": "object"},
+        "margins": {"type": "object", "additionalProperties": _NUM},
+        "source": {"type": "string"},
+    }
+)
 _HEADER = {
-    "schema_version": {"type": "integer"}, "artifact": {"const": "redpar.controller"},
-    "redpar_version": {"type": "string"}, "created_utc": {"type": "string"},
+    "schema_version": {"type": "integer"},
+    "artifact": {"const": "redpar.controller"},
+    "redpar_version": {"type": "string"},
+    "created_utc": {"type": "string"},
     "allowed_unsafe": {"type": "array", "items": {"enum": list(env.UNSAFE_FIELDS)}, "uniqueItems": True},
-    "content_hash": _obj({"algorithm": {"const": "sha256"},
-                          "value": {"type": "string", "pattern": "^[0-9a-f]{64}$"}}),
+    "content_hash": _obj(
+        {"algorithm": {"const": "sha256"}, "value": {"type": "string", "pattern": "^[0-9a-f]{64}$"}}
+    ),
 }
 _HEADER_REQUIRED = ["schema_version", "artifact", "redpar_version", "created_utc", "content_hash"]
 
 
 def _document_schema(props: Mapping[str, Any], required: list[str], title: str) -> dict[str, Any]:
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title,
-            **_obj({**_HEADER, **props}, required=[*_HEADER_REQUIRED, *required])}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        **_obj({**_HEADER, **props}, required=[*_HEADER_REQUIRED, *required]),
+    }
 
 
 #: The JSON Schema (draft 2020-12) of a version-3 artifact file (:data:`SCHEMA_VERSION`).
-ARTIFACT_SCHEMA: dict[str, Any] = _document_schema({
-    "rig": _obj({"robot": _ROBOT, "sample_period_s": _POS, "calibration": _CALIBRATION, "limits": _LIMITS,
-                 "region": _REGION}),
-    "controller": _obj({"law": {"const": LAW}, "model": _ROBOT, "gains": _GAINS, "gains_source": {"type": "string"},
-                        "target_m": _vec(2), "estimator": _ESTIMATOR, "schedule": _SCHEDULE,
-                        "task": {"type": "object"}},
-                       required=["law", "model", "gains", "gains_source", "target_m", "estimator"]),
-}, ["rig", "controller"], "redpar controller artifact")
+ARTIFACT_SCHEMA: dict[str, Any] = _document_schema(
+    {
+        "rig": _obj(
+            {
+                "robot": _ROBOT,
+                "sample_period_s": _POS,
+                "calibration": _CALIBRATION,
+                "limits": _LIMITS,
+                "region": _REGION,
+            }
+        ),
+        "controller": _obj(
+            {
+                "law": {"const": LAW},
+                "model": _ROBOT,
+                "gains": _GAINS,
+                "gains_source": {"type": "string"},
+                "target_m": _vec(2),
+                "estimator": _ESTIMATOR,
+                "schedule": _SCHEDULE,
+                "task": {"type": "object"},
+            },
+            required=["law", "model", "gains", "gains_source", "target_m", "estimator"],
+        ),
+    },
+    ["rig", "controller"],
+    "redpar controller artifact",
+)
 #: The JSON Schema of the flat layout of versions 1 and 2 (read only).
-LEGACY_SCHEMA: dict[str, Any] = _document_schema({
-    "controller": _obj({"law": {"const": LAW}, "gains": _GAINS, "gains_source": {"type": "string"},
-                        "target_m": _vec(2), "schedule": _SCHEDULE},
-                       required=["law", "gains", "gains_source", "target_m"]),
-    "robot": _ROBOT, "sample_period_s": _POS, "calibration": _CALIBRATION, "estimator": _ESTIMATOR,
-    "limits": _LIMITS, "region": _REGION,
-}, ["controller", "robot", "sample_period_s", "calibration", "estimator", "limits", "region"],
-    "redpar controller artifact (versions 1 and 2)")
-_VALIDATORS = {3: jsonschema.Draft202012Validator(ARTIFACT_SCHEMA),
-               1: jsonschema.Draft202012Validator(LEGACY_SCHEMA)}
+LEGACY_SCHEMA: dict[str, Any] = _document_schema(
+    {
+        "controller": _obj(
+            {
+                "law": {"const": LAW},
+                "gains": _GAINS,
+                "gains_source": {"type": "string"},
+                "target_m": _vec(2),
+                "schedule": _SCHEDULE,
+            },
+            required=["law", "gains", "gains_source", "target_m"],
+        ),
+        "robot": _ROBOT,
+        "sample_period_s": _POS,
+        "calibration": _CALIBRATION,
+        "estimator": _ESTIMATOR,
+        "limits": _LIMITS,
+        "region": _REGION,
+    },
+    ["controller", "robot", "sample_period_s", "calibration", "estimator", "limits", "region"],
+    "redpar controller artifact (versions 1 and 2)",
+)
+_VALIDATORS = {
+    3: jsonschema.Draft202012Validator(ARTIFACT_SCHEMA),
+    1: jsonschema.Draft202012Validator(LEGACY_SCHEMA),
+}
 
 
 def canonical_json(obj: Any) -> str:
@@ -218,8 +305,9 @@ class ControllerArtifact:
     gains = property(lambda self: self.controller.gains, doc="The gains at the target.")
     target = property(lambda self: self.controller.target, doc="The set point [m].")
     schedule = property(lambda self: self.controller.schedule, doc="The gain schedule, or None.")
-    velocity_cutoff_hz = property(lambda self: self.controller.velocity_cutoff_hz,
-                                  doc="The velocity estimator's bandwidth [Hz].")
+    velocity_cutoff_hz = property(
+        lambda self: self.controller.velocity_cutoff_hz, doc="The velocity estimator's bandwidth [Hz]."
+    )
     gains_source = property(lambda self: self.controller.gains_source, doc="Where the gains came from.")
 
     @property
@@ -246,14 +334,27 @@ def gains_from_file(path: str | Path) -> SMCGains:
 
 
 def default_region(robot: RobotParams, eps_sin: float = 0.3, eps_u: float = 0.3) -> Region:
-    """The region an export uses by default (:func:`redpar.envelope.default_region`: the certified cells at
-    margins (ε₁, ε₂))."""
+    """The region an export uses by default: :func:`redpar.envelope.default_region` (the certified cells at
+    margins (ε₁, ε₂)) when the verification package is available, else the conservative workspace disc of
+    :func:`~redpar.deploy.region.conservative_disc` at the same margins."""
+    try:
+        import redpar.verify.singularity  # noqa: F401
+    except ImportError:
+        from .region import conservative_disc
+
+        return conservative_disc(robot, eps_sin, eps_u)
     return env.default_region(robot, eps_sin, eps_u)
 
 
-def build_rig(robot: RobotParams | None = None, drive: DriveParams | None = None, region: Region | None = None,
-              limits: SafetyLimits | None = None, counter_bits: int = COUNTER_BITS, allow_unsafe: Any = (),
-              source: str = "rig") -> tuple[Rig, tuple[str, ...]]:
+def build_rig(
+    robot: RobotParams | None = None,
+    drive: DriveParams | None = None,
+    region: Region | None = None,
+    limits: SafetyLimits | None = None,
+    counter_bits: int = COUNTER_BITS,
+    allow_unsafe: Any = (),
+    source: str = "rig",
+) -> tuple[Rig, tuple[str, ...]]:
     """A :class:`~redpar.spec.Rig` (the paper's robot and default drives, the default region and limits of
     :func:`~redpar.spec.default_limits`), checked against the rows of the envelope that concern it alone
     (:func:`redpar.envelope.rig_violations`); returns (the rig, the warnings of the allowed fields).  Raises
@@ -285,7 +386,8 @@ def build_artifact(
 
     ``schedule`` (optional): a gain schedule — its document or a
     :class:`~redpar.deploy.schedule_np.ScheduleTable` — carried as ``controller.schedule``; ``gains`` are then
-    the schedule's at ``target`` (a ``gains`` argument must be ``None``).  ``model`` defaults to the rig's robot
+    the schedule's at ``target`` (a ``gains`` argument must be ``None``).  ``model`` defaults to the rig's
+    robot
     with the drives' reflected rotor inertia (:func:`redpar.spec.controller_model`); ``velocity_cutoff_hz`` to
     :data:`redpar.sim.DEFAULT_VELOCITY_CUTOFF_HZ`.  ``region`` and ``limits`` default as in :func:`build_rig`.
     The artifact must lie in the safe envelope except for the fields named in ``allow_unsafe``
@@ -302,8 +404,11 @@ def build_artifact(
     table = None
     if schedule is not None:
         try:
-            table = schedule if isinstance(schedule, ScheduleTable) else schedule_from_dict(schedule,
-                                                                                            "controller.schedule")
+            table = (
+                schedule
+                if isinstance(schedule, ScheduleTable)
+                else schedule_from_dict(schedule, "controller.schedule")
+            )
         except InvalidInputError as exc:
             raise ArtifactError(f"export: malformed artifact: {exc}") from exc
     try:
@@ -362,16 +467,25 @@ class RigRun:
         return float(self.rig.drive.sample_period)
 
 
-def rig_run(rig: Rig, target: tuple[float, float], velocity_cutoff_hz: float | None = None,
-            warnings: tuple[str, ...] = ()) -> RigRun:
-    """The :class:`RigRun` of ``rig`` (checked by :func:`build_rig`) at ``target``, which must lie in the rig's
-    region (ArtifactError otherwise), with the estimator at ``velocity_cutoff_hz`` (default the simulator's)."""
+def rig_run(
+    rig: Rig,
+    target: tuple[float, float],
+    velocity_cutoff_hz: float | None = None,
+    warnings: tuple[str, ...] = (),
+) -> RigRun:
+    """The :class:`RigRun` of ``rig`` (checked by :func:`build_rig`) at ``target``, which must lie in the
+    rig's
+    region (ArtifactError otherwise), with the estimator at ``velocity_cutoff_hz`` (default the
+    simulator's)."""
     tgt = (float(target[0]), float(target[1]))
     if not rig.region.contains(*tgt):
         raise ArtifactError(f"rig: target: {list(tgt)} m lies outside the rig's region ({rig.region.shape})")
     cutoff = DEFAULT_VELOCITY_CUTOFF_HZ if velocity_cutoff_hz is None else float(velocity_cutoff_hz)
-    doc: dict[str, Any] = {"rig": rig.to_dict(), "target_m": list(tgt),
-                           "estimator": {"velocity": ESTIMATOR, "cutoff_hz": cutoff}}
+    doc: dict[str, Any] = {
+        "rig": rig.to_dict(),
+        "target_m": list(tgt),
+        "estimator": {"velocity": ESTIMATOR, "cutoff_hz": cutoff},
+    }
     doc["content_hash"] = {"algorithm": "sha256", "value": content_hash(doc)}
     return RigRun(rig=rig, target=tgt, velocity_cutoff_hz=cutoff, doc=doc, envelope_warnings=warnings)
 
@@ -380,8 +494,10 @@ def _version(doc: Mapping[str, Any], source: str) -> int:
     ver = doc.get("schema_version")
     if isinstance(ver, bool) or ver not in READABLE_VERSIONS:
         raise ArtifactError(
-            f"{source}: incompatible schema_version {ver!r}; this redpar ({__version__}) reads schema_version "
-            f"{', '.join(map(str, READABLE_VERSIONS))} only — re-export the controller")
+            f"{source}: incompatible schema_version {ver!r}; this redpar ({__version__}) reads "
+            f"schema_version "
+            f"{', '.join(map(str, READABLE_VERSIONS))} only — re-export the controller"
+        )
     return int(ver)  # type: ignore[arg-type]
 
 
@@ -391,13 +507,16 @@ def _validate(doc: Mapping[str, Any], ver: int, source: str) -> None:
         where = "/".join(str(p) for p in err.absolute_path) or "(top level)"
         raise ArtifactError(f"{source}: malformed artifact at {where}: {err.message}")
     if ver == 1 and "schedule" in doc["controller"]:
-        raise ArtifactError(f"{source}: malformed artifact at controller/schedule: a gain schedule needs "
-                            "schema_version 2 or later, the file says 1")
+        raise ArtifactError(
+            f"{source}: malformed artifact at controller/schedule: a gain schedule needs "
+            "schema_version 2 or later, the file says 1"
+        )
 
 
 def _sections(doc: Mapping[str, Any]) -> tuple[Mapping[str, Any], Mapping[str, Any]]:
     """The (``rig``, ``controller``) sections of a schema-valid document of any readable version: versions 1
-    and 2 are rearranged into the version-3 layout (their controller believed the bare robot: its ``model``)."""
+    and 2 are rearranged into the version-3 layout (their controller believed the bare robot: its
+    ``model``)."""
     if int(doc["schema_version"]) == 3:
         return doc["rig"], doc["controller"]
     rig = {k: doc[k] for k in ("robot", "sample_period_s", "calibration", "limits", "region")}
@@ -412,11 +531,16 @@ def _records(doc: Mapping[str, Any], source: str) -> tuple[Rig, ControllerSpec]:
     except ArtifactError as exc:
         raise ArtifactError(f"{source}: {exc}") from exc
     rig = Rig.from_dict(rig_doc, f"{source}: rig")
-    bad = [f for f in ("base_positions", "proximal_length", "distal_length", "working_mode")
-           if not np.allclose(getattr(spec.model, f), getattr(rig.robot, f), rtol=1e-12, atol=1e-12)]
+    bad = [
+        f
+        for f in ("base_positions", "proximal_length", "distal_length", "working_mode")
+        if not np.allclose(getattr(spec.model, f), getattr(rig.robot, f), rtol=1e-12, atol=1e-12)
+    ]
     if bad:
-        raise ArtifactError(f"{source}: invalid parameters: controller.model differs from rig.robot in "
-                            f"{', '.join(bad)} (the law must see the rig's geometry)")
+        raise ArtifactError(
+            f"{source}: invalid parameters: controller.model differs from rig.robot in "
+            f"{', '.join(bad)} (the law must see the rig's geometry)"
+        )
     return rig, spec
 
 
@@ -441,12 +565,19 @@ def artifact_from_doc(
     want = content_hash(doc)
     if doc["content_hash"]["value"] != want:
         raise ArtifactError(
-            f"{source}: content hash mismatch (file says {doc['content_hash']['value'][:12]}…, content hashes "
-            f"to {want[:12]}…): the artifact was modified after export")
+            f"{source}: content hash mismatch (file says {doc['content_hash']['value'][:12]}…, "
+            f"content hashes to {want[:12]}…): the artifact was modified after export"
+        )
     result = env.check(rig, spec)
     warns = env.refuse(result.violations, allowed, source)
-    art = ControllerArtifact(rig=rig, controller=spec, doc=dict(doc), allowed_unsafe=allowed,
-                             envelope_warnings=warns, beta_limit=result.beta)
+    art = ControllerArtifact(
+        rig=rig,
+        controller=spec,
+        doc=dict(doc),
+        allowed_unsafe=allowed,
+        envelope_warnings=warns,
+        beta_limit=result.beta,
+    )
     if hardware is not None:
         check_hardware(art, hardware, source)
     return art
@@ -463,18 +594,32 @@ def _mismatch(name: str, a: Any, b: Any, tol: float = 1e-9) -> str | None:
 def check_hardware(art: ControllerArtifact, hw: HardwareProfile, source: str = "artifact") -> None:
     """Refuse an artifact whose geometry, working mode or drive calibration differs from the hardware's."""
     r, d = art.robot, art.drive
-    checks = [_mismatch(f"robot.{n}", getattr(r, n), getattr(hw.robot, n))
-              for n in ("base_positions", "proximal_length", "distal_length", "working_mode")]
-    for name in ("gear_ratio", "encoder_cpr", "home_offset", "encoder_sign", "torque_per_volt", "dac_range_v",
-                 "dac_bits", "sample_period"):
+    checks = [
+        _mismatch(f"robot.{n}", getattr(r, n), getattr(hw.robot, n))
+        for n in ("base_positions", "proximal_length", "distal_length", "working_mode")
+    ]
+    for name in (
+        "gear_ratio",
+        "encoder_cpr",
+        "home_offset",
+        "encoder_sign",
+        "torque_per_volt",
+        "dac_range_v",
+        "dac_bits",
+        "sample_period",
+    ):
         checks.append(_mismatch(f"drive.{name}", getattr(d, name), getattr(hw.drive, name)))
     bad = [c for c in checks if c is not None]
     if bad:
         raise ArtifactError(f"{source}: does not match the hardware profile: " + "; ".join(bad))
-    over = [i for i in range(3) if art.limits.torque_nm[i] > float(np.asarray(hw.drive.torque_limit)[i]) + 1e-12]
+    over = [
+        i for i in range(3) if art.limits.torque_nm[i] > float(np.asarray(hw.drive.torque_limit)[i]) + 1e-12
+    ]
     if over:
-        raise ArtifactError(f"{source}: limits.torque_nm {list(art.limits.torque_nm)} exceed the hardware's "
-                            f"torque limits {np.asarray(hw.drive.torque_limit).tolist()}")
+        raise ArtifactError(
+            f"{source}: limits.torque_nm {list(art.limits.torque_nm)} exceed the hardware's "
+            f"torque limits {np.asarray(hw.drive.torque_limit).tolist()}"
+        )
 
 
 def save_artifact(art: ControllerArtifact, path: str | Path) -> Path:
@@ -495,7 +640,8 @@ def _reject_constant(name: str) -> Any:
 def load_artifact(
     path: str | Path, hardware: HardwareProfile | None = None, allow_unsafe: Any = ()
 ) -> ControllerArtifact:
-    """Read and validate an artifact file (module docstring); ``allow_unsafe`` as in :func:`artifact_from_doc`.
+    """Read and validate an artifact file (module docstring); ``allow_unsafe`` as in
+    :func:`artifact_from_doc`.
     Raises InvalidInputError (exit 3) for a missing or unreadable file or an unknown ``allow_unsafe`` name,
     ArtifactError (exit 4) for anything wrong with its content."""
     allowed = env.check_allow_unsafe(allow_unsafe)

@@ -42,7 +42,8 @@ def _parse_channels(text: str, name: str) -> tuple[int, int, int]:
 
 
 def _gains_file(path: Path) -> TunedGains:
-    """``--gains FILE``: the tuning output, constant gains or a gain schedule (:func:`redpar.tuned.load_tuned`,
+    """``--gains FILE``: the tuning output, constant gains or a gain schedule
+    (:func:`redpar.tuned.load_tuned`,
     the one reader), an input file like ``--params`` (errors are exit 3, naming the option)."""
     from ..tuned import load_tuned
 
@@ -76,11 +77,20 @@ def _beta_line(art: object) -> str:
 
 
 def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, DriveParams]:
+    """The robot and drives of ``--params`` (the paper's and the defaults without it), refused (exit 3, naming
+    the field) outside the envelope's physical ranges before anything is computed with them."""
+    from ..envelope import physical_violations
+
     sec = load_sections(params)
     robot = sec.get("robot", RobotParams.paper())
     if mode is not None:
         robot = robot.replace(working_mode=parse_mode(mode))
-    return robot, sec.get("drive", DriveParams())
+    drive = sec.get("drive", DriveParams())
+    bad = physical_violations(robot, drive)
+    if bad:
+        raise InvalidInputError(f"--params {params}: not a physically sensible rig: "
+                                + "; ".join(v.message for v in bad))
+    return robot, drive
 
 
 #: ``--allow-unsafe FIELD`` (repeatable): downgrade that field's safe-envelope refusal to a warning.
@@ -119,8 +129,8 @@ def _warn_unsafe(art: object) -> None:
     help="Artifact file to write.",
 )
 @click.option("--target", default=None,
-              help="Set point x,y [m] (default 0.3,0.1, the paper's SMC target, when the region holds it, else "
-                   "the region's grid node nearest the base centroid).")
+              help="Set point x,y [m] (default 0.3,0.1, the paper's SMC target, when the region holds "
+                   "it, else the region's grid node nearest the base centroid).")
 @click.option(
     "--velocity-cutoff-hz",
     type=float,

@@ -48,7 +48,8 @@ DEFAULT_KP = 400.0
 DEFAULT_KV = 20.0
 
 
-def reference_table(art: ControllerArtifact | RigRun, exc: Excitation, friction: FrictionParams) -> list[tuple]:
+def reference_table(art: ControllerArtifact | RigRun, exc: Excitation,
+    friction: FrictionParams) -> list[tuple]:
     """Per tick k = 0..N (N = duration / period): (x_d, y_d, ẋ_d, ẏ_d, τ_ff1..3, G (3×2) row-major).
 
     The prior model: ``art.robot`` with the reflected rotor inertia of ``art.drive`` and ``friction``.
@@ -84,7 +85,8 @@ class TrackingController(TickController):
         kp, kv: task-space PD gains [N/m], [N·s/m].
     """
 
-    def __init__(self, art: ControllerArtifact | RigRun, exc: Excitation, friction: FrictionParams | None = None,
+    def __init__(self, art: ControllerArtifact | RigRun, exc: Excitation,
+        friction: FrictionParams | None = None,
                  kp: float = DEFAULT_KP, kv: float = DEFAULT_KV) -> None:
         if not (kp > 0 and kv >= 0 and math.isfinite(kp) and math.isfinite(kv)):
             raise InvalidInputError(f"tracking gains must be kp > 0, kv >= 0, got {kp}, {kv}")

@@ -99,10 +99,10 @@ import numpy as np
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
+from .. import envelope as env
 from .. import sim
 from .._types import Array
 from ..errors import InvalidInputError
-from .. import envelope as env
 from ..params import DriveParams, PlantParams, RobotParams, SMCGains
 from ..schedule_format import FIELDS
 
@@ -388,7 +388,8 @@ def batched_gains(lam: Any, k: Any, beta: Any) -> SMCGains:
 
 def lambda_limit(cutoff_hz: Array, sample_period: float = 1e-3) -> Array:
     """Λ_max [1/s] = min(LAM_CUTOFF_FRACTION·2π·f_c, LAM_T_MAX/T): the envelope's bound on Λ
-    (:func:`redpar.envelope.lambda_max`, traceable) for the velocity filter's bandwidth f_c [Hz] (any shape)."""
+    (:func:`redpar.envelope.lambda_max`, traceable) for the velocity filter's bandwidth f_c [Hz] (any
+    shape)."""
     fc = jnp.asarray(cutoff_hz, jnp.float64)
     return jnp.minimum(env.LAM_CUTOFF_FRACTION * 2.0 * math.pi * fc, env.LAM_T_MAX / sample_period)
 
@@ -473,7 +474,8 @@ def controller_model(robot: RobotParams | None = None, drive: DriveParams | None
     N²J_m (:func:`redpar.spec.controller_model`, the artifact's and the β limit's model alike)."""
     from ..spec import controller_model as model_of
 
-    return model_of(RobotParams.paper() if robot is None else robot, DriveParams() if drive is None else drive)
+    return model_of(RobotParams.paper() if robot is None else robot,
+        DriveParams() if drive is None else drive)
 
 
 _REGION_CACHE: dict[tuple[Any, ...], Any] = {}
@@ -606,7 +608,8 @@ def _scale_callback(margin: float, with_jacobian: bool) -> Any:
     the points where the penalty is active (1/s* > 1 − margin; zero elsewhere: the penalty's gradient is
     zero there)."""
 
-    def fn(lam: Any, kb: Any, fc: Any, points: Any, ad: Any, bd: Any, mass: Any, dgrav: Any, period: Any) -> Any:
+    def fn(lam: Any, kb: Any, fc: Any, points: Any, ad: Any, bd: Any, mass: Any, dgrav: Any,
+        period: Any) -> Any:
         loop = env.LoopAtPoints(np.asarray(points), np.asarray(ad), np.asarray(bd), np.asarray(mass),
                                 np.asarray(dgrav), float(period))
         lam, kb, fc = np.asarray(lam, np.float64), np.asarray(kb, np.float64), float(fc)

@@ -36,11 +36,11 @@ import numpy as np
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
+from .. import envelope as env
 from .._pytree import is_concrete, pytree_dataclass
 from .._types import Array
 from ..errors import InvalidInputError
 from ..params import RobotParams, SMCGains
-from .. import envelope as env
 from ..schedule_format import BASIS, DEGREE, DOMAIN_TOL_M, FIELDS, schedule_document
 from . import objective as obj
 

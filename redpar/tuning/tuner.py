@@ -899,7 +899,8 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         gains, fc = SMCGains(lam=np.asarray(g.lam), k=np.asarray(g.k), beta=np.asarray(g.beta)), float(fc_)
         table = None
     rig = tuned_rig(problem, None if table is None else (table.lo, table.hi))
-    spec = ControllerSpec.build(rig, gains, env.default_target(rig.robot, rig.region), float(fc), "tune", table,
+    spec = ControllerSpec.build(rig, gains, env.default_target(rig.robot, rig.region), float(fc), "tune",
+        table,
                                 problem.model)
     spec, adjustments = env.project(rig, spec)  # the tuner ends inside the envelope
     fc = spec.velocity_cutoff_hz

@@ -267,7 +267,8 @@ def _discretise(a: np.ndarray, b: np.ndarray, t: float) -> tuple[np.ndarray, np.
     n, m = a.shape[-1], b.shape[-1]
     if n == 4 and not np.any(a[..., 2:, :]) and not np.any(b[..., :2, :]) and np.array_equal(
             a[..., :2, :], np.broadcast_to(np.hstack([np.zeros((2, 2)), np.eye(2)]), a[..., :2, :].shape)):
-        ad = np.broadcast_to(np.block([[np.eye(2), t * np.eye(2)], [np.zeros((2, 2)), np.eye(2)]]), a.shape).copy()
+        ad = np.broadcast_to(np.block([[np.eye(2), t * np.eye(2)], [np.zeros((2, 2)), np.eye(2)]]),
+            a.shape).copy()
         minv = b[..., 2:, :]
         return ad, np.concatenate([0.5 * t * t * minv, t * minv], axis=-2)
     blk = np.zeros(a.shape[:-2] + (n + m, n + m))

@@ -117,7 +117,8 @@ def _regions(p: RobotParams, s: VerifySettings) -> dict[str, Any]:
     xs = np.arange(lo[0], hi[0] + 1e-12, s.map_grid_m)
     ys = np.arange(lo[1], hi[1] + 1e-12, s.map_grid_m)
     maps = {m: singularity.margins_grid(p.replace(working_mode=m), xs, ys) for m in singularity.WORKING_MODES}
-    targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0]) for k, v in PAPER_TARGETS.items()}
+    targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0]) for k,
+        v in PAPER_TARGETS.items()}
     return {"rows": rows, "regions": regions, "region": region, "maps": maps, "targets_in": targets_in}
 
 
@@ -126,7 +127,8 @@ def _property_checks(p: RobotParams, smc: SMCGains, friction: FrictionParams, s:
     """The identities on states drawn in the certified region (M̂ ≻ 0, skew symmetry, Lyapunov (26) and the
     erratum of (28), energy balance) and the switching gain against the friction bound."""
     n = s.n_states
-    q, qd, q_des = sample_region(region, n, rng), _disc(n, s.max_speed_mps, rng), sample_region(region, n, rng)
+    q, qd, q_des = sample_region(region, n, rng), _disc(n, s.max_speed_mps, rng), sample_region(region, n,
+        rng)
     checks = [properties.check_mass_matrix(p, q, s.eps_u)]
     mass_bound = properties.mass_matrix_lower_bound(p, float(region.sigma_u_lower.min()))
     checks.append(properties.check_skew_symmetry(p, q, qd, s.skew_rtol))
@@ -144,13 +146,15 @@ def _property_checks(p: RobotParams, smc: SMCGains, friction: FrictionParams, s:
     tq[:, 1] = rng.uniform(0, 1, (nt, 3)) * s.energy_torque_nm
     tq[:, 2] = rng.uniform(1.0, 40.0, (nt, 3))
     tq[:, 3] = rng.uniform(0.0, 2 * np.pi, (nt, 3))
-    checks.append(properties.check_energy_balance(p, q0, qd0, tq, eps=min(s.eps_sin, s.eps_u), rtol=s.energy_rtol,
+    checks.append(properties.check_energy_balance(p, q0, qd0, tq, eps=min(s.eps_sin, s.eps_u),
+        rtol=s.energy_rtol,
                                                   step=s.energy_step_s, duration=s.energy_duration_s))
     centres = 0.5 * (region.cells[:, :2] + region.cells[:, 2:])
     kw = {"max_speed": s.max_speed_mps, "layer_width": s.layer_width}
     k_needed = float(properties.friction_gain_bound(p, centres, friction, **kw).max())
     k_certified = properties.friction_gain_certified(p, region.sin_lower, friction, **kw)
-    k_at_target = float(properties.friction_gain_bound(p, np.array([PAPER_TARGETS["smc"]]), friction, **kw)[0])
+    k_at_target = float(properties.friction_gain_bound(p, np.array([PAPER_TARGETS["smc"]]), friction,
+        **kw)[0])
     checks.append(properties.check_friction_gain(p, smc, q, qd, q_des, friction, k_needed, **kw))
     friction_gain = {"k_needed_region_max_N": k_needed, "k_needed_at_smc_target_N": k_at_target,
                      "k_needed_region_certified_N": k_certified,
@@ -242,8 +246,10 @@ def _linear(p: RobotParams, plant: PlantParams, smc: SMCGains, pd: PDGains, s: V
         a_in = linear.analyse_loop(model, smc.replace(beta=beta * lim.scale * (1 - 1e-3)), at, **kw)
         a_out = linear.analyse_loop(model, smc.replace(beta=beta * lim.scale * (1 + 1e-3)), at, **kw)
         checks.append(properties.CheckResult(
-            "beta_max_bracket", bool(a_in.stable and not a_out.stable), abs(a_in.spectral_radius - 1.0), 2, 1e-3,
-            "python-control poles at the β limit's worst pose: stable at 0.999·β_max, unstable at 1.001·β_max "
+            "beta_max_bracket", bool(a_in.stable and not a_out.stable), abs(a_in.spectral_radius - 1.0), 2,
+                1e-3,
+            "python-control poles at the β limit's worst pose: stable at 0.999·β_max, unstable at "
+            "1.001·β_max "
             "(residual: 1 − ρ inside)"))
     a_smc = linear.analyse_loop(model, smc, PAPER_TARGETS["smc"], **kw)
     a_pd = linear.analyse_loop(model, pd, PAPER_TARGETS["pd"], **kw)
@@ -253,7 +259,8 @@ def _linear(p: RobotParams, plant: PlantParams, smc: SMCGains, pd: PDGains, s: V
     return {"checks": checks, "beta_points": bpts, "beta_map": bmap,
             "linear": {"smc_at_target": _loop_json(a_smc), "pd_at_target": _loop_json(a_pd),
                        "smc_beta": beta.tolist(), "delay_samples": 0, "velocity_cutoff_hz": fc},
-            "map": {"region_min": float(bmap.min()), "region_max": float(bmap.max()), "region_points": len(bpts)}}
+            "map": {"region_min": float(bmap.min()), "region_max": float(bmap.max()),
+                "region_points": len(bpts)}}
 
 
 def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None = None,
@@ -303,7 +310,8 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     checks = [*props["checks"], tf["check"], envl["check"], *lin["checks"]]
     result = _result(p, s, reg, props, tf, envl, lin, checks, timings)
     result["_figures"] = {"maps": reg["maps"], "regions": reg["regions"], "force_points": tf["fine_pts"],
-                          "force": tf["force_fine"], "beta_points": lin["beta_points"], "beta_map": lin["beta_map"],
+                          "force": tf["force_fine"], "beta_points": lin["beta_points"],
+                              "beta_map": lin["beta_map"],
                           "rows": reg["rows"]}
     result["timings_s"]["total"] = time.perf_counter() - t_start
     return result
@@ -386,22 +394,25 @@ def _markdown(r: dict[str, Any]) -> str:
     for name, v in tf["sets"].items():
         lines.append(f"| {name} | {v['min_N']:.3f} | {v['median_N']:.3f} | {v['max_N']:.3f} |")
     ls, lpd = r["linear"]["smc_at_target"], r["linear"]["pd_at_target"]
+    outside = ("yes" if not envl["violations"]
+               else "**NO**: " + "; ".join(envl["violations"]).replace("|", "\\|"))
     if b is not None:
         a = b["beta_limit_assumptions"]
-        limit = (f"- **β limit {b['beta_max_s_per_m'][0]:.2f}, {b['beta_max_s_per_m'][1]:.2f} s/m** (the one "
-                 f"every command reports: {a['loop']}, {a['hold']} hold at {a['sample_period_s'] * 1e3:g} ms, no "
-                 f"computation delay, the {a['velocity']} at {a['velocity_cutoff_hz']:g} Hz, {a['plant']}; "
-                 f"least over {b['points']} poses of the default export region at "
-                 f"{tuple(round(v, 4) for v in b['worst_point_m'])} m); the envelope's bound with the "
-                 f"{a['margin']:g} margin: {b['beta_bound_s_per_m'][0]:.2f}, {b['beta_bound_s_per_m'][1]:.2f} s/m")
+        bm_, bb_ = b["beta_max_s_per_m"], b["beta_bound_s_per_m"]
+        limit = (f"- **β limit {bm_[0]:.2f}, {bm_[1]:.2f} s/m** (the one every command reports: {a['loop']}, "
+                 f"{a['hold']} hold at {a['sample_period_s'] * 1e3:g} ms, no computation delay, the "
+                 f"{a['velocity']} at {a['velocity_cutoff_hz']:g} Hz, {a['plant']}; least over {b['points']} "
+                 f"poses of the default export region at {tuple(round(v, 4) for v in b['worst_point_m'])} "
+                 "m); "
+                 f"the envelope's bound with the {a['margin']:g} margin: {bb_[0]:.2f}, {bb_[1]:.2f} s/m")
     else:
         limit = "- β limit: undefined (no pose of the default region is certified)"
-    lines += ["", "## Linear analysis (1 kHz, zero-order hold, no computation delay, the filtered velocity)", "",
-              limit,
-              f"- over the certified region (ε = {cr['eps_sin']:g}) the limit for the configured gains ranges "
-              f"{bm['region_min']:.2f} … {bm['region_max']:.2f} s/m ({bm['region_points']} poses; beta_max.png)",
-              "- configured gains inside the safe envelope: "
-              + ("yes" if not envl["violations"] else "**NO**: " + "; ".join(envl["violations"]).replace("|", "\\|")),
+    lines += ["", "## Linear analysis (1 kHz, zero-order hold, no computation delay, the filtered velocity)",
+              "", limit,
+              f"- over the certified region (ε = {cr['eps_sin']:g}) the limit for the configured gains "
+              f"ranges {bm['region_min']:.2f} … {bm['region_max']:.2f} s/m ({bm['region_points']} poses; "
+              "beta_max.png)",
+              "- configured gains inside the safe envelope: " + outside,
               f"- SMC at the target with the configured β: spectral radius {ls['spectral_radius']:.5f} "
               f"(stable: {ls['stable']}), gain margins {np.round(ls['gain_margin'], 3).tolist()}, "
               f"phase margins {np.round(ls['phase_margin_deg'], 2).tolist()} deg",
