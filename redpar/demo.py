@@ -141,11 +141,28 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
     return first_failure, summary
 
 
+def _tuned(path: Path) -> dict[str, Any]:
+    """What the demo shows of a ``tuned.json``, read by its one reader (:func:`redpar.tuned.load_tuned`): the
+    constant gains (a schedule's at the centre of its domain) and the tuner's adjustments; empty when the
+    stage left no valid file."""
+    from .errors import RedparError
+    from .tuned import load_tuned
+
+    try:
+        t = load_tuned(path)
+    except RedparError:
+        return {}
+    g = t.smc_gains()
+    return {"gains": {k: [float(v) for v in getattr(g, k)] for k in ("lam", "k", "beta")},
+            "adjustments": list(t.adjustments)}
+
+
 def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
     ver = _read_json(out / "verify" / "report.json")
     rep = _read_json(out / "reproduce" / "reproduce.json")
-    tun = _read_json(out / "tune" / "tuned.json")
+    tun = _read_json(out / "tune" / "tuned.json")  # the tuning's reports (held-out results)
     sch = _read_json(out / "tune_scheduled" / "tuned.json")
+    tuned = _tuned(out / "tune" / "tuned.json")
     dep = _read_json(out / "deploy" / "summary.json")
     checks = ver.get("checks", []) if isinstance(ver.get("checks"), list) else []
     return {
@@ -170,8 +187,8 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
             "beta_limit": _get(rep, "beta_limit.beta_max_s_per_m"),
         },
         "tune": {
-            "gains": tun.get("gains"),
-            "adjustments": tun.get("adjustments"),
+            "gains": tuned.get("gains"),
+            "adjustments": tuned.get("adjustments"),
             "beta_max": _get(tun, "beta_limit.beta_max_s_per_m"),
             "paper_loss": _get(tun, "heldout.paper.loss"),
             "tuned_loss": _get(tun, "heldout.tuned.loss"),

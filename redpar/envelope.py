@@ -1311,32 +1311,31 @@ def _scaled(spec: ControllerSpec, row: int, factor: Any) -> ControllerSpec:
 
 
 def _project_lam_k(rig: Rig, spec: ControllerSpec, notes: list[str]) -> ControllerSpec:
-    import numpy as np
 
     cert, region_ok = _rig_checks(rig, _Found())
     force_pts, beta_pts = _gain_points(rig, spec, cert, region_ok)
     lam_cap = PROJECT_KEEP * lambda_max(spec.velocity_cutoff_hz, rig.sample_period)
-    top = _field_top(spec, beta_pts, 0)
-    if np.any(top > lam_cap):
-        f = np.minimum(lam_cap / top, 1.0)
-        notes.append(
-            f"Λ{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} 1/s "
-            f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the envelope's bound "
-            f"{lam_cap / PROJECT_KEEP:.4g} 1/s"
-        )
-        spec = _scaled(spec, 0, f)
+    spec = _lowered(spec, 0, lam_cap, beta_pts, "1/s", "the envelope's bound", notes)
     if len(force_pts):
         k_cap = PROJECT_KEEP * torque_reserve(rig, force_pts)
-        top = _field_top(spec, beta_pts, 1)
-        if np.any(top > k_cap):
-            f = np.minimum(k_cap / top, 1.0)
-            notes.append(
-                f"K{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} N "
-                f"lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of the torque "
-                f"reserve {k_cap / PROJECT_KEEP:.4g} N"
-            )
-            spec = _scaled(spec, 1, f)
+        spec = _lowered(spec, 1, k_cap, beta_pts, "N", "the torque reserve", notes)
     return spec
+
+
+def _lowered(spec: ControllerSpec, row: int, cap: float, points: np.ndarray, unit: str, what: str,
+             notes: list[str]) -> ControllerSpec:
+    """``spec`` with gain row ``row`` (0 Λ, 1 K) lowered where its largest value over ``points`` exceeds
+    ``cap`` (PROJECT_KEEP of the bound), with the sentence that says so."""
+    import numpy as np
+
+    top = _field_top(spec, points, row)
+    if not np.any(top > cap):
+        return spec
+    f = np.minimum(cap / top, 1.0)
+    notes.append(f"{'ΛK'[row]}{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} "
+                 f"{unit} lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of {what} "
+                 f"{cap / PROJECT_KEEP:.4g} {unit}")
+    return _scaled(spec, row, f)
 
 
 def _project_beta(rig: Rig, spec: ControllerSpec, notes: list[str]) -> ControllerSpec:

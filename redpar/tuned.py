@@ -161,22 +161,9 @@ def tuned_from_dict(doc: Any, where: str = "tuned.json") -> TunedGains:
 def load_tuned(path: str | Path) -> TunedGains:
     """Read ``tuned.json`` at ``path`` (:func:`tuned_from_dict`).  InvalidInputError (CLI exit 3) for a
     missing or unreadable file, malformed JSON or an invalid value, naming the file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise InvalidInputError(f"{path}: no such tuned-gains file") from exc
-    except IsADirectoryError as exc:
-        raise InvalidInputError(f"{path}: cannot read the tuned-gains file: it is a directory") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InvalidInputError(f"{path}: cannot read the tuned-gains file: {exc}") from exc
-    try:
-        doc = json.loads(text, parse_constant=_reject_constant)
-    except RecursionError:
-        raise InvalidInputError(f"{path}: not a tuned-gains file: JSON nested too deeply") from None
-    except ValueError as exc:  # malformed JSON, NaN/Infinity, a number of more digits than Python converts
-        raise InvalidInputError(f"{path}: not valid JSON: {exc}") from exc
-    return tuned_from_dict(doc, str(path))
+    from ._jsonfile import read_json
+
+    return tuned_from_dict(read_json(path, "tuned-gains"), str(path))
 
 
 def provenance(space: str, method: str, seed: int, budget: int, params: str | None) -> dict[str, Any]:
@@ -195,7 +182,3 @@ def provenance(space: str, method: str, seed: int, budget: int, params: str | No
         "budget": int(budget),
         "params": None if params is None else str(params),
     }
-
-
-def _reject_constant(name: str) -> Any:
-    raise ValueError(f"non-finite number {name} is not allowed")

@@ -720,3 +720,28 @@ def test_disc_and_box_regions_are_closed_sets_on_their_exact_boundary():
     beyond = np.nextafter(0.3125, 1.0)
     assert not disc.contains_many(np.array([[beyond, 0.125]]))[0] and not disc.contains(beyond, 0.125)
     assert not box.contains_many(np.array([[beyond, 0.1]]))[0] and not box.contains(beyond, 0.1)
+
+
+@pytest.mark.parametrize(("edit", "field"), [
+    ({"rig.limits.watchdog_s": 1e300}, "limits.watchdog_s"),
+    ({"rig.robot.proximal_mass": [1e6, 1e6, 1e6]}, "robot.proximal_mass"),
+    ({"rig.calibration.encoder.counter_bits": 8}, "calibration.encoder.counter_bits"),
+])
+def test_absurd_rehashed_artifacts_are_refused_whatever_is_allowed(env, tmp_path, capsys, edit, field):
+    """The cases that used to deploy (or disable the watchdog with a traceback): re-hashed, with every
+    --allow-unsafe field given, deploy exits 4 with one line naming the field, and nothing runs."""
+    base, _ = env
+    path = _edited(base, edit, tmp_path / "absurd.json")
+    allow = [w for f in UNSAFE_FIELDS for w in ("--allow-unsafe", f)]
+    run = tmp_path / "run"
+    code = main(["deploy", "--artifact", str(path), "--duration", "0.1", "--out", str(run), *allow])
+    err = capsys.readouterr().err
+    assert code == EXIT_CODES["artifact"] and f"{field}: " in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and "Warning" not in err
+    assert not (run / "summary.json").exists()
+
+
+def test_missing_artifact_file_is_exit_3(tmp_path, capsys):
+    code = main(["deploy", "--artifact", str(tmp_path / "controler.json"), "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == EXIT_CODES["invalid_input"] == 3 and "no such artifact file" in err

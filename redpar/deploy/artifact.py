@@ -50,6 +50,7 @@ import numpy as np
 
 from .. import __version__
 from .. import envelope as env
+from .._jsonfile import read_json
 from ..errors import ArtifactError, InvalidInputError, RedparError
 from ..params import DriveParams, RobotParams, SMCGains
 from ..schedule_format import BASIS, DEGREE, FIELDS
@@ -277,8 +278,30 @@ class HardwareProfile:
         return cls(RobotParams.paper(), DriveParams())
 
 
+class _RigView:
+    """What the deploy loop, the boards and the tick's estimation read of the rig of a document (``rig`` and
+    ``doc`` are the subclass's fields)."""
+
+    rig: Rig
+    doc: Mapping[str, Any]
+
+    robot = property(lambda self: self.rig.robot, doc="The robot as built (the rig's; no reflected inertia).")
+    drive = property(lambda self: self.rig.drive, doc="The drives' calibration, rotor inertia and limits.")
+    limits = property(lambda self: self.rig.limits, doc="The safety limits of the loop.")
+    region = property(lambda self: self.rig.region, doc="The workspace region the end point may use.")
+    counter_bits = property(lambda self: self.rig.counter_bits, doc="The encoder counters' width.")
+
+    @property
+    def content_hash(self) -> str:
+        return str(self.doc["content_hash"]["value"])
+
+    @property
+    def sample_period(self) -> float:
+        return float(self.rig.drive.sample_period)
+
+
 @dataclass(frozen=True)
-class ControllerArtifact:
+class ControllerArtifact(_RigView):
     """A loaded (or freshly built) artifact: the :class:`~redpar.spec.Rig`, the
     :class:`~redpar.spec.ControllerSpec` and the document they came from (``doc``, with its
     ``content_hash``), validated.  The attributes the deploy loop reads are properties of the two records:
@@ -296,11 +319,6 @@ class ControllerArtifact:
     envelope_warnings: tuple[str, ...] = ()
     beta_limit: env.BetaLimit | None = None
 
-    robot = property(lambda self: self.rig.robot, doc="The robot as built (the rig's; no reflected inertia).")
-    drive = property(lambda self: self.rig.drive, doc="The drives' calibration, rotor inertia and limits.")
-    limits = property(lambda self: self.rig.limits, doc="The safety limits of the loop.")
-    region = property(lambda self: self.rig.region, doc="The workspace region the end point may use.")
-    counter_bits = property(lambda self: self.rig.counter_bits, doc="The encoder counters' width.")
     model = property(lambda self: self.controller.model, doc="The robot the controller's law evaluates.")
     gains = property(lambda self: self.controller.gains, doc="The gains at the target.")
     target = property(lambda self: self.controller.target, doc="The set point [m].")
@@ -309,14 +327,6 @@ class ControllerArtifact:
         lambda self: self.controller.velocity_cutoff_hz, doc="The velocity estimator's bandwidth [Hz]."
     )
     gains_source = property(lambda self: self.controller.gains_source, doc="Where the gains came from.")
-
-    @property
-    def content_hash(self) -> str:
-        return str(self.doc["content_hash"]["value"])
-
-    @property
-    def sample_period(self) -> float:
-        return float(self.rig.drive.sample_period)
 
     @property
     def schema_version(self) -> int:
@@ -430,7 +440,7 @@ def build_artifact(
 
 
 @dataclass(frozen=True)
-class RigRun:
+class RigRun(_RigView):
     """A run on a rig by a controller that is not the artifact's SMC (``redpar excite``'s tracker): the
     :class:`~redpar.spec.Rig`, the set point ``target`` [m] and the estimator's ``velocity_cutoff_hz``, with
     the attributes the deploy loop, the boards and the tick's estimation read of an artifact (``gains`` and
@@ -445,26 +455,12 @@ class RigRun:
     gains = None
     schedule = None
 
-    robot = property(lambda self: self.rig.robot, doc="The robot as built.")
-    drive = property(lambda self: self.rig.drive, doc="The drives.")
-    limits = property(lambda self: self.rig.limits, doc="The safety limits of the loop.")
-    region = property(lambda self: self.rig.region, doc="The workspace region.")
-    counter_bits = property(lambda self: self.rig.counter_bits, doc="The encoder counters' width.")
-
     @property
     def model(self) -> RobotParams:
         """The rig's robot with the drives' reflected rotor inertia (the estimation's kinematics)."""
         from ..spec import controller_model
 
         return controller_model(self.rig.robot, self.rig.drive)
-
-    @property
-    def content_hash(self) -> str:
-        return str(self.doc["content_hash"]["value"])
-
-    @property
-    def sample_period(self) -> float:
-        return float(self.rig.drive.sample_period)
 
 
 def rig_run(
@@ -633,10 +629,6 @@ def save_artifact(art: ControllerArtifact, path: str | Path) -> Path:
     return path
 
 
-def _reject_constant(name: str) -> Any:
-    raise ValueError(f"non-finite number {name} is not allowed")
-
-
 def load_artifact(
     path: str | Path, hardware: HardwareProfile | None = None, allow_unsafe: Any = ()
 ) -> ControllerArtifact:
@@ -645,19 +637,7 @@ def load_artifact(
     Raises InvalidInputError (exit 3) for a missing or unreadable file or an unknown ``allow_unsafe`` name,
     ArtifactError (exit 4) for anything wrong with its content."""
     allowed = env.check_allow_unsafe(allow_unsafe)
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as exc:
-        raise InvalidInputError(f"{path}: no such artifact file") from exc
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InvalidInputError(f"{path}: cannot read the artifact file: {exc}") from exc
-    try:
-        doc = json.loads(text, parse_constant=_reject_constant)
-    except RecursionError:
-        raise ArtifactError(f"{path}: not an artifact: JSON nested too deeply") from None
-    except ValueError as exc:
-        raise ArtifactError(f"{path}: not valid JSON: {exc}") from exc
+    doc = read_json(path, "artifact", ArtifactError)
     try:
         return artifact_from_doc(doc, hardware, str(path), allowed)
     except ArtifactError:
