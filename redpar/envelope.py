@@ -119,10 +119,10 @@ PROJECT_KEEP: float = 0.99
 
 #: The search range of the scale s* (a factor on the slopes β) and the bisection's relative tolerance.
 SCALE_LO, SCALE_HI, SCALE_RTOL = 1e-3, 1e3, 1e-9
-#: Steps of the logarithmic sweep of s over [SCALE_LO, SCALE_HI] before the bisection (a ratio of 1.21
-#: between neighbours: the loop is stable below its limit and unstable above, and no narrower window of
-#: instability below it was seen on any grid; ``redpar verify``'s β_max map sweeps 161 steps over 10⁵).
-SCALE_SWEEP = 73
+#: Steps of the logarithmic sweep of s over [SCALE_LO, SCALE_HI] before the root is refined (a ratio of 1.47
+#: between neighbours: the loop is stable below its limit and unstable above; ``tests/test_envelope.py``
+#: compares the result with ``redpar.verify.linear``'s sweep of 161 steps over 10⁵ and bisection).
+SCALE_SWEEP = 37
 #: The tolerance of the bisections behind :func:`scale_with_jacobian`'s differences (their step is 1e-4).
 JACOBIAN_RTOL = 1e-11
 
@@ -377,27 +377,78 @@ def _gain_matrices(loop: LoopAtPoints, lam: np.ndarray, kb: np.ndarray) -> tuple
     return g0, g1
 
 
-def _bracketed(
-    loop: LoopAtPoints,
-    g0: np.ndarray,
-    g1: np.ndarray,
-    est: tuple[float, float],
-    lo: np.ndarray,
-    hi: np.ndarray,
-    rtol: float,
-) -> np.ndarray:
-    """Bisection of the stability boundary on [lo, hi] per point (stable at lo, unstable at hi)."""
+def _log_rho(loop: LoopAtPoints, g0: np.ndarray, g1: np.ndarray, est: tuple[float, float], s: np.ndarray,
+             idx: np.ndarray) -> np.ndarray:
+    """log ρ (spectral radius) of the sampled loops ``idx`` at slope scales ``s``: < 0 stable."""
     import numpy as np
 
     from .verify.linear import spectral_radius
 
-    lo, hi = lo.copy(), hi.copy()
-    while np.any(hi - lo > rtol * hi):
-        mid = 0.5 * (lo + hi)
-        bad = spectral_radius(loop.ad, loop.bd, g0 + mid[:, None, None] * g1, 0, est) >= 1.0
-        hi = np.where(bad, mid, hi)
-        lo = np.where(bad, lo, mid)
+    gain = g0[idx] + s[:, None, None] * g1[idx]
+    with np.errstate(divide="ignore"):
+        return np.log(spectral_radius(loop.ad[idx], loop.bd[idx], gain, 0, est))
+
+
+def _root(loop: LoopAtPoints, g0: np.ndarray, g1: np.ndarray, est: tuple[float, float], lo: np.ndarray,
+          hi: np.ndarray, rtol: float, f_lo: np.ndarray, f_hi: np.ndarray) -> np.ndarray:
+    """The stability boundary log ρ(s) = 0 on [lo, hi] per point (f_lo < 0 ≤ f_hi there) to ``rtol``: the
+    Illinois variant of the false position (superlinear where ρ is smooth), with a bisection step where the
+    false position leaves the bracket and every third step while the bracket shrinks slowly; only unresolved
+    points are evaluated.  Returns the midpoint of the final bracket."""
+    import numpy as np
+
+    n = len(lo)
+    lo, hi, f_lo, f_hi = lo.astype(float), hi.astype(float), f_lo.astype(float), f_hi.astype(float)
+    last = np.zeros(n, dtype=int)  # the end that moved last: +1 hi, -1 lo
+    width0 = hi - lo
+    for it in range(200):
+        todo = np.flatnonzero(hi - lo > rtol * hi)
+        if not todo.size:
+            break
+        a, b, fa, fb = lo[todo], hi[todo], f_lo[todo], f_hi[todo]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = (a * fb - b * fa) / (fb - fa)
+        slow = (b - a) > 0.5 * width0[todo]
+        bisect = ~np.isfinite(x) | (x <= a) | (x >= b) | (slow & (it % 3 == 2))
+        x = np.where(bisect, 0.5 * (a + b), x)
+        fx = _log_rho(loop, g0, g1, est, x, todo)
+        up = fx >= 0.0
+        # Illinois: an end kept twice in a row has its value halved, so the next point moves towards it
+        f_lo[todo] = np.where(up, np.where(last[todo] == 1, 0.5 * fa, fa), fx)
+        f_hi[todo] = np.where(up, fx, np.where(last[todo] == -1, 0.5 * fb, fb))
+        lo[todo] = np.where(up, a, x)
+        hi[todo] = np.where(up, x, b)
+        last[todo] = np.where(up, 1, -1)
+        if it % 3 == 2:
+            width0[todo] = hi[todo] - lo[todo]
     return 0.5 * (lo + hi)
+
+
+def _search(loop: LoopAtPoints, g0: np.ndarray, g1: np.ndarray, est: tuple[float, float], rtol: float
+            ) -> np.ndarray:
+    """The full search per point: a geometric sweep of s over [SCALE_LO, SCALE_HI] (:data:`SCALE_SWEEP` steps,
+    each point only until it is unstable), then :func:`_root` on its bracket.  SCALE_HI where still stable,
+    0 where unstable at SCALE_LO."""
+    import numpy as np
+
+    n = len(loop.points)
+    lo, hi = np.zeros(n), np.full(n, np.nan)
+    f_lo, f_hi = np.zeros(n), np.zeros(n)
+    todo = np.arange(n)
+    for s in np.geomspace(SCALE_LO, SCALE_HI, SCALE_SWEEP):
+        if not todo.size:
+            break
+        f = _log_rho(loop, g0, g1, est, np.full(todo.size, s), todo)
+        bad = f >= 0.0
+        hi[todo[bad]], f_hi[todo[bad]] = s, f[bad]
+        lo[todo[~bad]], f_lo[todo[~bad]] = s, f[~bad]
+        todo = todo[~bad]
+    out = np.where(np.isnan(hi), SCALE_HI, 0.0)
+    idx = np.flatnonzero(~np.isnan(hi) & (lo > 0))
+    if idx.size:
+        out[idx] = _root(_take(loop, idx), g0[idx], g1[idx], est, lo[idx], hi[idx], rtol, f_lo[idx],
+                         f_hi[idx])
+    return out
 
 
 def scale_at(
@@ -412,10 +463,10 @@ def scale_at(
     """s* (n,): the least factor by which the slopes may be scaled before the sampled loop at each point loses
     stability, for Λ (n, 2) [1/s], K_aβ_a (n, 2) [N·s/m] and the estimator at ``velocity_cutoff_hz``.  NumPy
     only.  ``guess`` (n,): a nearby s* (the same point at slightly other gains) brackets the search (±1 %);
-    where it does not, the full search of :func:`redpar.verify.linear.stability_limit` runs."""
+    where it does not, the full search (:func:`_search`) runs."""
     import numpy as np
 
-    from .verify.linear import filter_coefficient, spectral_radius, stability_limit
+    from .verify.linear import filter_coefficient
 
     n = len(loop.points)
     lam = np.broadcast_to(np.asarray(lam, float), (n, 2))
@@ -425,28 +476,22 @@ def scale_at(
     out = np.full(n, np.nan)
     todo = np.ones(n, dtype=bool)
     if guess is not None:
-        lo, hi = 0.99 * np.asarray(guess, float), 1.01 * np.asarray(guess, float)
-        ok_lo = spectral_radius(loop.ad, loop.bd, g0 + lo[:, None, None] * g1, 0, est) < 1.0
-        ok_hi = spectral_radius(loop.ad, loop.bd, g0 + hi[:, None, None] * g1, 0, est) >= 1.0
-        good = ok_lo & ok_hi & np.isfinite(lo) & (lo > 0)
+        g = np.asarray(guess, float)
+        lo, hi = 0.99 * g, 1.01 * g
+        idx = np.flatnonzero(np.isfinite(g) & (g > 0) & (g < SCALE_HI))
+        f_lo, f_hi = np.full(n, np.nan), np.full(n, np.nan)
+        if idx.size:
+            f_lo[idx] = _log_rho(loop, g0, g1, est, lo[idx], idx)
+            f_hi[idx] = _log_rho(loop, g0, g1, est, hi[idx], idx)
+        good = (f_lo < 0.0) & (f_hi >= 0.0)
         if np.any(good):
             idx = np.flatnonzero(good)
-            out[idx] = _bracketed(_take(loop, idx), g0[idx], g1[idx], est, lo[idx], hi[idx], rtol)
+            out[idx] = _root(_take(loop, idx), g0[idx], g1[idx], est, lo[idx], hi[idx], rtol, f_lo[idx],
+                             f_hi[idx])
             todo = ~good
     if np.any(todo):
         idx = np.flatnonzero(todo)
-        out[idx] = stability_limit(
-            loop.ad[idx],
-            loop.bd[idx],
-            g0[idx],
-            g1[idx],
-            delay_samples=0,
-            estimator=est,
-            beta_lo=SCALE_LO,
-            beta_hi=SCALE_HI,
-            rtol=rtol,
-            sweep_steps=SCALE_SWEEP,
-        )
+        out[idx] = _search(_take(loop, idx), g0[idx], g1[idx], est, rtol)
     return out
 
 
