@@ -1369,14 +1369,14 @@ def _project_lam_k(rig: Rig, spec: ControllerSpec, notes: list[str]) -> Controll
 
 def _lowered(spec: ControllerSpec, row: int, cap: float, points: np.ndarray, unit: str, what: str,
              notes: list[str]) -> ControllerSpec:
-    """``spec`` with gain row ``row`` (0 Λ, 1 K) lowered where its largest value over ``points`` exceeds
-    ``cap`` (PROJECT_KEEP of the bound), with the sentence that says so."""
+    """``spec`` with gain row ``row`` (0 Λ, 1 K) lowered on each axis whose largest value over ``points``
+    exceeds the bound, to ``cap`` (PROJECT_KEEP of the bound), with the sentence that says so."""
     import numpy as np
 
     top = _field_top(spec, points, row)
-    if not np.any(top > cap):
+    if not np.any(top > cap / PROJECT_KEEP):  # inside the bound: left as it is (the projection is idempotent)
         return spec
-    f = np.minimum(cap / top, 1.0)
+    f = np.where(top > cap / PROJECT_KEEP, cap / top, 1.0)
     notes.append(f"{'ΛK'[row]}{' field' if spec.schedule is not None else ''} = {np.round(top, 4).tolist()} "
                  f"{unit} lowered by the factors {np.round(f, 4).tolist()} to {PROJECT_KEEP:g} of {what} "
                  f"{cap / PROJECT_KEEP:.4g} {unit}")
@@ -1406,11 +1406,9 @@ def _project_beta(rig: Rig, spec: ControllerSpec, notes: list[str]) -> Controlle
             return spec
         g = _schedule_gains(spec, pts)
     s = _schedule_scale(spec, g, pts, rig.sample_period)
-    need = (
-        float(np.min(s)) * (1.0 - BETA_MARGIN) * PROJECT_KEEP
-    )  # the factor that puts the worst point inside
-    if need >= 1.0:
+    if float(np.min(s)) * (1.0 - BETA_MARGIN) >= 1.0:  # inside the bound: left as it is (idempotent)
         return spec
+    need = float(np.min(s)) * (1.0 - BETA_MARGIN) * PROJECT_KEEP  # puts the worst point inside
     i = int(np.argmin(s))
     notes.append(
         f"β{' field' if spec.schedule is not None else ''} lowered by the factor {need:.4g} (both axes): "
