@@ -1,22 +1,55 @@
-"""Options and helpers shared by the ``redpar`` subcommands (one definition each)."""
+"""Options and helpers shared by the ``redpar`` subcommands (one definition each).
+
+A command module whose import is cheap
+--------------------------------------
+``redpar --help``, ``redpar CMD --help`` and every error in what the user typed come back without
+starting JAX (≤ 0.5 s; ``benchmarks/bench_cli.py``).  The ``redpar`` command imports every module of
+:data:`redpar.cli._COMMAND_MODULES` to build its help, so each of them follows one pattern
+(``tests/test_cli_startup.py`` fails when a registered module imports JAX, NumPy, SciPy,
+matplotlib, cvxpy, python-control, optax or jsonschema at import time):
+
+1. At module level import only the standard library, ``click``, this module, :mod:`redpar.errors`
+   and other modules that are cheap by the same rule (e.g. :mod:`redpar.schedule_format`); names
+   needed only in annotations go under ``if TYPE_CHECKING:``.  A package's ``__init__`` on the way
+   (``redpar.deploy``, ``redpar.tuning``, ``redpar.verify``) loads its names lazily (PEP 562).
+2. In the command body, check every input first, in this order, with the helpers here: numbers
+   (:func:`check_number`, or ``callback=in_range(...)`` on the option), points
+   (:func:`parse_point`, then :func:`check_in_workspace`), the output (:func:`check_output_dir` /
+   :func:`check_output_file`), the input files (``type=INPUT_FILE`` etc. on the option:
+   :class:`InputPath`), the parameter files (:func:`load_sections` / :func:`robot_from_options`: TOML
+   read and validated with NumPy only).
+3. Then ask for the closed loop's XLA options (:func:`closed_loop_xla`; before JAX starts), and only
+   then import what computes (``from .tuner import tune`` inside the function) and compute.
+
+``register(group)`` adds the command(s) to the ``redpar`` group; add the module's name to
+:data:`redpar.cli._COMMAND_MODULES`.
+"""
 
 from __future__ import annotations
 
 import json
 import math
 import os
+import stat
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
-import numpy as np
 
 from . import _xla
-from .errors import InvalidInputError, ParameterError
-from .params import RobotParams, load_toml
+from .errors import InvalidInputError
+
+if TYPE_CHECKING:
+    from .params import RobotParams
 
 __all__ = [
+    "INPUT_DIR",
+    "INPUT_FILE",
+    "INPUT_PATH",
+    "InputPath",
+    "check_in_workspace",
+    "check_input_path",
     "check_number",
     "check_output_dir",
     "check_output_file",
@@ -47,6 +80,7 @@ def closed_loop_xla(all_cores: bool = False,
     that simulates calls this first, before its first JAX computation; the XLA set-up is a no-op
     once JAX's backend has started (e.g. a second command in the same process).
 
+    Imports no JAX (call it after the inputs are checked: :mod:`redpar._cli_common`'s pattern).
     Returns the compile choices for the simulator (:class:`redpar.sim.CompileOptions`, built
     once here from the flags now in effect), to be passed down in ``SimConfig(compile=...)``:
     ``choice`` when given (then one line on stderr if it does not suit the flags), else
@@ -159,6 +193,64 @@ def check_output_file(path: Path, option: str = "--out") -> None:
     check_output_dir(p.parent, option=f"{option} {path}: folder")
 
 
+# --------------------------------------------------------------------------- input files
+
+
+def check_input_path(path: Path, option: str, kind: str = "file", what: str | None = None) -> Path:
+    """Return ``path`` if it can be read as ``kind`` (``"file"``: a regular file, ``"dir"``: a
+    directory, ``"any"``: either), else raise :class:`InvalidInputError` (exit 3) naming the option:
+    missing (``no such <what>``), a directory where a file belongs or the reverse, not a regular
+    file (a FIFO, a device), or not readable.  Opens nothing (a FIFO would block)."""
+    what = what or {"file": "file", "dir": "directory", "any": "file or directory"}[kind]
+    where = f"{option} {path}"
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        link = " (a dangling link)" if os.path.islink(path) else ""
+        raise InvalidInputError(f"{where}: no such {what}{link}") from None
+    except NotADirectoryError:
+        raise InvalidInputError(f"{where}: no such {what} (a part of the path is a file)") from None
+    except OSError as exc:
+        raise InvalidInputError(f"{where}: cannot read: {exc.strerror or exc}") from None
+    is_dir, is_reg = stat.S_ISDIR(st.st_mode), stat.S_ISREG(st.st_mode)
+    if kind == "file" and is_dir:
+        raise InvalidInputError(f"{where}: cannot read: it is a directory")
+    if kind == "dir" and not is_dir:
+        raise InvalidInputError(f"{where}: not a directory ({what} expected)")
+    if not (is_dir or is_reg):
+        raise InvalidInputError(f"{where}: cannot read: not a regular file")
+    if not os.access(path, os.R_OK | (os.X_OK if is_dir else 0)):
+        raise InvalidInputError(f"{where}: cannot read: permission denied")
+    return path
+
+
+class InputPath(click.ParamType):
+    """A click type for an option that names an input file or folder: the value as a
+    :class:`~pathlib.Path`, checked by :func:`check_input_path` while the command line is parsed
+    (exit 3, before any work; a missing file is never a usage error)."""
+
+    def __init__(self, kind: str = "file", what: str | None = None) -> None:
+        self.kind, self.what = kind, what
+        self.name = {"file": "file", "dir": "directory", "any": "path"}[kind]
+
+    def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
+        return {"file": "FILE", "dir": "DIR", "any": "PATH"}[self.kind]
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path:
+        if isinstance(value, Path):
+            path = value
+        else:
+            path = Path(os.fsdecode(value))
+        option = param.opts[0] if param is not None and param.opts else "path"
+        return check_input_path(path, option, self.kind, self.what)
+
+
+#: Option types for an input file, an input folder, and either (see :class:`InputPath`).
+INPUT_FILE = InputPath("file")
+INPUT_DIR = InputPath("dir")
+INPUT_PATH = InputPath("any")
+
+
 def out_option(default: str) -> Callable[[F], F]:
     """``--out DIR``: where a subcommand writes its files (created if missing; see
     :func:`check_output_dir`, which each subcommand calls before any work)."""
@@ -173,7 +265,7 @@ seed_option = click.option("--seed", type=int, default=0, show_default=True, cal
                            help="Random seed; results are deterministic for a seed.")
 json_option = click.option("--json", "json_out", is_flag=True, help="Print the result as JSON on stdout.")
 params_option = click.option(
-    "--params", type=click.Path(dir_okay=False, path_type=Path), default=None,
+    "--params", type=InputPath("file", "parameter file"), default=None,
     help="TOML parameter file with any of the tables [robot], [drive], [friction], [pd], [smc].")
 mode_option = click.option(
     "--mode", type=str, default=None,
@@ -205,20 +297,49 @@ def parse_point(text: str, name: str) -> tuple[float, float]:
     return vals  # type: ignore[return-value]
 
 
+#: Millimetres per metre (a point typed in millimetres gets a hint in metres).
+_MM_PER_M = 1000.0
+
+
+def check_in_workspace(xy: tuple[float, float], robot: RobotParams, option: str) -> tuple[float, float]:
+    """Return ``xy`` [m] if every arm of ``robot`` reaches it
+    (:meth:`redpar.deploy.model_np.ScalarModel.reachable`), else raise :class:`InvalidInputError`
+    (exit 3) naming the option, the arms' reach and — when the numbers read in millimetres are in
+    reach — ``did you mean X,Y m?``.  Plain Python (no JAX): a point no arm reaches is refused before
+    any work; the command's own checks (the certified region, the artifact's envelope) follow."""
+    from .deploy.model_np import ScalarModel
+
+    model = ScalarModel(robot)
+    x, y = xy
+    if model.reachable(x, y):
+        return xy
+    lo, hi = abs(model.l1 - model.l2), model.l1 + model.l2
+    reach = f"at most {hi:g} m" if lo == 0 else f"between {lo:g} and {hi:g} m"
+    msg = f"{option} {x:g},{y:g}: outside the robot's workspace (each arm reaches {reach} from its base)"
+    mx, my = x / _MM_PER_M, y / _MM_PER_M
+    if model.reachable(mx, my):
+        msg += f"; did you mean {mx:g},{my:g} m? (positions are in metres, not millimetres)"
+    raise InvalidInputError(msg)
+
+
 def load_sections(params: Path | None) -> dict[str, Any]:
-    """All tables of ``--params`` (empty when not given)."""
+    """All tables of a parameter file (empty when not given), validated (NumPy only, no JAX; the
+    option's type, :class:`InputPath`, has checked that the file can be read)."""
     if params is None:
         return {}
-    if not params.exists():
-        raise ParameterError(f"{params}: no such parameter file")
+    from .params import load_toml
+
     return load_toml(params)
 
 
 def robot_from_options(params: Path | None, mode: str | None) -> RobotParams:
-    """The robot of ``--params`` (the paper's if None), in ``--mode`` if given."""
+    """The robot of ``--params`` (the paper's if None), in ``--mode`` if given (checked first)."""
+    from .params import RobotParams
+
+    working_mode = None if mode is None else parse_mode(mode)
     robot = load_sections(params).get("robot", RobotParams.paper())
-    if mode is not None:
-        robot = robot.replace(working_mode=parse_mode(mode))
+    if working_mode is not None:
+        robot = robot.replace(working_mode=working_mode)
     return robot
 
 
@@ -238,7 +359,9 @@ def to_jsonable(obj: Any) -> Any:
     if isinstance(obj, bool | int | str) or obj is None:
         return obj
     if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
+        return obj if math.isfinite(obj) else None
+    import numpy as np
+
     arr = np.asarray(obj)
     if arr.dtype == bool or arr.dtype.kind in "iu":
         return arr.tolist()

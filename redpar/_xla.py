@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 
 _MOF = "xla_cpu_use_multi_output_fusion"
 _DEVICES = "--xla_force_host_platform_device_count"
@@ -48,6 +49,8 @@ def _has_avx512() -> bool:
 
 
 def _backend_started() -> bool:
+    if "jax" not in sys.modules:  # no backend without JAX (and asking must not import it)
+        return False
     from jax._src import xla_bridge
 
     return bool(xla_bridge.backends_are_initialized())

@@ -6,6 +6,13 @@ Exit codes (:data:`redpar.errors.EXIT_CODES`): 0 success; 1 a verification check
 Errors are printed as one line on stderr, never a traceback (set ``REDPAR_DEBUG=1`` for one);
 SIGINT/SIGTERM end the command with 130/143 and one line (:mod:`redpar._signals`).  The console
 script is :func:`redpar._entry.main`; :func:`main` / :func:`run` run the command in-process.
+
+Importing this module is cheap: neither JAX nor NumPy, matplotlib, SciPy, cvxpy or python-control
+(``tests/test_cli_startup.py``), so that ``--help`` and every error in the arguments, paths and
+parameter files come back at once.  Each module of :data:`_COMMAND_MODULES` follows the pattern of
+:mod:`redpar._cli_common` (heavy imports inside the command, after its inputs are checked).  The
+group's ``--compile-cache DIR`` / ``--no-compile-cache`` choose the persistent XLA compilation cache
+(:mod:`redpar._cache`) before any command starts JAX.
 """
 
 from __future__ import annotations
@@ -14,19 +21,23 @@ import importlib
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 
-from . import __version__, _signals
-from . import model_jax as mj
+from . import __version__, _cache, _signals
 from ._cli_common import emit_json, json_option, mode_option, params_option, robot_from_options
 from .errors import EXIT_CODES, one_line, report_error
-from .params import RobotParams
+
+if TYPE_CHECKING:
+    from .params import RobotParams
 
 #: Modules defining further subcommands; each exposes ``register(group: click.Group) -> None``.
-_COMMAND_MODULES: list[str] = ["redpar.demo", "redpar.verify.cli", "redpar.deploy.cli", "redpar.reproduce",
-                                 "redpar.tuning.cli", "redpar.identify.cli", "redpar.gains_cli"]
+#: Importing one must not import JAX or another heavy library (the pattern: :mod:`redpar._cli_common`).
+_COMMAND_MODULES: list[str] = [
+    "redpar.demo", "redpar.verify.cli", "redpar.deploy.cli", "redpar.reproduce_cli", "redpar.tuning.cli",
+    "redpar.identify.cli", "redpar.gains_cli",
+]
 
 #: The paper's two targets (Section IV): PD to (0.3, 0.15), SMC to (0.3, 0.1) [m].
 PAPER_TARGETS: dict[str, tuple[float, float]] = {"pd": (0.3, 0.15), "smc": (0.3, 0.1)}
@@ -34,12 +45,26 @@ PAPER_TARGETS: dict[str, tuple[float, float]] = {"pd": (0.3, 0.15), "smc": (0.3,
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="redpar")
-def app() -> None:
+@click.option("--compile-cache", "compile_cache", type=click.Path(file_okay=False, path_type=Path),
+              default=None, metavar="DIR",
+              help=f"Folder of the persistent XLA compilation cache (default: ${_cache.ENV_VAR}, else "
+                   "$XDG_CACHE_HOME/redpar/jax or ~/.cache/redpar/jax).")
+@click.option("--no-compile-cache", "no_compile_cache", is_flag=True,
+              help="Compile every program afresh; read and write no compilation cache.")
+def app(compile_cache: Path | None, no_compile_cache: bool) -> None:
     """redpar: verified control design for the redundantly actuated 3-RR planar parallel robot."""
+    # Before any subcommand; JAX takes the setting when it is imported (nothing is imported here).  A
+    # command run inside another (the demo's stages) keeps the outer command's cache unless it names one.
+    if _depth == 1 or compile_cache is not None or no_compile_cache:
+        _cache.configure(_cache.resolve(compile_cache, no_compile_cache))
 
 
 def model_table(robot: RobotParams, targets: dict[str, tuple[float, float]]) -> dict[str, dict]:
     """The model at named poses: angles, margins, M̂ and its eigenvalues (for ``redpar info``)."""
+    import numpy as np
+
+    from . import model_jax as mj
+
     rows: dict[str, dict] = {}
     for name, xy in targets.items():
         q = np.asarray(xy, dtype=float)
@@ -66,6 +91,8 @@ def model_table(robot: RobotParams, targets: dict[str, tuple[float, float]]) -> 
 @json_option
 def info(params: Path | None, mode: str | None, json_out: bool) -> None:
     """The robot's parameters and the model at the centroid and the paper's two targets."""
+    import numpy as np
+
     robot = robot_from_options(params, mode)
     centroid = tuple(np.asarray(robot.base_positions).mean(axis=0).tolist())
     targets = {"centroid": centroid, "pd_target": PAPER_TARGETS["pd"], "smc_target": PAPER_TARGETS["smc"]}
@@ -111,6 +138,9 @@ def _usage_line(exc: click.UsageError) -> str:
     return f"redpar: usage error: {one_line(exc.format_message())} (see '{where} --help')"
 
 
+_depth = 0  # how many run() calls are active in this thread of control (1: the outermost command)
+
+
 def run(args: list[str]) -> int:
     """Run the click application on ``args`` and return its exit code, never raising.
 
@@ -120,8 +150,17 @@ def run(args: list[str]) -> int:
     traceback).  A SIGINT/SIGTERM recorded during the command (:mod:`redpar._signals`) makes the
     result ``128 + signum`` with the one line ``redpar: interrupted by SIGINT``.
     """
+    global _depth
     if not _signals.process_mode():
         _signals.clear()  # in-process use: a request belongs to one command
+    _depth += 1
+    try:
+        return _run(args)
+    finally:
+        _depth -= 1
+
+
+def _run(args: list[str]) -> int:
     try:
         rv = app.main(args=args, prog_name="redpar", standalone_mode=False)
         code = rv if isinstance(rv, int) else EXIT_CODES["ok"]

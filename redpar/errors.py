@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import sys
 import traceback
+from collections.abc import Iterable
 
 __all__ = [
     "EXIT_CODES",
@@ -24,9 +25,11 @@ __all__ = [
     "SingularPoseError",
     "TuningError",
     "UnreachablePoseError",
+    "closest_name",
     "exit_code_for",
     "one_line",
     "report_error",
+    "unknown_names",
 ]
 
 
@@ -117,6 +120,31 @@ def one_line(text: str) -> str:
     :data:`MAX_MESSAGE_CHARS`."""
     flat = " ".join(str(text).split())
     return flat if len(flat) <= MAX_MESSAGE_CHARS else flat[: MAX_MESSAGE_CHARS - 1] + "…"
+
+
+def closest_name(name: str, allowed: Iterable[str]) -> str | None:
+    """The name of ``allowed`` nearest to a misspelled ``name`` (:func:`difflib.get_close_matches`,
+    similarity ≥ 0.6), or ``None`` when none is close."""
+    import difflib
+
+    found = difflib.get_close_matches(str(name), [str(a) for a in allowed], n=1, cutoff=0.6)
+    return found[0] if found else None
+
+
+def unknown_names(names: Iterable[str], allowed: Iterable[str], what: str = "key") -> str:
+    """One line naming every unknown name with the nearest valid one; the valid names follow when
+    one of them has none, e.g. ``unknown keys 'lenght' (did you mean 'length'?), 'x' (allowed:
+    length, mass)``."""
+    allowed = sorted(str(a) for a in allowed)
+    names = list(names)
+    parts, unmatched = [], False
+    for n in names:
+        near = closest_name(n, allowed)
+        unmatched |= near is None
+        parts.append(f"{str(n)!r:.80}" + (f" (did you mean {near!r}?)" if near is not None else ""))
+    plural = "s" if len(names) != 1 else ""
+    tail = f" (allowed: {', '.join(allowed)})" if unmatched else ""
+    return f"unknown {what}{plural} {', '.join(parts)}{tail}"
 
 
 def _os_error_text(err: OSError) -> str:

@@ -6,7 +6,7 @@ per axis and the velocity estimator's bandwidth at the target; with ``--json`` e
 ``k``, ``beta`` (per-axis lists [x, y]) and ``velocity_cutoff_hz``.  The target must lie in the certified
 singularity-free region of the robot (the paper's, or ``--params``/``--mode``; ε = 0.1, the region the
 tuning scenarios are drawn from) and, for a schedule, in its domain.  Any fault in the file or the target
-is one line on stderr and exit code 3.
+is one line on stderr and exit code 3.  Importing this module is cheap (:mod:`redpar._cli_common`).
 """
 
 from __future__ import annotations
@@ -14,16 +14,24 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 
-from ._cli_common import emit_json, json_option, mode_option, params_option, parse_point, robot_from_options
+from ._cli_common import (
+    InputPath,
+    check_in_workspace,
+    emit_json,
+    json_option,
+    mode_option,
+    params_option,
+    parse_point,
+    robot_from_options,
+)
 from .errors import InvalidInputError
 
 __all__ = ["gains_command", "register"]
 
 
 @click.command("gains")
-@click.option("--tuned", "tuned", type=click.Path(dir_okay=True, path_type=Path), required=True,
+@click.option("--tuned", "tuned", type=InputPath("file", "tuned-gains file"), required=True,
               help="The tuning output (tuned.json): constant gains or a gain schedule.")
 @click.option("--target", type=str, required=True, help="Target position x,y [m].")
 @params_option
@@ -31,14 +39,17 @@ __all__ = ["gains_command", "register"]
 @json_option
 def gains_command(tuned: Path, target: str, params: Path | None, mode: str | None, json_out: bool) -> None:
     """Print the SMC gains (Λ, K, β per axis) and the velocity-filter bandwidth used at a target."""
+    x, y = parse_point(target, "--target")
+    robot = robot_from_options(params, mode)
+    check_in_workspace((x, y), robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
+    import numpy as np
+
     from .deploy.schedule_np import load_tuned
     from .sim import DEFAULT_VELOCITY_CUTOFF_HZ
     from .tuning.objective import certified_region
     from .verify.singularity import region_contains
 
-    x, y = parse_point(target, "--target")
     doc = load_tuned(tuned, DEFAULT_VELOCITY_CUTOFF_HZ)
-    robot = robot_from_options(params, mode)
     if not bool(region_contains(certified_region(robot), np.array([[x, y]]))[0]):
         raise InvalidInputError(f"--target {x:g},{y:g}: outside the robot's certified singularity-free "
                                 "region")

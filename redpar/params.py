@@ -8,7 +8,9 @@ angles measured from +x, counter-clockwise positive.
 Every field is a PyTree leaf (a float64 array), so a parameter set can be ``vmap``-ed over
 (e.g. a batch of perturbed link masses) and differentiated (``jax.grad`` with respect to a
 mass).  Validation runs when a parameter set is constructed from concrete values; inside
-JAX transformations, objects are rebuilt without it.
+JAX transformations, objects are rebuilt without it.  Importing this module does not import JAX
+(:mod:`redpar._pytree` registers the classes when JAX is imported), so a parameter file is read and
+checked without it.
 """
 
 from __future__ import annotations
@@ -21,10 +23,9 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-import tomli_w
 
 from ._pytree import is_concrete, pytree_dataclass
-from .errors import ParameterError
+from .errors import ParameterError, unknown_names
 
 __all__ = [
     "DriveParams",
@@ -53,6 +54,11 @@ def _paper_bases() -> np.ndarray:
 
 #: Nesting depth beyond which a value cannot be a parameter (the deepest field is (3, 2)).
 _MAX_DEPTH = 4
+#: Largest magnitude of any parameter value.  The model multiplies up to five parameters together
+#: (e.g. m·l1·lc2·θ̇² terms, (l1 + l2)² against a squared distance); with every factor at most 1e60
+#: those products stay far inside float64's range (1.8e308), so no check or model evaluation
+#: overflows.  No physical quantity of this robot (SI units) comes near it.
+MAX_MAGNITUDE = 1e60
 
 
 def _check_numbers(name: str, value: Any, depth: int = 0) -> None:
@@ -101,6 +107,11 @@ def _as_array(name: str, value: Any, shape: tuple[int, ...], broadcast: bool = T
             raise ParameterError(f"{name}: expected shape {shape}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ParameterError(f"{name}: must be finite, got {arr.tolist()}")
+    big = np.abs(arr) > MAX_MAGNITUDE
+    if np.any(big):
+        raise ParameterError(f"{name}: {float(arr[big].flat[0]):.3g} would overflow float64 in the model's "
+                             f"arithmetic (products of up to five parameters); every value must be at most "
+                             f"{MAX_MAGNITUDE:.0e} in magnitude")
     return arr
 
 
@@ -123,7 +134,12 @@ class _Params:
         for name, shape in self._shapes.items():
             object.__setattr__(self, name, _as_array(f"{type(self).__name__}.{name}",
                                                      getattr(self, name), shape))
-        self._validate()
+        with np.errstate(all="raise"):  # a check that overflows says so (no RuntimeWarning on stderr)
+            try:
+                self._validate()
+            except FloatingPointError as exc:
+                raise ParameterError(f"{type(self).__name__}: the values overflow float64 in its checks "
+                                     f"({exc})") from None
 
     def _validate(self) -> None:  # pragma: no cover - every subclass overrides
         raise ParameterError(f"{type(self).__name__} has no validation")
@@ -142,11 +158,15 @@ class _Params:
         """Build from a mapping as written by :meth:`to_dict`; unknown keys are an error."""
         if not isinstance(data, Mapping):
             raise ParameterError(f"{cls.__name__}: expected a table of values, got {type(data).__name__}")
-        unknown = sorted(set(data) - set(cls._shapes))
+        unknown = cls.unknown_keys(data)
         if unknown:
-            raise ParameterError(
-                f"{cls.__name__}: unknown key(s) {unknown}; allowed: {sorted(cls._shapes)}")
+            raise ParameterError(f"{cls.__name__}: {unknown_names(unknown, cls._shapes)}")
         return cls(**dict(data))
+
+    @classmethod
+    def unknown_keys(cls, data: Mapping[str, Any]) -> list[str]:
+        """The keys of ``data`` that are not fields, in the mapping's order."""
+        return [k for k in data if k not in cls._shapes]
 
     def __repr__(self) -> str:
         parts = []
@@ -468,6 +488,23 @@ _TOML_TYPES: dict[str, type] = {
 }
 
 
+def _check_known_names(path: Path, raw: Mapping[str, Any]) -> None:
+    """Raise one :class:`ParameterError` naming every unknown table and every unknown key of the
+    known tables in ``raw`` (each with the nearest valid name, :func:`redpar.errors.unknown_names`)."""
+    problems = []
+    tables = [t for t in raw if t not in _TOML_TYPES]
+    if tables:
+        problems.append(unknown_names(tables, _TOML_TYPES, "table"))
+    for section, table in raw.items():
+        typ = _TOML_TYPES.get(section)
+        if typ is not None and isinstance(table, Mapping):
+            keys = typ.unknown_keys(table)
+            if keys:
+                problems.append(f"[{section}]: {unknown_names(keys, typ._shapes)}")
+    if problems:
+        raise ParameterError(f"{path}: {'; '.join(problems)}")
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a parameter file: any of the tables ``[robot]``, ``[drive]``, ``[friction]``,
     ``[pd]``, ``[smc]``.  Returns ``{section: params}``; each is validated.  A missing
@@ -487,9 +524,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ParameterError(f"{path}: not a parameter file: arrays or tables nested too deeply") from exc
     except ValueError as exc:  # e.g. an integer of more digits than Python converts (sys.int_info)
         raise ParameterError(f"{path}: not a usable TOML file: {exc}") from exc
-    unknown = sorted(set(raw) - set(_TOML_TYPES))
-    if unknown:
-        raise ParameterError(f"{path}: unknown table(s) {unknown}; allowed: {sorted(_TOML_TYPES)}")
+    _check_known_names(path, raw)
     out: dict[str, Any] = {}
     for section, table in raw.items():
         typ = _TOML_TYPES[section]
@@ -513,13 +548,31 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     return out
 
 
+def _toml_value(value: Any) -> str:
+    """A parameter value in TOML: a number (an integral float as an integer, exactly, up to 2⁵³;
+    otherwise Python's shortest round-trip repr) or an array of them on one line."""
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParameterError(f"save_toml: {v!r} cannot be written (parameters are finite)")
+    if v.is_integer() and abs(v) < 2.0**53:
+        return str(int(v))
+    return repr(v)
+
+
 def save_toml(path: str | Path, **sections: Any) -> Path:
-    """Write parameter objects as TOML tables, e.g. ``save_toml(p, robot=r, smc=g)``."""
+    """Write parameter objects as TOML tables, e.g. ``save_toml(p, robot=r, smc=g)``: one line per
+    field, each array on one line, integral values as integers (``gear_ratio = 50``); reading the
+    file back (:func:`load_toml`) gives equal parameters."""
     path = Path(path)
-    data: dict[str, Any] = {}
+    lines: list[str] = []
     for section, obj in sections.items():
         if section not in _TOML_TYPES or not isinstance(obj, _TOML_TYPES[section]):
             raise ParameterError(f"save_toml: {section}= must be a {_TOML_TYPES.get(section, 'known table')}")
-        data[section] = obj.to_dict()
-    path.write_text(tomli_w.dumps(data), encoding="utf-8")
+        if lines:
+            lines.append("")
+        lines.append(f"[{section}]")
+        lines += [f"{name} = {_toml_value(value)}" for name, value in obj.to_dict().items()]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

@@ -43,7 +43,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import click
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -54,17 +53,10 @@ import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
 from . import control, sim
 from . import model_jax as mj
-from ._cli_common import (
-    check_number,
-    check_output_dir,
-    closed_loop_xla,
-    emit_json,
-    json_option,
-    out_option,
-    write_json,
-)
+from ._cli_common import write_json
 from .errors import InvalidInputError
 from .params import PDGains, PlantParams, RobotParams, SMCGains
+from .reproduce_defaults import REPRO_BETA
 
 __all__ = [
     "PD_TARGET",
@@ -74,7 +66,6 @@ __all__ = [
     "band_radius",
     "beta_stability_limit",
     "friction_band_vertices",
-    "register",
     "reproduce",
     "run_reproduction",
     "start_poses",
@@ -84,11 +75,6 @@ __all__ = [
 #: The paper's targets (Section IV) [m].
 PD_TARGET: tuple[float, float] = (0.3, 0.15)
 SMC_TARGET: tuple[float, float] = (0.3, 0.1)
-#: β used for the reproduction [s/m] (see the module docstring for the analysis).
-REPRO_BETA: float = 40.0
-#: Largest ``redpar reproduce --beta`` [s/m]: the boundary layer 1/β is then 0.1 mm/s, far past the
-#: 1 kHz stability limit (``beta_limit`` in reproduce.json), so a larger value only asks for divergence.
-MAX_BETA: float = 1e4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -519,41 +505,3 @@ def reproduce(out_dir: Path, settings: ReproSettings = ReproSettings(),
     js["seconds"]["total"] = round(time.perf_counter() - t0, 2)
     write_json(Path(out_dir) / "reproduce.json", js)
     return js
-
-
-def register(group: click.Group) -> None:
-    """Add ``redpar reproduce`` to the command group."""
-
-    @group.command("reproduce")
-    @out_option("out/reproduce")
-    @click.option("--beta", type=float, default=None,
-                  help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, chosen inside the 1 kHz limit).")
-    @click.option("--quick", is_flag=True, help="Reduced sweeps: 4 β values, 3 friction scales.")
-    @json_option
-    def reproduce_cmd(out: Path, beta: float | None, quick: bool, json_out: bool) -> None:
-        """The paper's PD and SMC experiments (Section IV) with friction; figures and reproduce.json."""
-        compile_options = closed_loop_xla()
-        if beta is not None:
-            check_number("--beta", beta, 0.0, MAX_BETA, lo_open=True, unit="s/m")
-        check_output_dir(out)
-        kw: dict[str, Any] = {"compile": compile_options, **({} if beta is None else {"beta": beta})}
-        settings = ReproSettings.quick(**kw) if quick else ReproSettings(**kw)
-        js = reproduce(out, settings)
-        if json_out:
-            emit_json(js)
-            return
-        pd, smc = js["pd"], js["smc"]
-        echo = click.echo
-        echo(f"redpar reproduce: {settings.n_poses} start poses, stick-slip friction "
-             f"(τ_c = {js['friction']['coulomb'][0]:g} N·m), {settings.duration:g} s at 1 kHz")
-        echo(f"  PD  (K_p 110, K_v 5) → {PD_TARGET}: mean steady-state error "
-             f"{pd['steady_state_error_m'] * 1e3:.3f} mm (band radius {pd['band_radius_m'] * 1e3:.3f} mm), "
-             f"RMS torque {pd['rms_torque_Nm']:.4f} N·m")
-        echo(f"  SMC (Λ 7.5, K 8, β {settings.beta:g}) → {SMC_TARGET}: mean steady-state error "
-             f"{smc['steady_state_error_m'] * 1e3:.4f} mm, RMS torque {smc['rms_torque_Nm']:.4f} N·m, "
-             f"chattering {smc['chattering']:.3g} N·m/s")
-        echo(f"  β limit (1 kHz, linearised): {js['beta_limit']['sampled_loop_with_estimator']:.1f} s/m; "
-             f"acceptance: PD ≥ 1 mm {js['acceptance']['pd_error_at_least_1mm']}, "
-             f"SMC ≤ PD/10 {js['acceptance']['smc_at_most_tenth_of_pd']}")
-        echo(f"  wrote {Path(out) / 'reproduce.json'} and {len(js.get('figures', []))} figures "
-             f"in {js['seconds']['total']:.1f} s")

@@ -1,19 +1,29 @@
-"""Test configuration: float64, strict rank promotion, hypothesis profiles, headless plots."""
+"""Test configuration: float64, strict rank promotion, hypothesis profiles, headless plots, one
+persistent XLA compilation cache for the session."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# One compilation cache for the whole session, shared by the in-process tests and by every redpar
+# command they start in a subprocess (the variable is inherited): .pytest_cache/redpar-jax in the
+# repository (kept between sessions; JAX's keys never reuse a stale program; `make clean` or
+# `pytest --cache-clear` empties it).  Another folder, or off: set REDPAR_COMPILATION_CACHE.
+os.environ.setdefault("REDPAR_COMPILATION_CACHE",
+                      str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "redpar-jax"))
 
 import jax  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 import redpar  # noqa: E402
+from redpar import _cache  # noqa: E402
 
 # the suite runs in the ``redpar`` command's XLA configuration (multi-output fusion, the
 # closed loop's code shape); tests/test_sim.py checks the other shape agrees, in a subprocess
 redpar.configure_xla()
+_cache.configure(_cache.resolve())
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 

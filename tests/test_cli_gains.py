@@ -112,7 +112,7 @@ def test_bad_files_exit_3_with_one_line(label, doc, tmp_path, capsys):
 @pytest.mark.parametrize(
     ("target", "code", "msg"),
     [
-        ("0.6,0.6", 3, "outside the robot's certified"),  # far outside the workspace
+        ("0.6,0.6", 3, "outside the robot's workspace"),  # no arm reaches it
         ("nan,0.1", 3, "finite numbers"),
         ("0.2", 3, "two comma-separated"),
         ("0.2,inf", 3, "finite numbers"),

@@ -117,20 +117,12 @@ def _check(code: int, err: list[str], sig: int, banner: bool) -> None:
     assert err == expected, err
 
 
-@pytest.fixture(scope="module")
-def jax_cache(tmp_path_factory) -> dict[str, str]:
-    """A persistent compilation cache shared by this module's processes (each deploy then loads
-    the simulated board's compiled step instead of compiling it again)."""
-    d = tmp_path_factory.mktemp("jaxcache")
-    return {
-        "JAX_COMPILATION_CACHE_DIR": str(d),
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-        "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
-    }
+# Every process started here inherits the session's compilation cache (tests/conftest.py sets
+# REDPAR_COMPILATION_CACHE): each deploy loads the simulated board's compiled step instead of compiling it.
 
 
 @pytest.fixture(scope="module")
-def artifact(tmp_path_factory, jax_cache) -> Path:
+def artifact(tmp_path_factory) -> Path:
     """A valid artifact with the longest watchdog timeout the envelope allows (0.2 s), so that a
     scheduling stall of the loaded test machine is not a watchdog stop before the signal."""
     from redpar.deploy.artifact import content_hash
@@ -142,7 +134,6 @@ def artifact(tmp_path_factory, jax_cache) -> Path:
         capture_output=True,
         text=True,
         timeout=HANG_S,
-        env={**os.environ, **jax_cache},
     )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(path.read_text())
@@ -153,10 +144,10 @@ def artifact(tmp_path_factory, jax_cache) -> Path:
 
 
 @pytest.fixture
-def deploy(artifact, jax_cache):
+def deploy(artifact):
     def start(out: Path, duration: str, plots: bool = False) -> Run:
         args = ["deploy", "--artifact", str(artifact), "--duration", duration, "--out", str(out)]
-        return Run(args + ([] if plots else ["--no-plots"]), env=jax_cache)
+        return Run(args + ([] if plots else ["--no-plots"]))
 
     return start
 

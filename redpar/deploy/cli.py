@@ -1,4 +1,5 @@
-"""``redpar export`` and ``redpar deploy`` (thin shells over :mod:`redpar.deploy`)."""
+"""``redpar export`` and ``redpar deploy`` (thin shells over :mod:`redpar.deploy`, imported in the commands
+after their inputs are checked: importing this module is cheap, :mod:`redpar._cli_common`)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,14 @@ import os
 import shutil
 import signal
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from .. import _signals
 from .._cli_common import (
+    InputPath,
+    check_in_workspace,
     check_number,
     check_output_dir,
     check_output_file,
@@ -24,8 +28,11 @@ from .._cli_common import (
     parse_point,
 )
 from ..errors import EXIT_CODES, ArtifactError, BoardError, InvalidInputError, SafetyTrip, one_line
-from ..params import DriveParams, RobotParams, SMCGains
-from .schedule_np import TunedGains
+from .bounds import MAX_DURATION_S
+
+if TYPE_CHECKING:
+    from ..params import DriveParams, RobotParams
+    from .schedule_np import TunedGains
 
 __all__ = ["register"]
 
@@ -68,6 +75,8 @@ def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) 
 
 
 def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, DriveParams]:
+    from ..params import DriveParams, RobotParams
+
     sec = load_sections(params)
     robot = sec.get("robot", RobotParams.paper())
     if mode is not None:
@@ -95,7 +104,7 @@ def _warn_unsafe(art: object) -> None:
 @click.option(
     "--gains",
     "gains_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=InputPath("file", "gains file"),
     default=None,
     help="Tuned gains: tuned.json with constant gains (gains.lam/k/beta, per-axis lists of 2) or a gain "
     "schedule (carried in the artifact; the gains at --target as its constant gains), and its "
@@ -142,19 +151,25 @@ def export_cmd(
     json_out: bool,
 ) -> None:
     """Export the SMC controller as a versioned, hashed JSON artifact for `redpar deploy`."""
+    from ..params import SMCGains
+
+    # every input is checked before any work, and nothing is written before all of them passed
+    xy = parse_point(target, "--target")
+    check_output_file(out)
+    robot, drive = _hardware(params, mode)
+    check_in_workspace(xy, robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
+    sec = load_sections(params)
+    nyquist = 0.5 / float(drive.sample_period)
+    if velocity_cutoff_hz is not None:  # checked before JAX when given (the default after, below)
+        check_number("--velocity-cutoff-hz", velocity_cutoff_hz, 0.0, nyquist, lo_open=True, hi_open=True,
+                     unit="Hz (below the Nyquist frequency of the drive's sample period)")
     closed_loop_xla()
     from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
     from .artifact import build_artifact, check_allow_unsafe, save_artifact
     from .region import certified_cells, conservative_disc
 
-    # every input is checked before any work, and nothing is written before all of them passed
     check_allow_unsafe(allow_unsafe)  # an unknown FIELD is exit 3 before any work
-    xy = parse_point(target, "--target")
-    check_output_file(out)
-    robot, drive = _hardware(params, mode)
-    sec = load_sections(params)
     cutoff = DEFAULT_VELOCITY_CUTOFF_HZ if velocity_cutoff_hz is None else velocity_cutoff_hz
-    nyquist = 0.5 / float(drive.sample_period)
     check_number("--velocity-cutoff-hz", cutoff, 0.0, nyquist, lo_open=True, hi_open=True,
                  unit="Hz (below the Nyquist frequency of the drive's sample period)")
     gains: SMCGains | None = None
@@ -224,7 +239,7 @@ def export_cmd(
 @click.option(
     "--artifact",
     "artifact_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=InputPath("file", "artifact file"),
     required=True,
     help="Controller artifact from `redpar export`.",
 )
@@ -285,13 +300,7 @@ def deploy_cmd(
     json_out: bool,
 ) -> int:
     """Run the exported controller at 1 kHz on the simulated board or the Sensoray 626 (Comedi)."""
-    closed_loop_xla()
-    from .artifact import HardwareProfile
-    from .log import RECORD_BYTES
-    from .loop import MAX_DURATION_S, LoopConfig
-    from .runner import deploy
-
-    # every input is checked before any file is created and before the board is touched
+    # every input is checked before any file is created and before the board is touched (and before JAX)
     check_number("--duration", duration, 0.0, MAX_DURATION_S, lo_open=True, unit="s")
     check_number("--spin-us", spin_us, 0.0, None, unit="µs")
     if cpu is not None:
@@ -303,6 +312,14 @@ def deploy_cmd(
     q0 = None if start is None else parse_point(start, "--start")
     check_output_dir(out)
     robot, drive = _hardware(params, None)
+    if q0 is not None:
+        check_in_workspace(q0, robot, "--start")
+    closed_loop_xla()
+    from .artifact import HardwareProfile
+    from .log import RECORD_BYTES
+    from .loop import LoopConfig
+    from .runner import deploy
+
     art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
     if not spin_us <= 1e6 * art.sample_period:
         raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")

@@ -53,6 +53,7 @@ from .. import _signals
 from ..errors import BoardError, InvalidInputError
 from .artifact import ControllerArtifact
 from .board import Board
+from .bounds import MAX_DURATION_S
 from .clock import Clock, RealClock
 from .controller import DacCodec, LoopController, TickController
 from .log import TickLog, TickRecord
@@ -77,8 +78,6 @@ WARMUP_STEPS = 3
 #: With real time, the watchdog thread's SCHED_FIFO priority is the loop's plus this (it sleeps, and
 #: preempts the loop only to zero the outputs).
 WATCHDOG_PRIORITY_ABOVE = 5
-#: The longest run :class:`LoopConfig` accepts [s] (30 days).
-MAX_DURATION_S = 30 * 86400.0
 #: Ticks whose timings are kept for the percentiles (the first 10 minutes at 1 kHz; 14 MB).
 TIMING_CAP = 600_000
 

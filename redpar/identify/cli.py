@@ -1,4 +1,5 @@
-"""``redpar excite`` and ``redpar identify`` (thin shells over :mod:`redpar.identify.pipeline`)."""
+"""``redpar excite`` and ``redpar identify`` (thin shells over :mod:`redpar.identify.pipeline`, imported in
+the commands after their inputs are checked: importing this module is cheap, :mod:`redpar._cli_common`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,9 @@ from pathlib import Path
 import click
 
 from .._cli_common import (
+    INPUT_PATH,
+    InputPath,
+    check_in_workspace,
     check_number,
     check_output_dir,
     check_output_file,
@@ -18,7 +22,7 @@ from .._cli_common import (
     seed_option,
 )
 from ..errors import BoardError, InvalidInputError, SafetyTrip
-from .data import CSV_COLUMNS
+from .csv_format import CSV_COLUMNS
 
 __all__ = ["register"]
 
@@ -30,7 +34,7 @@ __all__ = ["register"]
 @click.option("--duration", type=float, default=20.0, show_default=True,
               help="Run length [s]: a whole number of periods of --base-hz.")
 @click.option("--board", type=click.Choice(["sim", "comedi"]), default="sim", show_default=True)
-@click.option("--plant-params", "plant_params", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--plant-params", "plant_params", type=InputPath("file", "parameter file"), default=None,
               help="TOML file of the TRUE simulated plant ([robot] masses/payload, [drive] rotor inertia, "
                    "[friction] per joint) when it differs from --params (--board sim only).")
 @seed_option
@@ -55,24 +59,30 @@ def excite_cmd(params: Path | None, out: Path, duration: float, board: str, plan
     torque limits; it starts and ends at rest.  A PD + model-feedforward tracker runs it at 1 kHz and the
     usual deploy log is written; then run `redpar identify --log DIR`.
     """
-    from .excitation import ExcitationSpec
-    from .pipeline import Prior, excite
-
     check_number("--duration", duration, 0.0, 3600.0, lo_open=True, unit="s")
     check_number("--base-hz", base_hz, 0.0, 5.0, lo_open=True, unit="Hz")
     check_number("--harmonics", harmonics, 2, 12)
     check_output_dir(out)
-    closed_loop_xla()  # the simulated plant's step, before JAX starts
-    spec = ExcitationSpec(duration_s=duration, base_hz=base_hz, harmonics=harmonics, seed=seed)
-    prior = Prior.from_sections(load_sections(params))
-    truth = None
+    sections = load_sections(params)
+    truth_sections = None
     if plant_params is not None:
         if board != "sim":
             raise InvalidInputError("--plant-params describes a simulated plant: use it with --board sim")
-        truth = Prior.from_sections(load_sections(plant_params))
+        truth_sections = load_sections(plant_params)
     if virtual_clock and board != "sim":
         raise InvalidInputError("--virtual-clock runs the simulated board only")
     q0 = None if start is None else parse_point(start, "--start")  # two finite numbers, else exit 3
+    if q0 is not None:
+        from ..params import RobotParams
+
+        check_in_workspace(q0, sections.get("robot", RobotParams.paper()), "--start")
+    closed_loop_xla()  # the simulated plant's step, before JAX starts
+    from .excitation import ExcitationSpec
+    from .pipeline import Prior, excite
+
+    spec = ExcitationSpec(duration_s=duration, base_hz=base_hz, harmonics=harmonics, seed=seed)
+    prior = Prior.from_sections(sections)
+    truth = None if truth_sections is None else Prior.from_sections(truth_sections)
     clock = None
     b = None  # --board sim: excite() builds the simulated plant (truth, start pose, clock)
     if board == "sim":
@@ -115,18 +125,18 @@ def excite_cmd(params: Path | None, out: Path, duration: float, board: str, plan
     "CSV format: a header line that is exactly " + ",".join(CSV_COLUMNS) + ", then one row per sample at "
     "1 kHz: t [s] strictly increasing; theta1..3 [rad] the actuated joint angles as read from the encoders; "
     "tau1..3 [N·m] the joint torques applied at t."))
-@click.option("--log", "logs", multiple=True, type=click.Path(path_type=Path),
+@click.option("--log", "logs", multiple=True, type=InputPath("dir", "log directory"),
               help="A deploy/excite log directory (repeatable).")
-@click.option("--csv", "csvs", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--csv", "csvs", multiple=True, type=InputPath("file", "CSV file"),
               help="A CSV file t,theta1,theta2,theta3,tau1,tau2,tau3 at 1 kHz (repeatable).")
 @click.option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="The identified parameter file (TOML) to write.")
-@click.option("--validate", "validate", multiple=True, type=click.Path(path_type=Path),
+@click.option("--validate", "validate", multiple=True, type=INPUT_PATH,
               help="Held-out data (a log directory or a CSV file; repeatable) for the validation R².")
 @params_option
 @click.option("--report-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Where identify.json, report.md and identify_validation.png go (default: next to --out).")
-@click.option("--truth", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--truth", type=InputPath("file", "parameter file"), default=None,
               help="A parameter file of the true plant (simulation): the report compares the estimates "
                    "with it.")
 @click.option("--cutoff-hz", type=float, default=None,
@@ -141,10 +151,6 @@ def identify_cmd(logs: tuple[Path, ...], csvs: tuple[Path, ...], out: Path, vali
     by weighted least squares and, with physical-consistency constraints, by cvxpy; the parameters the data
     cannot separate are named in the report.  Every field not identified is kept from --params.
     """
-    from .data import DEFAULT_CUTOFF_HZ
-    from .pipeline import Prior, identify
-    from .report import report_dict, write_outputs
-
     if not logs and not csvs:
         raise InvalidInputError("give the data: --log DIR and/or --csv FILE (repeatable)")
     if cutoff_hz is not None:
@@ -153,8 +159,13 @@ def identify_cmd(logs: tuple[Path, ...], csvs: tuple[Path, ...], out: Path, vali
     if report_dir is not None:
         check_output_dir(report_dir, "--report-dir")
     base = load_sections(params)
+    truth_sections = load_sections(truth) if truth is not None else None
+    from .data import DEFAULT_CUTOFF_HZ
+    from .pipeline import Prior, identify
+    from .report import report_dict, write_outputs
+
     prior = Prior.from_sections(base)
-    truth_p = Prior.from_sections(load_sections(truth)) if truth is not None else None
+    truth_p = Prior.from_sections(truth_sections) if truth_sections is not None else None
     res = identify([*logs, *csvs], prior, validate=validate,
                    cutoff_hz=DEFAULT_CUTOFF_HZ if cutoff_hz is None else cutoff_hz)
     rd = out.parent if report_dir is None else report_dir

@@ -62,6 +62,7 @@ import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 from .. import model_jax as mj
 from ..errors import InvalidInputError
 from ..params import RobotParams
+from .csv_format import CSV_COLUMNS
 from .regressor import chunked
 
 __all__ = [
@@ -80,8 +81,6 @@ __all__ = [
     "write_csv",
 ]
 
-#: The CSV header, exactly.
-CSV_COLUMNS: tuple[str, ...] = ("t", "theta1", "theta2", "theta3", "tau1", "tau2", "tau3")
 #: Default low-pass cutoff of the zero-phase filter [Hz] (module docstring).
 DEFAULT_CUTOFF_HZ = 8.0
 #: Default edge trim [s].

@@ -13,40 +13,70 @@
 
 from __future__ import annotations
 
-from .baselines import cma_es as cma_es
-from .baselines import nelder_mead_restarts as nelder_mead_restarts
-from .objective import AGGREGATES as AGGREGATES
-from .objective import PARAM_SPACES as PARAM_SPACES
-from .objective import LossWeights as LossWeights
-from .objective import ParamSpace as ParamSpace
-from .objective import ScenarioSet as ScenarioSet
-from .objective import ScenarioSpec as ScenarioSpec
-from .objective import aggregate as aggregate
-from .objective import beta_limit_constants as beta_limit_constants
-from .objective import beta_penalty as beta_penalty
-from .objective import chattering_limit as chattering_limit
-from .objective import controller_model as controller_model
-from .objective import embedding as embedding
-from .objective import friction_band as friction_band
-from .objective import friction_capacity as friction_capacity
-from .objective import loss_components as loss_components
-from .objective import make_scenarios as make_scenarios
-from .objective import pack as pack
-from .objective import param_space as param_space
-from .objective import unpack as unpack
-from .schedule import GainSchedule as GainSchedule
-from .schedule import beta_limit_check as beta_limit_check
-from .schedule import schedule_to_dict as schedule_to_dict
-from .tuner import METHODS as METHODS
-from .tuner import Evaluation as Evaluation
-from .tuner import OptimiseResult as OptimiseResult
-from .tuner import TuneConfig as TuneConfig
-from .tuner import TuneResult as TuneResult
-from .tuner import TuningProblem as TuningProblem
-from .tuner import chattering_scale as chattering_scale
-from .tuner import evaluate as evaluate
-from .tuner import make_objective as make_objective
-from .tuner import make_problem as make_problem
-from .tuner import optimise as optimise
-from .tuner import optimise_lbfgs as optimise_lbfgs
-from .tuner import tune as tune
+import importlib
+from typing import Any
+
+#: The public API: name -> submodule.  Loaded lazily (PEP 562), so that importing one submodule (e.g. the
+#: ``redpar`` command's ``redpar.tuning.cli``) does not import every other one (JAX, NumPy, matplotlib).
+_EXPORTS: dict[str, str] = {
+    "cma_es": "baselines",
+    "nelder_mead_restarts": "baselines",
+    "AGGREGATES": "objective",
+    "PARAM_SPACES": "objective",
+    "LossWeights": "objective",
+    "ParamSpace": "objective",
+    "ScenarioSet": "objective",
+    "ScenarioSpec": "objective",
+    "aggregate": "objective",
+    "beta_limit_constants": "objective",
+    "beta_penalty": "objective",
+    "chattering_limit": "objective",
+    "controller_model": "objective",
+    "embedding": "objective",
+    "friction_band": "objective",
+    "friction_capacity": "objective",
+    "loss_components": "objective",
+    "make_scenarios": "objective",
+    "pack": "objective",
+    "param_space": "objective",
+    "unpack": "objective",
+    "GainSchedule": "schedule",
+    "beta_limit_check": "schedule",
+    "schedule_to_dict": "schedule",
+    "METHODS": "tuner",
+    "Evaluation": "tuner",
+    "OptimiseResult": "tuner",
+    "TuneConfig": "tuner",
+    "TuneResult": "tuner",
+    "TuningProblem": "tuner",
+    "chattering_scale": "tuner",
+    "evaluate": "tuner",
+    "make_objective": "tuner",
+    "make_problem": "tuner",
+    "optimise": "tuner",
+    "optimise_lbfgs": "tuner",
+    "tune": "tuner",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    """A public name of :data:`_EXPORTS`, or a submodule, loaded on first access (PEP 562)."""
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    elif not name.startswith("__"):
+        try:
+            value = importlib.import_module(f".{name}", __name__)
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__name__}.{name}":
+                raise
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

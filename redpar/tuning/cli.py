@@ -1,4 +1,5 @@
-"""The ``redpar tune`` subcommand: a thin shell over :mod:`redpar.tuning`."""
+"""The ``redpar tune`` subcommand: a thin shell over :mod:`redpar.tuning` (imported in the command, after
+its inputs are checked: importing this module is cheap, :mod:`redpar._cli_common`)."""
 
 from __future__ import annotations
 
@@ -21,7 +22,6 @@ from .._cli_common import (
     parse_mode,
     seed_option,
 )
-from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
 
 __all__ = ["MAX_BUDGET", "MAX_SCENARIOS", "register", "tune_command"]
 
@@ -106,6 +106,21 @@ def tune_command(
     scenarios perturb that file's [robot], [drive] and [friction] (e.g. an identified plant)
     instead of the paper's robot and the default plant.
     """
+    # every input is checked before the (long) tuning starts, and before JAX starts
+    check_number("--budget", budget, 1, MAX_BUDGET)
+    check_number("--n-train", n_train, 1, MAX_SCENARIOS)
+    check_number("--n-heldout", n_heldout, 1, MAX_SCENARIOS)
+    check_number("--train-duration", train_duration, 0.05, 10.0, unit="s")
+    check_number("--lr", lr, 0.0, 10.0, lo_open=True)
+    check_output_dir(out)
+    from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
+
+    sections = load_sections(params)
+    robot = sections.get("robot", RobotParams.paper())
+    if mode is not None:
+        robot = robot.replace(working_mode=parse_mode(mode))
+    plant = PlantParams(drive=sections.get("drive", DriveParams()),
+                        friction=sections.get("friction", FrictionParams()))
     # the scenario batch is sharded over one XLA device per core; the loop's compile choices suit the flags
     compile_options = closed_loop_xla(all_cores=True)
     from . import objective as obj
@@ -113,19 +128,6 @@ def tune_command(
     from .report import write_outputs
     from .tuner import TuneConfig, evaluate, make_problem, tune
 
-    # every input is checked before the (long) tuning starts
-    check_number("--budget", budget, 1, MAX_BUDGET)
-    check_number("--n-train", n_train, 1, MAX_SCENARIOS)
-    check_number("--n-heldout", n_heldout, 1, MAX_SCENARIOS)
-    check_number("--train-duration", train_duration, 0.05, 10.0, unit="s")
-    check_number("--lr", lr, 0.0, 10.0, lo_open=True)
-    check_output_dir(out)
-    sections = load_sections(params)
-    robot = sections.get("robot", RobotParams.paper())
-    if mode is not None:
-        robot = robot.replace(working_mode=parse_mode(mode))
-    plant = PlantParams(drive=sections.get("drive", DriveParams()),
-                        friction=sections.get("friction", FrictionParams()))
     t0 = time.perf_counter()
     spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
     # the module's defaults, read at call time: the training horizon is the only override

@@ -1,4 +1,5 @@
-"""The ``redpar verify`` subcommand: a thin shell over :mod:`redpar.verify.report`."""
+"""The ``redpar verify`` subcommand: a thin shell over :mod:`redpar.verify.report` (imported in the command,
+after its inputs are checked: importing this module is cheap, :mod:`redpar._cli_common`)."""
 
 from __future__ import annotations
 
@@ -20,7 +21,6 @@ from .._cli_common import (
     seed_option,
 )
 from ..errors import CheckFailed
-from ..params import PDGains, PlantParams, SMCGains
 
 __all__ = ["register", "verify"]
 
@@ -36,13 +36,15 @@ def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out
 
     Exits with status 1 (check failed) if any check fails.
     """
-    closed_loop_xla()
-    from .report import run_verification, write_report
+    from ..params import PDGains, PlantParams, SMCGains
 
     t0 = time.perf_counter()
     check_output_dir(out)  # before the work: a folder that cannot be written fails at once (exit 3)
     robot = robot_from_options(params, mode)
     sections = load_sections(params)
+    closed_loop_xla()  # the inputs are checked: now JAX may start
+    from .report import run_verification, write_report
+
     default = PlantParams.default()
     plant = PlantParams(drive=sections.get("drive", default.drive),
                         friction=sections.get("friction", default.friction))
