@@ -334,9 +334,9 @@ def load_sections(params: Path | None) -> dict[str, Any]:
 
 def robot_from_options(params: Path | None, mode: str | None) -> RobotParams:
     """The robot of ``--params`` (the paper's if None), in ``--mode`` if given (checked first)."""
+    working_mode = None if mode is None else parse_mode(mode)
     from .params import RobotParams
 
-    working_mode = None if mode is None else parse_mode(mode)
     robot = load_sections(params).get("robot", RobotParams.paper())
     if working_mode is not None:
         robot = robot.replace(working_mode=working_mode)

@@ -28,6 +28,7 @@ from ._pytree import is_concrete, pytree_dataclass
 from .errors import ParameterError, unknown_names
 
 __all__ = [
+    "MAX_MAGNITUDE",
     "DriveParams",
     "FrictionParams",
     "PDGains",
@@ -111,7 +112,7 @@ def _as_array(name: str, value: Any, shape: tuple[int, ...], broadcast: bool = T
     if np.any(big):
         raise ParameterError(f"{name}: {float(arr[big].flat[0]):.3g} would overflow float64 in the model's "
                              f"arithmetic (products of up to five parameters); every value must be at most "
-                             f"{MAX_MAGNITUDE:.0e} in magnitude")
+                             f"{MAX_MAGNITUDE:g} in magnitude")
     return arr
 
 
@@ -134,12 +135,7 @@ class _Params:
         for name, shape in self._shapes.items():
             object.__setattr__(self, name, _as_array(f"{type(self).__name__}.{name}",
                                                      getattr(self, name), shape))
-        with np.errstate(all="raise"):  # a check that overflows says so (no RuntimeWarning on stderr)
-            try:
-                self._validate()
-            except FloatingPointError as exc:
-                raise ParameterError(f"{type(self).__name__}: the values overflow float64 in its checks "
-                                     f"({exc})") from None
+        self._validate()  # every value is within MAX_MAGNITUDE: no check overflows
 
     def _validate(self) -> None:  # pragma: no cover - every subclass overrides
         raise ParameterError(f"{type(self).__name__} has no validation")
@@ -556,9 +552,10 @@ def _toml_value(value: Any) -> str:
     v = float(value)
     if not math.isfinite(v):
         raise ParameterError(f"save_toml: {v!r} cannot be written (parameters are finite)")
-    if v.is_integer() and abs(v) < 2.0**53:
+    negative_zero = v == 0.0 and math.copysign(1.0, v) < 0.0
+    if v.is_integer() and abs(v) < 2.0**53 and not negative_zero:
         return str(int(v))
-    return repr(v)
+    return repr(v)  # (-0.0 stays "-0.0")
 
 
 def save_toml(path: str | Path, **sections: Any) -> Path:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from redpar import (
     DriveParams,
@@ -177,3 +179,94 @@ def test_toml_values_that_are_not_numbers(tmp_path, text, match):
     f.write_text(text)
     with pytest.raises(ParameterError, match=match):
         load_toml(f)
+
+
+# --------------------------------------------------------------------------- unknown names, overflow
+
+
+def test_every_unknown_table_and_key_is_named_with_the_nearest(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text("[drives]\n[robot]\nproximal_mas = 0.1\nbase_position = 1\n[pd]\nkvv = 5\n")
+    with pytest.raises(ParameterError) as exc:
+        load_toml(f)
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert msg == (f"{f}: unknown table 'drives' (did you mean 'drive'?); [robot]: unknown keys "
+                   "'proximal_mas' (did you mean 'proximal_mass'?), 'base_position' (did you mean "
+                   "'base_positions'?); [pd]: unknown key 'kvv' (did you mean 'kv'?)")
+
+
+def test_a_key_with_no_near_name_lists_the_valid_ones():
+    with pytest.raises(ParameterError, match=r"^PDGains: unknown key 'qqq' \(allowed: kp, kv\)$"):
+        PDGains.from_dict({"kp": 1.0, "kv": 1.0, "qqq": 2.0})
+
+
+@pytest.mark.parametrize(("changes", "field"), [
+    ({"proximal_length": 1e308, "distal_length": 1e308}, "proximal_length"),  # their sum overflows
+    ({"proximal_mass": [0.1, 1e61, 0.1]}, "proximal_mass"),
+    ({"gravity": (-1e200, 0.0)}, "gravity"),
+])
+def test_values_that_would_overflow_are_refused_without_a_warning(changes, field):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(ParameterError, match=rf"RobotParams\.{field}: .* would overflow float64"):
+            RobotParams.paper().replace(**changes)
+    assert caught == []  # no NumPy RuntimeWarning: the overflow is the error itself
+
+
+def test_large_but_computable_values_are_accepted():
+    # the bound is a magnitude, not a physical range (that is the artifact's envelope): 1e60 passes
+    r = RobotParams.paper().replace(end_effector_mass=1e60)
+    assert float(r.end_effector_mass) == 1e60
+
+
+# --------------------------------------------------------------------------- readable TOML
+
+
+def test_written_toml_is_readable(tmp_path):
+    path = save_toml(tmp_path / "p.toml", robot=RobotParams.paper((1, -1, 1)), drive=DriveParams(),
+                     friction=FrictionParams(), pd=PDGains.paper(), smc=SMCGains.paper())
+    text = path.read_text()
+    lines = text.splitlines()
+    assert "[robot]" in lines and "[smc]" in lines
+    assert "gear_ratio = 50" in lines and "dac_bits = 14" in lines and "encoder_cpr = 500" in lines
+    assert "working_mode = [1, -1, 1]" in lines and "beta = [40, 40]" in lines
+    assert "base_positions = [[0, 0], [0.41, 0], [0.205, 0.3550704155516198]]" in lines
+    assert "rotor_inertia = 1e-06" in lines and "sample_period = 0.001" in lines
+    # every value on its own line: no array is spread over lines, no line holds a bare number
+    for line in lines:
+        assert line == "" or line.startswith("[") or " = " in line, line
+        assert line.count("[") == line.count("]"), line
+
+
+def _assert_same(a, b):
+    for name in a._shapes:
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        assert x.shape == y.shape and np.array_equal(x, y), name
+        assert np.array_equal(np.signbit(x), np.signbit(y)), name  # -0.0 too
+
+
+finite = st.floats(min_value=1e-9, max_value=1e3, allow_nan=False, allow_subnormal=False)
+anything = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False)
+
+
+@given(
+    masses=st.lists(finite, min_size=3, max_size=3),
+    payload=st.one_of(st.just(0.0), st.integers(0, 10).map(float), finite),
+    gravity=st.tuples(anything, anything),
+    mode=st.tuples(*[st.sampled_from([1, -1])] * 3),
+    gear=st.one_of(st.integers(1, 200).map(float), finite),
+    offsets=st.lists(anything, min_size=3, max_size=3),
+    lam=st.lists(finite, min_size=2, max_size=2),
+)
+def test_toml_round_trip_is_exact(tmp_path_factory, masses, payload, gravity, mode, gear, offsets, lam):
+    robot = RobotParams.paper(mode).replace(proximal_mass=masses, end_effector_mass=payload, gravity=gravity)
+    drive = DriveParams(gear_ratio=gear, home_offset=offsets)
+    smc = SMCGains(lam=lam, k=8.0, beta=40.0)
+    path = save_toml(tmp_path_factory.mktemp("rt") / "p.toml", robot=robot, drive=drive, smc=smc)
+    back = load_toml(path)
+    _assert_same(robot, back["robot"])
+    _assert_same(drive, back["drive"])
+    _assert_same(smc, back["smc"])
