@@ -36,6 +36,7 @@ from .reference import Segment as Segment
 from .reference import sample as sample
 from .reference import task_duration as task_duration
 from .spec import TASK_SCHEMA as TASK_SCHEMA
+from .spec import Approach as Approach
 from .spec import CsvSpec as CsvSpec
 from .spec import DiscSpec as DiscSpec
 from .spec import PathSpec as PathSpec
@@ -51,6 +52,7 @@ from .spec import task_to_dict as task_to_dict
 __all__ = [
     "CHECKS",
     "TASK_SCHEMA",
+    "Approach",
     "CsvSpec",
     "DiscSpec",
     "PathSpec",

@@ -344,7 +344,7 @@ def task_violations(task: Task, reference: Reference, regions: Sequence[Region],
     found: list[tuple[int, int, TaskViolation]] = []
 
     def add(check: str, i: int, value: float, limit: float, what: str) -> None:
-        msg = f"{task.source}: the task {what} at sample {i} (t = {t[i]:.3f} s)"
+        msg = f"{task.source}: sample {i} (t = {t[i]:.3f} s) {what}"
         found.append((i, CHECKS.index(check), TaskViolation(check, i, float(t[i]), value, limit, msg)))
 
     for reg in regions:
@@ -352,7 +352,7 @@ def task_violations(task: Task, reference: Reference, regions: Sequence[Region],
         if i is not None:
             x, y = reference.q[i]
             c = float(region_clearance(reg, reference.q[i:i + 1], margin)[0])
-            where = "outside it" if c < 0 else f"{c * 1e3:.2f} mm inside it"
+            where = "outside it" if c < 0 else f"only {c * 1e3:.3f} mm from its edge"
             add("region", i, c, margin,
                 f"leaves {region_label(reg)} with its margin of {margin * 1e3:g} mm: "
                 f"({x:.4f}, {y:.4f}) m is {where}")
@@ -360,12 +360,12 @@ def task_violations(task: Task, reference: Reference, regions: Sequence[Region],
     i = first_above(speed, task.max_speed_m_s)
     if i is not None:
         add("speed", i, float(speed[i]), task.max_speed_m_s,
-            f"exceeds the speed limit: {speed[i]:.4g} m/s > max_speed_m_s = {task.max_speed_m_s:g} m/s")
+            f"exceeds the speed limit: ‖q̇‖ = {speed[i]:.4g} m/s > max_speed_m_s = {task.max_speed_m_s:g} m/s")
     accel = np.hypot(*reference.qdd.T)
     i = first_above(accel, task.max_accel_m_s2)
     if i is not None:
         add("accel", i, float(accel[i]), task.max_accel_m_s2,
-            f"exceeds the acceleration bound: {accel[i]:.4g} m/s² > max_accel_m_s2 = "
+            f"exceeds the acceleration bound: ‖q̈‖ = {accel[i]:.4g} m/s² > max_accel_m_s2 = "
             f"{task.max_accel_m_s2:g} m/s²")
     frac = np.max(np.abs(torque) / capacity[None, :], axis=1)
     i = first_above(frac, task.torque_fraction)

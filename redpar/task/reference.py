@@ -41,6 +41,7 @@ __all__ = [
     "Reference",
     "Segment",
     "csv_interpolant",
+    "quintic_hermite",
     "sample",
     "task_duration",
     "timeline",
@@ -139,27 +140,50 @@ def _dwell_piece(p: np.ndarray, dwell_s: float) -> Piece | None:
     return Piece("dwell", dwell_s, lambda tau: hold(p, len(tau)), p, (float(p[0]), float(p[1])))
 
 
+#: Power-basis coefficients (rows: s⁰ … s⁵) of the quintic Hermite basis on s ∈ [0, 1], columns for
+#: (p0, h·v0, h²·a0, p1, h·v1, h²·a1): the quintic with those values and first two derivatives at both ends.
+_QUINTIC_HERMITE = np.array([
+    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0, 0.0, 0.0],
+    [0.0, 0.0, 0.5, 0.0, 0.0, 0.0],
+    [-10.0, -6.0, -1.5, 10.0, -4.0, 0.5],
+    [15.0, 8.0, 1.5, -15.0, 7.0, -1.0],
+    [-6.0, -3.0, -0.5, 6.0, -3.0, 0.5],
+])
+
+
+def quintic_hermite(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> Any:
+    """The C² piecewise quintic through (q, q̇, q̈) (n, 2) each at the knots ``t`` (n,) [s], as a
+    :class:`scipy.interpolate.PPoly` of (2,)-valued pieces (built in one vectorised step; the values and the
+    first two derivatives match at every knot)."""
+    from scipy.interpolate import PPoly
+
+    h = np.diff(t)[:, None]  # (n − 1, 1)
+    data = np.stack([q[:-1], h * qd[:-1], h**2 * qdd[:-1], q[1:], h * qd[1:], h**2 * qdd[1:]])  # (6, n−1, 2)
+    a = np.einsum("jb,bmc->jmc", _QUINTIC_HERMITE, data)  # coefficient of s^j
+    scale = h[None, :, :] ** -np.arange(6)[:, None, None]  # s^j = (x − t_i)^j / h^j
+    return PPoly((a * scale)[::-1], t)  # PPoly: highest power first
+
+
 def csv_interpolant(spec: CsvSpec) -> Callable[[np.ndarray], Triple]:
     """The trajectory of a CSV task as a function of the time since its first row: the quintic Hermite
-    interpolant (:meth:`scipy.interpolate.BPoly.from_derivatives`) of (q, q̇, q̈) at the rows
-    (:attr:`~redpar.task.spec.CsvSpec.rows`) with q̇ = q̈ = 0 at the first and last row (the file was
-    checked to be at rest there, :data:`~redpar.task.spec.CSV_REST_SPEED_M_S`).  Between two rows of a
-    smoothing spline it is that spline (a cubic is its own quintic Hermite interpolant), except on the first
-    and last interval, where it comes to rest; its q̇ and q̈ are the derivatives of its q."""
-    from scipy.interpolate import BPoly
-
+    interpolant (:func:`quintic_hermite`) of (q, q̇, q̈) at the rows (:attr:`~redpar.task.spec.CsvSpec.rows`)
+    with q̇ = q̈ = 0 at the first and last row (the file was checked to be at rest there,
+    :data:`~redpar.task.spec.CSV_REST_SPEED_M_S`).  Between two rows of a smoothing spline it is that spline
+    (a cubic is its own quintic Hermite interpolant), except on the first and last interval, where it comes
+    to rest; its q̇ and q̈ are the derivatives of its q."""
     q, qd, qdd = (np.array(a, dtype=np.float64) for a in spec.rows)
     for i in (0, -1):
         qd[i] = 0.0
         qdd[i] = 0.0
     t = np.asarray(spec.t)
-    polys = [BPoly.from_derivatives(t, np.stack([q[:, a], qd[:, a], qdd[:, a]], axis=-1)) for a in range(2)]
-    derivs = [(p, p.derivative(1), p.derivative(2)) for p in polys]
+    pp = quintic_hermite(t, q, qd, qdd)
+    derivs = (pp, pp.derivative(1), pp.derivative(2))
     t0, t1 = float(t[0]), float(t[-1])
 
     def evaluate(tau: np.ndarray) -> Triple:
         tt = np.clip(t0 + np.asarray(tau, dtype=np.float64), t0, t1)
-        res = [np.stack([d[k](tt) for d in derivs], axis=-1) for k in range(3)]
+        res = [d(tt) for d in derivs]
         ends = (tt <= t0) | (tt >= t1)  # exactly at rest (the Hermite data are 0 there; no rounding)
         res[1][ends] = 0.0
         res[2][ends] = 0.0

@@ -52,6 +52,7 @@ __all__ = [
     "TASK_FORMAT_VERSION",
     "TASK_KINDS",
     "TASK_SCHEMA",
+    "Approach",
     "CsvSpec",
     "DiscSpec",
     "PathSpec",
@@ -96,6 +97,7 @@ DEFAULTS: dict[str, float] = {
     "target_dwell_s": 1.0,
     "approach_s": 1.0,
     "final_dwell_s": 0.0,
+    "csv_cutoff_hz": 20.0,
     "min_sin_alpha": 0.3,
     "min_sigma_min_u": 0.3,
     "repetitions": 1,
@@ -149,31 +151,37 @@ class PathSpec:
 @dataclass(frozen=True, eq=False)
 class CsvSpec:
     """A sampled trajectory: ``t`` (n,) [s] strictly increasing, ``q`` (n, 2) [m], and either both ``qd``
-    (n, 2) [m/s] and ``qdd`` (n, 2) [m/s²] or neither (then a smoothing spline of ``smoothing`` — scipy's
-    ``lam``; ``None``: chosen by generalised cross-validation — differentiates ``q``).  ``file`` is where
-    the samples came from (informational once read).  Arrays are read-only."""
+    (n, 2) [m/s] and ``qdd`` (n, 2) [m/s²] or neither (then a smoothing spline whose half-amplitude
+    frequency is ``cutoff_hz`` differentiates ``q``, :attr:`rows`).  ``file`` is where the samples came from
+    (informational once read).  Arrays are read-only."""
 
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray | None
     qdd: np.ndarray | None
-    smoothing: float | None
+    cutoff_hz: float
     approach: Approach
     file: str | None = None
 
     @cached_property
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, q̇, q̈) (n, 2) each at the rows: as given, or from a cubic smoothing spline per axis
-        (:func:`scipy.interpolate.make_smoothing_spline`, penalty ``lam`` = ``smoothing`` [s³], chosen by
-        generalised cross-validation when ``None``): the spline's values and first two derivatives.
-        Computed once."""
+        """(q, q̇, q̈) (n, 2) each at the rows: as given, or from a cubic smoothing spline per axis: the
+        spline's values and first two derivatives (computed once).
+
+        The spline (:func:`scipy.interpolate.make_smoothing_spline`) minimises Σ_i (q_i − f(t_i))² +
+        λ ∫ f''(t)² dt.  On rows a mean spacing Δ apart it acts as the low-pass filter
+        H(f) = 1/(1 + λΔ(2πf)⁴) (from the Euler–Lagrange equation f − q + λΔ f⁗ = 0), so
+        λ = 1/(Δ (2π f_c)⁴) with f_c = ``cutoff_hz`` the frequency it halves: content at f_c/2 keeps 94 % of
+        its amplitude, at 2 f_c 6 %."""
         if self.qd is not None and self.qdd is not None:
             return self.q, self.qd, self.qdd
         from scipy.interpolate import make_smoothing_spline
 
+        spacing = float(self.t[-1] - self.t[0]) / (len(self.t) - 1)
+        lam = 1.0 / (spacing * (2.0 * math.pi * self.cutoff_hz) ** 4)
         out = np.empty((3, len(self.t), 2))
         for a in range(2):
-            spl = make_smoothing_spline(self.t, self.q[:, a], lam=self.smoothing)
+            spl = make_smoothing_spline(self.t, self.q[:, a], lam=lam)
             for k in range(3):
                 out[k, :, a] = spl(self.t, k)
         out.setflags(write=False)
@@ -373,7 +381,7 @@ _TARGET_KEYS = ("at", "dwell_s", *_MOVE_KEYS)
 _APPROACH_KEYS = ("approach_s", "approach_speed_m_s", "dwell_s")
 _PATH_KEYS = ("kind", "centre", "radius", "period_s", "repetitions", "direction_deg", "clockwise", "ramp_s",
               *_APPROACH_KEYS)
-_CSV_KEYS = ("file", "samples", "smoothing", *_APPROACH_KEYS)
+_CSV_KEYS = ("file", "samples", "cutoff_hz", *_APPROACH_KEYS)
 _DISC_KEYS = ("centre", "radius", "start_offset")
 
 
@@ -473,8 +481,8 @@ def _columns_to_csv(w: _Where, columns: Mapping[str, Sequence[Any]], what: str,
     step = np.diff(t)
     if np.any(step <= 0):
         i = int(np.argmax(step <= 0)) + 1
-        raise w.err(None, f"{what}: {row(i)}: t = {t[i]!r} s does not increase (the row before has t = "
-                          f"{t[i - 1]!r} s); t must be strictly increasing")
+        raise w.err(None, f"{what}: {row(i)}: t = {float(t[i])!r} s does not increase (the row before has "
+                          f"t = {float(t[i - 1])!r} s); t must be strictly increasing")
     if t[-1] - t[0] > MAX_TASK_DURATION_S:
         raise w.err(None, f"{what}: lasts {t[-1] - t[0]:g} s; at most {MAX_TASK_DURATION_S:g} s")
     q = data[:, 1:3]
@@ -536,7 +544,7 @@ def _csv(w: _Where, value: Any, base_dir: Path | None) -> CsvSpec:
     file = t.get("file")
     if file is not None and not isinstance(file, str):
         raise w.err("file", f"expected a file name, got {_show(file)}")
-    smoothing = None if t.get("smoothing") is None else w.number(t, "smoothing", lo=0.0, lo_open=True)
+    cutoff = w.number(t, "cutoff_hz", DEFAULTS["csv_cutoff_hz"], lo=0.0, lo_open=True, hi=1e6, unit="Hz")
     approach = _approach(w, t)
     if "samples" in t:
         cols = w.table_of(t["samples"], "samples")
@@ -554,7 +562,7 @@ def _csv(w: _Where, value: Any, base_dir: Path | None) -> CsvSpec:
         raise w.err(None, "give file = \"trajectory.csv\" (relative to the task file) or samples = "
                           "{t = [...], x = [...], y = [...]}")
     spec = CsvSpec(_frozen(tt), _frozen(q), None if qd is None else _frozen(qd),
-                   None if qdd is None else _frozen(qdd), smoothing, approach, file)
+                   None if qdd is None else _frozen(qdd), cutoff, approach, file)
     _csv_rest_check(w, spec)
     return spec
 
@@ -738,8 +746,7 @@ def task_to_dict(task: Task) -> dict[str, Any]:
         d = {"samples": cols}
         if c.file is not None:
             d["file"] = c.file
-        if c.smoothing is not None:
-            d["smoothing"] = c.smoothing
+        d["cutoff_hz"] = c.cutoff_hz
         d.update(_approach_doc(c.approach))
         t["csv"] = d
     else:
@@ -809,7 +816,7 @@ TASK_SCHEMA: dict[str, Any] = {
                              "direction_deg": _num(), "clockwise": {"type": "boolean"}, "ramp_s": _POS,
                              **_APPROACH_PROPS}, ["kind", "centre", "radius", "period_s"]),
                      "not": {"required": ["approach_s", "approach_speed_m_s"]}},
-            "csv": {**_obj({"file": {"type": "string"}, "smoothing": _POS, **_APPROACH_PROPS,
+            "csv": {**_obj({"file": {"type": "string"}, "cutoff_hz": _POS, **_APPROACH_PROPS,
                             "samples": _obj({k: _COLUMN for k in CSV_COLUMNS}, ["t", "x", "y"])}),
                     "anyOf": [{"required": ["samples"]}, {"required": ["file"]}],
                     "not": {"required": ["approach_s", "approach_speed_m_s"]}},
