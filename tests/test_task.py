@@ -443,7 +443,7 @@ def test_region_clearance_is_the_distance_to_the_nearest_empty_cell():
     assert np.all(T.region_clearance(region, np.array([[0.0, 0.0], [0.5, 0.5]]), cap) == -1.0)
 
 
-def test_region_clearance_of_a_disc_and_a_box():
+def test_region_clearance_of_a_disc_a_box_and_a_polygon():
     from redpar.deploy.region import Region
 
     disc = Region("disc", {"centre_m": [0.2, 0.1], "radius_m": 0.05})
@@ -451,6 +451,14 @@ def test_region_clearance_of_a_disc_and_a_box():
     pts = np.array([[0.2, 0.1], [0.24, 0.1], [0.29, 0.05], [0.4, 0.4]])
     assert np.allclose(T.region_clearance(disc, pts, 1.0), [0.05, 0.01, -1.0, -1.0], atol=1e-15)
     assert np.allclose(T.region_clearance(box, pts, 1.0), [0.0, 0.0, 0.01, -1.0], atol=1e-15)
+    # the triangle (0, 0), (0.2, 0), (0, 0.2): distance to the nearest edge, the hypotenuse (x + y = 0.2)
+    # at |x + y − 0.2|/√2
+    tri = Region("polygon", {"vertices_m": [[0.0, 0.0], [0.2, 0.0], [0.0, 0.2]]})
+    pts = np.array([[0.05, 0.05], [0.01, 0.15], [0.09, 0.1], [0.15, 0.15]])
+    want = [0.05, min(0.01, 0.04 / math.sqrt(2)), 0.01 / math.sqrt(2), -1.0]
+    assert np.allclose(T.region_clearance(tri, pts, 1.0), want, atol=1e-15)
+    assert np.allclose(T.region_clearance(tri, pts, 0.02), np.minimum(want, 0.02), atol=1e-15)
+    assert T.first_outside(tri, pts, 0.02) == 1 and T.first_outside(tri, pts[:1], 0.02) is None
 
 
 def test_feedforward_torque_is_the_models_inverse_dynamics():

@@ -44,7 +44,6 @@ __all__ = [
     "min_jerk",
     "move_duration",
     "path_motion",
-    "path_peak_speed_factor",
     "path_point",
     "phase_profile",
 ]
@@ -109,8 +108,15 @@ def phase_profile(omega: float, ramp: float, total_phase: float, tau: Any) -> Tr
     return phi, rate, acc
 
 
-def _rotate(v: np.ndarray, c: float, s: float) -> np.ndarray:
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+def _pair(x: np.ndarray, y: np.ndarray, c: float = 1.0, s: float = 0.0) -> np.ndarray:
+    """(n, 2) rows (x, y) turned by the angle whose cosine and sine are c, s."""
+    out = np.empty((len(x), 2))
+    if s == 0.0 and c == 1.0:
+        out[:, 0], out[:, 1] = x, y
+    else:
+        out[:, 0] = c * x - s * y
+        out[:, 1] = s * x + c * y
+    return out
 
 
 def path_point(kind: str, centre: Any, radius: float, direction_deg: float, clockwise: bool,
@@ -120,31 +126,23 @@ def path_point(kind: str, centre: Any, radius: float, direction_deg: float, cloc
     phi = np.asarray(phi, dtype=np.float64)
     sig = -1.0 if clockwise else 1.0
     r = float(radius)
+    cx, cy = (float(v) for v in centre)
     if kind == "circle":
         a = math.radians(direction_deg) + sig * phi
-        ca, sa = np.cos(a), np.sin(a)
-        p = np.stack([r * ca, r * sa], axis=-1)
-        return (np.asarray(centre) + p, sig * np.stack([-r * sa, r * ca], axis=-1), -p)
-    cphi, sphi = np.cos(phi), np.sin(phi)
-    zero = np.zeros_like(phi)
-    if kind == "line":
-        p = np.stack([-r * cphi, zero], axis=-1)
-        d1 = np.stack([r * sphi, zero], axis=-1)
-        d2 = np.stack([r * cphi, zero], axis=-1)
-    elif kind == "figure8":
-        s2, c2 = np.sin(2.0 * phi), np.cos(2.0 * phi)
-        p = np.stack([r * sphi, sig * 0.5 * r * s2], axis=-1)
-        d1 = np.stack([r * cphi, sig * r * c2], axis=-1)
-        d2 = np.stack([-r * sphi, -2.0 * sig * r * s2], axis=-1)
-    else:
-        raise ValueError(f"unknown path kind {kind!r}")
+        x, y = r * np.cos(a), r * np.sin(a)
+        return _pair(cx + x, cy + y), _pair(-sig * y, sig * x), _pair(-x, -y)
     c, s = math.cos(math.radians(direction_deg)), math.sin(math.radians(direction_deg))
-    return np.asarray(centre) + _rotate(p, c, s), _rotate(d1, c, s), _rotate(d2, c, s)
-
-
-def path_peak_speed_factor(kind: str) -> float:
-    """max_φ ‖p'(φ)‖ / r: 1 for the circle and the line, √2 for the figure-eight (at its crossing)."""
-    return math.sqrt(2.0) if kind == "figure8" else 1.0
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    if kind == "line":  # along (c, s) only
+        x, d1, d2 = -r * cphi, r * sphi, r * cphi
+        return _pair(cx + c * x, cy + s * x), _pair(c * d1, s * d1), _pair(c * d2, s * d2)
+    if kind == "figure8":
+        s2, c2 = 2.0 * sphi * cphi, cphi * cphi - sphi * sphi
+        p = _pair(r * sphi, sig * 0.5 * r * s2, c, s)
+        p[:, 0] += cx
+        p[:, 1] += cy
+        return p, _pair(r * cphi, sig * r * c2, c, s), _pair(-r * sphi, -2.0 * sig * r * s2, c, s)
+    raise ValueError(f"unknown path kind {kind!r}")
 
 
 def path_motion(kind: str, centre: Any, radius: float, direction_deg: float, clockwise: bool,
@@ -154,4 +152,7 @@ def path_motion(kind: str, centre: Any, radius: float, direction_deg: float, clo
     omega = 2.0 * math.pi / period
     phi, rate, acc = phase_profile(omega, ramp, 2.0 * math.pi * repetitions, tau)
     p, d1, d2 = path_point(kind, centre, radius, direction_deg, clockwise, phi)
-    return p, d1 * rate[:, None], d2 * (rate**2)[:, None] + d1 * acc[:, None]
+    d2 *= (rate * rate)[:, None]
+    d2 += d1 * acc[:, None]
+    d1 *= rate[:, None]
+    return p, d1, d2
