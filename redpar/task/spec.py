@@ -663,12 +663,6 @@ def parse_task(doc: Mapping[str, Any], source: str = "task", base_dir: Path | No
                                    hi=1.0),
         source=source,
     )
-    if kind != "disc":
-        from .reference import task_duration
-
-        total = task_duration(task)
-        if total > MAX_TASK_DURATION_S:
-            raise top.err(None, f"the task lasts {total:g} s; at most {MAX_TASK_DURATION_S:g} s")
     return task
 
 
