@@ -683,3 +683,35 @@ def test_importing_the_task_package_imports_no_jax():
     proc = subprocess.run([sys.executable, "-c", code, str(EXAMPLES / "csv.toml")], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_the_drives_sample_period_is_the_default_period(tmp_path, capsys):
+    params = _write(tmp_path, "[drive]\nsample_period = 0.002\n", "lab.toml")
+    out = tmp_path / "ref.csv"
+    code, _, err = _run(["task", "sample", str(EXAMPLES / "line.toml"), "--out", str(out), "--params",
+                         str(params), "--json"], capsys)
+    assert code == 0, err
+    code, stdout, _ = _run(["task", "check", str(EXAMPLES / "line.toml"), "--params", str(params), "--json"],
+                           capsys)
+    rep = json.loads(stdout)
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert code == 0 and rep["period_s"] == 0.002 and rep["samples"] == len(data)
+    assert np.allclose(np.diff(data[:, 0]), 0.002, rtol=1e-12)
+
+
+@pytest.mark.parametrize("args", [["--period", "nan"], ["--period", "0"], ["--period", "2"],
+                                  ["--plot", "/proc/task.png"], ["--plot", "{tmp}/file.txt/task.png"],
+                                  ["--params", "{tmp}/absent.toml"]])
+def test_bad_options_are_one_line_and_exit_3(tmp_path, capsys, args):
+    (tmp_path / "file.txt").write_text("a file, not a folder")
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    code, out, err = _run(["task", "check", str(EXAMPLES / "circle.toml"), *args], capsys)
+    assert code == 3 and out == ""
+    _first_error_line(err)
+
+def test_sample_out_must_be_a_file(tmp_path, capsys):
+    # a folder is refused by click's path check (usage, as for `redpar export --out`); /proc by redpar
+    code, _, err = _run(["task", "sample", str(EXAMPLES / "circle.toml"), "--out", str(tmp_path)], capsys)
+    assert code == 2 and "is a directory" in err and len(err.strip().splitlines()) == 1
+    code, _, err = _run(["task", "sample", str(EXAMPLES / "circle.toml"), "--out", "/proc/ref.csv"], capsys)
+    assert code == 3 and "virtual file system" in _first_error_line(err)
