@@ -715,3 +715,14 @@ def test_sample_out_must_be_a_file(tmp_path, capsys):
     assert code == 2 and "is a directory" in err and len(err.strip().splitlines()) == 1
     code, _, err = _run(["task", "sample", str(EXAMPLES / "circle.toml"), "--out", "/proc/ref.csv"], capsys)
     assert code == 3 and "virtual file system" in _first_error_line(err)
+
+
+def test_samples_outside_the_region_are_refused_by_the_region_check_alone():
+    # a circle that leaves the certified region: its region violation is reported; the model's torques at
+    # unreachable poses are not judged (they mean nothing there)
+    task = T.parse_task({"task": {"path": {"kind": "circle", "centre": list(CENTRE), "radius": 0.25,
+                                           "period_s": 8.0}}})
+    rep = T.check_task(task, refuse=False)
+    assert [v.check for v in rep.violations] == ["region"]
+    assert rep.violations[0].index == 0 and rep.violations[0].value == -1.0  # its first point is outside
+    assert rep.clearance.value == -1.0

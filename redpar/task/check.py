@@ -96,8 +96,9 @@ class TaskReport:
 
     ``extent_m``: (x_min, y_min, x_max, y_max) of the reference [m]; ``speed`` [m/s], ``accel`` [m/s²]: the
     peaks; ``torque_nm`` (3,) the peak |τ_i| of the feed-forward torque per joint [N·m], ``torque_fraction``
-    its peak of max_i |τ_i|/τ̄_i, ``capacity_nm`` (3,) τ̄; ``clearance``: the closest approach to the edge of
-    the regions [m] (capped at ``clearance_cap_m``); ``regions``: the regions checked (descriptions);
+    its peak of max_i |τ_i|/τ̄_i (both over the samples inside every region), ``capacity_nm`` (3,) τ̄;
+    ``clearance``: the closest approach to the edge of the regions [m] (capped at ``clearance_cap_m``, −1 when
+    a sample lies outside); ``regions``: the regions checked (descriptions);
     ``violations``: every check's first offending sample (empty when the task may run)."""
 
     source: str
@@ -336,22 +337,30 @@ def task_regions(task: Task, robot: RobotParams, region: Region | None = None) -
 
 
 def task_violations(task: Task, reference: Reference, regions: Sequence[Region], torque: np.ndarray,
-                    capacity: np.ndarray) -> tuple[TaskViolation, ...]:
+                    capacity: np.ndarray, clearances: Sequence[np.ndarray] | None = None
+                    ) -> tuple[TaskViolation, ...]:
     """Each check's first offending sample (module docstring), earliest first (ties in :data:`CHECKS`
-    order); ``torque`` (N, 3) is :func:`feedforward_torque`, ``capacity`` (3,) :func:`torque_capacity`."""
+    order); ``torque`` (N, 3) is :func:`feedforward_torque`, ``capacity`` (3,) :func:`torque_capacity`,
+    ``clearances`` the :func:`region_clearance` of each region (capped at the margin or more; computed when
+    not given).  The torque is judged only at samples inside every region (elsewhere the model's torques mean
+    nothing, and the region check has refused the sample)."""
     t = reference.t
     margin = task.region.margin_m
+    if clearances is None:
+        clearances = [region_clearance(r, reference.q, margin) for r in regions]
     found: list[tuple[int, int, TaskViolation]] = []
 
     def add(check: str, i: int, value: float, limit: float, what: str) -> None:
         msg = f"{task.source}: sample {i} (t = {t[i]:.3f} s) {what}"
         found.append((i, CHECKS.index(check), TaskViolation(check, i, float(t[i]), value, limit, msg)))
 
-    for reg in regions:
-        i = first_outside(reg, reference.q, margin)
+    inside = np.ones(len(t), dtype=bool)
+    for reg, clear in zip(regions, clearances, strict=True):
+        inside &= clear >= 0.0
+        i = first_above(margin - clear, 0.0)  # the first with clear < margin (outside: −1)
         if i is not None:
             x, y = reference.q[i]
-            c = float(region_clearance(reg, reference.q[i:i + 1], margin)[0])
+            c = float(clear[i])
             where = "outside it" if c < 0 else f"only {c * 1e3:.3f} mm from its edge"
             add("region", i, c, margin,
                 f"leaves {region_label(reg)} with its margin of {margin * 1e3:g} mm: "
@@ -367,7 +376,7 @@ def task_violations(task: Task, reference: Reference, regions: Sequence[Region],
         add("accel", i, float(accel[i]), task.max_accel_m_s2,
             f"exceeds the acceleration bound: ‖q̈‖ = {accel[i]:.4g} m/s² > max_accel_m_s2 = "
             f"{task.max_accel_m_s2:g} m/s²")
-    frac = np.max(np.abs(torque) / capacity[None, :], axis=1)
+    frac = np.where(inside, np.max(np.abs(torque) / capacity[None, :], axis=1), 0.0)
     i = first_above(frac, task.torque_fraction)
     if i is not None:
         j = int(np.argmax(np.abs(torque[i]) / capacity))
@@ -406,11 +415,11 @@ def check_task(task: Task, robot: RobotParams | None = None, drive: DriveParams 
     t = reference.t
     margin = task.region.margin_m
     cap = margin + 0.01
-    clear = np.min(np.stack([region_clearance(r, reference.q, cap) for r in regions]), axis=0)
-    # the torque at samples outside the region is meaningless: computed only when every sample is inside
-    inside = bool(np.all(clear >= 0.0))
-    torque = feedforward_torque(robot, drive, reference) if inside else np.zeros((len(t), 3))
-    found = task_violations(task, reference, regions, torque, capacity)
+    clearances = [region_clearance(r, reference.q, cap) for r in regions]
+    clear = np.min(np.stack(clearances), axis=0)
+    torque = feedforward_torque(robot, drive, reference)
+    found = task_violations(task, reference, regions, torque, capacity, clearances)
+    inside = clear >= 0.0
     if found and refuse:
         raise InvalidInputError(found[0].message)
     lo, hi = reference.q.min(axis=0), reference.q.max(axis=0)
@@ -420,8 +429,8 @@ def check_task(task: Task, robot: RobotParams | None = None, drive: DriveParams 
         end_m=(float(reference.q[-1, 0]), float(reference.q[-1, 1])),
         extent_m=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
         speed=_peak(np.hypot(*reference.qd.T), t), accel=_peak(np.hypot(*reference.qdd.T), t),
-        torque_nm=tuple(float(v) for v in np.max(np.abs(torque), axis=0)),  # type: ignore[arg-type]
-        torque_fraction=_peak(np.max(np.abs(torque) / capacity[None, :], axis=1), t),
+        torque_nm=tuple(float(v) for v in np.max(np.abs(torque[inside]), axis=0, initial=0.0)),  # type: ignore
+        torque_fraction=_peak(np.where(inside, np.max(np.abs(torque) / capacity[None, :], axis=1), 0.0), t),
         capacity_nm=tuple(float(v) for v in capacity),  # type: ignore[arg-type]
         clearance=_peak(clear, t, smallest=True), clearance_cap_m=cap, margin_m=margin,
         regions=tuple(region_label(r) for r in regions),
