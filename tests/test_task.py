@@ -726,3 +726,44 @@ def test_samples_outside_the_region_are_refused_by_the_region_check_alone():
     assert [v.check for v in rep.violations] == ["region"]
     assert rep.violations[0].index == 0 and rep.violations[0].value == -1.0  # its first point is outside
     assert rep.clearance.value == -1.0
+
+
+_JUNK = st.one_of(st.none(), st.booleans(), st.integers(-10**400, 10**400), st.floats(allow_nan=True),
+                  st.text(max_size=5), st.lists(st.floats(-1.0, 1.0), max_size=3),
+                  st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
+
+
+def _leaves(obj, path=()):
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _leaves(v, (*path, k))
+    elif isinstance(obj, list) and obj and isinstance(obj[0], dict | list):
+        for i, v in enumerate(obj):
+            yield from _leaves(v, (*path, i))
+    yield path
+
+
+@given(st.sampled_from(sorted(EXAMPLE_KINDS)), st.data())
+def test_any_mutation_of_a_task_document_is_a_clear_error_or_a_task(name, data):
+    doc = T.task_to_dict(_example(name))
+    if name == "csv":  # keep the document small: 8 rows at rest
+        doc["task"]["csv"]["samples"] = {"t": [0.1 * i for i in range(8)], "x": [0.2] * 8, "y": [0.1] * 8}
+    paths = [p for p in _leaves(doc) if len(p) > 1]
+    path = data.draw(st.sampled_from(paths))
+    parent = doc
+    for k in path[:-1]:
+        parent = parent[k]
+    action = data.draw(st.sampled_from(["replace", "delete", "add"]))
+    if action == "replace":
+        parent[path[-1]] = data.draw(_JUNK)
+    elif action == "delete" and isinstance(parent, dict):
+        del parent[path[-1]]
+    elif isinstance(parent, dict):
+        parent[data.draw(st.text(min_size=1, max_size=8))] = data.draw(_JUNK)
+    try:
+        task = T.task_from_dict(doc)
+        ref = T.sample(task)
+    except InvalidInputError as exc:
+        assert str(exc) and "\n" not in str(exc)
+        return
+    assert np.all(np.isfinite(ref.q)) and np.all(ref.qd[[0, -1]] == 0.0)
