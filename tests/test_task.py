@@ -399,8 +399,10 @@ def test_task_schema_accepts_every_document_and_refuses_bad_ones(tmp_path):
     jsonschema.Draft202012Validator.check_schema(T.TASK_SCHEMA)
     tasks = [*_docs(tmp_path), T.default_task(RobotParams.paper())]
     docs = [T.task_to_dict(t) for t in tasks]
+    table = jsonschema.Draft202012Validator(T.TASK_TABLE_SCHEMA)
     for doc in docs:
         validator.validate(json.loads(json.dumps(doc)))
+        table.validate(json.loads(json.dumps(doc["task"])))
     good = T.task_to_dict(_example("circle"))
     for mutate in (lambda d: d["task"]["path"].update(radus=0.05),  # unknown key
                    lambda d: d["task"]["path"].update(radius=-0.05),  # negative size

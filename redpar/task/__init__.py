@@ -36,6 +36,7 @@ from .reference import Segment as Segment
 from .reference import sample as sample
 from .reference import task_duration as task_duration
 from .spec import TASK_SCHEMA as TASK_SCHEMA
+from .spec import TASK_TABLE_SCHEMA as TASK_TABLE_SCHEMA
 from .spec import Approach as Approach
 from .spec import CsvSpec as CsvSpec
 from .spec import DiscSpec as DiscSpec
@@ -52,6 +53,7 @@ from .spec import task_to_dict as task_to_dict
 __all__ = [
     "CHECKS",
     "TASK_SCHEMA",
+    "TASK_TABLE_SCHEMA",
     "Approach",
     "CsvSpec",
     "DiscSpec",

@@ -52,6 +52,7 @@ __all__ = [
     "TASK_FORMAT_VERSION",
     "TASK_KINDS",
     "TASK_SCHEMA",
+    "TASK_TABLE_SCHEMA",
     "Approach",
     "CsvSpec",
     "DiscSpec",
@@ -820,3 +821,6 @@ TASK_SCHEMA: dict[str, Any] = {
         "oneOf": [{"required": [k]} for k in ("targets", "path", "csv", "disc")],
     }}, ["task"]),
 }
+#: The schema of the ``[task]`` table alone (``TASK_SCHEMA["properties"]["task"]``): what an artifact's
+#: ``task`` section holds when it stores ``task_to_dict(t)["task"]``.
+TASK_TABLE_SCHEMA: dict[str, Any] = TASK_SCHEMA["properties"]["task"]
