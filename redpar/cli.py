@@ -35,8 +35,14 @@ if TYPE_CHECKING:
 #: Modules defining further subcommands; each exposes ``register(group: click.Group) -> None``.
 #: Importing one must not import JAX or another heavy library (the pattern: :mod:`redpar._cli_common`).
 _COMMAND_MODULES: list[str] = [
-    "redpar.demo", "redpar.verify.cli", "redpar.deploy.cli", "redpar.reproduce_cli", "redpar.tuning.cli",
-    "redpar.identify.cli", "redpar.gains_cli",
+    "redpar.demo",
+    "redpar.verify.cli",
+    "redpar.deploy.cli",
+    "redpar.reproduce_cli",
+    "redpar.tuning.cli",
+    "redpar.identify.cli",
+    "redpar.gains_cli",
+    "redpar.task_cli",
 ]
 
 #: The paper's two targets (Section IV): PD to (0.3, 0.15), SMC to (0.3, 0.1) [m].
