@@ -387,7 +387,9 @@ def _option_base(cmd: str, work: Path, artifact: Path, out: Path) -> list[str]:
     if cmd == "excite":
         return ["excite", "--virtual-clock", "--duration", "5", "--no-plots", "--out", str(out)]
     if cmd == "identify":
-        return ["identify", "--log", str(out / "no-such-log"), "--out", str(out / "identified.toml")]
+        # an existing folder: a missing one is refused while the command line is parsed (before the option
+        # under test); this one is never read, every generated option being invalid
+        return ["identify", "--log", str(work), "--out", str(out / "identified.toml")]
     return [cmd, "--out", str(out)]
 
 
