@@ -24,7 +24,6 @@ Units: SI (m, s, m/s, m/s²), world frame (docs/model.md §1); angles in degrees
 from __future__ import annotations
 
 import csv
-import difflib
 import io
 import math
 import tomllib
@@ -36,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, closest_name
 from .profiles import PATH_KINDS
 
 if TYPE_CHECKING:  # the parameters import JAX; a task is parsed without it
@@ -275,9 +274,10 @@ class Task:
 
 
 def nearest_key(name: str, allowed: Sequence[str]) -> str:
-    """`` (did you mean 'x'?)`` for the allowed key closest to ``name`` (``difflib``), or ``""``."""
-    m = difflib.get_close_matches(str(name), list(allowed), n=1, cutoff=0.6)
-    return f" (did you mean {m[0]!r}?)" if m else ""
+    """`` (did you mean 'x'?)`` for the allowed key closest to ``name`` (:func:`redpar.errors.closest_name`),
+    or ``""``."""
+    near = closest_name(name, allowed)
+    return f" (did you mean {near!r}?)" if near is not None else ""
 
 
 def _show(value: Any) -> str:
