@@ -134,7 +134,8 @@ def test_no_module_is_shadowed_by_a_package_attribute(package):
 
 #: What each layer of the data flow may import from redpar (docs/architecture.md): params → model →
 #: verify | control → sim → tuning → deploy; identify beside deploy.  Anything not listed is refused.
-_BASE = {"redpar.errors", "redpar.params", "redpar._pytree", "redpar._types", "redpar._jaxcfg"}
+_BASE = {"redpar.errors", "redpar.params", "redpar._pytree", "redpar._types", "redpar._jaxcfg",
+         "redpar._lazy"}
 #: The model's private modules: imported only by its two public faces (and each other).
 _MODEL_PRIVATE = {"redpar._numerics", "redpar._kinematics", "redpar._dynamics"}
 #: The model's public faces, what the layers above it import.
@@ -143,6 +144,7 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.errors": set(),
     "redpar._pytree": {"redpar._jaxcfg"},
     "redpar._types": set(),
+    "redpar._lazy": set(),
     "redpar._jaxcfg": set(),
     "redpar.params": _BASE,
     "redpar.schedule_format": set(),
