@@ -23,13 +23,19 @@ the device assignment in the compile options covers), the compile options and th
 (shapes, dtypes, ``CompileOptions``), of XLA's flags or of the JAX installation therefore gives a new
 key, never a stale program; the folder itself needs no version in its name.
 
-Concurrency: without a size limit JAX writes an entry with a plain ``write_bytes`` (no temporary
-file, no lock), so two processes compiling the same program at once can interleave two writes of
-different bytes (each entry starts with its own compile time) into one corrupt file, which every
-later run would fail to read (a warning and a recompilation).  With a size limit
-(``jax_compilation_cache_max_size``) JAX takes a :mod:`filelock` lock on ``DIR/.lockfile`` around
-every read and write, so redpar always sets one (:data:`MAX_BYTES`, least recently used entries
-evicted beyond it).
+Concurrency: JAX writes an entry with a plain ``write_bytes`` into its final name (no temporary file,
+no lock) unless the folder has a size limit (``jax_compilation_cache_max_size``).  Two processes
+compiling the same program at once could then interleave two writes of different bytes (each entry
+starts with its own compile time) into one torn file, which every later run fails to read (a warning
+and a recompilation, for good: JAX never overwrites an entry).  With a size limit JAX locks the folder
+(:mod:`filelock`) around every read and write, but then lists the whole folder and reads every
+entry's access time on each write: with a few thousand entries (the test suite's) a write costs tens of
+milliseconds.  So redpar keeps JAX's folder, names and reads, and makes the write atomic instead
+(:func:`_install_atomic_put`): the entry is written to a temporary file in the folder and renamed into
+place (``os.replace``, atomic on a local file system), so a reader sees no entry or a whole one, and of
+two writers one wins, whole.  Where JAX's cache class is not the one this was written against (another
+JAX version), redpar falls back to JAX's locked mode with a size limit (:data:`MAX_BYTES`).  Without a
+limit the folder grows with each new program (a few kilobytes each); delete it to start afresh.
 
 What is cached: every program, whatever its compile time or size
 (:data:`MIN_COMPILE_TIME_S`, :data:`MIN_ENTRY_BYTES`): a run compiles hundreds of small programs
@@ -39,11 +45,13 @@ whose compile times add up.  A JAX option set in the environment (``JAX_PERSISTE
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import importlib.util
 import os
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from ._pytree import after_jax_import
 
@@ -62,8 +70,8 @@ __all__ = [
 ENV_VAR = "REDPAR_COMPILATION_CACHE"
 #: Values of :data:`ENV_VAR` that turn the cache off.
 OFF_VALUES: frozenset[str] = frozenset({"0", "off", "false", "no", "none"})
-#: Size limit of the folder [bytes] (JAX evicts the least recently used entries beyond it; setting one
-#: also makes JAX lock the folder around every read and write: see the module docstring).
+#: Size limit of the folder [bytes] in the fallback to JAX's locked mode (JAX then evicts the least
+#: recently used entries beyond it; see the module docstring).
 MAX_BYTES = 4 * 2**30
 #: Entries are written whatever their compile time [s] …
 MIN_COMPILE_TIME_S = 0.0
@@ -74,7 +82,7 @@ MIN_ENTRY_BYTES = 0
 _JAX_OPTIONS: dict[str, object] = {
     "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_TIME_S,
     "jax_persistent_cache_min_entry_size_bytes": MIN_ENTRY_BYTES,
-    "jax_compilation_cache_max_size": MAX_BYTES,
+    "jax_compilation_cache_max_size": -1,  # no limit: the atomic writes need no lock (module docstring)
 }
 
 
@@ -149,8 +157,8 @@ def _apply(cache: CompileCache) -> None:
             "jax_compilation_cache_dir": str(folder) if enabled else None}
     if enabled:
         want |= {k: v for k, v in _JAX_OPTIONS.items() if k.upper() not in os.environ}
-        if importlib.util.find_spec("filelock") is None:  # a dependency; without it JAX refuses a size limit
-            want["jax_compilation_cache_max_size"] = -1
+        if not _install_atomic_put() and "JAX_COMPILATION_CACHE_MAX_SIZE" not in os.environ:
+            want["jax_compilation_cache_max_size"] = MAX_BYTES  # JAX's own lock instead
     changed = False
     for name, value in want.items():
         if getattr(jax.config, name) != value:
@@ -158,3 +166,47 @@ def _apply(cache: CompileCache) -> None:
             changed = True
     if changed:
         cc.reset_cache()  # JAX opens its cache once, at the first compilation after this
+
+
+def _install_atomic_put() -> bool:
+    """Make JAX's file cache write each entry atomically (a temporary file in the folder, then
+    ``os.replace``) when it runs without a size limit; returns whether that is in effect.  Only JAX's
+    ``LRUCache`` as this was written against is changed (its attributes are checked first); its reads,
+    its names and its locked mode with a size limit stay JAX's."""
+    try:
+        from jax._src import lru_cache
+    except ImportError:
+        return False
+    cls = getattr(lru_cache, "LRUCache", None)
+    suffix = getattr(lru_cache, "_CACHE_SUFFIX", None)
+    local = getattr(lru_cache, "_is_local_filesystem", None)
+    put = getattr(cls, "put", None)
+    if getattr(put, "redpar_atomic", False):
+        return True
+    if cls is None or not isinstance(suffix, str) or local is None or put is None:
+        return False
+    jax_put = put
+
+    def atomic_put(self: Any, key: str, value: bytes) -> None:
+        if getattr(self, "eviction_enabled", True) or not local(str(self.path)):
+            return jax_put(self, key, value)  # JAX's locked mode, or a remote folder: JAX's own write
+        if not key:
+            raise ValueError("key cannot be empty")
+        final = Path(str(self.path)) / f"{key}{suffix}"
+        if final.exists():
+            return None  # as JAX: an entry is never replaced
+        fd, tmp = tempfile.mkstemp(prefix=f".{key[:60]}.", suffix=".tmp", dir=final.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(value)
+            os.replace(tmp, final)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        return None
+
+    atomic_put.redpar_atomic = True  # type: ignore[attr-defined]
+    atomic_put.__doc__ = jax_put.__doc__
+    cls.put = atomic_put
+    return True

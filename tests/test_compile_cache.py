@@ -68,7 +68,31 @@ def test_the_tests_share_the_session_folder():
     folder = os.environ[_cache.ENV_VAR]
     assert jax.config.jax_compilation_cache_dir == folder
     assert jax.config.jax_persistent_cache_min_compile_time_secs == _cache.MIN_COMPILE_TIME_S
-    assert jax.config.jax_compilation_cache_max_size == _cache.MAX_BYTES  # JAX then locks the folder
+    # no size limit (no lock, no folder scan on each write): the writes are atomic instead
+    from jax._src.lru_cache import LRUCache
+
+    assert jax.config.jax_compilation_cache_max_size == -1 and LRUCache.put.redpar_atomic
+
+
+def test_an_entry_appears_whole_or_not_at_all(tmp_path, monkeypatch):
+    # JAX's file cache as redpar runs it: the entry is written beside its name and renamed into place
+    from jax._src.lru_cache import LRUCache
+
+    cache = LRUCache(str(tmp_path), max_size=-1)
+    value = bytes(range(256)) * 1000
+    renames = []
+    real_replace = os.replace
+
+    def spy(src, dst):
+        renames.append((Path(dst).name, Path(dst).exists(), Path(src).read_bytes() == value))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", spy)
+    cache.put("k1", value)
+    cache.put("k1", b"other")  # an entry is never replaced (as JAX)
+    assert renames == [("k1-cache", False, True)]  # the name appeared once, whole
+    assert cache.get("k1") == value
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["k1-cache"]  # no temporary file left
 
 
 # --------------------------------------------------------------------------- switching, in one process
@@ -188,7 +212,7 @@ def test_two_processes_compiling_the_same_programs_into_one_folder(tmp_path):
     assert first[0]["results"] == first[1]["results"]
     # every program was written (once: JAX skips a key already there) and every entry reads back whole
     entries = sorted(folder.glob("*-cache"))
-    assert len(entries) == n
+    assert len(entries) == n and not list(folder.glob(".*.tmp"))
     from jax._src import compilation_cache as cc
 
     for e in entries:
