@@ -1,8 +1,8 @@
 """The ``redpar`` console script (and ``python -m redpar``): signal handling from the first instruction.
 
 :func:`main` installs the process-mode signal handling of :mod:`redpar._signals` before anything
-heavy is imported (``import redpar`` is light; JAX, NumPy and click come with :mod:`redpar.cli`),
-then runs the click application, and ends the process with :func:`redpar._signals.finish`: one
+else is imported (``import redpar`` is light; :mod:`redpar.cli` brings click, and each command imports
+JAX and NumPy itself once its inputs are checked), then runs the click application, and ends the process with :func:`redpar._signals.finish`: one
 line on stderr and ``128 + signum`` after SIGINT/SIGTERM, the command's exit code otherwise, and
 no interpreter teardown.  Any exception that escapes the CLI — even from importing it — is one
 line on stderr and exit 70 (``REDPAR_DEBUG=1`` prints the traceback as well).
