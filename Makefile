@@ -9,8 +9,9 @@ OUT    ?= out
 
 .PHONY: demo test bench lint notebooks clean
 
-# Re-install only when pyproject.toml changes (the stamp is newer than it otherwise).
-$(STAMP): pyproject.toml
+# Re-install only when pyproject.toml, setup.py or the compiled tick's source changes (the stamp is newer than
+# them otherwise): the install builds the C extension redpar.deploy._tick in place.
+$(STAMP): pyproject.toml setup.py redpar/deploy/_tick.c
 	$(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'

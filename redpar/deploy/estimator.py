@@ -102,7 +102,8 @@ class VelocityFilter:
         if not (cutoff_hz > 0.0):
             raise InvalidInputError(f"velocity filter cutoff must be > 0 Hz, got {cutoff_hz}")
         self.cutoff_hz = float(cutoff_hz)
-        self._w = 2.0 * math.pi * self.cutoff_hz
+        #: 2π f_c [rad/s]
+        self.omega = 2.0 * math.pi * self.cutoff_hz
         self.reset()
 
     def reset(self) -> None:
@@ -125,7 +126,7 @@ class VelocityFilter:
             return self.vx, self.vy
         if dt != self._dt_cached:
             self._dt_cached = dt
-            self._a = math.exp(-self._w * dt)  # an infinite cutoff (no filtering): exp(−∞) = 0 exactly
+            self._a = math.exp(-self.omega * dt)  # an infinite cutoff (no filtering): exp(−∞) = 0 exactly
         a = self._a
         b = (1.0 - a) / dt
         self.vx = a * self.vx + b * (x - self.x)
