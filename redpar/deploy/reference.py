@@ -59,7 +59,8 @@ def _column(name: str, value: Any, n: int | None) -> np.ndarray:
         raise InvalidInputError(f"reference column {name!r}: {a.shape[0]} rows, expected {n}")
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
-        raise InvalidInputError(f"reference column {name!r}: row {int(bad[0])} is not finite ({a[bad[0]]!r})")
+        i = int(bad[0])
+        raise InvalidInputError(f"reference column {name!r}: row {i} is not finite ({float(a[i])!r})")
     a.setflags(write=False)
     return a
 
@@ -121,7 +122,8 @@ class ReferenceTable:
             col = _column(name, getattr(self, name), n)
             bad = np.flatnonzero(col <= 0.0)
             if bad.size:
-                raise InvalidInputError(f"reference gain {name!r}: row {int(bad[0])} is {col[bad[0]]!r}, "
+                i = int(bad[0])
+                raise InvalidInputError(f"reference gain {name!r}: row {i} is {float(col[i])!r}, "
                                         "expected > 0")
             object.__setattr__(self, name, col)
         last = n - 1
@@ -157,8 +159,9 @@ class ReferenceTable:
             bad = np.flatnonzero(np.abs(tt - want) > TIME_TOLERANCE * float(period_s))
             if bad.size:
                 i = int(bad[0])
-                raise InvalidInputError(f"reference t: row {i} is {tt[i]!r} s, expected {want[i]!r} s "
-                                        f"(one row per period of {float(period_s):g} s from t = 0)")
+                raise InvalidInputError(f"reference t: row {i} is {float(tt[i])!r} s, expected "
+                                        f"{float(want[i])!r} s (one row per period of {float(period_s):g} s "
+                                        "from t = 0)")
         gains: dict[str, Any] = {}
         if not (lam is None and k is None and beta is None):
             if lam is None or k is None or beta is None:
