@@ -1,4 +1,4 @@
-"""The compiled deploy tick (``redpar.deploy._tick``, redpar/deploy/_tick.c); everything else is in pyproject.toml.
+"""The compiled deploy tick ``redpar.deploy._tick`` (redpar/deploy/_tick.c); the rest is in pyproject.toml.
 
 ``pip install -e .`` (``make``'s venv stamp) builds it in place.  The extension is ``optional``: without a C
 compiler the install still succeeds and :class:`redpar.deploy.TickController` runs the plain-Python mirror

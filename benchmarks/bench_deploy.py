@@ -11,6 +11,7 @@
    (a ``git worktree`` under the temporary directory, imported by a worker process of its own), round by
    round interleaved with the working tree's in one run (REV, this, this, REV, ...); a case REV cannot run
    (no reference tables before they existed) is timed there as its ``constant`` case, the tick it replaces.
+   Also timed (``tick.setup``): ``set_target`` and ``set_reference`` of a 10 s table, off the tick.
 2. ``loop``: a real-time run of ``--duration`` seconds (default 60) of the deploy loop on a plant-free board
    replaying encoder readings of a moving pose (the loop's own cost, as with the lab PC's board: no JAX plant
    step between ticks): lateness (wake − deadline), compute (the tick) and cycle (wake → write done)
@@ -172,6 +173,24 @@ class TickBench:
         self.done[case] = k0 + n
         self.flags[case] |= flags
         return ts * 1e6
+
+
+def bench_setup(repeats: int = 5) -> dict[str, float]:
+    """What setting a reference costs, off the tick (best of ``repeats``) [s]: ``set_target`` (a one-row
+    table) and ``set_reference`` of a 10 s table along the circle, with constant and with scheduled gains."""
+    import timeit
+
+    from redpar.deploy import TickController
+
+    out = {}
+    ref = _circle_reference(1e-3, 10_000)
+    for name, schedule in (("constant", False), ("schedule", True)):
+        ctrl = TickController(_artifact(schedule=schedule))
+        out[f"set_target_{name}_s"] = min(timeit.repeat(lambda c=ctrl: c.set_target(0.27, 0.11), number=100,
+                                                        repeat=repeats)) / 100
+        out[f"set_reference_10s_{name}_s"] = min(timeit.repeat(lambda c=ctrl: c.set_reference(ref), number=1,
+                                                               repeat=repeats))
+    return out
 
 
 def _summary(us: np.ndarray, flags: int, stands_in: str | None = None) -> dict[str, Any]:
@@ -460,6 +479,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_deploy: the baseline {args.baseline!r} could not be run: {detail}", file=sys.stderr)
         return 1
     report["tick"]["table_markdown"] = tick_table(report["tick"])
+    report["tick"]["setup"] = bench_setup()
     if not args.tick_only:
         art = _artifact()
         report["floor"] = floor_loop(args.duration)

@@ -40,10 +40,11 @@ def test_the_compiled_kernel_is_built():
     """`pip install -e .` (make's venv stamp) builds redpar.deploy._tick; CI runs on it.  Without a C compiler
     the install still succeeds and the tick runs on the Python mirror — this test then fails, on purpose."""
     assert ctl.TICK_KERNEL == "c", "redpar.deploy._tick is not built: run `pip install -e .` with gcc present"
-    assert issubclass(TickController, ctl._tick.Kernel)
+    assert issubclass(TickController, ctl._CompiledKernel)
 
 
-pytestmark = pytest.mark.skipif(ctl._tick is None, reason="the compiled kernel is not built (see above)")
+#: the tests below need the compiled kernel (without it, the test above is the one that fails)
+needs_c = pytest.mark.skipif(ctl._CompiledKernel is None, reason="the compiled kernel is not built")
 
 
 @pytest.fixture(scope="module")
@@ -121,6 +122,7 @@ def _readings(ctrl: TickController, n: int, rng: np.random.Generator, bits: int,
     return out
 
 
+@needs_c
 @given(st.sampled_from(["paper", "loaded", "wide"]), st.integers(0, 2**32 - 1), st.integers(1, 80),
        st.sampled_from(["set point", "table", "table with gains"]), st.integers(1, 40))
 def test_compiled_tick_equals_the_python_mirror(arts, name, seed, n_ticks, ref_kind, n_rows):
@@ -149,6 +151,7 @@ def test_compiled_tick_equals_the_python_mirror(arts, name, seed, n_ticks, ref_k
 finite = st.floats(-1e3, 1e3)
 
 
+@needs_c
 @given(st.sampled_from(["paper", "loaded"]), st.floats(-0.3, 0.7), st.floats(-0.3, 0.7), finite, finite)
 def test_compiled_law_equals_the_mirror_anywhere(arts, name, x, y, vx, vy):
     """The law alone at any estimate, reachable or not, singular or not (NaN and ±inf included): the same
@@ -164,6 +167,7 @@ def test_compiled_law_equals_the_mirror_anywhere(arts, name, x, y, vx, vy):
     _assert_same(c, p, "output")
 
 
+@needs_c
 @given(st.sampled_from(["paper", "wide"]), st.floats(allow_nan=True, allow_infinity=True),
        st.floats(-10.0, 10.0), st.floats(-1e300, 1e300), st.floats(0.0, 1.0))
 def test_compiled_output_stage_equals_the_mirror(arts, name, t1, t2, t3, msin):
@@ -195,6 +199,7 @@ class _PyPD(PyTickController):
     command = _PD.command
 
 
+@needs_c
 def test_a_subclass_law_runs_inside_the_compiled_step(arts):
     art = arts["paper"]
     c, p = _PD(art), _PyPD(art)
@@ -210,6 +215,7 @@ def test_a_subclass_law_runs_inside_the_compiled_step(arts):
     assert ran == 40
 
 
+@needs_c
 def test_a_bad_command_result_is_a_type_error(arts):
     class Bad(TickController):
         def command(self):
@@ -221,6 +227,7 @@ def test_a_bad_command_result_is_a_type_error(arts):
         ctrl.step(*raw, 1e-3)
 
 
+@needs_c
 def test_kernel_errors_are_exceptions_not_crashes(arts):
     ctrl = TickController(arts["paper"])
     raw = ctrl.decoder.counts_for_angles(ctrl.model.inverse_kinematics(0.25, 0.12))
@@ -237,7 +244,7 @@ def test_kernel_errors_are_exceptions_not_crashes(arts):
     with pytest.raises(ValueError):
         ctrl.advance_reference(-1)
     with pytest.raises(RuntimeError, match="before _configure"):
-        ctl._tick.Kernel().step(0, 0, 0, 1e-3)
+        ctl._CompiledKernel().step(0, 0, 0, 1e-3)
     ctrl.step(*raw, 1e-3)  # the controller still works after refused calls
     assert ctrl.flags == 0
 
@@ -250,6 +257,7 @@ def test_kernel_errors_are_exceptions_not_crashes(arts):
         ctrl.step(*raw, 1e-3)
 
 
+@needs_c
 def test_the_compiled_tick_leaks_nothing(arts):
     """No object outlives a tick (a reference-count slip in the C code would leave one per tick): the
     interpreter's count of allocated blocks is the same after 20 000 ticks as before, to a few blocks."""
@@ -271,3 +279,20 @@ def test_the_compiled_tick_leaks_nothing(arts):
     finally:
         gc.enable()
     assert after - before < 50
+
+
+def test_the_deploy_benchmarks_tick_part_at_a_small_size():
+    """The benchmark's tick part (benchmarks/bench_deploy.py) at a tiny size, this tree only: every case
+    timed for the ticks asked, in interleaved rounds, on the law's path (no trip: the readings follow the
+    reference), percentiles ordered; the targets are the benchmark's to judge, not this test's."""
+    from benchmarks.bench_deploy import TICK_CASES, TICK_TARGETS, bench_ticks, tick_table
+
+    rec = bench_ticks(300, 100)
+    assert (rec["rounds"], rec["round_ticks"]) == (3, 100) and "baseline" not in rec
+    for case in TICK_CASES:
+        r = rec["this"][case]
+        assert r["ticks"] == 300 and r["trip_flags_seen"] == 0
+        assert 0 < r["p50"] <= r["p99"] <= r["p999"] <= r["max"]
+        assert r["targets_met"] == (r["p50"] <= TICK_TARGETS["p50"] and r["p99"] <= TICK_TARGETS["p99"])
+    assert rec["targets_met"] == all(rec["this"][c]["targets_met"] for c in TICK_CASES)
+    assert len(tick_table(rec).splitlines()) == 2 + len(TICK_CASES)

@@ -169,7 +169,7 @@ FORBIDDEN: dict[str, set[str]] = {
     "redpar.identify": {"redpar.tuning", "redpar.cli", "redpar.demo"},
 }
 #: The deploy loop's per-tick modules: no JAX-based module imported directly (the tick must not call JAX).
-TICK_MODULES = ("controller", "model_np", "estimator", "safety", "clock", "log", "board", "loop")
+TICK_MODULES = ("controller", "model_np", "estimator", "reference", "safety", "clock", "log", "board", "loop")
 JAX_MODULES = {"redpar.model_jax", "redpar.kernels", *_MODEL_PRIVATE, "redpar.sim", "redpar.control",
                "redpar.distribution", "redpar.verify", "redpar.tuning", "redpar._xla"}
 

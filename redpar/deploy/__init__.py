@@ -3,7 +3,8 @@
 - :mod:`~redpar.deploy.artifact`: versioned, schema-validated, hashed JSON artifact (``redpar export``).
 - :mod:`~redpar.deploy.model_np`, :mod:`~redpar.deploy.estimator`, :mod:`~redpar.deploy.controller`: the
   per-tick estimation and SMC in plain Python floats (no JAX on the hot path), checked against
-  :mod:`redpar.model_jax`.
+  :mod:`redpar.model_jax`, and run compiled (``redpar.deploy._tick``); :mod:`~redpar.deploy.reference`: the
+  reference table the tick follows.
 - :mod:`~redpar.deploy.board`: the ``Board`` protocol; :mod:`~redpar.deploy.sim_board` (``SimBoard``) and
   :mod:`~redpar.deploy.comedi_board` (``ComediBoard``, Sensoray 626 via Comedi).
 - :mod:`~redpar.deploy.loop`: the real-time loop (start, arm, tick, stop) with safety, watchdog and
@@ -44,6 +45,7 @@ from .loop import LoopConfig as LoopConfig
 from .loop import LoopResult as LoopResult
 from .loop import run_loop as run_loop
 from .model_np import ScalarModel as ScalarModel
+from .reference import ReferenceTable as ReferenceTable
 from .region import Region as Region
 from .region import certified_cells as certified_cells
 from .region import conservative_disc as conservative_disc
@@ -74,6 +76,7 @@ __all__ = [
     "LoopController",
     "LoopResult",
     "RealClock",
+    "ReferenceTable",
     "Region",
     "RunLock",
     "RunLocked",

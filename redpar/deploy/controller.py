@@ -56,14 +56,14 @@ from .reference import ReferenceTable
 from .safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRIP_MASK, VELOCITY, WORKSPACE
 
 try:
-    from . import _tick
+    from ._tick import Kernel as _CompiledKernel
 except ImportError:  # not built (no C compiler at install time): the plain-Python mirror runs the tick
-    _tick = None
+    _CompiledKernel = None
 
 __all__ = ["TICK_KERNEL", "DacCodec", "LoopController", "PyTickController", "PyTickKernel", "TickController"]
 
 #: Which implementation :class:`TickController` runs: ``"c"`` (the compiled kernel) or ``"python"``.
-TICK_KERNEL = "python" if _tick is None else "c"
+TICK_KERNEL = "python" if _CompiledKernel is None else "c"
 #: DAC widths up to this many bits get a table of preallocated code objects (no int made per tick).
 _CODE_TABLE_BITS = 16
 
@@ -341,9 +341,9 @@ class PyTickKernel:
         self.tau1 = self.tau2 = self.tau3 = 0.0
 
 
-if _tick is not None:
+if _CompiledKernel is not None:
 
-    class _CKernel(_tick.Kernel):  # type: ignore[misc,name-defined]
+    class _CKernel(_CompiledKernel):  # type: ignore[misc,valid-type]
         """The compiled kernel with the configuration step of :class:`_TickSetup`."""
 
         def _configure_kernel(self, contains: Any, fused: bool) -> None:
@@ -377,6 +377,7 @@ class _TickSetup:
         #: the gain schedule (``None``: the artifact's constant gains at every target)
         self.schedule = art.schedule
         self.zero_codes = [self.dac.zero_code] * 3
+        self._constant_gains = tuple(TickGains.from_gains(art.gains))
         # the law is the SMC unless a subclass overrides command(): then the step calls it
         self._configure_kernel(self.region.contains, type(self).command is _TickSetup.command)
         if reference is None:
@@ -455,7 +456,7 @@ class _TickSetup:
         """The gains of a table without its own: the constant gains, or the schedule's at a set point."""
         if self.schedule is not None:  # a one-row table (set_reference evaluates longer ones per row)
             return tuple(TickGains.from_gains(self.schedule.gains_at(float(table.x[0]), float(table.y[0]))))
-        return tuple(TickGains.from_gains(self.art.gains))
+        return self._constant_gains
 
 
 class TickController(_TickSetup, _Kernel):  # type: ignore[misc,valid-type]

@@ -57,9 +57,8 @@ def _column(name: str, value: Any, n: int | None) -> np.ndarray:
                                 f"{np.shape(value)}")
     if n is not None and a.shape[0] != n:
         raise InvalidInputError(f"reference column {name!r}: {a.shape[0]} rows, expected {n}")
-    bad = np.flatnonzero(~np.isfinite(a))
-    if bad.size:
-        i = int(bad[0])
+    if not np.isfinite(a).all():
+        i = int(np.flatnonzero(~np.isfinite(a))[0])
         raise InvalidInputError(f"reference column {name!r}: row {i} is not finite ({float(a[i])!r})")
     a.setflags(write=False)
     return a
@@ -120,9 +119,8 @@ class ReferenceTable:
                                     f"(missing {missing})")
         for name in given:
             col = _column(name, getattr(self, name), n)
-            bad = np.flatnonzero(col <= 0.0)
-            if bad.size:
-                i = int(bad[0])
+            if not (col > 0.0).all():
+                i = int(np.flatnonzero(~(col > 0.0))[0])
                 raise InvalidInputError(f"reference gain {name!r}: row {i} is {float(col[i])!r}, "
                                         "expected > 0")
             object.__setattr__(self, name, col)
