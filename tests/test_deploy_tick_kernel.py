@@ -12,9 +12,14 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import json
 import math
+import pickle
 import struct
+import subprocess
 import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,6 +46,30 @@ def test_the_compiled_kernel_is_built():
     the install still succeeds and the tick runs on the Python mirror — this test then fails, on purpose."""
     assert ctl.TICK_KERNEL == "c", "redpar.deploy._tick is not built: run `pip install -e .` with gcc present"
     assert issubclass(TickController, ctl._CompiledKernel)
+
+
+def test_without_the_extension_the_python_mirror_runs_the_tick(arts, tmp_path):
+    """An install without a C compiler: `redpar.deploy._tick` fails to import, and TickController is the
+    mirror (TICK_KERNEL "python"), with the same codes as PyTickController here."""
+    art_file = tmp_path / "art.pkl"
+    art_file.write_bytes(pickle.dumps(arts["paper"]))
+    code = textwrap.dedent(f"""
+        import json, pickle, sys
+        sys.modules["redpar.deploy._tick"] = None  # the extension is missing: importing it fails
+        from redpar.deploy import controller as ctl
+        c = ctl.TickController(pickle.loads(open({str(art_file)!r}, "rb").read()))
+        raw = c.decoder.counts_for_angles(c.model.inverse_kinematics(0.25, 0.12))
+        flags = c.step(*raw, 1e-3)
+        print(json.dumps([ctl.TICK_KERNEL, isinstance(c, ctl.PyTickKernel), flags, c.codes, c.tau_cmd1]))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr[-2000:]
+    kernel, is_mirror, flags, codes, tau1 = json.loads(out.stdout.strip().splitlines()[-1])
+    p = PyTickController(arts["paper"])
+    raw = p.decoder.counts_for_angles(p.model.inverse_kinematics(0.25, 0.12))
+    want = p.step(*raw, 1e-3)
+    assert (kernel, is_mirror, flags, codes, tau1) == ("python", True, want, p.codes, p.tau_cmd1)
 
 
 #: the tests below need the compiled kernel (without it, the test above is the one that fails)
