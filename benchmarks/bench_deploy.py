@@ -53,7 +53,9 @@ TICK_CASES: tuple[str, ...] = ("constant", "schedule", "reference", "reference_s
 TICK_TARGETS = {"p50": 5.0, "p99": 10.0}
 #: The readings' path: a 1.5 cm circle about (0.28, 0.11) m at 0.5 Hz, 2000 ticks per lap.
 CIRCLE = (0.28, 0.11, 0.015, 2000)
-_TAG = "@@tick "  # the worker's protocol lines on its stdout start with this
+#: the worker's protocol lines on its stdout start with this (benchmarks/compare.py's tag: its worker
+#: plumbing reads them)
+_TAG = "@@compare "
 
 
 def _pct(x: np.ndarray) -> dict[str, float]:
@@ -204,7 +206,7 @@ def _summary(us: np.ndarray, flags: int, stands_in: str | None = None) -> dict[s
 
 
 def _worker(args: argparse.Namespace) -> int:
-    """The baseline's side (``--tick-worker``): answer each ``CASE N`` line with the next N ticks' times."""
+    """The baseline's side (``--worker tick``): answer each ``CASE N`` line with the next N ticks' times."""
     bench = TickBench(args.ticks)
     import redpar
 
@@ -224,50 +226,43 @@ def _worker(args: argparse.Namespace) -> int:
 
 
 class _Baseline:
-    """A worker process timing the tick on another revision's tree."""
+    """A worker process timing the tick on another revision's tree (a temporary ``git worktree``), through
+    :mod:`benchmarks.compare`'s worker plumbing (its process and its tagged lines)."""
 
     def __init__(self, rev: str, ticks: int) -> None:
+        from benchmarks import compare
+
+        assert compare._TAG == _TAG
         here = Path(__file__).resolve().parents[1]
-        self.commit = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=here,
-                                     check=True, capture_output=True, text=True).stdout.strip()
+        self.commit = compare._git("rev-parse", "--verify", f"{rev}^{{commit}}", cwd=here)
         self.here = here
         self.tmp = Path(tempfile.mkdtemp(prefix="redpar-bench-deploy-")).resolve()
         self.tree = self.tmp / "tree"
-        subprocess.run(["git", "worktree", "add", "--detach", str(self.tree), self.commit], cwd=here,
-                       check=True, capture_output=True)
-        script = self.tmp / "bench_deploy_worker.py"
-        shutil.copy2(Path(__file__), script)  # run by path from outside both trees
-        env = dict(os.environ, PYTHONPATH=str(self.tree), JAX_PLATFORMS="cpu")
-        self.proc = subprocess.Popen([sys.executable, str(script), "--tick-worker", "--ticks", str(ticks)],
-                                     cwd=self.tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     text=True)
-        ready = self._read()
-        if not str(ready.get("redpar", "")).startswith(str(self.tree)):
-            raise RuntimeError(f"the baseline worker imported redpar from {ready.get('redpar')}")
-        self.stands_in: dict[str, str] = ready["stands_in"]
-
-    def _read(self) -> dict:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            if line.startswith(_TAG):
-                return json.loads(line[len(_TAG):])
-        raise RuntimeError(f"the baseline worker ended (exit {self.proc.wait()}) before answering")
+        self.worker: Any = None
+        compare._git("worktree", "add", "--detach", str(self.tree), self.commit, cwd=here)
+        try:
+            script = self.tmp / "bench_deploy_worker.py"
+            shutil.copy2(Path(__file__), script)  # run by path from outside both trees
+            self.worker = compare._Worker(script, self.tree, "tick", ["--ticks", str(ticks)])
+            ready = self.worker.read()
+            if not str(ready.get("redpar", "")).startswith(str(self.tree)):
+                raise RuntimeError(f"the baseline worker imported redpar from {ready.get('redpar')}")
+            self.stands_in: dict[str, str] = ready["stands_in"]
+        except BaseException:
+            self.close()
+            raise
 
     def time(self, case: str, n: int) -> tuple[np.ndarray, int]:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(f"{case} {n}\n")
-        self.proc.stdin.flush()
-        msg = self._read()
+        stdin = self.worker.proc.stdin
+        assert stdin is not None
+        stdin.write(f"{case} {n}\n")
+        stdin.flush()
+        msg = self.worker.read()
         return np.frombuffer(base64.b64decode(msg["us"]), dtype="<f8"), int(msg["flags"])
 
     def close(self) -> None:
-        if self.proc.stdin is not None and not self.proc.stdin.closed:
-            self.proc.stdin.close()
-        try:
-            self.proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        if self.worker is not None:
+            self.worker.close()
         subprocess.run(["git", "worktree", "remove", "--force", str(self.tree)], cwd=self.here, check=False,
                        capture_output=True)
         shutil.rmtree(self.tmp, ignore_errors=True)
@@ -279,9 +274,9 @@ def bench_ticks(n_ticks: int, round_ticks: int, baseline: str | None = None) -> 
     this tree and (``baseline``: a git revision) on that revision, side by side."""
     rounds = max(1, math.ceil(n_ticks / round_ticks))
     per = math.ceil(n_ticks / rounds)
-    this = TickBench(per * rounds)
-    base = _Baseline(baseline, per * rounds) if baseline is not None else None
+    base = _Baseline(baseline, per * rounds) if baseline is not None else None  # first: a bad REV fails fast
     try:
+        this = TickBench(per * rounds)
         runs: dict[str, dict[str, list[np.ndarray]]] = {"this": {c: [] for c in TICK_CASES},
                                                        "base": {c: [] for c in TICK_CASES}}
         base_flags = dict.fromkeys(TICK_CASES, 0)
@@ -460,14 +455,14 @@ def main(argv: list[str] | None = None) -> int:
         "--realtime", action="store_true", help="try SCHED_FIFO / mlockall / affinity for the loop"
     )
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON report here")
-    ap.add_argument("--tick-worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--worker", choices=["tick"], default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.ticks < 1 or args.round_ticks < 1:
         print("bench_deploy: --ticks and --round-ticks must be >= 1", file=sys.stderr)
         return 2
     import redpar  # noqa: F401  (x64)
 
-    if args.tick_worker:
+    if args.worker is not None:
         return _worker(args)
     from benchmarks import _record
 
