@@ -548,8 +548,9 @@ static PyObject *Kernel_configure(Kernel *s, PyObject *const *args, Py_ssize_t n
     s->has_g = (s->gx != 0.0 || s->gy != 0.0);
     p += 9;
     int bits = (int)p[0];
-    if (!(p[0] == (double)bits && bits >= 2 && bits <= 62)) {
-        PyErr_SetString(PyExc_ValueError, "_configure: counter bits must be an integer in [2, 62]");
+    /* the constants travel as doubles: counters up to 53 bits keep their preload values exact */
+    if (!(p[0] == (double)bits && bits >= 2 && bits <= 53)) {
+        PyErr_SetString(PyExc_ValueError, "_configure: counter bits must be an integer in [2, 53]");
         return NULL;
     }
     s->bits = bits;
