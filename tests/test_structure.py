@@ -158,10 +158,11 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.control": _BASE | _MODEL | {"redpar.distribution"},
     "redpar.sim": _BASE | _MODEL | {"redpar.control", "redpar._xla"},
     "redpar.verify": _BASE | _MODEL | {"redpar.control", "redpar.distribution", "redpar.verify",
-                                       "redpar._cli_common"},
+                                       "redpar._cli_common", "redpar._plotting", "redpar._progress"},
     "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
-                                       "redpar.schedule_format", "redpar.gain_limits"},
+                                       "redpar.schedule_format", "redpar.gain_limits", "redpar._plotting",
+                                       "redpar._progress"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {

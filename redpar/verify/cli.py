@@ -19,6 +19,7 @@ from .._cli_common import (
     robot_from_options,
     seed_option,
 )
+from .._progress import progress_option, stage
 from ..errors import CheckFailed
 from ..params import PDGains, PlantParams, SMCGains
 
@@ -31,6 +32,7 @@ __all__ = ["register", "verify"]
 @mode_option
 @seed_option
 @json_option
+@progress_option
 def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out: bool) -> None:
     """Run every verification check; write report.md, report.json and PNG maps into --out.
 
@@ -48,7 +50,8 @@ def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out
                         friction=sections.get("friction", default.friction))
     result = run_verification(robot, plant=plant, smc=sections.get("smc", SMCGains.paper()),
                               pd=sections.get("pd", PDGains.paper()), seed=seed)
-    write_report(result, out)
+    with stage("writing report.md, report.json and the figures"):
+        write_report(result, out)
     failed = [c["name"] for c in result["checks"] if not c["passed"]]
     elapsed = time.perf_counter() - t0
     if json_out:

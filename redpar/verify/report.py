@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import _progress
 from .._cli_common import write_json
 from ..errors import InvalidInputError
 from ..params import DriveParams, FrictionParams, PDGains, PlantParams, RobotParams, SMCGains
@@ -141,7 +142,9 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
         timings[name] = now - tick
         tick = now
 
+    steps = _progress.Steps()  # stage lines on stderr, inside a command
     # -- singularity-free regions and redundancy
+    steps.next("certified regions (all three arms and each pair) and the margin maps of the 8 working modes")
     rows, regions = singularity.redundancy_comparison(p, s.eps_sin, s.eps_u, h0=s.cell_h0_m,
                                                       levels=s.cell_levels, grid_step=s.redundancy_grid_m)
     region = regions["1-2-3"]
@@ -149,13 +152,15 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     maps = {}
     xs = np.arange(lo[0], hi[0] + 1e-12, s.map_grid_m)
     ys = np.arange(lo[1], hi[1] + 1e-12, s.map_grid_m)
-    for m in singularity.WORKING_MODES:
+    for m in _progress.bar(singularity.WORKING_MODES, desc="margin maps", unit="mode"):
         maps[m] = singularity.margins_grid(p.replace(working_mode=m), xs, ys)
     targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0])
                   for k, v in PAPER_TARGETS.items()}
     lap("regions")
 
     # -- property checks on states drawn in the certified region
+    steps.next(f"property checks on {s.n_states} states and {s.n_trajectories} energy trajectories",
+               compiling="the model's checks")
     n = s.n_states
     q = sample_region(region, n, rng)
     qd = _disc(n, s.max_speed_mps, rng)
@@ -196,6 +201,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     lap("properties")
 
     # -- torque-feasible workspace
+    steps.next("torque-feasible workspace (cvxpy LPs against the closed form)")
     tau_max = np.asarray(drive.torque_limit)
     fpts = _grid_in_region(region, s.force_grid_m)
     force: dict[str, Any] = {"tau_max_Nm": tau_max.tolist(), "grid_m": s.force_grid_m, "points": len(fpts),
@@ -204,7 +210,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     worst_bracket = 0.0
     force_fine: dict[str, np.ndarray] = {}
     fine_pts = _grid_in_region(region, s.map_grid_m * 2)
-    for name, arms in singularity.SUBSETS.items():
+    for name, arms in _progress.bar(singularity.SUBSETS.items(), desc="force maps", unit="arm set"):
         fm = torque.force_map(p, fpts, tau_max, arms, lps[len(arms)])
         cf = fm["closed_form"]
         # relative distance of the closed form outside the LP bracket [lower, upper]
@@ -214,6 +220,9 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
         force["sets"][name] = {"min_N": float(cf.min()), "median_N": float(np.median(cf)),
                                "max_N": float(cf.max()), "lp_min_N": float(fm["lp"].min())}
         force_fine[name] = torque.force_map(p, fine_pts, tau_max, arms)["closed_form"]
+    # the figure's map (force_map.png): the closed form on a finer grid, whose minima lie nearer the edge
+    force["map"] = {"grid_m": s.map_grid_m * 2, "points": len(fine_pts),
+                    "min_N": {k: float(v.min()) for k, v in force_fine.items()}}
     force_tol = 1e-6
     checks.append(properties.CheckResult(
         "force_lp_vs_closed_form", worst_bracket <= force_tol, worst_bracket, 4 * len(fpts), force_tol,
@@ -221,6 +230,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     lap("torque")
 
     # -- linear analysis
+    steps.next("linear analysis and β_max over the certified region (python-control)")
     tgt = PAPER_TARGETS["smc"]
     plant_robot = plant.robot(p)
     ts = float(drive.sample_period)
@@ -246,6 +256,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
         "pd_loop_stable", a_pd.stable, a_pd.spectral_radius, 1, 1.0,
         "sampled PD loop at (0.3, 0.15) with the paper's gains: spectral radius < 1"))
     lap("linear")
+    steps.close()
 
     def loop_json(a: linear.LoopAnalysis) -> dict[str, Any]:
         return {"spectral_radius": a.spectral_radius, "stable": a.stable,
@@ -339,6 +350,12 @@ def _markdown(r: dict[str, Any]) -> str:
               "| actuated arms | min [N] | median [N] | max [N] |", "|---|---|---|---|"]
     for name, v in tf["sets"].items():
         lines.append(f"| {name} | {v['min_N']:.3f} | {v['median_N']:.3f} | {v['max_N']:.3f} |")
+    if "map" in tf:
+        from .plots import force_map_note
+
+        fm = tf["map"]
+        lines += ["", f"force_map.png (three arms: min {fm['min_N']['1-2-3']:.3f} N): "
+                  + force_map_note(fm["grid_m"], fm["points"], tf["grid_m"], tf["points"]) + "."]
     ls, lpd = r["linear"]["smc_at_target"], r["linear"]["pd_at_target"]
     lines += ["", "## Linear analysis (1 kHz, zero-order hold, "
               f"{b['delay_samples']} sample(s) of computation delay)", "",
