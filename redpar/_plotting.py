@@ -86,17 +86,14 @@ def _labelled(artists: Sequence[Any]) -> list[Any]:
 
 
 def _has_legend(ax: Any, fig: Any) -> bool:
-    if fig.legends:
-        return True
-    group = {ax, *ax.get_shared_x_axes().get_siblings(ax)} if _twins(ax) else {ax}
-    return any(a.get_legend() is not None for a in group)
+    return bool(fig.legends) or any(a.get_legend() is not None for a in {ax, *_twin_set(ax)})
 
 
-def _twins(ax: Any) -> bool:
-    """Whether ``ax`` has a twin (twinx/twiny: the same position, one axis shared)."""
+def _twin_set(ax: Any) -> list[Any]:
+    """The twins of ``ax`` (twinx/twiny: the same place in the figure, one axis shared)."""
     pos = ax.get_position().bounds
     sib = set(ax.get_shared_x_axes().get_siblings(ax)) | set(ax.get_shared_y_axes().get_siblings(ax))
-    return any(s is not ax and np.allclose(s.get_position().bounds, pos) for s in sib)
+    return [s for s in sib if s is not ax and np.allclose(s.get_position().bounds, pos)]
 
 
 def _label_on_shared(ax: Any, axis: str) -> bool:
@@ -127,8 +124,9 @@ def figure_problems(fig: Any) -> list[str]:
             continue
         if not ax.has_data():
             continue
-        if not (ax.get_title().strip() or ax.get_title(loc="left").strip() or suptitle):
-            problems.append(f"axes {k}: no title (neither its own nor the figure's)")
+        titled = [a for a in (ax, *_twin_set(ax)) if a.get_title().strip() or a.get_title(loc="left").strip()]
+        if not (titled or suptitle):
+            problems.append(f"axes {k}: no title (neither its own, its twin's nor the figure's)")
         for axis in ("x", "y"):
             if not _label_on_shared(ax, axis):
                 problems.append(f"{name!r}: no {axis} label")

@@ -52,7 +52,7 @@ import scipy.spatial
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
-from . import control, sim
+from . import _progress, control, sim
 from . import model_jax as mj
 from ._cli_common import (
     check_number,
@@ -298,12 +298,18 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     poses_pd = start_poses(PD_TARGET, n, settings.radius)
     poses_smc = start_poses(SMC_TARGET, n, settings.radius)
 
+    steps = _progress.Steps()  # stage lines on stderr, inside a command
     # PD: the experiment (default friction), then the friction sweep, in one batch
+    steps.next(f"PD: {n} start poses and the friction sweep ({len(scales)} scales), {n * (1 + len(scales))} "
+               f"runs of {settings.duration:g} s", compiling="the closed loop")
     pd_run = sim.make_batch_simulator(control.pd_controller, cfg)
     sc_pd = _scenarios(PD_TARGET, poses_pd, robot, [plant, *plants_f])
     tr_pd = pd_run(robot, pd_gains, sc_pd)
     # SMC: the experiment, the β sweep, the friction sweep, one gain set per scenario
     betas = tuple(settings.beta_sweep)
+    steps.next(f"SMC: {n} start poses, the β sweep ({len(betas)} values) and the friction sweep, "
+               f"{n * (1 + len(betas) + len(scales))} runs of {settings.duration:g} s",
+               compiling="the closed loop with one gain set per run")
     smc_list = [smc_gains] * n + [SMCGains.paper(beta=b) for b in betas for _ in range(n)] \
         + [smc_gains] * (n * len(scales))
     sc_smc = _scenarios(SMC_TARGET, poses_smc, robot, [plant] * (1 + len(betas)) + plants_f)
@@ -312,6 +318,7 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
     jax.block_until_ready((tr_pd.q, tr_smc.q))
     t_sim = time.perf_counter() - t_start
 
+    steps.next("metrics, friction bands and the β stability limits")
     w, dt = settings.window_s, cfg.dt
     err_pd = _np(sim.steady_state_error(tr_pd, jnp.asarray(PD_TARGET), w, dt))
     err_smc = _np(sim.steady_state_error(tr_smc, jnp.asarray(SMC_TARGET), w, dt))
@@ -397,64 +404,99 @@ def run_reproduction(settings: ReproSettings = ReproSettings(), robot: RobotPara
         "seconds": {"simulation_incl_compile": round(t_sim, 2)},
     }
     first = jax.tree_util.tree_map(lambda x: _np(x)[sl], (tr_pd, tr_smc))
+    steps.close()
     return {"json": out, "traj": {"pd": first[0], "smc": first[1]}, "settings": settings}
 
 
 # --------------------------------------------------------------------------- figures
 
 
-def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
-    """Figures equivalent to the paper's Figs. 5–10, the band plot and the two sweeps (PNG)."""
-    import matplotlib
+def _pose_labels(poses: np.ndarray, target: Sequence[float]) -> list[str]:
+    """One legend label per start pose: its direction φ_k from the target [deg]."""
+    d = np.asarray(poses, float) - np.asarray(target, float)[None, :]
+    return [f"start φ = {np.degrees(np.arctan2(dy, dx)) % 360:.0f}°" for dx, dy in d]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def _pose_legend(ax: Any) -> None:
+    """The start poses' legend beside the axes (it never covers a curve)."""
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7, frameon=False)
+
+
+def _plot_paths(law: str, tgt: Sequence[float], fig_no: int, q: np.ndarray, labels: list[str],
+                robot: RobotParams) -> Any:
+    """The end-effector paths from the start poses (right), and the mechanism at the target in the whole
+    workspace with the frame of the right panel (left)."""
+    from matplotlib.patches import Rectangle
+
+    from ._plotting import draw_mechanism, subplots
+
+    fig, (whole, ax) = subplots(1, 2, figsize=(11, 4.8), gridspec_kw={"width_ratios": [1, 1.25]})
+    base = np.asarray(robot.base_positions, float)
+    tri = np.vstack([base, base[:1]])
+    whole.plot(tri[:, 0], tri[:, 1], "k--s", lw=0.8, ms=4, label="bases A1, A2, A3")
+    draw_mechanism(whole, robot, tgt, label=f"mechanism at the target {tuple(tgt)} m")
+    lo, hi = q.reshape(-1, 2).min(axis=0), q.reshape(-1, 2).max(axis=0)
+    pad = 0.1 * float(np.max(hi - lo))
+    whole.add_patch(Rectangle(tuple(lo - pad), *(hi - lo + 2 * pad), fill=False, ec="tab:red", lw=1.2,
+                              label="the right panel's view"))
+    whole.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title="the mechanism at the target")
+    whole.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=7, frameon=False)
+    for k in range(q.shape[0]):
+        (line,) = ax.plot(q[k, :, 0], q[k, :, 1], lw=1, label=labels[k])
+        ax.plot(q[k, 0, 0], q[k, 0, 1], "o", ms=3, color=line.get_color())
+    ax.plot(*tgt, "k+", ms=12, mew=1.5, label="target")
+    ax.set(xlabel="x_C [m]", ylabel="y_C [m]", aspect="equal",
+           title=f"{law.upper()}: end-effector paths from {q.shape[0]} start poses (dots), cf. Fig. {fig_no}")
+    _pose_legend(ax)
+    return fig
+
+
+def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
+    """Figures equivalent to the paper's Figs. 5–10, the band plot and the two sweeps (PNG), each written by
+    :func:`redpar._plotting.save_figure`; the path figures draw the mechanism at the target."""
+    from matplotlib.ticker import FuncFormatter
+
+    from ._plotting import save_figure, subplots
 
     out_dir.mkdir(parents=True, exist_ok=True)
     js, tr = result["json"], result["traj"]
     lam = float(js["smc"]["gains"]["lam"][0])
+    robot = RobotParams.paper()
     paths: list[Path] = []
 
     def save(fig: Any, name: str) -> None:
-        p = out_dir / name
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(save_figure(fig, out_dir / name, dpi=110))
 
     for law, tgt, fig_no in (("pd", PD_TARGET, 5), ("smc", SMC_TARGET, 8)):
-        t, q = tr[law].t[0], tr[law].q
-        fig, ax = plt.subplots(figsize=(5, 4.5))
-        for k in range(q.shape[0]):
-            ax.plot(q[k, :, 0], q[k, :, 1], lw=1)
-            ax.plot(q[k, 0, 0], q[k, 0, 1], "o", ms=3, color="grey")
-        ax.plot(*tgt, "k+", ms=12, label="target")
-        ax.set(xlabel="x_C [m]", ylabel="y_C [m]", aspect="equal",
-               title=f"{law.upper()}: end-effector paths (cf. Fig. {fig_no})")
-        ax.legend()
-        save(fig, f"fig{fig_no:02d}_{law}_path.png")
+        t, q = np.asarray(tr[law].t[0]), np.asarray(tr[law].q)
+        labels = _pose_labels(np.asarray(js["start_poses_m"][law]), tgt)
+        save(_plot_paths(law, tgt, fig_no, q, labels, robot), f"fig{fig_no:02d}_{law}_path.png")
         for j, axis in enumerate("xy"):
-            fig, ax = plt.subplots(figsize=(6, 3.2))
-            ax.plot(t, q[:, :, j].T, lw=1)
-            ax.axhline(tgt[j], color="k", ls="--", lw=0.8)
-            ax.set(xlabel="t [s]", ylabel=f"{axis}_C [m]", title=f"{law.upper()}: {axis}_C(t)")
+            fig, ax = subplots(figsize=(7.2, 3.4))
+            for k in range(q.shape[0]):
+                ax.plot(t, q[k, :, j], lw=1, label=labels[k])
+            ax.axhline(tgt[j], color="k", ls="--", lw=0.8, label=f"target {axis}_d = {tgt[j]:g} m")
+            ax.set(xlabel="t [s]", ylabel=f"{axis}_C [m]",
+                   title=f"{law.upper()}: {axis}_C(t) from {q.shape[0]} start poses")
+            _pose_legend(ax)
             no = fig_no + 1 + j if law == "pd" else fig_no
             save(fig, f"fig{no:02d}_{law}_{axis}.png" if law == "pd" else f"fig08_smc_{axis}.png")
+    labels = _pose_labels(np.asarray(js["start_poses_m"]["smc"]), SMC_TARGET)
     for j, axis in enumerate("xy"):
-        q, qd = tr["smc"].q[:, :, j], tr["smc"].qd[:, :, j]
-        fig, ax = plt.subplots(figsize=(5, 4))
-        ax.plot(q.T, qd.T, lw=0.8)
+        q, qd = np.asarray(tr["smc"].q[:, :, j]), np.asarray(tr["smc"].qd[:, :, j])
+        fig, ax = subplots(figsize=(6.6, 4.2))
+        for k in range(q.shape[0]):
+            ax.plot(q[k], qd[k], lw=0.8, label=labels[k])
         e = np.linspace(q.min(), q.max(), 50)
-        ax.plot(e, -lam * (e - SMC_TARGET[j]), "k--", lw=1.2, label="sliding line ė = −Λe")
+        ax.plot(e, -lam * (e - SMC_TARGET[j]), "k--", lw=1.2, label=f"sliding line ė = −Λe (Λ = {lam:g} 1/s)")
         ax.set(xlabel=f"{axis}_C [m]", ylabel=f"d{axis}_C/dt [m/s]",
                title=f"SMC phase portrait {axis}–{axis}̇ (cf. Fig. {9 + j})")
-        ax.legend()
+        _pose_legend(ax)
         save(fig, f"fig{9 + j:02d}_smc_phase_{axis}.png")
 
     # the friction bands with the stop points
-    robot = RobotParams.paper()
     coul = np.asarray(js["friction"]["coulomb"])
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    fig, axes = subplots(1, 3, figsize=(14, 4.6))
     for ax, law, tgt in ((axes[0], "pd", PD_TARGET), (axes[1], "smc", SMC_TARGET)):
         jac = np.asarray(mj.jacobian_active(robot, jnp.asarray(tgt)))
         v = friction_band_vertices(jac, coul)
@@ -465,45 +507,53 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
             e = np.arctanh(v / np.asarray(g["k"])) / (np.asarray(g["beta"]) * np.asarray(g["lam"]))
         e = np.vstack([e, e[:1]]) * 1e3
         stops = (np.asarray(js[law]["stop_points_m"]) - np.asarray(tgt)) * 1e3
-        ax.fill(e[:, 0], e[:, 1], alpha=0.2, label="friction band")
-        ax.plot(e[:, 0], e[:, 1], lw=1)
-        ax.plot(stops[:, 0], stops[:, 1], "kx", label="stop points")
+        ax.fill(e[:, 0], e[:, 1], alpha=0.25, ec="C0", lw=1, label="friction band")
+        ax.plot(stops[:, 0], stops[:, 1], "kx", label=f"stop points ({len(stops)} start poses)")
         ax.set(xlabel="e_x [mm]", ylabel="e_y [mm]", aspect="equal",
                title=f"{law.upper()} band (radius {js[law]['band_radius_m'] * 1e3:.3g} mm)")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncols=2, frameon=False)
     fs = js["friction_sweep"]
     ax = axes[2]
     ax.plot(fs["scale"], np.asarray(fs["pd_band_radius_m"]) * 1e3, "C0-", label="PD band radius")
     ax.plot(fs["scale"], np.asarray(fs["smc_band_radius_m"]) * 1e3, "C1-", label="SMC band radius")
-    ax.set(xlabel="friction / default", ylabel="radius [mm]", title="band radius ∝ τ_c")
+    ax.set(xlabel="friction / default [dimensionless]", ylabel="radius [mm]", title="band radius ∝ τ_c")
     ax.legend(fontsize=8)
+    fig.suptitle("Friction bands: where static friction holds the law's force at rest, and where the runs "
+                 "stopped (error from the target)")
     save(fig, "band.png")
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = subplots(figsize=(7.5, 4.2))
     ax.plot(fs["scale"], np.asarray(fs["pd_steady_state_error_m"]) * 1e3, "C0o-", label="PD mean error")
     ax.plot(fs["scale"], np.asarray(fs["pd_max_steady_state_error_m"]) * 1e3, "C0^", ms=4, label="PD max")
     ax.plot(fs["scale"], np.asarray(fs["pd_band_radius_m"]) * 1e3, "C0--", label="PD band radius")
     ax.plot(fs["scale"], np.asarray(fs["smc_steady_state_error_m"]) * 1e3, "C1o-", label="SMC mean error")
     ax.plot(fs["scale"], np.asarray(fs["smc_band_radius_m"]) * 1e3, "C1--", label="SMC band radius")
-    ax.set(xlabel="friction (viscous and Coulomb) / default", ylabel="steady-state error [mm]",
-           title="friction sweep")
-    ax.legend(fontsize=8)
+    ax.set(xlabel="friction (viscous and Coulomb) / default [dimensionless]",
+           ylabel="steady-state error [mm]", title="friction sweep: steady-state error over the start poses")
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
     save(fig, "friction_sweep.png")
 
     bs = js["beta_sweep"]
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, ax = subplots(figsize=(7.5, 5.0))
     ax.loglog(bs["beta"], np.asarray(bs["steady_state_error_m"]) * 1e3, "C1o-", label="SMC mean error")
     ax.loglog(bs["beta"], np.asarray(bs["band_radius_m"]) * 1e3, "C1--", lw=1, label="band radius")
     lim = js["beta_limit"]["sampled_loop_with_estimator"]
-    ax.axvline(lim, color="r", ls=":", label=f"1 kHz stability limit β ≈ {lim:.0f}")
-    ax.axvline(js["beta"], color="g", ls="-.", lw=1, label=f"β used = {js['beta']:g}")
-    ax.set(xlabel="β [s/m]", ylabel="steady-state error [mm]", title="β sweep")
+    ax.axvline(lim, color="r", ls=":", label=f"1 kHz stability limit β ≈ {lim:.0f} s/m")
+    ax.axvline(js["beta"], color="g", ls="-.", lw=1, label=f"β used = {js['beta']:g} s/m")
+    ax.set(xlabel="β [s/m]", ylabel="steady-state error [mm]",
+           title="β sweep: steady-state error and chattering of the SMC")
+    plain = FuncFormatter(lambda v, _pos: f"{v:g}")  # 20, 30, 100 instead of 2×10¹, 3×10¹, 10²
+    ax.xaxis.set_major_formatter(plain)
+    ax.xaxis.set_minor_formatter(plain)
+    ax.tick_params(axis="x", which="minor", labelsize=7)
     ax2 = ax.twinx()
-    ax2.semilogx(bs["beta"], bs["chattering"], "C2s-", ms=4, label="chattering (TV of τ per s)")
+    ax2.semilogx(bs["beta"], bs["chattering"], "C2s-", ms=4, label="chattering (TV of τ per s, right axis)")
     ax2.set_ylabel("chattering [N·m/s]")
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower left")
+    # below the axes: the legend never covers a curve
+    ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2,
+              frameon=False)
     save(fig, "beta_sweep.png")
     return paths
 
@@ -515,7 +565,8 @@ def reproduce(out_dir: Path, settings: ReproSettings = ReproSettings(),
     result = run_reproduction(settings)
     js = result["json"]
     if figures:
-        js["figures"] = [p.name for p in write_figures(result, Path(out_dir))]
+        with _progress.stage("writing the figures"):
+            js["figures"] = [p.name for p in write_figures(result, Path(out_dir))]
     js["seconds"]["total"] = round(time.perf_counter() - t0, 2)
     write_json(Path(out_dir) / "reproduce.json", js)
     return js
@@ -530,6 +581,7 @@ def register(group: click.Group) -> None:
                   help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, chosen inside the 1 kHz limit).")
     @click.option("--quick", is_flag=True, help="Reduced sweeps: 4 β values, 3 friction scales.")
     @json_option
+    @_progress.progress_option
     def reproduce_cmd(out: Path, beta: float | None, quick: bool, json_out: bool) -> None:
         """The paper's PD and SMC experiments (Section IV) with friction; figures and reproduce.json."""
         compile_options = closed_loop_xla()
