@@ -25,8 +25,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 __all__ = ["CHECK_KEY", "FigureCheckError", "SavedFigure", "check_of_png", "draw_mechanism",
-           "figure_problems", "mechanism_path", "mechanism_points", "record_figures", "save_figure", "strict",
-           "subplots"]
+           "figure_problems", "legend_outside", "mechanism_path", "mechanism_points", "point_text",
+           "record_figures", "save_figure", "strict", "subplots"]
 
 #: The PNG metadata key under which :func:`save_figure` records its check ("ok" or the problems).
 CHECK_KEY = "redpar-figure-check"
@@ -76,6 +76,22 @@ def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] = (
 
     fig = Figure(figsize=figsize, layout=layout)
     return fig, fig.subplots(nrows, ncols, **kw)
+
+
+def legend_outside(ax: Any, where: str = "right", *, handles: Sequence[Any] | None = None,
+                   labels: Sequence[str] | None = None, ncols: int = 1, fontsize: float = 8) -> Any:
+    """A legend beside (``where="right"``) or below (``"below"``, clear of the x label) the axes ``ax``,
+    where it never covers a curve; ``handles``/``labels`` as :meth:`~matplotlib.axes.Axes.legend` takes
+    them (default: the axes' labelled artists).  The constrained layout makes room for it."""
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if where == "right":
+        place = {"loc": "center left", "bbox_to_anchor": (1.01, 0.5)}
+    elif where == "below":  # the pad, in font sizes, clears the tick labels and the x label
+        place = {"loc": "upper center", "bbox_to_anchor": (0.5, 0.0), "borderaxespad": 4.5 * 8 / fontsize}
+    else:
+        raise ValueError(f"where must be 'right' or 'below', got {where!r}")
+    return ax.legend(handles, labels, ncols=ncols, fontsize=fontsize, frameon=False, **place)
 
 
 # --------------------------------------------------------------------------- the check
@@ -189,6 +205,12 @@ def mechanism_path(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pts[:-1, 0], pts[:-1, 1]
 
 
+def point_text(q: Sequence[float]) -> str:
+    """A point (x, y) [m] for a title or a label: ``"(0.205, 0.118)"`` (three significant digits)."""
+    c = np.asarray(q, dtype=float).reshape(2)
+    return f"({c[0]:.3g}, {c[1]:.3g})"
+
+
 def draw_mechanism(ax: Any, robot: Any, q: Sequence[float], *, theta: Sequence[float] | None = None,
                    label: str | None = None, color: str = "0.15", alpha: float = 0.9, lw: float = 1.6,
                    zorder: float = 4.0) -> Any:
@@ -197,8 +219,7 @@ def draw_mechanism(ax: Any, robot: Any, q: Sequence[float], *, theta: Sequence[f
     line (default label: "mechanism at (x, y) m"), returned, so a legend has one entry for it and an
     animation moves it with :func:`mechanism_path`."""
     x, y = mechanism_path(mechanism_points(robot, q, theta))
-    c = np.asarray(q, dtype=float).reshape(2)
-    text = label if label is not None else f"mechanism at ({c[0]:.3g}, {c[1]:.3g}) m"
+    text = label if label is not None else f"mechanism at {point_text(q)} m"
     (line,) = ax.plot(x, y, "-o", color=color, alpha=alpha, lw=lw, ms=3.5, zorder=zorder, label=text,
                       solid_capstyle="round")
     return line

@@ -9,6 +9,7 @@ every stage succeeded, else the first failing stage's exit code.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -18,6 +19,7 @@ from typing import Any
 
 import click
 
+from . import _progress
 from ._cli_common import check_output_dir, closed_loop_xla, in_range, out_option, seed_option, write_json
 from .tuning.cli import MAX_BUDGET
 
@@ -105,18 +107,28 @@ def _with_schedule(out: Path, stages: list[Stage]) -> list[Stage]:
     return [*stages, Stage("tune-scheduled", [*args, "--space", "scheduled"], out / "tune_scheduled")]
 
 
+def _clock(seconds: float) -> str:
+    """``m:ss`` of an elapsed time."""
+    m, sec = divmod(int(round(seconds)), 60)
+    return f"{m}:{sec:02d}"
+
+
 def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: float = 10.0,
              runner: Callable[[list[str]], int] | None = None,
-             echo: Callable[[str], None] = click.echo) -> tuple[int, dict[str, Any]]:
+             echo: Callable[[str], None] = click.echo,
+             progress: bool | None = None) -> tuple[int, dict[str, Any]]:
     """Run the pipeline; return (exit code, summary dict).  ``runner`` runs one command line
-    (default: :func:`redpar.cli.main`)."""
+    (default: :func:`redpar.cli.main`).  Each stage is announced with its number and the time since the
+    demo started, and ends with its exit code and duration; ``progress`` (True/False) shows or hides the
+    stages' own stage lines and progress bars (:func:`redpar._progress.override`; None: each stage's
+    default, shown when stderr is a terminal)."""
     if runner is None:
         from .cli import main as runner  # late import: cli imports this module
     out.mkdir(parents=True, exist_ok=True)
     stages = build_stages(out, seed, budget, duration)
     first_failure = 0
     t_all = time.perf_counter()
-    for st in stages:
+    for number, st in enumerate(stages, 1):
         if st.name == "export" and not (out / "tune" / "tuned.json").exists():
             st.args = [a for a in st.args if a not in ("--gains", str(out / "tune" / "tuned.json"))]
             echo("demo: no tuned.json — exporting the paper's gains instead")
@@ -130,11 +142,13 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
             st.exit_code = first_failure or 3
             echo("demo: no controller.json — skipping deploy")
             continue
-        echo(f"\n── {st.name}: redpar {' '.join(st.args)}")
         t0 = time.perf_counter()
-        st.exit_code = int(runner(st.args))
+        echo(f"\n── [{number}/{len(stages)}, {_clock(t0 - t_all)}] {st.name}: redpar {' '.join(st.args)}")
+        with contextlib.nullcontext() if progress is None else _progress.override(progress):
+            st.exit_code = int(runner(st.args))
         st.seconds = time.perf_counter() - t0
-        echo(f"── {st.name}: exit {st.exit_code} in {st.seconds:.1f} s")
+        echo(f"── {st.name}: exit {st.exit_code} in {st.seconds:.1f} s "
+             f"(demo total {_clock(time.perf_counter() - t_all)})")
         if st.exit_code != 0 and first_failure == 0:
             first_failure = st.exit_code
     total = time.perf_counter() - t_all
@@ -358,9 +372,12 @@ def register(group: click.Group) -> None:
                   callback=in_range(MIN_DEPLOY_S, MAX_DEPLOY_S, unit="s"),
                   help=f"Seconds of the real-time deploy run on the simulated board "
                        f"({MIN_DEPLOY_S:g} to {MAX_DEPLOY_S:g}).")
+    @_progress.progress_option
     def demo(out: Path, seed: int, budget: int | None, duration: float) -> int:
         """Run the whole pipeline (verify → reproduce → tune → export → deploy) and write OUT/report.md."""
         closed_loop_xla(all_cores=True)  # before JAX starts: the stages run in this process
         check_output_dir(out)  # before any stage: nothing is created when --out cannot be written
-        code, _ = run_demo(out, seed=seed, budget=budget, duration=duration)
+        # the stages run in-process, each in a click context of its own: the demo's choice is handed down
+        code, _ = run_demo(out, seed=seed, budget=budget, duration=duration,
+                           progress=_progress.stages_enabled())
         return code

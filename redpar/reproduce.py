@@ -417,18 +417,13 @@ def _pose_labels(poses: np.ndarray, target: Sequence[float]) -> list[str]:
     return [f"start φ = {np.degrees(np.arctan2(dy, dx)) % 360:.0f}°" for dx, dy in d]
 
 
-def _pose_legend(ax: Any) -> None:
-    """The start poses' legend beside the axes (it never covers a curve)."""
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7, frameon=False)
-
-
 def _plot_paths(law: str, tgt: Sequence[float], fig_no: int, q: np.ndarray, labels: list[str],
                 robot: RobotParams) -> Any:
     """The end-effector paths from the start poses (right), and the mechanism at the target in the whole
     workspace with the frame of the right panel (left)."""
     from matplotlib.patches import Rectangle
 
-    from ._plotting import draw_mechanism, subplots
+    from ._plotting import draw_mechanism, legend_outside, subplots
 
     fig, (whole, ax) = subplots(1, 2, figsize=(11, 4.8), gridspec_kw={"width_ratios": [1, 1.25]})
     base = np.asarray(robot.base_positions, float)
@@ -440,14 +435,14 @@ def _plot_paths(law: str, tgt: Sequence[float], fig_no: int, q: np.ndarray, labe
     whole.add_patch(Rectangle(tuple(lo - pad), *(hi - lo + 2 * pad), fill=False, ec="tab:red", lw=1.2,
                               label="the right panel's view"))
     whole.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", title="the mechanism at the target")
-    whole.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=7, frameon=False)
+    legend_outside(whole, "below", fontsize=7)
     for k in range(q.shape[0]):
         (line,) = ax.plot(q[k, :, 0], q[k, :, 1], lw=1, label=labels[k])
         ax.plot(q[k, 0, 0], q[k, 0, 1], "o", ms=3, color=line.get_color())
     ax.plot(*tgt, "k+", ms=12, mew=1.5, label="target")
     ax.set(xlabel="x_C [m]", ylabel="y_C [m]", aspect="equal",
            title=f"{law.upper()}: end-effector paths from {q.shape[0]} start poses (dots), cf. Fig. {fig_no}")
-    _pose_legend(ax)
+    legend_outside(ax, fontsize=7)
     return fig
 
 
@@ -456,7 +451,7 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
     :func:`redpar._plotting.save_figure`; the path figures draw the mechanism at the target."""
     from matplotlib.ticker import FuncFormatter
 
-    from ._plotting import save_figure, subplots
+    from ._plotting import legend_outside, save_figure, subplots
 
     out_dir.mkdir(parents=True, exist_ok=True)
     js, tr = result["json"], result["traj"]
@@ -478,7 +473,7 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
             ax.axhline(tgt[j], color="k", ls="--", lw=0.8, label=f"target {axis}_d = {tgt[j]:g} m")
             ax.set(xlabel="t [s]", ylabel=f"{axis}_C [m]",
                    title=f"{law.upper()}: {axis}_C(t) from {q.shape[0]} start poses")
-            _pose_legend(ax)
+            legend_outside(ax, fontsize=7)
             no = fig_no + 1 + j if law == "pd" else fig_no
             save(fig, f"fig{no:02d}_{law}_{axis}.png" if law == "pd" else f"fig08_smc_{axis}.png")
     labels = _pose_labels(np.asarray(js["start_poses_m"]["smc"]), SMC_TARGET)
@@ -491,7 +486,7 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
         ax.plot(e, -lam * (e - SMC_TARGET[j]), "k--", lw=1.2, label=f"sliding line ė = −Λe (Λ = {lam:g} 1/s)")
         ax.set(xlabel=f"{axis}_C [m]", ylabel=f"d{axis}_C/dt [m/s]",
                title=f"SMC phase portrait {axis}–{axis}̇ (cf. Fig. {9 + j})")
-        _pose_legend(ax)
+        legend_outside(ax, fontsize=7)
         save(fig, f"fig{9 + j:02d}_smc_phase_{axis}.png")
 
     # the friction bands with the stop points
@@ -511,7 +506,7 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
         ax.plot(stops[:, 0], stops[:, 1], "kx", label=f"stop points ({len(stops)} start poses)")
         ax.set(xlabel="e_x [mm]", ylabel="e_y [mm]", aspect="equal",
                title=f"{law.upper()} band (radius {js[law]['band_radius_m'] * 1e3:.3g} mm)")
-        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncols=2, frameon=False)
+        legend_outside(ax, "below", ncols=2)
     fs = js["friction_sweep"]
     ax = axes[2]
     ax.plot(fs["scale"], np.asarray(fs["pd_band_radius_m"]) * 1e3, "C0-", label="PD band radius")
@@ -530,7 +525,7 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
     ax.plot(fs["scale"], np.asarray(fs["smc_band_radius_m"]) * 1e3, "C1--", label="SMC band radius")
     ax.set(xlabel="friction (viscous and Coulomb) / default [dimensionless]",
            ylabel="steady-state error [mm]", title="friction sweep: steady-state error over the start poses")
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
+    legend_outside(ax)
     save(fig, "friction_sweep.png")
 
     bs = js["beta_sweep"]
@@ -542,18 +537,17 @@ def write_figures(result: dict[str, Any], out_dir: Path) -> list[Path]:
     ax.axvline(js["beta"], color="g", ls="-.", lw=1, label=f"β used = {js['beta']:g} s/m")
     ax.set(xlabel="β [s/m]", ylabel="steady-state error [mm]",
            title="β sweep: steady-state error and chattering of the SMC")
-    plain = FuncFormatter(lambda v, _pos: f"{v:g}")  # 20, 30, 100 instead of 2×10¹, 3×10¹, 10²
-    ax.xaxis.set_major_formatter(plain)
-    ax.xaxis.set_minor_formatter(plain)
-    ax.tick_params(axis="x", which="minor", labelsize=7)
     ax2 = ax.twinx()
     ax2.semilogx(bs["beta"], bs["chattering"], "C2s-", ms=4, label="chattering (TV of τ per s, right axis)")
     ax2.set_ylabel("chattering [N·m/s]")
+    plain = FuncFormatter(lambda v, _pos: f"{v:g}")  # 20, 30, 100 instead of 2×10¹, 3×10¹, 10²
+    for axis in (ax.xaxis, ax.yaxis):  # after twinx, whose log scale resets the shared x axis' formatters
+        axis.set_major_formatter(plain)
+        axis.set_minor_formatter(plain)
+    ax.tick_params(which="minor", labelsize=7)
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    # below the axes: the legend never covers a curve
-    ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2,
-              frameon=False)
+    legend_outside(ax, "below", handles=h1 + h2, labels=l1 + l2, ncols=2)  # never over a curve
     save(fig, "beta_sweep.png")
     return paths
 

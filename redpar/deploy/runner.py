@@ -152,7 +152,7 @@ def _finish(
 
             data = read_log(out)
             plot_timing(data, out / "timing.png")
-            plot_tracking(data, art.target, out / "tracking.png")
+            plot_tracking(data, art.target, out / "tracking.png", robot=art.robot)
     if raise_on_stop:
         if res.stop_reason == "fault":
             err = res.error

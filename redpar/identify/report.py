@@ -119,31 +119,61 @@ def write_params(path: str | Path, res: IdentificationResult, base_sections: dic
     return path
 
 
-def plot_validation(res: IdentificationResult, path: str | Path) -> Path:
-    """Predicted against measured task force over the validation samples (two panels, x and y)."""
-    import matplotlib
+def _with_gaps(t: np.ndarray, *cols: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``t`` and ``cols`` with a NaN row wherever the samples skip (the stiction rule leaves gaps), so that a
+    line is not drawn across a gap."""
+    dt = np.diff(t)
+    if dt.size == 0:
+        return (t, *cols)
+    cut = np.flatnonzero(dt > 1.5 * np.median(dt)) + 1
+    return tuple(np.insert(np.asarray(c, float), cut, np.nan, axis=0) for c in (t, *cols))
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+
+def plot_validation(res: IdentificationResult, path: str | Path, zoom_s: float = 2.0) -> Path:
+    """Measured and predicted task force over the validation samples: F_x and F_y (rows), the whole run (left)
+    and a ``zoom_s`` window at its middle (right), where the two curves are told apart, and their difference
+    (bottom row).  The measurement is drawn wide and grey under the prediction's thin line, so neither hides
+    the other."""
+    from .._plotting import save_figure, subplots
 
     v = res.validation
     s = res.validation_samples if res.validation_samples is not None else res.samples
     t = s.t[s.fit]
     meas, pred = np.asarray(v["measured"]), np.asarray(v["predicted"])
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
-    for a, ax in enumerate(axes):
-        ax.plot(t, meas[:, a], ".", ms=1.5, label="measured Jᵀτ", color="0.4")
-        ax.plot(t, pred[:, a], ".", ms=1.0, label="predicted (identified model)", color="C3")
-        ax.set_ylabel(f"F{'xy'[a]} [N]")
-        ax.grid(alpha=0.3)
-    axes[0].set_title(f"validation: R² = {v['r2']:.4f}, RMS = {v['rms_n'] * 1e3:.2f} mN ({v['on']})")
-    axes[0].legend(loc="upper right", markerscale=6)
-    axes[1].set_xlabel("t [s] (fitted samples)")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    tg, mg, pg = _with_gaps(t, meas, pred)
+    mid = 0.5 * (t[0] + t[-1]) if t.size else 0.0
+    window = (mid - 0.5 * zoom_s, mid + 0.5 * zoom_s)
+    fig, axes = subplots(3, 2, figsize=(13, 8.2), sharex="col", gridspec_kw={"width_ratios": [2.2, 1]})
+    for col, ax_col in enumerate(axes.T):
+        for a in range(2):
+            ax = ax_col[a]
+            ax.plot(tg, mg[:, a], color="0.55", lw=2.4, label="measured Jᵀτ")
+            ax.plot(tg, pg[:, a], color="C3", lw=0.9, label="predicted (identified model)")
+            ax.set_ylabel(f"F_{'xy'[a]} [N]")
+            ax.grid(alpha=0.3)
+            where = f"a {zoom_s:g} s window" if col else "the whole run"
+            ax.set_title(f"F_{'xy'[a]} over {where}: R² = {v['r2_axis'][a]:.4f}", fontsize=10)
+        res_ax = ax_col[2]
+        for a in range(2):
+            res_ax.plot(tg, mg[:, a] - pg[:, a], lw=0.7, color=f"C{a}", label=f"residual F_{'xy'[a]}")
+        res_ax.axhline(0.0, color="k", lw=0.6, label="zero residual")
+        res_ax.set_ylabel("measured − predicted [N]")
+        res_ax.set_xlabel("t [s] (fitted samples)")
+        res_ax.set_title(f"residual: RMS {v['rms_n'] * 1e3:.2f} mN", fontsize=10)
+        res_ax.grid(alpha=0.3)
+        if col:
+            res_ax.set_xlim(*window)
+    for ax in axes[:, 0]:
+        ax.axvspan(*window, color="tab:blue", alpha=0.1, label="the window on the right")
+    handles, labels = [], []
+    for ax in (axes[0, 0], axes[2, 0]):
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(handles), fontsize=9, frameon=False)
+    fig.suptitle(f"identification validation ({v['on']}): R² = {v['r2']:.4f}, RMS {v['rms_n'] * 1e3:.2f} mN")
+    return save_figure(fig, path)
 
 
 def _markdown(doc: dict[str, Any]) -> str:

@@ -21,6 +21,7 @@ from .._cli_common import (
     parse_mode,
     seed_option,
 )
+from .._progress import stage
 from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
 
 __all__ = ["MAX_BUDGET", "MAX_SCENARIOS", "register", "tune_command"]
@@ -78,7 +79,9 @@ MAX_SCENARIOS = 4096
 @click.option(
     "--lr", type=float, default=0.2, show_default=True, help="Adam's learning rate (log-gain units)."
 )
-@click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar.")
+@click.option("--progress/--no-progress", default=None,
+              help="Show (or hide) stage lines with elapsed times and the progress bar on stderr "
+              "[default: shown when stderr is a terminal, the bar not under --json].")
 @params_option
 @mode_option
 @json_option
@@ -93,7 +96,7 @@ def tune_command(
     train_duration: float,
     method: str,
     lr: float,
-    progress: bool,
+    progress: bool | None,
     params: Path | None,
     mode: str | None,
     json_out: bool,
@@ -136,11 +139,20 @@ def tune_command(
         spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
         robot=robot, plant=plant,
     )
-    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress, method=method))
-    paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
-    tuned = evaluate(problem, result.gains if result.schedule is None else result.schedule, result.cutoff_hz)
+    # the bar follows --progress/--no-progress (redpar._progress reads it from the command)
+    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress is not False,
+                                      method=method))
+    n_held = problem.scenarios.spec.n_heldout
+    with stage(f"held-out evaluation of the paper's gains ({n_held} scenarios, exact loop)",
+               compiling="the exact closed loop"):
+        paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
+    with stage(f"held-out evaluation of the tuned gains ({n_held} scenarios)"):
+        tuned = evaluate(problem, result.gains if result.schedule is None else result.schedule,
+                         result.cutoff_hz)
     elapsed = time.perf_counter() - t0
-    paths = write_outputs(out, problem, result, paper, tuned, seed, budget, extra={"total_wall_s": elapsed})
+    with stage("writing tuned.json, tuning.json and the figures"):
+        paths = write_outputs(out, problem, result, paper, tuned, seed, budget,
+                              extra={"total_wall_s": elapsed})
     from .report import acceptance
 
     acc = acceptance(paper, tuned)

@@ -181,13 +181,10 @@ def tuning_document(problem: TuningProblem, result: TuneResult, extra: dict[str,
 
 def plot_loss(result: TuneResult, path: Path) -> Path:
     """Training loss against the step; rejected steps marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .._plotting import save_figure, subplots
 
     h = result.run.history
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = subplots(figsize=(6.4, 3.8))
     acc = [(r["step"], r["loss"]) for r in h if r["accepted"]]
     rej = [(r["step"], r["loss"]) for r in h if not r["accepted"]]
     if acc:
@@ -195,74 +192,75 @@ def plot_loss(result: TuneResult, path: Path) -> Path:
     if rej:
         top = max((v for _, v in acc), default=1.0)
         ys = [v if np.isfinite(v) and v > 0 else top for _, v in rej]  # non-finite: drawn at the top
-        ax.plot([s for s, _ in rej], ys, "rx", label="rejected")
+        ax.plot([s for s, _ in rej], ys, "rx", label="rejected (non-finite: at the top)")
     ax.set_yscale("log")
-    ax.set_ylabel("training loss")
+    ax.set_ylabel("training loss [dimensionless]")
     name = "L-BFGS" if result.method == "lbfgs" else "Adam"
     ax.set_title(f"gradient tuning ({name}, reverse mode with remat)")
-    ax.set_xlabel("evaluation" if result.method == "lbfgs" else "step")
+    ax.set_xlabel("evaluation (value and gradient)" if result.method == "lbfgs" else "optimiser step")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
+
+
+#: Line styles of the three joints' torques in :func:`plot_trajectories`.
+_JOINT_STYLES = ("-", "--", ":")
 
 
 def plot_trajectories(paper: Evaluation, tuned: Evaluation, path: Path, index: int | None = None) -> Path:
     """Error norm ‖q − q_d‖(t) and joint torques for one held-out scenario, paper vs tuned."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .._plotting import legend_outside, save_figure, subplots
 
     i = int(np.argsort(paper.sse_m)[len(paper.sse_m) // 2]) if index is None else int(index)
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
-    for name, ev, style in (("paper", paper, "C0"), ("tuned", tuned, "C1")):
+    fig, axes = subplots(2, 1, figsize=(8.6, 6.0), sharex=True)
+    for name, ev, color in (("paper", paper, "C0"), ("tuned", tuned, "C1")):
         tr = ev.trajectory
         t = np.asarray(tr.t)
         t = t[i] if t.ndim == 2 else t  # (T,) or, from a vmapped run, (B, T)
         q = np.asarray(tr.q[i])
         err = np.linalg.norm(q - np.asarray(ev.targets[i]), axis=-1)
-        axes[0].semilogy(t, np.maximum(err, 1e-7) * 1e3, style, label=name)
-        axes[1].plot(t, np.asarray(tr.tau_cmd[i]), style, lw=0.6, alpha=0.8)
+        axes[0].semilogy(t, np.maximum(err, 1e-7) * 1e3, color=color, label=f"{name} gains")
+        tau = np.asarray(tr.tau_cmd[i])
+        for j, ls in enumerate(_JOINT_STYLES):
+            axes[1].plot(t, tau[:, j], color=color, ls=ls, lw=0.7, alpha=0.85, label=f"{name}, joint {j + 1}")
     axes[0].set_ylabel("‖q − q_d‖ [mm]")
-    axes[0].legend()
+    legend_outside(axes[0])
     axes[0].grid(True, which="both", alpha=0.3)
-    axes[1].set_ylabel("τ_cmd [N·m] (3 joints)")
+    axes[0].set_title(f"held-out scenario {i} (median paper error; target "
+                      f"{tuple(np.round(np.asarray(paper.targets[i]), 3).tolist())} m): tracking error, "
+                      "stick–slip plant", fontsize=10)
+    axes[1].set_ylabel("τ_cmd [N·m]")
     axes[1].set_xlabel("t [s]")
+    axes[1].set_title("commanded joint torques", fontsize=10)
     axes[1].grid(True, alpha=0.3)
-    axes[0].set_title(f"held-out scenario {i}: paper gains (C0) vs tuned (C1), stick–slip plant")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    legend_outside(axes[1])
+    return save_figure(fig, path)
 
 
 def plot_errors(paper: Evaluation, tuned: Evaluation, path: Path) -> Path:
     """Distribution of held-out steady-state errors and losses, paper vs tuned."""
-    import matplotlib
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .._plotting import legend_outside, save_figure, subplots
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
-    for ax, key, label in ((axes[0], "sse_m", "steady-state error [mm]"), (axes[1], "loss", "loss")):
+    fig, axes = subplots(1, 2, figsize=(9.6, 4.4))
+    for ax, key, label in ((axes[0], "sse_m", "steady-state error [mm]"),
+                           (axes[1], "loss", "loss [dimensionless]")):
         a = np.asarray(getattr(paper, key)) * (1e3 if key == "sse_m" else 1.0)
         b = np.asarray(getattr(tuned, key)) * (1e3 if key == "sse_m" else 1.0)
         lo = max(min(a.min(), b.min()), 1e-6)
         bins = np.geomspace(lo, max(a.max(), b.max()) * 1.01, 20)
-        ax.hist(a, bins=bins, alpha=0.6, label="paper")
-        ax.hist(b, bins=bins, alpha=0.6, label="tuned")
+        ax.hist(a, bins=bins, histtype="step", lw=1.6, label="paper gains")
+        ax.hist(b, bins=bins, histtype="step", lw=1.6, label="tuned gains")
         ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(label)
-        ax.set_ylabel("held-out scenarios")
-        ax.legend()
-    fig.suptitle("held-out distribution (stick–slip plant)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+        ax.set_ylabel("held-out scenarios [count]")
+        ax.set_title(label.split(" [")[0], fontsize=10)
+        legend_outside(ax, "below", ncols=2)
+    fig.suptitle(f"held-out distribution over {len(np.asarray(paper.loss))} scenarios (stick–slip plant)")
+    return save_figure(fig, path)
 
 
 def write_outputs(
@@ -292,33 +290,30 @@ def write_outputs(
 
 def plot_schedule(problem: TuningProblem, schedule: sched.GainSchedule, path: Path) -> Path:
     """The schedule as a map over the certified part of its domain: Λ, K, β (columns) per axis
-    (rows), each relative to the reference gains, with the training targets marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    (rows), each relative to the reference gains, with the training targets marked and the mechanism
+    drawn at the centre of the targets."""
+    from .._plotting import draw_mechanism, save_figure, subplots
 
     pts = sched.region_grid(problem.robot, schedule.lo, schedule.hi, step=0.002)
     g = sched.evaluate_many(schedule, pts)
     tgt = np.asarray(problem.scenarios.train.target)
-    fig, axes = plt.subplots(2, 3, figsize=(11, 6.5), sharex=True, sharey=True)
+    centre = np.asarray(problem.scenarios.centre, float).reshape(2)
+    fig, axes = subplots(2, 3, figsize=(13, 8.4), sharex=True, sharey=True)
     for j, (name, unit) in enumerate((("Λ", "1/s"), ("K", "N"), ("β", "s/m"))):
         field = sched.FIELDS[j]
         ref = np.broadcast_to(np.asarray(getattr(problem.reference, field), float), (2,))
         for a in range(2):
             ax = axes[a, j]
             vals = g[field][:, a]
-            sc = ax.scatter(pts[:, 0] * 1e3, pts[:, 1] * 1e3, c=vals, s=9, marker="s", cmap="viridis")
-            ax.plot(tgt[:, 0] * 1e3, tgt[:, 1] * 1e3, "k.", ms=3)
-            ax.set_title(f"{name}_{'xy'[a]} [{unit}] (reference {ref[a]:.3g})", fontsize=9)
+            sc = ax.scatter(pts[:, 0], pts[:, 1], c=vals, s=9, marker="s", cmap="viridis")
+            ax.plot(tgt[:, 0], tgt[:, 1], "k.", ms=3, label="training targets")
+            draw_mechanism(ax, problem.robot, centre, alpha=0.5, lw=1.0)
+            ax.set_title(f"{name}_{'xy'[a]} (reference {ref[a]:.3g} {unit})", fontsize=9)
             ax.set_aspect("equal")
-            fig.colorbar(sc, ax=ax, shrink=0.8)
-            if a == 1:
-                ax.set_xlabel("x [mm]")
-            if j == 0:
-                ax.set_ylabel("y [mm]")
-    fig.suptitle("scheduled gains over the certified region (dots: training targets)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+            fig.colorbar(sc, ax=ax, shrink=0.8, label=f"{name}_{'xy'[a]} [{unit}]")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(handles), frameon=False)
+    fig.suptitle("scheduled gains over the certified region")
+    return save_figure(fig, path)

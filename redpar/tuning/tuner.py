@@ -67,11 +67,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from tqdm.auto import tqdm
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
-from .. import _xla, control, sim
+from .. import _progress, _xla, control, sim
 from ..errors import InvalidInputError, TuningError
 from ..params import PlantParams, RobotParams, SMCGains
 from ..schedule_format import FIELDS
@@ -496,7 +495,7 @@ class _Run:
         self.events: list[dict] = []
         self.best_loss, self.best_theta, self.since_best, self.consecutive = math.inf, theta.copy(), 0, 0
         self.t0 = time.perf_counter()
-        self.bar = tqdm(total=steps, desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+        self.bar = _progress.bar(total=steps, desc=desc, unit=unit, enabled=progress)
 
     def __enter__(self) -> _Run:
         return self
@@ -867,7 +866,9 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         raise InvalidInputError(f"theta0: expected shape ({problem.space.size},), got {theta0.shape}")
     _, vg = make_objective(problem, remat=config.remat, scenario_clip=config.scenario_clip)
     tc = time.perf_counter()
-    first = vg(theta0)  # compiles; reused as the first evaluation
+    with _progress.stage("the training objective's first value and gradient",
+                         compiling="the closed loop in reverse mode"):
+        first = vg(theta0)  # compiles; reused as the first evaluation
     compile_s = time.perf_counter() - tc
     cache = {"first": first}
 
