@@ -7,9 +7,11 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 import redpar  # noqa: E402
+from redpar import _plotting  # noqa: E402
 
 # the suite runs in the ``redpar`` command's XLA configuration (multi-output fusion, the
 # closed loop's code shape); tests/test_sim.py checks the other shape agrees, in a subprocess
@@ -24,6 +26,14 @@ settings.register_profile("ci", max_examples=30, derandomize=True, print_blob=Tr
 settings.register_profile("dev", max_examples=60, **_common)
 settings.register_profile("thorough", max_examples=500, **_common)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _strict_figures():
+    """Every figure a test makes a command write is checked as it is saved (:func:`redpar._plotting.
+    figure_problems`: titles, axis labels, legends): an incomplete one raises, and the test fails."""
+    with _plotting.strict():
+        yield
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):

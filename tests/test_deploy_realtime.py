@@ -30,6 +30,7 @@ from redpar.deploy import (
 )
 from redpar.deploy.safety import SIGNAL, WATCHDOG
 from tests.deploy_helpers import CENTROID, TEST_DISC
+from tests.figure_checks import assert_figures_checked
 
 TARGET = (0.3, 0.1)
 
@@ -92,6 +93,7 @@ def test_realtime_run_reaches_target_and_stops_at_zero(art, tmp_path):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["ticks"] == s["ticks"] and (out / "timing.png").stat().st_size > 1000
     assert (out / "tracking.png").stat().st_size > 1000
+    assert_figures_checked(out, ["timing.png", "tracking.png"])
 
 
 def test_stall_beyond_the_watchdog_zeroes_outputs_during_the_stall(art, tmp_path):

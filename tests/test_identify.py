@@ -26,6 +26,7 @@ from redpar.identify.excitation import ExcitationSpec, design
 from redpar.identify.pipeline import Prior, excite, identify
 from redpar.identify.report import write_outputs
 from redpar.params import DriveParams, FrictionParams, PlantParams, RobotParams, load_toml
+from tests.figure_checks import assert_figures_checked
 
 ROBOT = RobotParams.paper()
 CENTRE = tuple(np.asarray(ROBOT.base_positions).mean(axis=0).tolist())
@@ -200,6 +201,7 @@ def test_identification_writes_a_parameter_file_every_command_reads(result, tmp_
     save_toml(base, drive=DriveParams(torque_limit=1.5), smc=SMCGains(lam=6.0, k=7.0, beta=30.0))
     sections = load_toml(base)
     paths = write_outputs(result, tmp_path / "lab.toml", tmp_path / "rep", sections, TRUTH)
+    assert_figures_checked(tmp_path / "rep", ["identify_validation.png"])
     lab = load_toml(paths["params"])
     assert float(lab["drive"].rotor_inertia) * 2500 == pytest.approx(
         float(np.min(result.chosen.values[:3])), rel=1e-12)

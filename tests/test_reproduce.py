@@ -16,6 +16,7 @@ from redpar import model_jax as mj
 from redpar import reproduce as rp
 from redpar.cli import main
 from redpar.params import PlantParams, RobotParams, SMCGains
+from tests.figure_checks import assert_figures_checked
 
 SETTINGS = rp.ReproSettings.quick()
 
@@ -91,6 +92,7 @@ def test_figures_written(result):
               "fig09_smc_phase_x.png", "fig10_smc_phase_y.png", "band.png", "beta_sweep.png",
               "friction_sweep.png"):
         assert n in names and (out / n).stat().st_size > 5000
+    assert_figures_checked(out, names)
 
 
 def test_beta_limit_matches_the_simulated_loop():

@@ -53,6 +53,7 @@ from redpar.tuning import tuner as tune_mod
 from redpar.tuning.baselines import beta_grid, nelder_mead
 from redpar.verify.linear import beta_max_map
 from redpar.verify.singularity import certify_region, region_contains
+from tests.figure_checks import assert_figures_checked
 
 #: Training: smooth friction, no quantisation (so that finite differences see the same smooth
 #: function the gradient differentiates), 0.15 s.
@@ -448,6 +449,7 @@ def test_cli_tune_writes_outputs(tmp_path: Path, problem, monkeypatch):
     assert len(run["history"]) == 2 and run["space"]["names"][0] == "log_lam_x"
     for png in ("loss_curve.png", "trajectories.png", "heldout_errors.png"):
         assert (out / png).stat().st_size > 1000
+    assert_figures_checked(out, ["loss_curve.png", "trajectories.png", "heldout_errors.png"])
     assert run["method"] == "adam"
     assert run["nominal"]["friction"]["coulomb"] == pytest.approx([0.05] * 3, rel=1e-12)  # the default plant
     # the L-BFGS tuner through the same command and files, on the plant of a parameter file

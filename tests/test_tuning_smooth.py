@@ -43,6 +43,7 @@ from redpar.tuning import (
 from redpar.tuning import objective as obj
 from redpar.tuning import schedule as sched
 from redpar.tuning import tuner as tune_mod
+from tests.figure_checks import assert_figures_checked
 
 #: the smooth training model at test size: smooth friction, the uniform quantiser model
 SMOOTH = sim.SimConfig(duration=0.3, substeps=2, friction="smooth", quantizer="uniform")
@@ -289,6 +290,8 @@ def test_cli_tune_scheduled_writes_the_schedule(tmp_path: Path):
     chk = doc["schedule_check"]
     assert chk["n_points"] > 100 and isinstance(chk["ok"], bool) and chk["worst_ratio"] > 0
     assert (out / "schedule_map.png").stat().st_size > 10_000
+    assert_figures_checked(out, ["loss_curve.png", "trajectories.png", "heldout_errors.png",
+                                 "schedule_map.png"])
     # the gains a target gets, read back by `redpar gains` from the same file
     rc = cli_main(["gains", "--tuned", str(out / "tuned.json"), "--target", "0.2,0.12", "--json"])
     assert rc == 0

@@ -8,6 +8,7 @@ import pytest
 
 from redpar.cli import main
 from redpar.errors import EXIT_CODES
+from tests.figure_checks import assert_figures_checked
 
 
 @pytest.fixture(scope="module")
@@ -23,6 +24,8 @@ def test_verify_passes_and_writes_everything(report):
     for name in ("report.md", "report.json", "margins_modes.png", "certified_region.png", "redundancy.png",
                  "force_map.png", "beta_max.png"):
         assert (out / name).stat().st_size > 1000, name
+    assert_figures_checked(out, ["margins_modes.png", "certified_region.png", "redundancy.png",
+                                 "force_map.png", "beta_max.png"])
     assert data["all_passed"] is True
     names = {c["name"] for c in data["checks"]}
     assert {"mass_matrix_spd", "skew_symmetry", "lyapunov_eq26", "erratum_28_detected", "energy_balance",
@@ -45,6 +48,11 @@ def test_verify_passes_and_writes_everything(report):
     md = (out / "report.md").read_text()
     for key in data["settings"]:  # every threshold is printed
         assert f"| {key} |" in md
+    # the force map's minimum (its own, finer grid) is given in the report beside the table's
+    tf = data["torque_feasible"]
+    fm = tf["map"]
+    assert fm["grid_m"] < tf["grid_m"] and fm["points"] > tf["points"]
+    assert f"force_map.png (three arms: min {fm['min_N']['1-2-3']:.3f} N)" in md
 
 
 def test_failing_check_exits_1(tmp_path, report):

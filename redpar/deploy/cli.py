@@ -23,6 +23,7 @@ from .._cli_common import (
     parse_mode,
     parse_point,
 )
+from .._progress import progress_option, stage
 from ..errors import EXIT_CODES, ArtifactError, BoardError, InvalidInputError, SafetyTrip, one_line
 from ..params import DriveParams, RobotParams, SMCGains
 from .schedule_np import TunedGains
@@ -130,6 +131,7 @@ def _warn_unsafe(art: object) -> None:
 @mode_option
 @allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print a JSON summary of the artifact.")
+@progress_option
 def export_cmd(
     gains_path: Path | None,
     out: Path,
@@ -177,18 +179,20 @@ def export_cmd(
         gains, source = sec["smc"], f"params:{params.name if params else ''}[smc]"
     else:
         gains, source = SMCGains.paper(), "paper (Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA)"
-    region = certified_cells(robot) if region_kind == "certified" else conservative_disc(robot)
-    art = build_artifact(
-        robot,
-        drive,
-        gains,
-        xy,
-        region=region,
-        velocity_cutoff_hz=cutoff,
-        gains_source=source,
-        allow_unsafe=allow_unsafe,
-        schedule=schedule,
-    )
+    with stage(f"the workspace region ({region_kind})"):
+        region = certified_cells(robot) if region_kind == "certified" else conservative_disc(robot)
+    with stage("building the artifact and checking its safe envelope (the exact β limit over the region)"):
+        art = build_artifact(
+            robot,
+            drive,
+            gains,
+            xy,
+            region=region,
+            velocity_cutoff_hz=cutoff,
+            gains_source=source,
+            allow_unsafe=allow_unsafe,
+            schedule=schedule,
+        )
     _warn_unsafe(art)
     save_artifact(art, out)
     info = {
@@ -264,6 +268,7 @@ def export_cmd(
 @params_option
 @allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print the summary as JSON.")
+@progress_option
 def deploy_cmd(
     artifact_path: Path,
     board: str,
@@ -303,7 +308,8 @@ def deploy_cmd(
     q0 = None if start is None else parse_point(start, "--start")
     check_output_dir(out)
     robot, drive = _hardware(params, None)
-    art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
+    with stage("checking the artifact against the hardware and its safe envelope"):
+        art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
     if not spin_us <= 1e6 * art.sample_period:
         raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")
     _check_disk(out, duration, art.sample_period, RECORD_BYTES)

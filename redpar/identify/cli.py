@@ -17,6 +17,7 @@ from .._cli_common import (
     parse_point,
     seed_option,
 )
+from .._progress import progress_option, stage
 from ..errors import BoardError, InvalidInputError, SafetyTrip
 from .data import CSV_COLUMNS
 
@@ -45,6 +46,7 @@ __all__ = ["register"]
 @click.option("--device", default="/dev/comedi0", show_default=True, help="Comedi device (--board comedi).")
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @click.option("--json", "json_out", is_flag=True, help="Print the summary as JSON.")
+@progress_option
 def excite_cmd(params: Path | None, out: Path, duration: float, board: str, plant_params: Path | None,
                seed: int, base_hz: float, harmonics: int, start: str | None, virtual_clock: bool,
                realtime: bool | None, device: str, no_plots: bool, json_out: bool) -> int:
@@ -132,6 +134,7 @@ def excite_cmd(params: Path | None, out: Path, duration: float, board: str, plan
 @click.option("--cutoff-hz", type=float, default=None,
               help="Low-pass cutoff of the zero-phase filter [Hz] (default 8).")
 @click.option("--json", "json_out", is_flag=True, help="Print identify.json on stdout.")
+@progress_option
 def identify_cmd(logs: tuple[Path, ...], csvs: tuple[Path, ...], out: Path, validate: tuple[Path, ...],
                  params: Path | None, report_dir: Path | None, truth: Path | None, cutoff_hz: float | None,
                  json_out: bool) -> int:
@@ -155,10 +158,13 @@ def identify_cmd(logs: tuple[Path, ...], csvs: tuple[Path, ...], out: Path, vali
     base = load_sections(params)
     prior = Prior.from_sections(base)
     truth_p = Prior.from_sections(load_sections(truth)) if truth is not None else None
-    res = identify([*logs, *csvs], prior, validate=validate,
-                   cutoff_hz=DEFAULT_CUTOFF_HZ if cutoff_hz is None else cutoff_hz)
+    with stage(f"identification from {len(logs) + len(csvs)} data set(s): filtering, least squares, the "
+               "physically consistent estimate", compiling="the regressor"):
+        res = identify([*logs, *csvs], prior, validate=validate,
+                       cutoff_hz=DEFAULT_CUTOFF_HZ if cutoff_hz is None else cutoff_hz)
     rd = out.parent if report_dir is None else report_dir
-    paths = write_outputs(res, out, rd, base, truth_p)
+    with stage("writing the parameter file, identify.json, report.md and the figure"):
+        paths = write_outputs(res, out, rd, base, truth_p)
     if json_out:
         emit_json(report_dict(res, truth_p))
         return 0

@@ -66,7 +66,7 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
         start: the start and end pose [m] (default: the base centroid).
         truth: the simulated plant (``None``: the prior itself); recorded in ``excitation.json``.
     """
-    from .. import _signals
+    from .. import _progress, _signals
     from ..deploy.artifact import build_artifact
     from ..deploy.loop import LoopConfig
     from ..deploy.region import certified_cells
@@ -76,12 +76,16 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
 
     robot = prior.robot
     centre = tuple(np.asarray(robot.base_positions, float).mean(axis=0).tolist()) if start is None else start
+    steps = _progress.Steps()  # stage lines on stderr, inside a command
+    steps.next("the certified region and the tracking controller's artifact")
     key = json.dumps(robot.to_dict(), sort_keys=True)
     region = _REGIONS.get(key)
     if region is None:
         region = _REGIONS[key] = certified_cells(robot)
     art = build_artifact(robot, prior.drive, target=(float(centre[0]), float(centre[1])), region=region,
                          gains_source="excitation (tracking controller)")
+    steps.next(f"designing the excitation ({spec.harmonics} harmonics of {spec.base_hz:g} Hz, the smallest "
+               "condition number of the regressor)")
     exc = design(robot, prior.pi, (float(centre[0]), float(centre[1])), region, art.limits.task_speed_m_s,
                  min(art.limits.torque_nm), spec)
     ctrl = TrackingController(art, exc, prior.friction)
@@ -90,6 +94,7 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
 
         t = prior if truth is None else truth
         board = SimBoard(q0=centre, robot=t.robot, friction=t.friction, drive=t.drive, clock=clock)
+    steps.next(f"the excitation run: {spec.duration_s:g} s at 1 kHz on {getattr(board, 'name', 'the board')}")
     cfg = LoopConfig(duration_s=spec.duration_s, realtime=realtime, handle_signals=clock is None)
     out = Path(out)
     # as `redpar deploy`: the folder's run lock before the board is opened, and a signal during the board's
@@ -109,6 +114,7 @@ def excite(prior: Prior, out: str | Path, spec: ExcitationSpec = ExcitationSpec(
     finally:
         if own:
             lock.release()
+    steps.close()
     doc = {"excitation": exc.to_dict(), "spec": {k: getattr(spec, k) for k in spec.__dataclass_fields__},
            "prior": _sections(prior), "board": getattr(board, "name", "?"),
            "tracking_gains": {"kp_n_m": ctrl.kp, "kv_n_s_m": ctrl.kv},

@@ -135,10 +135,12 @@ def tune_command(
     train_cfg = dataclasses.replace(tune_mod.DEFAULT_TRAIN_CONFIG, duration=train_duration,
                                     compile=compile_options)
     eval_cfg = dataclasses.replace(tune_mod.DEFAULT_EVAL_CONFIG, compile=compile_options)
-    problem = make_problem(
-        spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
-        robot=robot, plant=plant,
-    )
+    with stage(f"drawing {n_train} training and {n_heldout} held-out scenarios and the chattering-limit "
+               "points"):
+        problem = make_problem(
+            spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
+            robot=robot, plant=plant,
+        )
     # the bar follows --progress/--no-progress (redpar._progress reads it from the command)
     result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress is not False,
                                       method=method))
