@@ -43,7 +43,7 @@ lo, hi = singularity.workspace_box(robot)
 xs, ys = np.arange(lo[0], hi[0], 0.004), np.arange(lo[1], hi[1], 0.004)
 maps = {m: singularity.margins_grid(robot.replace(working_mode=m), xs, ys) for m in singularity.WORKING_MODES}
 out = Path(tempfile.mkdtemp())
-display(Image(filename=str(plots.plot_margin_maps(maps, np.asarray(robot.base_positions), out / "maps.png"))))
+display(Image(filename=str(plots.plot_margin_maps(maps, robot, out / "maps.png"))))
 
 # %% [markdown]
 # ## The certified region
@@ -56,8 +56,8 @@ rows, regions = singularity.redundancy_comparison(robot)
 region = regions["1-2-3"]
 print(region.description)
 print(f"area {region.area_m2:.5f} m² of {rows[0]['reachable_area_m2']:.5f} m² reachable")
-display(Image(filename=str(plots.plot_certified_region(region, maps[(1, 1, 1)], np.asarray(robot.base_positions),
-                                                       out / "region.png", {"pd": (0.3, 0.15), "smc": (0.3, 0.1)}))))
+display(Image(filename=str(plots.plot_certified_region(region, maps[(1, 1, 1)], robot, out / "region.png",
+                                                       {"pd": (0.3, 0.15), "smc": (0.3, 0.1)}))))
 
 # %%
 # Dense sampling inside the region never violates the margins
@@ -78,7 +78,7 @@ print("all reachable:", bool(m.reachable.all()), " min |sin α| sampled:", m.sin
 print(f"{'arms':<8}{'certified':>11}{'sampled':>10}")
 for r in rows:
     print(f"{r['arms']:<8}{r['certified_fraction']:>11.3f}{r['sampled_fraction']:>10.3f}")
-display(Image(filename=str(plots.plot_redundancy(regions, rows, np.asarray(robot.base_positions), out / "red.png"))))
+display(Image(filename=str(plots.plot_redundancy(regions, rows, robot, out / "red.png"))))
 
 # %% [markdown]
 # ## Property checks and the erratum (28)
