@@ -346,7 +346,8 @@ def deploy_cmd(
         try:
             with _signals.live_outputs(b.zero_outputs):
                 click.echo(banner, err=True)
-                b.configure(art)
+                with stage(f"configuring {b.name}"):
+                    b.configure(art)
         except BaseException:
             lock.discard()  # nothing was written: leave --out as it was
             raise

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .._plotting import draw_mechanism, point_text, save_figure, subplots
+from .._plotting import draw_mechanism, legend_outside, point_text, save_figure, subplots
 from ..params import RobotParams
 from .loop import SHUTDOWN
 
@@ -63,7 +63,7 @@ def plot_tracking(log: Mapping[str, Any], target: Sequence[float], path: str | P
     t = np.asarray(log["t_s"])[m]
     x = np.asarray(log["x"])[m]
     y = np.asarray(log["y"])[m]
-    fig, ax = subplots(1, 3, figsize=(15, 4.8))
+    fig, ax = subplots(1, 3, figsize=(15, 5.4))
     ax[0].plot(t, x, color="C0", label="x")
     ax[0].plot(t, y, color="C1", label="y")
     ax[0].axhline(target[0], color="C0", ls="--", lw=0.8, label=f"target x = {target[0]:.3g} m")
@@ -71,7 +71,7 @@ def plot_tracking(log: Mapping[str, Any], target: Sequence[float], path: str | P
     ax[0].set_xlabel("t [s]")
     ax[0].set_ylabel("end point [m]")
     ax[0].set_title("end point against time", fontsize=10)
-    ax[0].legend(fontsize=8)
+    legend_outside(ax[0], "below", ncols=2)
     ax[1].plot(x, y, color="C2", label="end-point path")
     ax[1].plot([target[0]], [target[1]], "k*", ms=10, label="target")
     if robot is not None and x.size:
@@ -82,12 +82,12 @@ def plot_tracking(log: Mapping[str, Any], target: Sequence[float], path: str | P
     ax[1].set_xlabel("x [m]")
     ax[1].set_ylabel("y [m]")
     ax[1].set_title("path in the plane", fontsize=10)
-    ax[1].legend(fontsize=8)
+    legend_outside(ax[1], "below", ncols=2)
     for i in (1, 2, 3):
         ax[2].plot(t, np.asarray(log[f"tau{i}"])[m], lw=0.8, label=f"τ{i}")
     ax[2].set_xlabel("t [s]")
     ax[2].set_ylabel("torque written [N·m]")
     ax[2].set_title("joint torques written", fontsize=10)
-    ax[2].legend(fontsize=8)
+    legend_outside(ax[2], "below", ncols=3)
     fig.suptitle(f"deploy run: tracking of the target {point_text(target)} m")
     return save_figure(fig, path)
