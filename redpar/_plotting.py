@@ -156,15 +156,16 @@ def figure_problems(fig: Any) -> list[str]:
     return problems
 
 
-def save_figure(fig: Any, path: str | Path, *, dpi: int = 110) -> Path:
+def save_figure(fig: Any, path: str | Path, *, dpi: int = 110, **savefig_kw: Any) -> Path:
     """Check ``fig`` (:func:`figure_problems`), then write it to ``path`` (PNG) with the check's result in its
     metadata (:data:`CHECK_KEY`); under :func:`strict` a figure with problems raises
-    :class:`FigureCheckError` and is not written.  Returns the path."""
+    :class:`FigureCheckError` and is not written.  ``savefig_kw`` (e.g. ``bbox_inches="tight"``) go to
+    :meth:`~matplotlib.figure.Figure.savefig`.  Returns the path."""
     path = Path(path)
     problems = tuple(figure_problems(fig))
     if problems and _STRICT and _STRICT[-1]:
         raise FigureCheckError(f"{path.name}: " + "; ".join(problems))
-    fig.savefig(path, dpi=dpi, metadata={CHECK_KEY: "; ".join(problems) or "ok"})
+    fig.savefig(path, dpi=dpi, metadata={CHECK_KEY: "; ".join(problems) or "ok"}, **savefig_kw)
     for rec in _RECORDS:
         rec.append(SavedFigure(path, problems))
     return path

@@ -588,6 +588,9 @@ def test_task_check_plot(tmp_path, capsys):
     png = tmp_path / "task.png"
     code, out, _ = _run(["task", "check", str(EXAMPLES / "points.toml"), "--plot", str(png)], capsys)
     assert code == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(png) in out
+    from redpar._plotting import check_of_png
+
+    assert check_of_png(png) == "ok"  # written by save_figure, its titles, labels and legend checked
     # a refused task writes no plot
     bad = _write(tmp_path, "[task]\nstart = [0.13, 0.075]\n[[task.targets]]\nat = [0.28, 0.075]\n"
                            "move_s = 0.2\n")

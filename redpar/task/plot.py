@@ -79,6 +79,10 @@ def plot_task(path: Path, reference: Reference, regions: Sequence[Region], label
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=8)
     ax.grid(True, alpha=0.3)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    from .._plotting import save_figure  # checked: titles, labels, legends (docs/cli.md, Figures)
+
+    try:
+        save_figure(fig, path, dpi=110, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return path
