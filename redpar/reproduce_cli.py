@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from ._cli_common import check_number, check_output_dir, closed_loop_xla, emit_json, json_option, out_option
+from ._progress import progress_option
 from .reproduce_defaults import MAX_BETA, REPRO_BETA
 
 __all__ = ["register"]
@@ -23,6 +24,7 @@ def register(group: click.Group) -> None:
                   help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, chosen inside the 1 kHz limit).")
     @click.option("--quick", is_flag=True, help="Reduced sweeps: 4 β values, 3 friction scales.")
     @json_option
+    @progress_option
     def reproduce_cmd(out: Path, beta: float | None, quick: bool, json_out: bool) -> None:
         """The paper's PD and SMC experiments (Section IV) with friction; figures and reproduce.json."""
         if beta is not None:

@@ -160,10 +160,11 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.control": _BASE | _MODEL | {"redpar.distribution"},
     "redpar.sim": _BASE | _MODEL | {"redpar.control", "redpar._xla"},
     "redpar.verify": _BASE | _MODEL | {"redpar.control", "redpar.distribution", "redpar.verify",
-                                       "redpar._cli_common"},
+                                       "redpar._cli_common", "redpar._plotting", "redpar._progress"},
     "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
-                                       "redpar.schedule_format", "redpar.gain_limits"},
+                                       "redpar.schedule_format", "redpar.gain_limits", "redpar._plotting",
+                                       "redpar._progress"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {
@@ -171,7 +172,7 @@ FORBIDDEN: dict[str, set[str]] = {
     "redpar.identify": {"redpar.tuning", "redpar.cli", "redpar.demo"},
 }
 #: The deploy loop's per-tick modules: no JAX-based module imported directly (the tick must not call JAX).
-TICK_MODULES = ("controller", "model_np", "estimator", "safety", "clock", "log", "board", "loop")
+TICK_MODULES = ("controller", "model_np", "estimator", "reference", "safety", "clock", "log", "board", "loop")
 JAX_MODULES = {"redpar.model_jax", "redpar.kernels", *_MODEL_PRIVATE, "redpar.sim", "redpar.control",
                "redpar.distribution", "redpar.verify", "redpar.tuning", "redpar._xla"}
 

@@ -27,6 +27,7 @@ from .._cli_common import (
     parse_mode,
     parse_point,
 )
+from .._progress import progress_option, stage
 from ..errors import EXIT_CODES, ArtifactError, BoardError, InvalidInputError, SafetyTrip, one_line
 from .bounds import MAX_DURATION_S
 
@@ -139,6 +140,7 @@ def _warn_unsafe(art: object) -> None:
 @mode_option
 @allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print a JSON summary of the artifact.")
+@progress_option
 def export_cmd(
     gains_path: Path | None,
     out: Path,
@@ -192,18 +194,20 @@ def export_cmd(
         gains, source = sec["smc"], f"params:{params.name if params else ''}[smc]"
     else:
         gains, source = SMCGains.paper(), "paper (Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA)"
-    region = certified_cells(robot) if region_kind == "certified" else conservative_disc(robot)
-    art = build_artifact(
-        robot,
-        drive,
-        gains,
-        xy,
-        region=region,
-        velocity_cutoff_hz=cutoff,
-        gains_source=source,
-        allow_unsafe=allow_unsafe,
-        schedule=schedule,
-    )
+    with stage(f"the workspace region ({region_kind})"):
+        region = certified_cells(robot) if region_kind == "certified" else conservative_disc(robot)
+    with stage("building the artifact and checking its safe envelope (the exact β limit over the region)"):
+        art = build_artifact(
+            robot,
+            drive,
+            gains,
+            xy,
+            region=region,
+            velocity_cutoff_hz=cutoff,
+            gains_source=source,
+            allow_unsafe=allow_unsafe,
+            schedule=schedule,
+        )
     _warn_unsafe(art)
     save_artifact(art, out)
     info = {
@@ -279,6 +283,7 @@ def export_cmd(
 @params_option
 @allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print the summary as JSON.")
+@progress_option
 def deploy_cmd(
     artifact_path: Path,
     board: str,
@@ -320,7 +325,8 @@ def deploy_cmd(
     from .loop import LoopConfig
     from .runner import deploy
 
-    art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
+    with stage("checking the artifact against the hardware and its safe envelope"):
+        art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
     if not spin_us <= 1e6 * art.sample_period:
         raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")
     _check_disk(out, duration, art.sample_period, RECORD_BYTES)
@@ -357,7 +363,8 @@ def deploy_cmd(
         try:
             with _signals.live_outputs(b.zero_outputs):
                 click.echo(banner, err=True)
-                b.configure(art)
+                with stage(f"configuring {b.name}"):
+                    b.configure(art)
         except BaseException:
             lock.discard()  # nothing was written: leave --out as it was
             raise
