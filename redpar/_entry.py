@@ -4,8 +4,9 @@
 else is imported (``import redpar`` is light; :mod:`redpar.cli` brings click, and each command
 imports JAX and NumPy itself once its inputs are checked), then runs the click application, and
 ends the process with :func:`redpar._signals.finish`: one line on stderr and ``128 + signum``
-after SIGINT/SIGTERM, the command's exit code otherwise, and no interpreter teardown.  Any exception that escapes the CLI — even from importing it — is one
-line on stderr and exit 70 (``REDPAR_DEBUG=1`` prints the traceback as well).
+after SIGINT/SIGTERM, the command's exit code otherwise, and no interpreter teardown.  Any
+exception that escapes the CLI — even from importing it — is one line on stderr and exit 70
+(``REDPAR_DEBUG=1`` prints the traceback as well).
 """
 
 from __future__ import annotations
