@@ -97,9 +97,9 @@ def model_table(robot: RobotParams, targets: dict[str, tuple[float, float]]) -> 
 @json_option
 def info(params: Path | None, mode: str | None, json_out: bool) -> None:
     """The robot's parameters and the model at the centroid and the paper's two targets."""
+    robot = robot_from_options(params, mode)  # the inputs first (no JAX, NumPy only with --params)
     import numpy as np
 
-    robot = robot_from_options(params, mode)
     centroid = tuple(np.asarray(robot.base_positions).mean(axis=0).tolist())
     targets = {"centroid": centroid, "pd_target": PAPER_TARGETS["pd"], "smc_target": PAPER_TARGETS["smc"]}
     table = model_table(robot, targets)
