@@ -125,7 +125,10 @@ def resolve(folder: Path | str | None = None, disable: bool = False,
     jax_dir = env.get("JAX_COMPILATION_CACHE_DIR", "").strip()
     if jax_dir:
         return _explicit(Path(jax_dir), "JAX_COMPILATION_CACHE_DIR")
-    return CompileCache(Path(os.path.abspath(default_folder(env))), "default")
+    try:
+        return CompileCache(Path(os.path.abspath(default_folder(env))), "default")
+    except RuntimeError:  # no home folder to be found (Path.home()): no default cache
+        return CompileCache(None, "default")
 
 
 def _explicit(folder: Path, source: str) -> CompileCache:

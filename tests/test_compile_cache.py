@@ -46,6 +46,14 @@ def test_resolve_takes_the_option_then_the_variables_then_the_default(tmp_path):
     assert not any(tmp_path.iterdir())  # resolving creates nothing
 
 
+def test_no_home_folder_means_no_default_cache(monkeypatch):
+    def no_home() -> Path:
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(Path, "home", staticmethod(no_home))
+    assert _cache.resolve(env={}) == _cache.CompileCache(None, "default")
+
+
 def test_a_relative_folder_is_made_absolute(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert _cache.resolve("rel", env={}).folder == tmp_path / "rel"
