@@ -667,7 +667,7 @@ def test_sim_board_refuses_a_non_finite_state_component(art_plain, bad):
     before = board.state.copy()
     st = np.array([0.21, 0.12, 0.0, 0.0])
     st[bad] = math.nan
-    board._step = board._step_coarse = lambda state, tau, h: st  # an integrator that returns that state
+    board._step = board._step_coarse = lambda *state_tau_h: tuple(st)  # an integrator returning that state
     board.clock.advance(1e-3)
     with pytest.raises(BoardError, match="diverged"):
         board.read(0.0)

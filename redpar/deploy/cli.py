@@ -354,7 +354,7 @@ def deploy_cmd(
         sig = signal.Signals[reason]
         _signals.announce(sig)  # the one line (the CLI prints it once, whoever recorded the signal)
         return _signals.exit_code(sig)
-    if reason in ("safety", "watchdog", "fault"):
+    if reason in ("safety", "watchdog", "fault", "simulator_overrun"):
         ev = summary["safety_events"][-1] if summary["safety_events"] else {"kind": reason, "detail": ""}
         msg = f"{reason} stop: {ev['kind']}: {ev['detail']} (outputs zeroed; {out / 'summary.json'})"
         if reason == "fault" and summary.get("fault_source") not in (None, "board"):
@@ -362,7 +362,7 @@ def deploy_cmd(
             click.echo(f"redpar: internal error: {one_line(msg)} (fault source: {summary['fault_source']})",
                        err=True)
             return EXIT_CODES["internal"]
-        raise BoardError(msg) if reason == "fault" else SafetyTrip(msg)
+        raise BoardError(msg) if reason in ("fault", "simulator_overrun") else SafetyTrip(msg)
     return 0
 
 

@@ -2,9 +2,12 @@
 
 Layout of a log directory:
 
-- ``log.json`` — the header, written before the first tick: ``format`` (``"redpar.ticklog"``), ``version``,
-  ``columns`` (names, in record order), ``record_bytes``, ``dtype`` (``"<f8"``: every column a
-  little-endian float64), ``sample_period_s``, ``artifact_hash``, ``board``, ``started_utc``.
+- ``log.json`` — the header, written before the first tick: ``format`` (``"redpar.ticklog"``), ``version``
+  (:data:`LOG_VERSION`), ``columns`` (names, in record order), ``record_bytes``, ``dtype`` (``"<f8"``:
+  every column a little-endian float64), ``started_utc``, and the run's fields
+  (:func:`redpar.deploy.runner.log_meta`): ``sample_period_s``, ``artifact_hash``, ``artifact`` (the
+  artifact's whole document: robot, drive, gains, limits, region — so that a log explains itself:
+  ``redpar log``, notebook 04), ``board``, ``target_m``, ``dry_run``.
 - ``log.bin`` — the records, back to back.  The file is preallocated (and grown by whole segments if a run
   outlasts it) and mapped with ``MAP_SHARED``: a record is one ``struct.pack_into`` into the mapping, i.e.
   into the kernel's page cache, with no system call and no allocation on the tick.  A crash or a kill of
@@ -21,19 +24,26 @@ counts → codes), ``cycle_us`` (wake → write done); ``count1..3`` (raw counte
 [rad]; ``x, y`` [m]; ``vx, vy`` [m/s]; ``residual_m``; ``s1, s2``; ``tau_cmd1..3`` (the law's torque before
 limits) [N·m]; ``tau1..3`` (the torque the written codes stand for) [N·m]; ``code1..3`` (the DAC codes the
 board actually put on the outputs that tick: zero on a trip, a signal, after a watchdog latch and in a dry
-run); ``min_sin_alpha``; ``flags`` (:mod:`redpar.deploy.safety` bits: why the codes are what they are).
+run); ``min_sin_alpha``; ``flags`` (:mod:`redpar.deploy.safety` bits: why the codes are what they are);
+``x_d, y_d`` [m] and ``ref_index`` — the reference the controller followed that tick (a controller with
+``xd``, ``yd`` and ``ref_index`` attributes: the row of its reference table; a set point: the target and 0).
+
+Versions: 2 (this layout) added ``x_d``, ``y_d``, ``ref_index`` and the header's ``artifact``; a version-1 log
+(without them) still reads, with ``x_d``, ``y_d`` filled from its ``target_m`` and ``ref_index`` 0
+(:data:`V1_COLUMNS`).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import mmap
 import operator
 import os
 import struct
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +51,12 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
-__all__ = ["COLUMNS", "LOG_FORMAT", "TickLog", "TickRecord", "read_log"]
+__all__ = ["COLUMNS", "LOG_FORMAT", "LOG_VERSION", "UNITS", "V1_COLUMNS", "TickLog", "TickRecord", "read_log"]
 
 LOG_FORMAT = "redpar.ticklog"
-LOG_VERSION = 1
+LOG_VERSION = 2
+#: The versions :func:`read_log` reads.
+READABLE_VERSIONS = (1, 2)
 
 COLUMNS: tuple[str, ...] = (
     "seq",
@@ -77,7 +89,24 @@ COLUMNS: tuple[str, ...] = (
     "code3",
     "min_sin_alpha",
     "flags",
+    "x_d",
+    "y_d",
+    "ref_index",
 )
+#: The columns of a version-1 log (before the reference columns).
+V1_COLUMNS: tuple[str, ...] = COLUMNS[: COLUMNS.index("flags") + 1]
+#: Each column's unit ("" for counts, codes, indices and flags), for exports (``redpar log --csv``).
+UNITS: dict[str, str] = {
+    "seq": "", "t_s": "s", "deadline_s": "s", "lateness_us": "us", "compute_us": "us", "cycle_us": "us",
+    "count1": "count", "count2": "count", "count3": "count",
+    "theta1": "rad", "theta2": "rad", "theta3": "rad",
+    "x": "m", "y": "m", "vx": "m/s", "vy": "m/s", "residual_m": "m", "s1": "m/s", "s2": "m/s",
+    "tau_cmd1": "N*m", "tau_cmd2": "N*m", "tau_cmd3": "N*m", "tau1": "N*m", "tau2": "N*m", "tau3": "N*m",
+    "code1": "code", "code2": "code", "code3": "code", "min_sin_alpha": "", "flags": "", "x_d": "m",
+    "y_d": "m", "ref_index": "",
+}
+#: The name of the log's flusher thread (in a run's thread-failure report).
+FLUSHER_THREAD = "redpar-log-flush"
 _FMT = "<" + "d" * len(COLUMNS)
 RECORD_BYTES = struct.calcsize(_FMT)
 #: The record's values in :data:`COLUMNS` order (the one place that order is spelled out).
@@ -131,11 +160,14 @@ class TickLog:
         self._mm: mmap.mmap | None = None
         self._want_flush = threading.Event()
         self._closing = False
-        #: an error of the flusher thread's fdatasync (the run goes on; the caller may report it)
-        self.flush_error: OSError | None = None
+        #: the exception that ended the flusher thread (its ``fdatasync`` failed, or anything else): the log
+        #: is no longer written back, and the loop stops the run on its next tick
+        self.thread_error: BaseException | None = None
+        #: called (from the flusher thread) with that exception; the loop sets it for the run
+        self.on_failure: Callable[[str, BaseException], None] | None = None
         self._grow()
         # started here, before the loop's real-time settings: normal priority, and no thread start on a tick
-        self._flusher = threading.Thread(target=self._flush_loop, name="redpar-log-flush", daemon=True)
+        self._flusher = threading.Thread(target=self._flush_loop, name=FLUSHER_THREAD, daemon=True)
         self._flusher.start()
         self.pack = struct.Struct(_FMT).pack_into
 
@@ -170,16 +202,24 @@ class TickLog:
         if self._mm is not None:
             self._want_flush.set()
 
+    @property
+    def flush_error(self) -> BaseException | None:
+        """The flusher thread's failure (:attr:`thread_error`)."""
+        return self.thread_error
+
     def _flush_loop(self) -> None:
-        while True:
-            self._want_flush.wait()
-            self._want_flush.clear()
-            if self._closing:
-                return
-            try:
+        try:
+            while True:
+                self._want_flush.wait()
+                self._want_flush.clear()
+                if self._closing:
+                    return
                 os.fdatasync(self._fd)
-            except OSError as exc:  # kept for close(), which reports it: the tick must not see it
-                self.flush_error = exc
+        except BaseException as exc:  # noqa: BLE001 - the thread's failure goes to the run, never to stderr
+            self.thread_error = exc
+            notify = self.on_failure
+            if notify is not None:
+                notify(FLUSHER_THREAD, exc)
 
     def close(self) -> None:
         """Flush, trim the file to the records written, and unmap."""
@@ -206,20 +246,27 @@ def read_log(directory: str | Path) -> dict[str, Any]:
     """Read a log directory: ``{"meta": header, "n": records, column: (n,) float64 array, ...}``.
 
     Keeps the records written (``seq > 0``) in order; works on the log of a run that was killed mid-way.
-    Raises :class:`~redpar.errors.InvalidInputError` for a missing or foreign log.
+    Reads versions :data:`READABLE_VERSIONS` (a version-1 log gets the reference columns of a set point, see
+    the module docstring).  Raises :class:`~redpar.errors.InvalidInputError` for a missing, unreadable or
+    foreign log.
     """
     d = Path(directory)
     try:
         meta = json.loads((d / "log.json").read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise InvalidInputError(f"{d}: no log.json (not a redpar deploy log)") from exc
-    except (OSError, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad JSON, bad UTF-8
         raise InvalidInputError(f"{d}/log.json: unreadable: {exc}") from exc
-    if meta.get("format") != LOG_FORMAT or meta.get("version") != LOG_VERSION:
-        raise InvalidInputError(f"{d}: not a {LOG_FORMAT} v{LOG_VERSION} log")
+    if not isinstance(meta, dict) or meta.get("format") != LOG_FORMAT:
+        raise InvalidInputError(f"{d}/log.json: not a {LOG_FORMAT} log header")
+    version = meta.get("version")
+    if version not in READABLE_VERSIONS:
+        readable = ", ".join(str(v) for v in READABLE_VERSIONS)
+        raise InvalidInputError(f"{d}: not a {LOG_FORMAT} log this redpar reads (version {version!r}; it "
+                                f"reads versions {readable})")
     cols = meta.get("columns")
-    if not (isinstance(cols, list) and cols and all(isinstance(c, str) for c in cols)):
-        raise InvalidInputError(f"{d}/log.json: 'columns' must be a non-empty list of names")
+    if not (isinstance(cols, list) and cols and all(isinstance(c, str) for c in cols) and cols[0] == "seq"):
+        raise InvalidInputError(f"{d}/log.json: 'columns' must be a non-empty list of names, 'seq' first")
     dtype = meta.get("dtype")
     if dtype != "<f8" or meta.get("record_bytes") != 8 * len(cols):
         raise InvalidInputError(
@@ -236,4 +283,19 @@ def read_log(directory: str | Path) -> dict[str, Any]:
     out: dict[str, Any] = {"meta": meta, "n": int(data.shape[0])}
     for j, name in enumerate(cols):
         out[name] = data[:, j].copy()
+    if version == 1:  # the reference columns of version 2: a set-point run's
+        xd, yd = _target(meta)
+        out.setdefault("x_d", np.full(out["n"], xd))
+        out.setdefault("y_d", np.full(out["n"], yd))
+        out.setdefault("ref_index", np.zeros(out["n"]))
     return out
+
+
+def _target(meta: Mapping[str, Any]) -> tuple[float, float]:
+    """The header's ``target_m`` as two floats (NaN where it is missing or malformed)."""
+    t = meta.get("target_m")
+    try:
+        x, y = (float(v) for v in t)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        return math.nan, math.nan
+    return x, y

@@ -55,7 +55,7 @@ from .artifact import ControllerArtifact
 from .board import Board
 from .clock import Clock, RealClock
 from .controller import DacCodec, LoopController, TickController
-from .log import TickLog, TickRecord
+from .log import FLUSHER_THREAD, TickLog, TickRecord
 from .safety import (
     DRY_RUN,
     FAULT,
@@ -64,6 +64,7 @@ from .safety import (
     SHUTDOWN,
     SIGNAL,
     STALE,
+    THREAD,
     TRIP_MASK,
     WATCHDOG,
     Watchdog,
@@ -81,6 +82,9 @@ WATCHDOG_PRIORITY_ABOVE = 5
 MAX_DURATION_S = 30 * 86400.0
 #: Ticks whose timings are kept for the percentiles (the first 10 minutes at 1 kHz; 14 MB).
 TIMING_CAP = 600_000
+#: A timing trip (stale sample, watchdog) on a simulated board is the simulator's (stop reason
+#: ``simulator_overrun``) when the simulator's own work took at least this share of the delay that tripped it.
+SIMULATOR_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -135,7 +139,11 @@ class LoopResult:
     """What a run did: counts, timing arrays [µs] (one entry per tick, the first :data:`TIMING_CAP`
     ticks), the stop reason and the safety events.
 
-    ``stop_reason``: ``completed``, ``safety``, ``watchdog``, ``fault``, ``SIGINT``, ``SIGTERM``.
+    ``stop_reason``: ``completed``, ``safety``, ``watchdog``, ``simulator_overrun`` (a stale-sample or
+    watchdog trip on a simulated board whose own plant work took at least :data:`SIMULATOR_SHARE` of the
+    delay: the simulator could not keep up in real time — not a fault of the robot), ``fault``, ``SIGINT``,
+    ``SIGTERM``.  A thread of the loop that fails (the watchdog, the log's flusher) trips the run
+    (``safety``, flag ``THREAD``, outputs zeroed); ``thread_failure`` then names it and its error.
     ``fault_source`` (with ``fault``): ``"board"`` (configure, activate, read, write, zeroing),
     ``"controller"`` (the tick controller or its law) or ``"internal"`` (the loop itself, the log).
     ``wall_s``: measured time from the first deadline to the end of the last tick [s].
@@ -166,6 +174,7 @@ class LoopResult:
     watchdog_zeroed_at_s: float = math.nan
     watchdog_stall_age_s: float = math.nan
     watchdog_zero_after_beat_s: float = math.nan
+    thread_failure: str | None = None
 
 
 def percentiles(x: np.ndarray) -> dict[str, float]:
@@ -308,8 +317,16 @@ class _Run:
             wd_priority = config.watchdog_priority
             if wd_priority is None and config.realtime:
                 wd_priority = min(99, config.priority + WATCHDOG_PRIORITY_ABOVE)
-            self.wd = Watchdog(art.limits.watchdog_s, self._on_stall, clock=clock.now, priority=wd_priority)
+            self.wd = Watchdog(art.limits.watchdog_s, self._on_stall, clock=clock.now, priority=wd_priority,
+                               on_failure=self._on_thread_failure)
         self.wd_error: BaseException | None = None
+        self.wd_sim_s = math.nan  # the simulator's work within the stall when the watchdog fired [s]
+        #: (thread name, exception) of the first thread of the loop that failed
+        self.thread_failed: tuple[str, BaseException] | None = None
+        self.simulated = bool(getattr(board, "simulated", False))
+        # the reference the controller follows, logged per tick: its own, or the fixed target
+        self.has_ref = all(hasattr(controller, a) for a in ("xd", "yd", "ref_index"))
+        self.target = (float(art.target[0]), float(art.target[1]))
         self.requested: Callable[[], int | None] = (
             _signals.requested if config.handle_signals else (lambda: None)
         )
@@ -350,6 +367,10 @@ class _Run:
             src = "controller"
             ctrl.reset()
             src = "internal"
+            if self.log is not None:
+                self.log.on_failure = self._on_thread_failure
+                if self.log.thread_error is not None:  # it failed before the run took it
+                    self._on_thread_failure(FLUSHER_THREAD, self.log.thread_error)
             if isinstance(self.wd, Watchdog):
                 self.wd.start()  # idle until armed; before the RT settings: normal scheduling, all CPUs
             if self.rt is not None:
@@ -422,8 +443,8 @@ class _Run:
             end = now()
             self.wd.beat(end)
             src = "internal"
-            flags |= self._stop_flags()  # a latch or a signal during the write
-            trip |= flags & WATCHDOG
+            flags |= self._stop_flags()  # a latch, a signal or a failed thread during the write
+            trip |= flags & (WATCHDOG | THREAD)
             self._account(wake, deadline, c1 - c0, end, flags, written)
             return self._go_on(wake, end, flags, trip)
         except Exception:
@@ -458,9 +479,24 @@ class _Run:
         sig = self.requested()
         if sig is not None and res.stop_reason in ("running", "not started", "completed"):
             res.stop_reason = signal.Signals(sig).name
+        if self.thread_failed is not None:
+            name, exc = self.thread_failed
+            res.thread_failure = f"{name}: {type(exc).__name__}: {exc}"
         if self.log is not None:
-            self._shutdown_record(sig)
-            self.log.close()
+            try:
+                self._shutdown_record(sig)
+                self.log.close()
+            except Exception as exc:  # the log's own failure: recorded, never raised out of the stop phase
+                ev = _event("fault", self.n, self.clock.now() - self.t0,
+                            f"closing the log failed: {type(exc).__name__}: {exc}")
+                if res.stop_reason in ("running", "completed"):
+                    res.stop_reason = "fault"
+                    res.safety_events.append(ev)
+                else:  # the run already stopped for a reason: its event stays the last (the one reported)
+                    res.safety_events.insert(max(len(res.safety_events) - 1, 0), ev)
+                if res.error is None:
+                    res.error = exc
+                    res.fault_source = "internal"
 
     def result(self) -> LoopResult:
         res, m = self.res, min(self.n, self.cap)
@@ -477,8 +513,10 @@ class _Run:
         return self.requested() is not None
 
     def _stop_flags(self) -> int:
-        """``SIGNAL`` if a stop was requested, ``WATCHDOG`` if the watchdog latched the outputs."""
-        return (SIGNAL if self.requested() is not None else 0) | (WATCHDOG if self.wd.fired else 0)
+        """``SIGNAL`` if a stop was requested, ``WATCHDOG`` if the watchdog latched the outputs, ``THREAD``
+        if a thread of the loop failed."""
+        return ((SIGNAL if self.requested() is not None else 0) | (WATCHDOG if self.wd.fired else 0)
+                | (THREAD if self.thread_failed is not None else 0))
 
     def _timing_flags(self, age: float, dt: float) -> int:
         """``STALE`` (counting the run of stale samples) and ``OVERRUN`` (of the previous tick)."""
@@ -529,6 +567,10 @@ class _Run:
         r.code1, r.code2, r.code3 = w1, w2, w3
         r.tau1, r.tau2, r.tau3 = (w1 - half) * kinv[0], (w2 - half) * kinv[1], (w3 - half) * kinv[2]
         r.flags = flags
+        if self.has_ref:
+            r.x_d, r.y_d, r.ref_index = c.xd, c.yd, c.ref_index  # type: ignore[attr-defined]
+        else:
+            r.x_d, r.y_d = self.target
 
     def _go_on(self, wake: float, end: float, flags: int, trip: int) -> bool:
         """Stop on a trip or a signal; else the next deadline (skipping the missed ones) and the end."""
@@ -537,8 +579,18 @@ class _Run:
         res = self.res
         if trip:
             detail = _trip_detail(self.ctrl, trip, self.stale_run, self.age, self.art.limits)
+            reason = "watchdog" if trip & WATCHDOG else "safety"
+            if trip & THREAD and self.thread_failed is not None:
+                name, exc = self.thread_failed
+                detail += (f"; the {_THREADS.get(name, name)} thread failed ({type(exc).__name__}: {exc}): "
+                           f"stopped with zero outputs")
+            elif trip == STALE and self.simulated:
+                read_s = float(getattr(self.board, "last_read_plant_s", math.nan))
+                if self._simulator_caused(read_s, self.age):
+                    detail += "; " + _simulator_note(read_s, self.age, "the sample's age")
+                    reason = "simulator_overrun"
             res.safety_events.append(_event(flag_names(trip), self.n - 1, wake - self.t0, detail))
-            res.stop_reason = "watchdog" if trip & WATCHDOG else "safety"
+            res.stop_reason = reason
             return False
         if flags & SIGNAL:
             res.stop_reason = signal.Signals(self.requested() or signal.SIGINT).name
@@ -557,11 +609,28 @@ class _Run:
 
     # ------------------------------------------------------------------ stop helpers
     def _on_stall(self, age: float) -> None:
-        """The watchdog thread: latch and zero (the report is written by :meth:`stop`)."""
+        """The watchdog thread: latch and zero (the report is written by :meth:`stop`), then note how much of
+        the stall the simulator's own work took (a simulated board)."""
         try:
             self.board.zero_outputs()
         except Exception as exc:  # reported by stop(); the loop's own zeroing follows
             self.wd_error = exc
+        if self.simulated:
+            with contextlib.suppress(Exception):
+                self.wd_sim_s = float(self.board.simulator_s_since_write())  # type: ignore[attr-defined]
+
+    def _on_thread_failure(self, name: str, exc: BaseException) -> None:
+        """A thread of the loop failed (its own thread calls this): the loop trips on its next tick; a failed
+        watchdog zeroes the outputs at once (there is no watchdog any more)."""
+        if self.thread_failed is None:
+            self.thread_failed = (name, exc)
+        if name != FLUSHER_THREAD:
+            with contextlib.suppress(Exception):
+                self.board.zero_outputs()
+
+    def _simulator_caused(self, sim_s: float, delay_s: float) -> bool:
+        """Whether the simulator's own work ``sim_s`` took at least :data:`SIMULATOR_SHARE` of ``delay_s``."""
+        return self.simulated and sim_s == sim_s and delay_s > 0.0 and sim_s >= SIMULATOR_SHARE * delay_s
 
     def _board_call(self, fn: Callable[[], None], what: str) -> None:
         try:
@@ -588,13 +657,16 @@ class _Run:
         else:
             how = f"the watchdog's zero write failed ({self.wd_error}); zeroed again by the loop"
         detail = f"no tick for {wd.fired_age_s * 1e3:.1f} ms (limit {lim.watchdog_s * 1e3:.1f} ms): {how}"
+        simulator = self._simulator_caused(self.wd_sim_s, wd.fired_age_s)
+        if simulator:
+            detail += "; " + _simulator_note(self.wd_sim_s, wd.fired_age_s, "the silence")
         seen = [e for e in res.safety_events if "watchdog" in e["kind"].split("+")]
         if seen:  # the tick that saw the latch: one event, with the watchdog's own account first
             seen[0]["detail"] = f"{detail}; {seen[0]['detail']}"
         else:
             res.safety_events.append(_event("watchdog", self.n, wd.fired_at - self.t0, detail))
-        if res.stop_reason in ("running", "completed", "fault", "safety"):
-            res.stop_reason = "watchdog"
+        if res.stop_reason in ("running", "completed", "fault", "safety", "watchdog"):
+            res.stop_reason = "simulator_overrun" if simulator else "watchdog"
 
     def _shutdown_record(self, sig: int | None) -> None:
         r = self.rec
@@ -605,6 +677,7 @@ class _Run:
             | (WATCHDOG if self.wd.fired else 0)
             | (FAULT if self.res.error is not None else 0)
             | (SIGNAL if sig is not None else 0)
+            | (THREAD if self.thread_failed is not None else 0)
         )
         self._fill(self.zero, flags)
         r.tau_cmd1 = r.tau_cmd2 = r.tau_cmd3 = 0.0
@@ -653,6 +726,15 @@ def run_loop(
         finally:
             run.stop()
     return run.result()
+
+
+#: Thread names in one-line reports.
+_THREADS = {"redpar-watchdog": "watchdog", FLUSHER_THREAD: "log's write-back (flusher)"}
+
+
+def _simulator_note(sim_s: float, delay_s: float, what: str) -> str:
+    return (f"the simulated board's plant step took {sim_s * 1e3:.1f} ms of {what} ({delay_s * 1e3:.1f} ms): "
+            f"the simulator could not keep up in real time on this machine (not a fault of the robot)")
 
 
 def _trip_detail(c: LoopController, trip: int, stale_run: int, age: float, lim: Any) -> str:

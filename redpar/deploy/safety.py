@@ -31,6 +31,7 @@ flag            bit    meaning                                                 t
 ``DRY_RUN``     512    outputs disabled: zero written instead of the command   no
 ``SHUTDOWN``    1024   the final record: outputs zeroed, board deactivated     (end)
 ``SIGNAL``      2048   SIGINT/SIGTERM requested the stop: zero written         yes
+``THREAD``      4096   a thread of the loop (watchdog, log flusher) failed     yes
 ==============  =====  ======================================================  ===================
 """
 
@@ -57,6 +58,7 @@ __all__ = [
     "SIGNAL",
     "SINGULAR",
     "STALE",
+    "THREAD",
     "TRIP_MASK",
     "VELOCITY",
     "WATCHDOG",
@@ -78,6 +80,7 @@ FAULT = 256
 DRY_RUN = 512
 SHUTDOWN = 1024
 SIGNAL = 2048
+THREAD = 4096
 
 FLAG_NAMES: dict[int, str] = {
     SATURATED: "saturated",
@@ -92,10 +95,11 @@ FLAG_NAMES: dict[int, str] = {
     DRY_RUN: "dry_run",
     SHUTDOWN: "shutdown",
     SIGNAL: "signal",
+    THREAD: "thread",
 }
 #: Flags of a safety trip: zero torque on the tick they appear, and the loop stops (``SIGNAL`` also stops
 #: the loop with zero torque, but it is a request, not a trip).
-TRIP_MASK = WORKSPACE | VELOCITY | CLOSURE | SINGULAR | WATCHDOG | FAULT
+TRIP_MASK = WORKSPACE | VELOCITY | CLOSURE | SINGULAR | WATCHDOG | FAULT | THREAD
 
 
 def flag_names(flags: int) -> list[str]:
@@ -152,6 +156,10 @@ class SafetyLimits:
         return cls(**dict(d))
 
 
+#: The watchdog thread's longest single sleep [s]: it re-reads the heartbeat at least this often.
+MAX_WAIT_S = 1.0
+
+
 class Watchdog:
     """A thread that calls ``on_stall(age_s)`` once when the heartbeat is older than ``timeout_s``.
 
@@ -166,6 +174,9 @@ class Watchdog:
     The loop calls :meth:`beat` after every tick (one float store: no lock, no allocation).  ``clock`` is
     the time source shared with the loop (``time.perf_counter`` in real time).
 
+    An exception inside the thread ends it with :attr:`error` set and ``on_failure(thread name, exception)``
+    called: the loop zeroes the outputs and stops the run (nothing reaches stderr).
+
     After firing: ``fired`` is true, ``fired_age_s`` is the heartbeat's age when the stall was seen,
     ``fired_at`` the clock time ``on_stall`` was called and ``done_at`` the time it returned (the outputs
     were zero by then).
@@ -178,6 +189,7 @@ class Watchdog:
         clock: Callable[[], float] = time.perf_counter,
         lead_s: float = 5.0e-3,
         priority: int | None = None,
+        on_failure: Callable[[str, BaseException], None] | None = None,
     ) -> None:
         self.timeout_s = float(timeout_s)
         self.on_stall = on_stall
@@ -190,6 +202,10 @@ class Watchdog:
         self.fired_age_s = math.nan
         self.fired_at = math.nan
         self.done_at = math.nan
+        #: the exception that ended the thread (then there is no watchdog: the loop stops the run)
+        self.error: BaseException | None = None
+        #: called (from the watchdog thread) with the thread's name and that exception
+        self.on_failure = on_failure
         self._armed = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="redpar-watchdog", daemon=True)
@@ -222,6 +238,14 @@ class Watchdog:
             self.sched_message = f"watchdog: SCHED_FIFO not permitted ({exc}); normal priority"
 
     def _run(self) -> None:
+        try:
+            self._watch()
+        except BaseException as exc:  # noqa: BLE001 - reported to the run (on_failure), never to stderr
+            self.error = exc
+            if self.on_failure is not None:
+                self.on_failure(self._thread.name, exc)
+
+    def _watch(self) -> None:
         self._set_priority()
         self._armed.wait()
         clock = self.clock
@@ -230,7 +254,7 @@ class Watchdog:
             due = last + self.timeout_s
             wait = due - self.lead_s - clock()
             if wait > 0.0:
-                if self._stop.wait(wait):
+                if self._stop.wait(min(wait, MAX_WAIT_S)):  # bounded: a huge timeout is no timer overflow
                     return
                 continue
             now = clock()

@@ -21,9 +21,9 @@ sets the latch, and the plant feels zero torque from that time on — the next i
 write, which hold the plant's lock) runs the old torque up to the latch time and zero after it.  A write
 that finds the latch set changes nothing and reports the zero code.
 
-The board times its own work (on ``time.perf_counter``): :attr:`SimBoard.last_read_s` is how long the last
-read took (integration and sensing), :meth:`SimBoard.simulator_s_since_write` how long the plant integration
-has run since the last write.  When a timing guard trips (a stale sample, the watchdog), the loop asks them
+The board times its own work (on ``time.perf_counter``): :attr:`SimBoard.last_read_plant_s` is how long
+the plant integration took in the last read, :meth:`SimBoard.simulator_s_since_write` how long it has run
+since the last write.  When a timing guard trips (a stale sample, the watchdog), the loop asks them
 whether the simulator's own work took at least half of the delay that tripped it; such a stop is reported as
 ``simulator_overrun`` — the simulator's limit on this machine, not a fault of the robot (docs/deploy.md).
 """
@@ -191,8 +191,10 @@ class SimBoard:
         #: total time spent integrating the plant [s] (``time.perf_counter``)
         self.plant_s_total = 0.0
         self._plant_s_at_write = 0.0
-        #: the last read's duration [s] (integration + sensing; ``time.perf_counter``)
+        #: the last read's duration [s] (waiting for the plant's lock, integration, sensing) and the plant
+        #: integration's part of it (``time.perf_counter``)
         self.last_read_s = 0.0
+        self.last_read_plant_s = 0.0
         #: the longest read and the total time spent in reads [s], and the number of reads
         self.max_read_s = 0.0
         self.read_s_total = 0.0
@@ -283,9 +285,11 @@ class SimBoard:
     def read(self, now: float) -> float:
         c0 = time.perf_counter()
         with self._lock:
+            p0 = self.plant_s_total
             t = self.clock.now()
             self._advance(t)
             self._sense()
+            self.last_read_plant_s = self.plant_s_total - p0
         d = time.perf_counter() - c0
         self.last_read_s = d
         self.read_s_total += d
