@@ -8,11 +8,14 @@ TickLog` in a temporary folder, read back with :func:`redpar.deploy.read_log` at
 
 Reported (JSON, ``--out``, default ``out/bench_soak.json``):
 
-- ``ticks``, ``overruns``, ``missed_deadlines``, ``stop_reason``, ``safety_events``;
+- ``ticks``, ``overruns``, ``missed_deadlines``, ``stop_reason``, ``safety_events``, ``completed`` (the run
+  reached its end without a trip: stop reason ``completed``);
 - ``lateness_us`` p50 / p99 / p99.9 / max over every tick, from the log's own per-tick record (so the
   figures cover the whole run), and ``compute_us`` / ``cycle_us`` likewise;
 - ``records_lost``: ticks the loop ran + 1 (the final ``SHUTDOWN`` record) − records read back, and
   ``seq_contiguous`` (the records' sequence numbers are 1, 2, …, n): must be 0 and true;
+- ``sim_plant``: the simulated board's reads (plant integration included): ``plant`` (``numpy``, the
+  plain-Python plant, or ``jax`` with ``--plant jax``), ``reads``, ``read_us_mean``, ``read_us_max``;
 - ``rss_mib``: the process's resident memory before the start-up, after the loop's first tick
   (``start``), sampled every ``--rss-every`` s (``mid`` is the middle sample) and at the end — split
   into anonymous memory (``anon``: the heap; growth here is a leak) and file-backed pages (``file``:
@@ -24,7 +27,9 @@ loaded machine measures its timing instead of stopping at the first descheduling
 (and says so) if a guard trips.
 
 Run: ``python -m benchmarks soak [--duration 600] [--realtime] [--out FILE.json]`` or
-``python -m benchmarks.bench_soak [--duration S] [--rss-every S] [--realtime] [--spin-us US] [--out F]``.
+``python -m benchmarks.bench_soak [--duration S] [--rss-every S] [--realtime] [--spin-us US] [--plant
+numpy|jax] [--out F]``.  Exit status 1 when a record was lost, the log is not contiguous, or the run did not
+complete (a trip, a fault).
 """
 
 from __future__ import annotations
@@ -119,7 +124,8 @@ def _artifact(folder: Path) -> Any:
     return load_artifact(path, HardwareProfile.default())
 
 
-def run(duration_s: float, rss_every_s: float, realtime: bool, spin_s: float) -> dict[str, Any]:
+def run(duration_s: float, rss_every_s: float, realtime: bool, spin_s: float,
+        plant: str = "numpy") -> dict[str, Any]:
     """One soak run of ``duration_s`` seconds; returns the record (see the module docstring)."""
     import redpar  # noqa: F401  (x64)
     from redpar.deploy import LoopConfig, RealClock, SimBoard, TickLog, read_log, run_loop
@@ -131,7 +137,7 @@ def run(duration_s: float, rss_every_s: float, realtime: bool, spin_s: float) ->
         n_max = int(round(duration_s / art.sample_period)) + 16
         log = TickLog(folder / "run", capacity=n_max)
         # start 5 mm from the target: the soak measures the steady state, not the approach transient
-        board = SimBoard(q0=(art.target[0] - START_OFFSET_M, art.target[1]))
+        board = SimBoard(q0=(art.target[0] - START_OFFSET_M, art.target[1]), plant=plant)
         sampler = RssSampler(rss_every_s)
         rss_before = rss_mib()
         sampler.start()
@@ -161,6 +167,7 @@ def run(duration_s: float, rss_every_s: float, realtime: bool, spin_s: float) ->
         "overruns": res.overruns,
         "missed_deadlines": res.missed,
         "stop_reason": res.stop_reason,
+        "completed": res.stop_reason == "completed",
         "safety_events": res.safety_events,
         "error": None if res.error is None else f"{type(res.error).__name__}: {res.error}",
         "lateness_us": percentiles(np.asarray(data["lateness_us"][ticks], float)),
@@ -170,6 +177,9 @@ def run(duration_s: float, rss_every_s: float, realtime: bool, spin_s: float) ->
         "records_lost": res.ticks + 1 - n,
         "seq_contiguous": bool(n > 0 and np.array_equal(seq, np.arange(1, n + 1))),
         "final_error_m": float(np.hypot(q[0] - art.target[0], q[1] - art.target[1])),
+        "sim_plant": {"plant": plant, "reads": board.reads,
+                      "read_us_mean": 1e6 * board.read_s_total / max(board.reads, 1),
+                      "read_us_max": 1e6 * board.max_read_s},
         "rss_mib": {
             "before_startup": rss_before,
             "start": rss_start,
@@ -184,17 +194,19 @@ def run(duration_s: float, rss_every_s: float, realtime: bool, spin_s: float) ->
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry (``benchmarks/__main__.py`` protocol): prints a summary and writes the record.
-    Returns 1 when a log record was lost or the log is not contiguous, else 0."""
+    Returns 1 when a log record was lost, the log is not contiguous or the run did not complete, else 0."""
     ap = argparse.ArgumentParser(prog="bench_soak", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="run length [s] (default %(default)s)")
     ap.add_argument("--rss-every", type=float, default=10.0, help="RSS sampling interval [s]")
     ap.add_argument("--realtime", action="store_true", help="try SCHED_FIFO / mlockall / affinity")
     ap.add_argument("--spin-us", type=float, default=200.0, help="spin before each deadline [µs]")
+    ap.add_argument("--plant", choices=("numpy", "jax"), default="numpy",
+                    help="the simulated board's plant integrator (default %(default)s)")
     ap.add_argument("--out", default="out/bench_soak.json", help="JSON record (default %(default)s)")
     args = ap.parse_args([] if argv is None else argv)
     if not (0 < args.duration < 1e6 and 0 < args.rss_every and 0 <= args.spin_us <= 1000):
         ap.error("need 0 < --duration < 1e6, --rss-every > 0, 0 <= --spin-us <= 1000")
-    r = run(args.duration, args.rss_every, args.realtime, args.spin_us * 1e-6)
+    r = run(args.duration, args.rss_every, args.realtime, args.spin_us * 1e-6, args.plant)
     lat = r["lateness_us"]
     rs = r["rss_mib"]
     print(f"soak: {r['ticks']} ticks in {r['loop_wall_s']:.1f} s on the sim board (start-up "
@@ -204,13 +216,18 @@ def main(argv: list[str] | None = None) -> int:
           f"max {lat['max']:.1f} µs")
     print(f"  log: {r['log_records']} records read back, lost {r['records_lost']}, contiguous "
           f"{r['seq_contiguous']}")
+    sp = r["sim_plant"]
+    print(f"  sim board ({sp['plant']} plant): {sp['reads']} reads, mean {sp['read_us_mean']:.1f} µs, max "
+          f"{sp['read_us_max']:.1f} µs")
+    for ev in r["safety_events"]:
+        print(f"  stop: tick {ev['tick']} {ev['kind']}: {ev['detail']}")
     mid = rs["mid"] or {"anon": float("nan"), "total": float("nan")}
     print(f"  RSS total {rs['start']['total']:.1f} → {mid['total']:.1f} (mid) → {rs['end']['total']:.1f} "
           f"MiB; "
           f"anonymous {rs['start']['anon']:.1f} → {mid['anon']:.1f} → {rs['end']['anon']:.1f} MiB")
     out = _record.write(args.out, {**_record.stamp("soak"), **r})
     print(f"  written {out}")
-    return 0 if r["records_lost"] == 0 and r["seq_contiguous"] else 1
+    return 0 if r["records_lost"] == 0 and r["seq_contiguous"] and r["completed"] else 1
 
 
 if __name__ == "__main__":
