@@ -26,7 +26,8 @@ from .params import RobotParams
 
 #: Modules defining further subcommands; each exposes ``register(group: click.Group) -> None``.
 _COMMAND_MODULES: list[str] = ["redpar.demo", "redpar.verify.cli", "redpar.deploy.cli", "redpar.reproduce",
-                                 "redpar.tuning.cli", "redpar.identify.cli", "redpar.gains_cli"]
+                                 "redpar.tuning.cli", "redpar.identify.cli", "redpar.gains_cli",
+                                 "redpar.log_cli"]
 
 #: The paper's two targets (Section IV): PD to (0.3, 0.15), SMC to (0.3, 0.1) [m].
 PAPER_TARGETS: dict[str, tuple[float, float]] = {"pd": (0.3, 0.15), "smc": (0.3, 0.1)}

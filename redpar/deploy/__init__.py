@@ -10,52 +10,62 @@
   logging; :mod:`~redpar.deploy.log` the memory-mapped per-tick log; :mod:`~redpar.deploy.runner` one run
   with ``summary.json`` and plots (``redpar deploy``), under the output folder's
   :mod:`~redpar.deploy.runlock` lock.
+
+``import redpar.deploy`` is light: the names below are loaded on first use (PEP 562), so that a module of
+the package that needs neither JAX nor the artifact (the log and its reader, the safety flags: ``redpar
+log``) is imported without them.
 """
 
 from __future__ import annotations
 
-from .artifact import ARTIFACT_SCHEMA as ARTIFACT_SCHEMA
-from .artifact import SCHEMA_VERSION as SCHEMA_VERSION
-from .artifact import ControllerArtifact as ControllerArtifact
-from .artifact import HardwareProfile as HardwareProfile
-from .artifact import build_artifact as build_artifact
-from .artifact import content_hash as content_hash
-from .artifact import default_region as default_region
-from .artifact import gains_from_file as gains_from_file
-from .artifact import load_artifact as load_artifact
-from .artifact import save_artifact as save_artifact
-from .board import Board as Board
-from .clock import Clock as Clock
-from .clock import RealClock as RealClock
-from .clock import VirtualClock as VirtualClock
-from .comedi_board import ComediBoard as ComediBoard
-from .controller import DacCodec as DacCodec
-from .controller import LoopController as LoopController
-from .controller import TickController as TickController
-from .estimator import EncoderDecoder as EncoderDecoder
-from .estimator import VelocityFilter as VelocityFilter
-from .estimator import unwrap_delta as unwrap_delta
-from .log import COLUMNS as COLUMNS
-from .log import TickLog as TickLog
-from .log import TickRecord as TickRecord
-from .log import read_log as read_log
-from .loop import SHUTDOWN as SHUTDOWN
-from .loop import LoopConfig as LoopConfig
-from .loop import LoopResult as LoopResult
-from .loop import run_loop as run_loop
-from .model_np import ScalarModel as ScalarModel
-from .region import Region as Region
-from .region import certified_cells as certified_cells
-from .region import conservative_disc as conservative_disc
-from .runlock import RunLock as RunLock
-from .runlock import RunLocked as RunLocked
-from .runner import deploy as deploy
-from .runner import summarize as summarize
-from .safety import FLAG_NAMES as FLAG_NAMES
-from .safety import SafetyLimits as SafetyLimits
-from .safety import Watchdog as Watchdog
-from .safety import flag_names as flag_names
-from .sim_board import SimBoard as SimBoard
+import importlib
+from typing import Any
+
+#: Public names, loaded on first access: name -> the submodule that defines it.
+_LAZY: dict[str, str] = {
+    "ARTIFACT_SCHEMA": "artifact",
+    "SCHEMA_VERSION": "artifact",
+    "ControllerArtifact": "artifact",
+    "HardwareProfile": "artifact",
+    "build_artifact": "artifact",
+    "content_hash": "artifact",
+    "default_region": "artifact",
+    "gains_from_file": "artifact",
+    "load_artifact": "artifact",
+    "save_artifact": "artifact",
+    "Board": "board",
+    "Clock": "clock",
+    "RealClock": "clock",
+    "VirtualClock": "clock",
+    "ComediBoard": "comedi_board",
+    "DacCodec": "controller",
+    "LoopController": "controller",
+    "TickController": "controller",
+    "EncoderDecoder": "estimator",
+    "VelocityFilter": "estimator",
+    "unwrap_delta": "estimator",
+    "COLUMNS": "log",
+    "TickLog": "log",
+    "TickRecord": "log",
+    "read_log": "log",
+    "SHUTDOWN": "loop",
+    "LoopConfig": "loop",
+    "LoopResult": "loop",
+    "run_loop": "loop",
+    "ScalarModel": "model_np",
+    "Region": "region",
+    "certified_cells": "region",
+    "conservative_disc": "region",
+    "RunLock": "runlock",
+    "RunLocked": "runlock",
+    "deploy": "runner",
+    "summarize": "runner",
+    "FLAG_NAMES": "safety",
+    "SafetyLimits": "safety",
+    "Watchdog": "safety",
+    "flag_names": "safety",
+    "SimBoard": "sim_board",
+}
 
 __all__ = [
     "ARTIFACT_SCHEMA",
@@ -101,3 +111,18 @@ __all__ = [
     "summarize",
     "unwrap_delta",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """Load a public name of :data:`_LAZY` on first access (PEP 562)."""
+    try:
+        module = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'redpar.deploy' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

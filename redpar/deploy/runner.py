@@ -158,10 +158,10 @@ def log_meta(art: ControllerArtifact, board: Board, config: LoopConfig) -> dict[
     return {
         "sample_period_s": art.sample_period,
         "artifact_hash": art.content_hash,
-        "artifact": getattr(art, "doc", None),
         "board": board.name,
         "target_m": list(art.target),
         "dry_run": config.dry_run,
+        "artifact": getattr(art, "doc", None),  # last: the long one
     }
 
 
