@@ -18,12 +18,14 @@
 #
 # Reads a log written by `redpar deploy` (a directory with `log.json`, `log.bin`, `summary.json`) and plots the
 # loop's timing (lateness = wake − deadline, compute = the controller tick, counts → DAC codes) and the tracking
-# (end point against the target, the sliding variable, the torques written).
+# (end point against the target, the sliding variable, the torques written).  Every gain comes from the artifact
+# the log carries in its header (`redpar log DIR` prints the same summary on the command line).
 #
 # Set the environment variable `REDPAR_DEPLOY_LOG` to a run directory (for example one from the lab PC) to analyse
-# it; otherwise the notebook makes a short run of its own: the exported SMC (paper gains, β = 40) on the simulated
-# board, **in real time** for 1.5 s, from the base centroid to the paper's target (0.3, 0.1) m.  On a shared machine
-# the timing figures vary from run to run; the tracking does not depend on them much.
+# it — for a log written before logs carried their artifact (log version 1), set `REDPAR_DEPLOY_ARTIFACT` to the
+# artifact it ran; otherwise the notebook makes a short run of its own: the exported SMC (paper gains, β = 40) on
+# the simulated board, **in real time** for 1.5 s, from the base centroid to the paper's target (0.3, 0.1) m.  On a
+# shared machine the timing figures vary from run to run; the tracking does not depend on them much.
 
 # %%
 import json
@@ -44,7 +46,7 @@ from redpar.deploy import (
     build_artifact,
     conservative_disc,
     deploy,
-    read_log,
+    logview,
 )
 
 log_dir = os.environ.get("REDPAR_DEPLOY_LOG")
@@ -60,11 +62,17 @@ if log_dir is None:
     log_dir = Path(base) / "deploy_run" if base else Path(tempfile.mkdtemp(prefix="redpar-nb04-"))
     deploy(art, SimBoard(), LoopConfig(duration_s=1.5, handle_signals=False), out_dir=log_dir, plots=False)
 log_dir = Path(log_dir)
-log = read_log(log_dir)
-summary = json.loads((log_dir / "summary.json").read_text())
-print(f"log: {log_dir}  records: {log['n']}  board: {log['meta']['board']}  "
-      f"artifact {log['meta']['artifact_hash'][:12]}…")
-print({k: summary[k] for k in ("ticks", "overruns", "missed_deadlines", "stop_reason", "final_error_m")})
+run = logview.load(log_dir, os.environ.get("REDPAR_DEPLOY_ARTIFACT"))
+log = run.data
+overview = logview.summarize(run)
+gains = overview["gains"]
+if gains is None:
+    raise RuntimeError(f"{log_dir}: the log does not carry its artifact (a version-1 log); set "
+                       "REDPAR_DEPLOY_ARTIFACT to the artifact it ran")
+summary = json.loads((log_dir / "summary.json").read_text()) if (log_dir / "summary.json").exists() else {}
+print(logview.format_summary(overview))
+print("summary.json:", {k: summary.get(k) for k in ("ticks", "overruns", "missed_deadlines", "stop_reason",
+                                                    "final_error_m")})
 
 # %% [markdown]
 # ## Timing
@@ -97,11 +105,12 @@ fig.tight_layout()
 
 # %% [markdown]
 # ## Tracking
-# The SMC's error e = q − q_d, the sliding variable s = Λe + ė (the phase portrait should run along ė = −Λe), and the
-# torques written (quantised by the 14-bit DAC, clipped at the limits).
+# The SMC's error e = q − q_d, the sliding variable s = Λe + ė (the phase portrait should run along ė = −Λe, with
+# each axis's Λ from the log's artifact), and the torques written (quantised by the 14-bit DAC, clipped at the
+# limits).
 
 # %%
-target = np.asarray(log["meta"]["target_m"])
+target = np.asarray(overview["target_m"])
 x, y = log["x"][ticks], log["y"][ticks]
 vx, vy = log["vx"][ticks], log["vy"][ticks]
 err = np.hypot(x - target[0], y - target[1])
@@ -118,11 +127,13 @@ ax[1].plot(*target, "k*", ms=10)
 ax[1].set_aspect("equal", adjustable="datalim")
 ax[1].set_xlabel("x [m]")
 ax[1].set_ylabel("y [m]")
-lam = 7.5
-ex = np.linspace(min(x - target[0]), max(x - target[0]), 10)
+lam_x, lam_y = gains["lam"]
+print(f"gains of the log's artifact: Λ = {gains['lam']} 1/s, K = {gains['k']} N, β = {gains['beta']} s/m")
 ax[2].plot(x - target[0], vx, label="x")
 ax[2].plot(y - target[1], vy, label="y")
-ax[2].plot(ex, -lam * ex, "k--", lw=0.8, label="ė = −Λe")
+for lam, e, style, axis in ((lam_x, x - target[0], "C0--", "x"), (lam_y, y - target[1], "C1:", "y")):
+    ee = np.linspace(min(e), max(e), 10)
+    ax[2].plot(ee, -lam * ee, style, lw=0.9, label=f"ė_{axis} = −{lam:g} e_{axis}")
 ax[2].set_xlabel("e [m]")
 ax[2].set_ylabel("ė [m/s]")
 ax[2].legend()
@@ -143,5 +154,5 @@ for bit, name in FLAG_NAMES.items():
     n = int(np.sum((flags & bit) != 0))
     if n:
         print(f"{name:16s} {n:6d} ticks")
-print("events:", summary["safety_events"] or "none")
+print("events:", summary.get("safety_events") or "none")
 print("final record:", {k: float(log[k][-1]) for k in ("code1", "code2", "code3", "tau1", "tau2", "tau3")})

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .loop import SHUTDOWN  # noqa: E402
+from .safety import SHUTDOWN  # noqa: E402
 
 __all__ = ["plot_timing", "plot_tracking"]
 
