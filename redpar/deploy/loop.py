@@ -26,7 +26,10 @@ The log is the truth: each record holds the codes the board reports it actually 
 in a dry run) and the flags that caused them; ``tau1..3`` are the torques those codes stand for.
 
 Per tick nothing is allocated beyond CPython's float, int and small-tuple temporaries, and there is no
-JAX call (the simulated board's compiled plant step is the board's business, not the controller's).
+JAX call (the simulated board integrates its plant in plain Python, :mod:`redpar.deploy.plant_np`).
+
+Threads: the watchdog's and the log flusher's failures are the run's (``THREAD``: zero, stop, reported in
+``thread_failure``); a timing trip that the simulated board's own plant work caused is ``simulator_overrun``.
 
 Signals: the loop polls :func:`redpar._signals.requested` (one call, no system call) before and after
 each write; a request ends the run on that tick with zero written and the ``SIGNAL`` flag, and one that

@@ -21,13 +21,13 @@ that had opened the removed file finds it no longer names the lock and never bel
 Otherwise the file stays, emptied, when the lock is released.
 
 **An earlier run's files are moved aside only once the new run starts**, never mixed with the new run and
-never deleted: :meth:`RunLock.begin` (called by :func:`~redpar.deploy.runner.deploy` when the board is
-configured, just before the log is created) renames the run files present (:data:`RUN_FILES`) into
-``previous-<UTC time stamp>/`` inside the folder (the path is :attr:`RunLock.moved_to`); other files are
-left alone.  A run that fails before its first tick gives the folder back as it found it:
-:meth:`RunLock.restore` moves the files back and removes the ``previous-…`` folder, and
-:meth:`RunLock.discard` (also what leaving the ``with`` block on an exception does before :meth:`begin`)
-removes what the lock itself created — its file and the folders it made.
+never deleted: :meth:`RunLock.begin` (called by :func:`~redpar.deploy.runner.deploy` just before it creates
+the log; ``redpar deploy`` has configured the board by then) renames the run files present
+(:data:`RUN_FILES`) into ``previous-<UTC time stamp>/`` inside the folder (the path is
+:attr:`RunLock.moved_to`); other files are left alone.  A run that fails before its first tick gives the
+folder back as it found it: :meth:`RunLock.restore` moves the files back and removes the ``previous-…``
+folder, and :meth:`RunLock.discard` (also what leaving the ``with`` block on an exception does before
+:meth:`begin`) removes what the lock itself created — its file and the folders it made.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ deploy`` calls).
 
 The output folder is locked for the run (:class:`~redpar.deploy.runlock.RunLock`: a second run into it is
 refused with exit code 3) before any file is written there; an earlier run's files are moved aside into
-``previous-<UTC stamp>/`` when the run starts (its board configured, just before its log is created).  A run
+``previous-<UTC stamp>/`` when the run starts (just before its log is created).  A run
 that fails before its first tick (its board does not configure, activate or warm up) leaves the folder as it
 found it — its own files removed, the earlier run's moved back, the lock's own file removed — and raises.
 
