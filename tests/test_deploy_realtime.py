@@ -18,7 +18,6 @@ from redpar import _signals
 from redpar.deploy import (
     SHUTDOWN,
     LoopConfig,
-    SafetyLimits,
     SimBoard,
     TickLog,
     VirtualClock,
@@ -29,21 +28,13 @@ from redpar.deploy import (
     save_artifact,
 )
 from redpar.deploy.safety import SIGNAL, WATCHDOG
-from tests.deploy_helpers import CENTROID, TEST_DISC
+from tests.deploy_helpers import CENTROID, LOOSE_LIMITS, LOOSE_UNSAFE, TEST_DISC, fifo_permitted
 
 TARGET = (0.3, 0.1)
 
 
-#: Timing limits loose enough for a shared 2-core test machine, where the process is sometimes descheduled
-#: for ~100 ms (the default 50 ms watchdog and 3 ms staleness are for the lab PC's isolated real-time core).
-#: These tests assert behaviour; the timing guards are tested on the virtual clock and by the stall below.
-#: (0.2 s is the safe envelope's longest watchdog; the test disc's certified margin is min|sin α| ≥ 0.3.)
-WATCHDOG_S = 0.2
-LIMITS = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), stale_after_s=0.2, max_stale_reads=50, watchdog_s=WATCHDOG_S,
-                      min_sin_alpha=0.3)
-#: The 250 ms watchdog and the SafetyLimits default min|sin α| 0.2 (below the disc's 0.3) are outside the
-#: artifact's safe envelope: allowed explicitly, as an experiment would.
-UNSAFE = ("limits.watchdog_s", "limits.min_sin_alpha")
+WATCHDOG_S = LOOSE_LIMITS.watchdog_s
+LIMITS, UNSAFE = LOOSE_LIMITS, LOOSE_UNSAFE
 
 
 @pytest.fixture(scope="module")
@@ -189,26 +180,7 @@ def test_sigterm_mid_run_in_a_subprocess(art, tmp_path):
     _assert_log_complete(read_log(out), s["ticks"])
 
 
-def _fifo_permitted() -> bool:
-    import os
-    import threading
-
-    ok = []
-
-    def probe() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            ok.append(True)
-        except (OSError, AttributeError):
-            ok.append(False)
-
-    t = threading.Thread(target=probe)  # a throw-away thread: its scheduling class dies with it
-    t.start()
-    t.join()
-    return ok[0]
-
-
-@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
+@pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
 def test_undo_restores_the_calling_threads_own_scheduler_and_priority():
     """A loop thread that already runs SCHED_FIFO 7 (a lab PC's RT service) goes to the loop's priority and
     back to FIFO 7 — its own previous policy and priority, not another process's.  Run in a throw-away

@@ -21,7 +21,6 @@ from redpar.deploy import (
     RealClock,
     RunLock,
     RunLocked,
-    SafetyLimits,
     VirtualClock,
     build_artifact,
     deploy,
@@ -30,7 +29,7 @@ from redpar.deploy import (
 )
 from redpar.deploy.runlock import LOCK_NAME, ForeignLockFile
 from redpar.errors import BoardError, InvalidInputError, exit_code_for
-from tests.deploy_helpers import TEST_CREATED_UTC, TEST_DISC
+from tests.deploy_helpers import LOOSE_LIMITS, LOOSE_UNSAFE, TEST_CREATED_UTC, TEST_DISC
 from tests.test_deploy_loop import FakeBoard
 
 
@@ -171,11 +170,7 @@ def test_runs_moved_aside_within_one_microsecond_get_numbered_folders(tmp_path, 
 
 # --------------------------------------------------------------------------- helpers of the tests below
 
-#: Loose timing guards (the shared 2-core test machine deschedules the process now and then): these tests are
-#: about the folder, not the timing; outside the safe envelope, so allowed explicitly.
-_LIMITS = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), stale_after_s=0.2, max_stale_reads=50, watchdog_s=0.2,
-                       min_sin_alpha=0.3)
-_UNSAFE = ("limits.min_sin_alpha",)
+_LIMITS, _UNSAFE = LOOSE_LIMITS, LOOSE_UNSAFE  # about the folder, not the shared machine's timing
 
 
 @pytest.fixture(scope="module")

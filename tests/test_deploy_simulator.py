@@ -32,7 +32,7 @@ from redpar.deploy import (
 )
 from redpar.deploy.plant_np import ScalarPlant
 from redpar.deploy.safety import STALE, WATCHDOG
-from tests.deploy_helpers import TEST_CREATED_UTC, TEST_DISC
+from tests.deploy_helpers import TEST_CREATED_UTC, TEST_DISC, fifo_permitted
 
 ZERO = [8192.0] * 3
 #: staleness after 20 ms (3 in a row), watchdog 100 ms: far above the shared machine's usual hiccups, far
@@ -168,25 +168,7 @@ def test_the_command_names_the_simulator_in_its_one_line(art, tmp_path, monkeypa
     assert json.loads((out / "summary.json").read_text())["stop_reason"] == "simulator_overrun"
 
 
-def _fifo_permitted() -> bool:
-    import threading
-
-    ok = []
-
-    def probe() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            ok.append(True)
-        except (OSError, AttributeError):
-            ok.append(False)
-
-    t = threading.Thread(target=probe)  # a throw-away thread: its scheduling class dies with it
-    t.start()
-    t.join()
-    return ok[0]
-
-
-@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
+@pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
 def test_ten_one_second_realtime_sim_deploys_all_complete(default_artifact_file, tmp_path, capsys):
     """`redpar deploy --board sim --realtime --duration 1`, ten times, with the default timing guards (3 ms
     staleness, 50 ms watchdog): every run completes its 1000 ticks (exit 0, no safety event)."""

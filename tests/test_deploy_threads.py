@@ -21,7 +21,6 @@ from redpar.cli import main as cli_main
 from redpar.deploy import (
     LoopConfig,
     RealClock,
-    SafetyLimits,
     SimBoard,
     TickLog,
     Watchdog,
@@ -33,13 +32,10 @@ from redpar.deploy import (
 )
 from redpar.deploy import log as log_module
 from redpar.deploy.safety import SHUTDOWN, THREAD, TRIP_MASK
-from tests.deploy_helpers import TEST_CREATED_UTC, TEST_DISC
+from tests.deploy_helpers import LOOSE_LIMITS, LOOSE_UNSAFE, TEST_CREATED_UTC, TEST_DISC
 
 ZERO = [8192.0] * 3
-#: loose timing guards: these runs are about the threads, not the shared machine's timing
-LIMITS = SafetyLimits(torque_nm=(2.0, 2.0, 2.0), stale_after_s=0.2, max_stale_reads=50, watchdog_s=0.2,
-                      min_sin_alpha=0.3)
-UNSAFE = ("limits.min_sin_alpha",)
+LIMITS, UNSAFE = LOOSE_LIMITS, LOOSE_UNSAFE  # these runs are about the threads, not the machine's timing
 
 
 @pytest.fixture(scope="module")
