@@ -17,7 +17,8 @@ Reported (JSON, ``--out``, default ``out/bench_soak.json``):
 - ``sim_plant``: the simulated board's reads (plant integration included): ``plant`` (``numpy``, the
   plain-Python plant, or ``jax`` with ``--plant jax``), ``reads``, ``read_us_mean``, ``read_us_max``;
 - ``rss_mib``: the process's resident memory before the start-up, after the loop's first tick
-  (``start``), sampled every ``--rss-every`` s (``mid`` is the middle sample) and at the end — split
+  (``start``), sampled every ``--rss-every`` s of ticks on the loop's thread (``mid`` is the middle sample)
+  and at the end — split
   into anonymous memory (``anon``: the heap; growth here is a leak) and file-backed pages (``file``:
   mostly the memory-mapped log, which grows by design with the ticks written).
 
@@ -37,7 +38,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -67,39 +67,24 @@ def rss_mib() -> dict[str, float]:
 
 
 class RssSampler:
-    """A daemon thread that records :func:`rss_mib` once the loop's first tick is done (:meth:`first_tick`,
-    so the start-up's compilation is behind it) and then every ``every_s`` seconds, with the time since that
-    first sample, until :meth:`stop`.  It only reads a small /proc file between long sleeps, so it does not
-    disturb the loop's timing measurably."""
+    """Records :func:`rss_mib` from the loop's ``on_tick`` hook: after tick 0 (the start-up's compilation is
+    behind it) and then every ``every_s`` seconds of ticks, with the time since the first sample.  On the
+    loop's own thread, with no thread of its own: a sampler thread at normal priority would hold the GIL for
+    a moment every ``every_s`` and, descheduled then on a busy machine, keep a SCHED_FIFO loop waiting for
+    it.  One comparison per tick; a sample reads a small /proc file (tens of µs)."""
 
-    def __init__(self, every_s: float) -> None:
-        self.every_s = float(every_s)
+    def __init__(self, every_s: float, period_s: float = 1e-3) -> None:
+        self.every = max(1, int(round(float(every_s) / period_s)))
         self.samples: list[dict[str, float]] = []
-        self._first = threading.Event()
-        self._stop = threading.Event()
         self._t0 = 0.0
-        self._thread = threading.Thread(target=self._run, name="soak-rss", daemon=True)
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def first_tick(self, i: int) -> None:
-        """The loop's ``on_tick`` hook: one comparison per tick; wakes the thread after tick 0."""
-        if i == 0:
-            self._first.set()
-
-    def _run(self) -> None:
-        while not self._first.wait(0.5):
-            if self._stop.is_set():
-                return
-        self._t0 = time.perf_counter()
-        self.samples.append({"t_s": 0.0, **rss_mib()})
-        while not self._stop.wait(self.every_s):
-            self.samples.append({"t_s": time.perf_counter() - self._t0, **rss_mib()})
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=5.0)
+    def on_tick(self, i: int) -> None:
+        """The loop's ``on_tick`` hook."""
+        if i % self.every == 0:
+            now = time.perf_counter()
+            if i == 0:
+                self._t0 = now
+            self.samples.append({"t_s": now - self._t0, **rss_mib()})
 
 
 def _artifact(folder: Path) -> Any:
@@ -138,14 +123,12 @@ def run(duration_s: float, rss_every_s: float, realtime: bool, spin_s: float,
         log = TickLog(folder / "run", capacity=n_max)
         # start 5 mm from the target: the soak measures the steady state, not the approach transient
         board = SimBoard(q0=(art.target[0] - START_OFFSET_M, art.target[1]), plant=plant)
-        sampler = RssSampler(rss_every_s)
+        sampler = RssSampler(rss_every_s, art.sample_period)
         rss_before = rss_mib()
-        sampler.start()
         t0 = time.perf_counter()
         res = run_loop(art, board, LoopConfig(duration_s=duration_s, realtime=realtime, spin_s=spin_s),
-                       clock=RealClock(spin_s), log=log, on_tick=sampler.first_tick)
+                       clock=RealClock(spin_s), log=log, on_tick=sampler.on_tick)
         wall = time.perf_counter() - t0
-        sampler.stop()
         rss_end = rss_mib()
         data = read_log(folder / "run")
         n = int(data["n"])

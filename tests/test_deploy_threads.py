@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import threading
 import time
 
@@ -32,7 +33,7 @@ from redpar.deploy import (
 )
 from redpar.deploy import log as log_module
 from redpar.deploy.safety import SHUTDOWN, THREAD, TRIP_MASK
-from tests.deploy_helpers import LOOSE_LIMITS, LOOSE_UNSAFE, TEST_CREATED_UTC, TEST_DISC
+from tests.deploy_helpers import LOOSE_LIMITS, LOOSE_UNSAFE, TEST_CREATED_UTC, TEST_DISC, fifo_permitted
 
 ZERO = [8192.0] * 3
 LIMITS, UNSAFE = LOOSE_LIMITS, LOOSE_UNSAFE  # these runs are about the threads, not the machine's timing
@@ -175,3 +176,22 @@ def test_a_failing_thread_is_exit_6_with_one_line_and_the_summary_says_so(artifa
     s = json.loads((out / "summary.json").read_text())
     assert s["stop_reason"] == "safety" and s["thread_failure"].startswith(name)
     assert s["sim_final_torque_nm"] == [0.0, 0.0, 0.0] and s["ticks"] < 1500
+
+
+@pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
+def test_a_realtime_run_puts_the_log_flusher_just_below_the_loop(art, tmp_path):
+    """With real time, the flusher thread runs SCHED_FIFO one below the loop (80 → 79): it holds the GIL
+    around each fdatasync, and at normal priority a busy machine could deschedule it right then and keep the
+    loop waiting for the GIL.  Seen from inside the run (its thread's own policy) and in the messages."""
+    seen = {}
+    log = TickLog(tmp_path, capacity=1000)
+
+    def on_tick(k):
+        if k == 300:
+            tid = log._flusher.native_id
+            seen["policy"] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+
+    res = run_loop(art, SimBoard(q0=(0.29, 0.1)), LoopConfig(duration_s=0.5, handle_signals=False,
+                                                          realtime=True), log=log, on_tick=on_tick)
+    assert seen["policy"] == (os.SCHED_FIFO, 79), seen
+    assert "log flusher: SCHED_FIFO priority 79" in res.realtime_messages, res.realtime_messages

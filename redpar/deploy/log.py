@@ -165,6 +165,9 @@ class TickLog:
         self.thread_error: BaseException | None = None
         #: called (from the flusher thread) with that exception; the loop sets it for the run
         self.on_failure: Callable[[str, BaseException], None] | None = None
+        self._rt_priority: int | None = None
+        #: what :meth:`use_realtime` got ("" until the thread applied it)
+        self.sched_message = ""
         self._grow()
         # started here, before the loop's real-time settings: normal priority, and no thread start on a tick
         self._flusher = threading.Thread(target=self._flush_loop, name=FLUSHER_THREAD, daemon=True)
@@ -202,18 +205,41 @@ class TickLog:
         if self._mm is not None:
             self._want_flush.set()
 
+    def use_realtime(self, priority: int) -> None:
+        """Ask the flusher thread to run ``SCHED_FIFO`` at ``priority`` (it applies it itself, at the wake-up
+        this call causes; :attr:`sched_message` then says whether it was permitted).
+
+        A real-time loop needs this: the flusher holds the GIL for a few bytecodes around each ``fdatasync``,
+        and a thread at normal priority that a busy machine deschedules right then keeps the ``SCHED_FIFO``
+        loop waiting for the GIL (measured: a 358 ms stall at load 12 on two cores).  Below the loop's
+        priority, the flusher preempts no tick; above every normal task, it never sits on the GIL."""
+        self._rt_priority = int(priority)
+        self._want_flush.set()
+
+    def _apply_priority(self, priority: int) -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            self.sched_message = f"log flusher: SCHED_FIFO priority {priority}"
+        except (OSError, AttributeError) as exc:
+            self.sched_message = f"log flusher: SCHED_FIFO not permitted ({exc}); normal priority"
+
     @property
     def flush_error(self) -> BaseException | None:
         """The flusher thread's failure (:attr:`thread_error`)."""
         return self.thread_error
 
     def _flush_loop(self) -> None:
+        applied: int | None = None
         try:
             while True:
                 self._want_flush.wait()
                 self._want_flush.clear()
                 if self._closing:
                     return
+                wanted = self._rt_priority
+                if wanted is not None and wanted != applied:
+                    applied = wanted
+                    self._apply_priority(wanted)
                 os.fdatasync(self._fd)
         except BaseException as exc:  # noqa: BLE001 - the thread's failure goes to the run, never to stderr
             self.thread_error = exc

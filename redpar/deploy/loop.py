@@ -81,6 +81,9 @@ WARMUP_STEPS = 3
 #: With real time, the watchdog thread's SCHED_FIFO priority is the loop's plus this (it sleeps, and
 #: preempts the loop only to zero the outputs).
 WATCHDOG_PRIORITY_ABOVE = 5
+#: With real time, the log flusher thread's SCHED_FIFO priority is the loop's minus this
+#: (:meth:`~redpar.deploy.log.TickLog.use_realtime`).
+FLUSHER_PRIORITY_BELOW = 1
 #: The longest run :class:`LoopConfig` accepts [s] (30 days).
 MAX_DURATION_S = 30 * 86400.0
 #: Ticks whose timings are kept for the percentiles (the first 10 minutes at 1 kHz; 14 MB).
@@ -380,6 +383,8 @@ class _Run:
                 t = time.perf_counter()
                 self.res.realtime_messages = self.rt.apply()
                 self.res.realtime_apply_s = time.perf_counter() - t
+                if self.log is not None:  # below the loop: never on the GIL while descheduled
+                    self.log.use_realtime(max(1, self.config.priority - FLUSHER_PRIORITY_BELOW))
             gc.collect()
             gc.disable()
             src = "board"
@@ -489,6 +494,8 @@ class _Run:
             try:
                 self._shutdown_record(sig)
                 self.log.close()
+                if self.log.sched_message:
+                    res.realtime_messages.append(self.log.sched_message)
             except Exception as exc:  # the log's own failure: recorded, never raised out of the stop phase
                 ev = _event("fault", self.n, self.clock.now() - self.t0,
                             f"closing the log failed: {type(exc).__name__}: {exc}")
