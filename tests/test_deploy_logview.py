@@ -34,6 +34,7 @@ from redpar.deploy.log import COLUMNS, LOG_VERSION, V1_COLUMNS
 from redpar.deploy.safety import OVERRUN, SATURATED, SHUTDOWN
 from redpar.errors import InvalidInputError
 from tests.deploy_helpers import TEST_CREATED_UTC, TEST_DISC
+from tests.figure_checks import assert_figures_checked
 
 ROOT = Path(__file__).resolve().parents[1]
 V1_LOG = ROOT / "tests" / "data" / "deploy_log_v1"
@@ -169,7 +170,7 @@ def test_plot_and_animate_from_the_log_alone(sim_run, art, tmp_path, capsys):
     s = json.loads(capsys.readouterr().out)
     assert code == 0 and s["ticks"] == s_run["ticks"]
     assert sorted(Path(w).name for w in s["written"]) == ["run.gif", "timing.png", "tracking.png"]
-    assert (tmp_path / "fig" / "timing.png").stat().st_size > 1000
+    assert_figures_checked(tmp_path / "fig", ["timing.png", "tracking.png"])  # titles, labels, legends
     from PIL import Image
 
     with Image.open(gif) as im:

@@ -3,7 +3,8 @@
 - :mod:`~redpar.deploy.artifact`: versioned, schema-validated, hashed JSON artifact (``redpar export``).
 - :mod:`~redpar.deploy.model_np`, :mod:`~redpar.deploy.estimator`, :mod:`~redpar.deploy.controller`: the
   per-tick estimation and SMC in plain Python floats (no JAX on the hot path), checked against
-  :mod:`redpar.model_jax`.
+  :mod:`redpar.model_jax`, and run compiled (``redpar.deploy._tick``); :mod:`~redpar.deploy.reference`: the
+  reference table the tick follows.
 - :mod:`~redpar.deploy.board`: the ``Board`` protocol; :mod:`~redpar.deploy.sim_board` (``SimBoard``) and
   :mod:`~redpar.deploy.comedi_board` (``ComediBoard``, Sensoray 626 via Comedi).
 - :mod:`~redpar.deploy.loop`: the real-time loop (start, arm, tick, stop) with safety, watchdog and
@@ -53,6 +54,7 @@ _LAZY: dict[str, str] = {
     "LoopResult": "loop",
     "run_loop": "loop",
     "ScalarModel": "model_np",
+    "ReferenceTable": "reference",
     "Region": "region",
     "certified_cells": "region",
     "conservative_disc": "region",
@@ -84,6 +86,7 @@ __all__ = [
     "LoopController",
     "LoopResult",
     "RealClock",
+    "ReferenceTable",
     "Region",
     "RunLock",
     "RunLocked",

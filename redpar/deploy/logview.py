@@ -56,8 +56,8 @@ from .safety import (
     flag_names,
 )
 
-__all__ = ["ANIMATION_FORMATS", "STOP_MIN_S", "RunLog", "animate", "format_summary", "load", "plot",
-           "summarize", "write_csv"]
+__all__ = ["ANIMATION_FORMATS", "STOP_MIN_S", "RunLog", "animate", "animation_frames", "format_summary",
+           "load", "plot", "robot_of", "summarize", "write_csv"]
 
 #: A stretch of the run with the reference at rest this long or longer is a stop [s].
 STOP_MIN_S = 0.1
@@ -329,27 +329,30 @@ def plot(run: RunLog, folder: str | Path) -> list[Path]:
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    robot = robot_of(run) if run.artifact is not None else None  # the mechanism at the run's end
     return [plot_timing(run.data, folder / "timing.png"),
-            plot_tracking(run.data, run.target(), folder / "tracking.png")]
+            plot_tracking(run.data, run.target(), folder / "tracking.png", robot=robot)]
 
 
 # ---------------------------------------------------------------------------------------------- animation
 
 
-def _geometry(run: RunLog) -> tuple[np.ndarray, float, float]:
-    """Bases A (3, 2) [m] and the link lengths l1, l2 [m] from the artifact's robot."""
+def robot_of(run: RunLog) -> Any:
+    """The artifact's robot (:class:`~redpar.params.RobotParams`; imports JAX), or raise
+    :class:`~redpar.errors.InvalidInputError` for a log without its artifact (version 1: give
+    ``--artifact``)."""
+    from ..errors import RedparError
+    from ..params import RobotParams
+
     try:
-        robot = run.artifact["robot"]  # type: ignore[index]
-        bases = np.asarray(robot["base_positions"], dtype=float)
-        l1, l2 = float(robot["proximal_length"]), float(robot["distal_length"])
-    except (KeyError, TypeError, ValueError):
+        return RobotParams.from_dict(run.artifact["robot"])  # type: ignore[index]
+    except (KeyError, TypeError):
         raise InvalidInputError(
             f"{run.dir}: the log does not carry the robot's geometry (a version-1 log has no artifact in its "
             f"header): give the artifact it ran, --artifact controller.json"
         ) from None
-    if bases.shape != (3, 2) or not (np.all(np.isfinite(bases)) and l1 > 0 and l2 > 0):
-        raise InvalidInputError(f"{run.dir}: the artifact's robot geometry is not usable")
-    return bases, l1, l2
+    except (RedparError, ValueError) as exc:
+        raise InvalidInputError(f"{run.dir}: the artifact's robot is not usable: {exc}") from None
 
 
 def animation_frames(t: np.ndarray, fps: int, max_frames: int = ANIMATION_MAX_FRAMES) -> tuple[np.ndarray,
@@ -381,63 +384,52 @@ def animate(run: RunLog, path: str | Path, fps: int = ANIMATION_FPS) -> Path:
         raise InvalidInputError(f"--animate {path}: MP4 needs ffmpeg, which is not installed; write a .gif")
     if not (isinstance(fps, int) and 1 <= fps <= 60):
         raise InvalidInputError(f"--fps must be an integer in 1..60, got {fps!r}")
-    bases, l1, l2 = _geometry(run)
     t = run.column("t_s")
     if t.size == 0:
         raise InvalidInputError(f"{run.dir}: the log has no tick to animate")
+    robot = robot_of(run)
     idx, speed = animation_frames(t, fps)
     th = np.stack([run.column(f"theta{i}") for i in (1, 2, 3)], axis=1)[idx]
     cx, cy = run.column("x")[idx], run.column("y")[idx]
     xd, yd = run.column("x_d")[idx], run.column("y_d")[idx]
     flags = run.column("flags").astype(np.int64)[idx]
-    bx = bases[:, 0][None, :] + l1 * np.cos(th)
-    by = bases[:, 1][None, :] + l1 * np.sin(th)
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib import animation
 
-    fig, ax = plt.subplots(figsize=(8.0, 5.6))
-    xs = np.concatenate([bases[:, 0], bx.ravel(), cx, xd])
-    ys = np.concatenate([bases[:, 1], by.ravel(), cy, yd])
+    from .._plotting import draw_mechanism, legend_outside, mechanism_path, mechanism_points, subplots
+
+    # the mechanism of every frame: bases, elbows from the measured joint angles, the estimated end point
+    frames = [mechanism_path(mechanism_points(robot, (cx[j], cy[j]), th[j])) for j in range(len(idx))]
+    fig, ax = subplots(figsize=(8.0, 5.6))
+    xs = np.concatenate([np.concatenate([f[0] for f in frames]), xd])
+    ys = np.concatenate([np.concatenate([f[1] for f in frames]), yd])
     ax.set_xlim(np.nanmin(xs) - 0.03, np.nanmax(xs) + 0.03)
     ax.set_ylim(np.nanmin(ys) - 0.03, np.nanmax(ys) + 0.03)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.plot(bases[:, 0], bases[:, 1], "ks", ms=8, label="bases A_i (motors)")
-    prox = [ax.plot([], [], "-", color="C0", lw=3, label="proximal links" if i == 0 else None)[0]
-            for i in range(3)]
-    dist = [ax.plot([], [], "-", color="C1", lw=2, label="distal links" if i == 0 else None)[0]
-            for i in range(3)]
-    trail, = ax.plot([], [], "-", color="0.5", lw=0.8, label="end point path")
-    end, = ax.plot([], [], "o", color="C3", ms=6, zorder=5, label="end point (estimate)")
+    mech = draw_mechanism(ax, robot, (cx[0], cy[0]), theta=th[0], label="mechanism (measured θ)")
+    trail, = ax.plot([], [], "-", color="C2", lw=0.9, label="end-point path")
+    end, = ax.plot([], [], "o", color="C3", ms=6, zorder=6, label="end point (estimate)")
     path_ref = bool(np.any(np.diff(run.column("x_d")) != 0) or np.any(np.diff(run.column("y_d")) != 0))
-    ref, = ax.plot([], [], "*", color="k", mfc="none", ms=14, zorder=4,
+    ref, = ax.plot([], [], "*", color="k", mfc="none", ms=14, zorder=5,
                    label="reference" if path_ref else "target")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
-    fig.subplots_adjust(left=0.08, right=0.7)
+    legend_outside(ax, "right")
     title = ax.set_title("")
 
     def draw(j: int) -> list[Any]:
-        for i in range(3):
-            prox[i].set_data([bases[i, 0], bx[j, i]], [bases[i, 1], by[j, i]])
-            dist[i].set_data([bx[j, i], cx[j]], [by[j, i], cy[j]])
+        mech.set_data(*frames[j])
         trail.set_data(cx[: j + 1], cy[: j + 1])
         end.set_data([cx[j]], [cy[j]])
         ref.set_data([xd[j]], [yd[j]])
         names = [n for n in flag_names(int(flags[j])) if n not in ("saturated", "overrun")]
-        title.set_text(f"t = {t[idx[j]]:.2f} s" + (f" (×{speed:.3g})" if speed > 1.0 else "")
+        title.set_text(f"the mechanism through the run: t = {t[idx[j]]:.2f} s"
+                       + (f" (×{speed:.3g})" if speed > 1.0 else "")
                        + (f"  [{', '.join(names)}]" if names else ""))
-        return [*prox, *dist, trail, end, ref, title]
+        return [mech, trail, end, ref, title]
 
     anim = animation.FuncAnimation(fig, draw, frames=len(idx), blit=False)
     writer = animation.PillowWriter(fps=fps) if kind == "pillow" else animation.FFMpegWriter(fps=fps)
     path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        anim.save(str(path), writer=writer)
-    finally:
-        plt.close(fig)
+    anim.save(str(path), writer=writer)
     return path
