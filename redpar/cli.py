@@ -43,6 +43,7 @@ _COMMAND_MODULES: list[str] = [
     "redpar.identify.cli",
     "redpar.gains_cli",
     "redpar.task_cli",
+    "redpar.log_cli",
 ]
 
 #: The paper's two targets (Section IV): PD to (0.3, 0.15), SMC to (0.3, 0.1) [m].

@@ -11,6 +11,10 @@
   logging; :mod:`~redpar.deploy.log` the memory-mapped per-tick log; :mod:`~redpar.deploy.runner` one run
   with ``summary.json`` and plots (``redpar deploy``), under the output folder's
   :mod:`~redpar.deploy.runlock` lock.
+
+``import redpar.deploy`` is light: the names below are loaded on first use (PEP 562), so that a module of
+the package that needs neither JAX nor the artifact (the log and its reader, the safety flags: ``redpar
+log``) is imported without them.
 """
 
 from __future__ import annotations

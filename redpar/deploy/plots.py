@@ -8,13 +8,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._plotting import draw_mechanism, legend_outside, point_text, save_figure, subplots
-from ..params import RobotParams
-from .loop import SHUTDOWN
+from .safety import SHUTDOWN
+
+if TYPE_CHECKING:  # pragma: no cover - annotations only: a log's figures need no JAX to be imported
+    from ..params import RobotParams
 
 __all__ = ["plot_timing", "plot_tracking"]
 
