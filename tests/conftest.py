@@ -10,9 +10,11 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # One compilation cache for the whole session, shared by the in-process tests and by every redpar
 # command they start in a subprocess (the variable is inherited): .pytest_cache/redpar-jax in the
 # repository (kept between sessions; JAX's keys never reuse a stale program; `make clean` or
-# `pytest --cache-clear` empties it).  Another folder, or off: set REDPAR_COMPILATION_CACHE.
-os.environ.setdefault("REDPAR_COMPILATION_CACHE",
-                      str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "redpar-jax"))
+# `pytest --cache-clear` empties it).  Another folder, or off: set REDPAR_COMPILATION_CACHE (JAX's own
+# JAX_COMPILATION_CACHE_DIR, as `make mutate-deploy` sets it, is kept too).
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ.setdefault("REDPAR_COMPILATION_CACHE",
+                          str(Path(__file__).resolve().parents[1] / ".pytest_cache" / "redpar-jax"))
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

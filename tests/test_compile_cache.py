@@ -73,8 +73,10 @@ def test_a_folder_that_cannot_be_written_is_refused_naming_its_source(tmp_path, 
 
 def test_the_tests_share_the_session_folder():
     # tests/conftest.py: this process and every subprocess (the variable is inherited) use one folder
-    folder = os.environ[_cache.ENV_VAR]
-    assert jax.config.jax_compilation_cache_dir == folder
+    chosen = _cache.resolve()
+    if chosen.folder is None:
+        pytest.skip(f"the compilation cache is off ({chosen.source})")
+    assert jax.config.jax_compilation_cache_dir == str(chosen.folder)
     assert jax.config.jax_persistent_cache_min_compile_time_secs == _cache.MIN_COMPILE_TIME_S
     # no size limit (no lock, no folder scan on each write): the writes are atomic instead
     from jax._src.lru_cache import LRUCache
