@@ -19,11 +19,11 @@ log``) is imported without them.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from .._lazy import lazy_attributes
 
-#: Public names, loaded on first access: name -> the submodule that defines it.
-_LAZY: dict[str, str] = {
+#: The public API: name -> submodule.  Loaded lazily (PEP 562), so that importing one submodule (e.g. the
+#: ``redpar`` command's ``redpar.deploy.cli``) does not import every other one (JAX, NumPy, matplotlib).
+_EXPORTS: dict[str, str] = {
     "ARTIFACT_SCHEMA": "artifact",
     "SCHEMA_VERSION": "artifact",
     "ControllerArtifact": "artifact",
@@ -69,63 +69,6 @@ _LAZY: dict[str, str] = {
     "SimBoard": "sim_board",
 }
 
-__all__ = [
-    "ARTIFACT_SCHEMA",
-    "COLUMNS",
-    "FLAG_NAMES",
-    "SCHEMA_VERSION",
-    "SHUTDOWN",
-    "Board",
-    "Clock",
-    "ComediBoard",
-    "ControllerArtifact",
-    "DacCodec",
-    "EncoderDecoder",
-    "HardwareProfile",
-    "LoopConfig",
-    "LoopController",
-    "LoopResult",
-    "RealClock",
-    "ReferenceTable",
-    "Region",
-    "RunLock",
-    "RunLocked",
-    "SafetyLimits",
-    "ScalarModel",
-    "SimBoard",
-    "TickController",
-    "TickLog",
-    "TickRecord",
-    "VelocityFilter",
-    "VirtualClock",
-    "Watchdog",
-    "build_artifact",
-    "certified_cells",
-    "conservative_disc",
-    "content_hash",
-    "default_region",
-    "deploy",
-    "flag_names",
-    "gains_from_file",
-    "load_artifact",
-    "read_log",
-    "run_loop",
-    "save_artifact",
-    "summarize",
-    "unwrap_delta",
-]
+__all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    """Load a public name of :data:`_LAZY` on first access (PEP 562)."""
-    try:
-        module = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'redpar.deploy' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, globals())

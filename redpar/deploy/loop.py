@@ -56,6 +56,7 @@ from .. import _signals
 from ..errors import BoardError, InvalidInputError
 from .artifact import ControllerArtifact
 from .board import Board
+from .bounds import MAX_DURATION_S
 from .clock import Clock, RealClock
 from .controller import DacCodec, LoopController, TickController
 from .log import FLUSHER_THREAD, TickLog, TickRecord
@@ -84,8 +85,6 @@ WATCHDOG_PRIORITY_ABOVE = 5
 #: With real time, the log flusher thread's SCHED_FIFO priority is the loop's minus this
 #: (:meth:`~redpar.deploy.log.TickLog.use_realtime`).
 FLUSHER_PRIORITY_BELOW = 1
-#: The longest run :class:`LoopConfig` accepts [s] (30 days).
-MAX_DURATION_S = 30 * 86400.0
 #: Ticks whose timings are kept for the percentiles (the first 10 minutes at 1 kHz; 14 MB).
 TIMING_CAP = 600_000
 #: A timing trip (stale sample, watchdog) on a simulated board is the simulator's (stop reason
