@@ -7,7 +7,9 @@
   Jᵀτ = M̂ q̈_r + Ĉ q̇_r + N̂ − K tanh(βs),  q̇_r = q̇_d − Λe,  q̈_r = q̈_d − Λė.
   For a fixed target (q̇_d = q̈_d = 0) this is exactly (26): Jᵀτ = −M̂Λq̇ − ĈΛe − K tanh(βs),
   and V = ½sᵀM̂s has V̇ = −sᵀK tanh(βs) (27).  Departures from the paper, both vanishing for
-  its experiments: the tracking terms (q̇_d, q̈_d) and N̂ (zero for the horizontal robot).
+  its experiments: the tracking terms (q̇_d, q̈_d; what a moving reference in the closed loop,
+  :class:`redpar.sim.Reference`, feeds through ``update`` and :class:`ComponentLaw`) and N̂
+  (zero for the horizontal robot).
 - :func:`smc_force_printed_eq28` is the law as *printed* in (28), whose Ĉ term has the wrong
   sign (docs/model.md §7).  It exists only so that the verification can show the erratum caught.
 
@@ -185,12 +187,14 @@ class ComponentLaw(NamedTuple):
     """A controller's torque in component form, which the closed loop (:mod:`redpar.sim`) runs on
     a whole batch at once.
 
-    ``fn(robot, gains, q, qd, q_des, materialise, gravity) -> τ (3, *S)`` [N·m], with ``q``,
-    ``qd``, ``q_des`` pairs (x, y) of arrays of shape S, and ``robot``, ``gains`` the model and the
-    gains, whose leaves broadcast against (3, *S) / (2, *S) (the loop lays them out so).
-    ``materialise``, ``gravity``: the loop's compile choices (:class:`redpar.sim.CompileOptions`;
-    ``gravity`` False: N̂ = 0 known, not computed).  The law must be the torque of the
-    controller's ``update`` for a fixed target, with a state that carries nothing observable.
+    ``fn(robot, gains, q, qd, q_des, materialise, gravity, qd_des=None, qdd_des=None) -> τ (3, *S)``
+    [N·m], with ``q``, ``qd``, ``q_des`` pairs (x, y) of arrays of shape S, and ``robot``, ``gains``
+    the model and the gains, whose leaves broadcast against (3, *S) / (2, *S) (the loop lays them
+    out so).  ``materialise``, ``gravity``: the loop's compile choices
+    (:class:`redpar.sim.CompileOptions`; ``gravity`` False: N̂ = 0 known, not computed).
+    ``qd_des``, ``qdd_des``: the reference's velocity q̇_d [m/s] and acceleration q̈_d [m/s²] as
+    pairs, or ``None`` for a set point (q̇_d = q̈_d = 0, not traced).  The law must be the torque of
+    the controller's ``update``, with a state that carries nothing observable.
     """
 
     fn: Callable[..., Any]
@@ -202,13 +206,16 @@ class Controller(NamedTuple):
     """A pair of pure functions (optax style), and optionally their torque in component form.
 
     ``init() -> ControllerState``;
-    ``update(state, q, qd, q_des) -> (tau (3,), state)`` with q, q̇ the controller's estimate;
+    ``update(state, q, qd, q_des[, qd_des, qdd_des]) -> (tau (3,), state)`` with q, q̇ the
+    controller's estimate and q_d, q̇_d, q̈_d (2,) the reference (``None`` or left out: a set point,
+    q̇_d = q̈_d = 0; the closed loop passes the last two only when it follows a reference, so a
+    controller that does not take them still regulates to set points);
     ``law``: a :class:`ComponentLaw` with the same torque, which the closed loop then runs on
     the whole batch at once, or ``None`` (the default: the loop runs per scenario, ``vmap``-ed).
     """
 
     init: Callable[[], ControllerState]
-    update: Callable[[ControllerState, Vec2, Vec2, Vec2], tuple[Vec3, ControllerState]]
+    update: Callable[..., tuple[Vec3, ControllerState]]
     law: ComponentLaw | None = None
 
 
@@ -235,27 +242,33 @@ def _distributor(distribution: str, torque_limit: Any, preload: Any) -> Distribu
 
 
 def _smc_law(robot: RobotParams, gains: SMCGains, q: Pair, qd: Pair, q_des: Pair, materialise: bool,
-             gravity: bool) -> Any:
+             gravity: bool, qd_des: Pair | None = None, qdd_des: Pair | None = None) -> Any:
     """:func:`smc_controller`'s torque (min-norm, no limit) as a :class:`ComponentLaw` function:
     the law of :func:`_smc_entries` on the matrix-free model (Ĉ q̇_r + N̂ without forming Ĉ, the
-    same value as ``smc_force``'s Ĉ @ q̇_r + N̂ to rounding)."""
+    same value as ``smc_force``'s Ĉ @ q̇_r + N̂ to rounding).  ``qd_des``, ``qdd_des``: the
+    reference's velocity and acceleration (pairs), ``None`` for a set point (then the traced
+    program is the set-point law's, with no tracking terms)."""
 
     def dynamics(rv: Pair) -> tuple[tuple[Any, Any, Any, Any], Pair, Any]:
         a = kn.dynamics_action(robot, q, qd, rv, split=materialise, gravity=gravity)
         return (a.m_xx, a.m_xy, a.m_xy, a.m_yy), (a.h_x, a.h_y), a
 
     zero = jnp.zeros_like(q[0])
-    (fx, fy), a = _smc_entries(gains, (q[0] - q_des[0], q[1] - q_des[1]), (qd[0] - zero, qd[1] - zero),
-                               (zero, zero), (zero, zero), dynamics)
+    wd = (zero, zero) if qd_des is None else qd_des
+    ad = (zero, zero) if qdd_des is None else qdd_des
+    (fx, fy), a = _smc_entries(gains, (q[0] - q_des[0], q[1] - q_des[1]), (qd[0] - wd[0], qd[1] - wd[1]),
+                               wd, ad, dynamics)
     return kn.min_norm_entries(a.jx, a.jy, fx, fy)
 
 
 def _pd_law(robot: RobotParams, gains: PDGains, q: Pair, qd: Pair, q_des: Pair, materialise: bool,
-            gravity: bool) -> Any:
+            gravity: bool, qd_des: Pair | None = None, qdd_des: Pair | None = None) -> Any:
     """:func:`pd_controller`'s torque (min-norm, no limit) as a :class:`ComponentLaw` function
-    (PD has no model term: ``gravity`` is accepted for the common signature)."""
+    (PD has no model term: ``gravity`` is accepted for the common signature, and ``qdd_des``
+    too: law (16) has no acceleration feedforward)."""
+    del qdd_des
     j = kn.jacobians(robot, kn.arm_geometry(robot, q, split=materialise))
-    fx, fy = _pd_entries(gains, q, qd, q_des, (0.0, 0.0))
+    fx, fy = _pd_entries(gains, q, qd, q_des, (0.0, 0.0) if qd_des is None else qd_des)
     return kn.min_norm_entries(j.jx, j.jy, fx, fy)
 
 
@@ -265,9 +278,11 @@ def pd_controller(p: RobotParams, gains: PDGains, *, distribution: str = "min_no
     With the defaults the controller carries its :class:`ComponentLaw`."""
     distribute = _distributor(distribution, torque_limit, preload)
 
-    def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2) -> tuple[Vec3, ControllerState]:
+    def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2, qd_des: Vec2 | None = None,
+               qdd_des: Vec2 | None = None) -> tuple[Vec3, ControllerState]:
+        del qdd_des  # law (16) has no acceleration feedforward
         jac = mj.jacobian_active(p, q)
-        tau, sat = distribute(jac, pd_force(gains, q, qd, q_des))
+        tau, sat = distribute(jac, pd_force(gains, q, qd, q_des, qd_des))
         return tau, ControllerState(state.tick + 1, state.saturations + sat)
 
     return Controller(_init, update, _law(_pd_law, p, gains, distribution, torque_limit))
@@ -279,9 +294,10 @@ def smc_controller(p: RobotParams, gains: SMCGains, *, distribution: str = "min_
     With the defaults the controller carries its :class:`ComponentLaw`."""
     distribute = _distributor(distribution, torque_limit, preload)
 
-    def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2) -> tuple[Vec3, ControllerState]:
+    def update(state: ControllerState, q: Vec2, qd: Vec2, q_des: Vec2, qd_des: Vec2 | None = None,
+               qdd_des: Vec2 | None = None) -> tuple[Vec3, ControllerState]:
         dyn = mj.task_dynamics(p, q, qd)
-        tau, sat = distribute(dyn.jacobian, smc_force(p, gains, q, qd, q_des, dyn=dyn))
+        tau, sat = distribute(dyn.jacobian, smc_force(p, gains, q, qd, q_des, qd_des, qdd_des, dyn=dyn))
         return tau, ControllerState(state.tick + 1, state.saturations + sat)
 
     return Controller(_init, update, _law(_smc_law, p, gains, distribution, torque_limit))

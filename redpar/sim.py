@@ -30,16 +30,23 @@ Public API (a contract the tuning and deploy packages code against)
   torque was clipped), ``stuck`` (T,) bool (stick–slip: the plant ended the tick stuck),
   ``q_final``/``qd_final`` (2,) state at t_T, ``diverged`` () bool, ``diverged_tick`` () int
   (−1 if not), ``saturation_count`` () int.
-- :func:`simulate` (one scenario), :func:`simulate_batch` (a batch): usable inside
-  ``jax.grad``/``jit`` (the loop always runs through an inner ``jit``); called eagerly they
-  compile (per controller closure), run, and raise
+- :class:`Reference` (PyTree): a moving reference at the control period, ``q`` (m), ``qd``
+  (m/s), ``qdd`` (m/s²), each (T, 2) (shared by a batch) or (B, T, 2) (one per scenario), row k
+  at t_k = k·dt, T = :attr:`SimConfig.steps`.  :meth:`Reference.make` validates;
+  :meth:`Reference.of` converts any object with ``q``, ``qd``, ``qdd`` arrays (a task's
+  sampled reference).
+- :func:`simulate` ``(controller, scenario, config, check=True, reference=None)`` (one
+  scenario), :func:`simulate_batch` ``(controller, scenarios, config, check=True,
+  reference=None)`` (a batch): usable inside ``jax.grad``/``jit`` (the loop always runs through
+  an inner ``jit``); called eagerly they compile (per controller closure), run, and raise
   :class:`~redpar.errors.SimulationDiverged` if any scenario diverged (``check=False`` returns
   the flags instead).  :func:`make_batch_simulator` returns one cached, jitted
-  ``run(model_robot, gains, scenarios) -> Trajectory`` per (controller factory, config), so that
-  sweeps over gains (β, friction, start poses) reuse one compilation (``gains_batched=True``:
-  one gain set per scenario).  All three run the same loop: with a controller's
-  :class:`~redpar.control.ComponentLaw` on the whole batch at once (batch-last), else per
-  scenario, vmapped over the batch.
+  ``run(model_robot, gains, scenarios, reference=None) -> Trajectory`` per (controller factory,
+  config), so that sweeps over gains (β, friction, start poses) reuse one compilation
+  (``gains_batched=True``: one gain set per scenario).  All three run the same loop: with a
+  controller's :class:`~redpar.control.ComponentLaw` on the whole batch at once (batch-last),
+  else per scenario, vmapped over the batch.  With a ``reference`` the law follows it (below);
+  without one, the program is the set-point loop's, with no per-tick input but the tick index.
 - :func:`plant_step` (one ZOH interval: ``substeps`` RK4 steps), :func:`plant_derivative`,
   :func:`saturate_torque`, :func:`encoder_counts`, :func:`angles_from_counts`,
   :func:`measure_position`, :func:`velocity_filter_coefficient`, :func:`estimator_init`,
@@ -62,7 +69,12 @@ The loop, tick k (t_k = k·dt)
        v̂_k = a·v̂_{k−1} + (1 − a)·(q̂_k − q̂_{k−1})/dt,   a = exp(−2π f_c dt),
    started with q̂_{−1} = q̂_0, v̂_{−1} = 0 (the estimator does not know q̇0).  f_c → ∞ gives
    the raw difference (a = 0).
-3. Control: τ_cmd,k = controller.update(state, q̂_k, v̂_k, target).
+3. Control: τ_cmd,k = controller.update(state, q̂_k, v̂_k, target) for a set point, or, with a
+   ``reference``, controller.update(state, q̂_k, v̂_k, q_d,k, q̇_d,k, q̈_d,k) with row k of the
+   reference (fed to the ``lax.scan`` as a per-tick input; ``Scenario.target`` is then not used
+   by the loop).  The SMC law (26) uses all three through q̇_r = q̇_d − Λe and q̈_r = q̈_d − Λė
+   (:func:`redpar.control.smc_force`); PD (16) uses q_d and q̇_d.  A controller built by hand
+   follows a reference only if its ``update`` takes the two extra arguments.
 4. Apply: τ_k = τ_cmd,k (``delay_steps=0``) or τ_cmd,k−1 (``delay_steps=1``, τ_cmd,−1 = 0), then
    with ``saturate`` each component is clipped to ±``torque_limit`` (the amplifier; counted in
    ``saturated``).  τ_k is held on [t_k, t_k+1) (ZOH).
@@ -98,6 +110,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
@@ -123,6 +136,7 @@ __all__ = [
     "QUANTIZERS",
     "EstimatorState",
     "PlantState",
+    "Reference",
     "Scenario",
     "SimConfig",
     "Trajectory",
@@ -175,7 +189,8 @@ class Scenario:
     """One closed-loop experiment.  Every leaf is an array, so a batch of scenarios is one
     Scenario whose leaves carry a leading batch axis (see :func:`stack_scenarios`).
 
-    - ``target`` (2,) m: the set point q_d (world frame).
+    - ``target`` (2,) m: the set point q_d (world frame); a run that follows a :class:`Reference` does
+      not use it (metrics may: set it to the reference's last point).
     - ``q0`` (2,) m, ``qd0`` (2,) m/s: the true initial state.
     - ``robot``: the TRUE robot (masses may differ from the controller's model; optional
       end-effector mass).  Rotor inertia is added by the plant (``plant.robot(robot)``).
@@ -232,6 +247,77 @@ def stack_scenarios(scenarios: Sequence[Scenario]) -> Scenario:
     if len(scenarios) == 0:
         raise InvalidInputError("stack_scenarios: need at least one scenario")
     return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *scenarios)
+
+
+@pytree_dataclass
+class Reference:
+    """A reference trajectory sampled at the control period: q_d(t_k), q̇_d(t_k), q̈_d(t_k) at
+    t_k = k·dt, k = 0 … T−1 (world frame).
+
+    - ``q`` m, ``qd`` m/s, ``qdd`` m/s²: each (T, 2) — one reference shared by every scenario —
+      or (B, T, 2), one per scenario of a batch.  T must be the run's tick count
+      (:attr:`SimConfig.steps`).
+
+    The closed loop feeds row k to the law at tick k (the SMC law (26) uses all three: q̇_r =
+    q̇_d − Λe, q̈_r = q̈_d − Λė; PD (16) uses q_d and q̇_d).  Build one with :meth:`make`, or
+    convert any object with ``q``, ``qd``, ``qdd`` attributes (a task's sampled reference) with
+    :meth:`of`.  A PyTree: it may be traced (differentiated, or an argument of ``jit``).
+    """
+
+    q: Any
+    qd: Any
+    qdd: Any
+
+    @classmethod
+    def make(cls, q: Array | Sequence[Sequence[float]], qd: Array | None = None,
+             qdd: Array | None = None) -> Reference:
+        """A validated reference: ``q`` (T, 2) or (B, T, 2) [m]; ``qd`` [m/s] and ``qdd`` [m/s²] of the
+        same shape (zeros when left out).  :class:`InvalidInputError` for a wrong shape or a
+        non-finite value."""
+        arrs = {}
+        for name, v in (("q", q), ("qd", qd), ("qdd", qdd)):
+            if v is None:
+                continue
+            arr = jnp.asarray(v, jnp.float64)
+            if arr.ndim not in (2, 3) or arr.shape[-1] != 2 or arr.shape[-2] < 1:
+                raise InvalidInputError(f"Reference.{name}: expected shape (T, 2) or (B, T, 2), "
+                                        f"got {arr.shape}")
+            if is_concrete(arr) and not bool(jnp.all(jnp.isfinite(arr))):
+                raise InvalidInputError(f"Reference.{name}: must be finite")
+            arrs[name] = arr
+        if "q" not in arrs:
+            raise InvalidInputError("Reference.q is required")
+        shape = arrs["q"].shape
+        for name in ("qd", "qdd"):
+            if name not in arrs:
+                arrs[name] = jnp.zeros(shape)
+            elif arrs[name].shape != shape:
+                raise InvalidInputError(f"Reference.{name}: expected the shape of q {shape}, "
+                                        f"got {arrs[name].shape}")
+        return cls(**arrs)
+
+    @classmethod
+    def of(cls, reference: Any) -> Reference:
+        """``reference`` as a :class:`Reference`: itself, or built by :meth:`make` from the ``q``,
+        ``qd`` and ``qdd`` attributes of any other object (e.g. a task's sampled reference)."""
+        if isinstance(reference, Reference):
+            return reference
+        try:
+            q, qd, qdd = reference.q, reference.qd, reference.qdd
+        except AttributeError:
+            raise InvalidInputError(f"reference must be a redpar.sim.Reference or have q, qd and qdd "
+                                    f"arrays, got {type(reference).__name__}") from None
+        return cls.make(q, qd, qdd)
+
+    @property
+    def steps(self) -> int:
+        """T, the number of ticks the reference covers."""
+        return int(jnp.shape(self.q)[-2])
+
+    @property
+    def batched(self) -> bool:
+        """True for one reference per scenario ((B, T, 2) leaves)."""
+        return len(jnp.shape(self.q)) == 3
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -375,6 +461,9 @@ class Trajectory(NamedTuple):
 
 
 _sum3 = kn.sum_arms
+
+#: A task vector in components: (x, y), arrays of a common shape.
+Pair = tuple[Array, Array]
 
 
 def _capacity_contains(jx: Array, jy: Array, coulomb: Array, fx: Array, fy: Array) -> Mask:
@@ -655,12 +744,13 @@ def _encoder_noise(seed: Array, steps: int) -> Array:
     return jnp.moveaxis(u, 0, -1).reshape(steps, 3, *seed.shape)
 
 
-#: update(ctrl, q̂_x, q̂_y, v̂_x, v̂_y, t_x, t_y) -> (τ (3, *S), ctrl): a controller in components.
+#: update(ctrl, q̂_x, q̂_y, v̂_x, v̂_y, t_x, t_y[, (q̇_d,x, q̇_d,y), (q̈_d,x, q̈_d,y)]) -> (τ (3, *S), ctrl):
+#: a controller in components (the last two pairs only when the loop follows a reference).
 _BatchUpdate = Callable[..., tuple[Array, Any]]
 
 
 def _loop(update: _BatchUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams,
-          config: SimConfig) -> Trajectory:
+          config: SimConfig, ref: tuple[Array, ...] | None = None) -> Trajectory:
     """The closed loop (module docstring, steps 1–6) in components.
 
     ``sc`` and ``rob_plant`` (the rotor-loaded true robot) are a batch in the batch-last layout
@@ -669,7 +759,11 @@ def _loop(update: _BatchUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams
     the batch is the minor (contiguous) axis of every array, and neither the model nor the laws
     build a small matrix, so XLA:CPU fuses each stage into a few kernels over the whole batch.
     ``update`` returns τ (3, *S).  ``config``'s compile choices are resolved (``unroll``,
-    ``gravity`` bools).  The trajectory is returned with the batch axis (if any) first.
+    ``gravity`` bools).  ``ref``: the reference's components (q_x, q_y, q̇_x, q̇_y, q̈_x, q̈_y),
+    each (T, *S) (or broadcasting against it), scanned with the ticks and passed to ``update`` as
+    its target and two more pairs; ``None``: the scenarios' fixed targets (the set-point program,
+    with no per-tick input but the tick index).  The trajectory is returned with the batch axis
+    (if any) first.
     """
     dt = config.dt
     mode = config.friction
@@ -694,7 +788,8 @@ def _loop(update: _BatchUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams
     init = ((q0[0], q0[1], qd0[0], qd0[1]), (m0x, m0y, zero, zero), ctrl0,
             jnp.zeros((3, *jnp.shape(m0x))), ~ok0, jnp.where(ok0, -1, 0))
 
-    def tick(carry: tuple[Any, ...], k: Array) -> tuple[tuple[Any, ...], tuple[Array, ...]]:
+    def tick(carry: tuple[Any, ...], xs: Any) -> tuple[tuple[Any, ...], tuple[Array, ...]]:
+        k, r = xs if ref is not None else (xs, None)
         if config.gradient_window:  # truncated back-propagation: cut the carried state's derivative
             cut = (k % config.gradient_window) == 0
             carry = (*jax.tree_util.tree_map(lambda c: jnp.where(cut, jax.lax.stop_gradient(c), c),
@@ -702,7 +797,10 @@ def _loop(update: _BatchUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams
         x, (pmx, pmy, evx, evy), ctrl, tau_prev, diverged, div_tick = carry
         hx, hy = measure(x[0], x[1], k)
         evx, evy = _filter(a, evx, hx, pmx, dt), _filter(a, evy, hy, pmy, dt)
-        tau_cmd, ctrl = update(ctrl, hx, hy, evx, evy, tx, ty)
+        if r is None:
+            tau_cmd, ctrl = update(ctrl, hx, hy, evx, evy, tx, ty)
+        else:  # the reference's row k: q_d, q̇_d, q̈_d
+            tau_cmd, ctrl = update(ctrl, hx, hy, evx, evy, r[0], r[1], (r[2], r[3]), (r[4], r[5]))
         cmd_ok = jnp.isfinite(tau_cmd[0]) & jnp.isfinite(tau_cmd[1]) & jnp.isfinite(tau_cmd[2])
         tau_cmd = jnp.where(cmd_ok, tau_cmd, 0.0)
         tau_in = tau_cmd if config.delay_steps == 0 else tau_prev
@@ -720,7 +818,7 @@ def _loop(update: _BatchUpdate, ctrl0: Any, sc: Scenario, rob_plant: RobotParams
 
     ks = jnp.arange(config.steps)
     body = jax.checkpoint(tick) if opts.remat else tick
-    final, ys = jax.lax.scan(body, init, ks)
+    final, ys = jax.lax.scan(body, init, ks if ref is None else (ks, ref))
     qx, qy, vx, vy, hx, hy, evx, evy, tau_cmd, tau, sat, stuck = ys
 
     def vec(*c: Array) -> Array:  # (T, *S) components -> (*S, T, k)
@@ -759,9 +857,35 @@ def _to_batch_last(tree: Any, batched: bool, size: int | None = None) -> Any:
         lambda x: jnp.broadcast_to(jnp.asarray(x)[..., None], (*jnp.shape(x), size)), tree)
 
 
+def _reference_components(ref: Reference, batch_last: bool) -> tuple[Array, ...]:
+    """The reference's six components (q_x, q_y, q̇_x, q̇_y, q̈_x, q̈_y), ticks first: (T, B) for a
+    batched reference in the batch-last layout, (T, 1) for a shared one there (it broadcasts
+    against the batch), (T,) for one scenario's (``batch_last`` False: the per-scenario loop)."""
+    out = []
+    for f in (ref.q, ref.qd, ref.qdd):
+        f = jnp.asarray(f, jnp.float64)
+        for c in (0, 1):
+            x = f[..., c]
+            if batch_last:
+                x = jnp.moveaxis(x, 0, -1) if x.ndim == 2 and ref.batched else x[..., None]
+            out.append(x)
+    return tuple(out)
+
+
+def _takes_reference(update: Callable[..., Any]) -> bool:
+    """Whether a controller's ``update`` accepts the reference's q̇_d and q̈_d (two more arguments)."""
+    try:
+        inspect.signature(update).bind(None, None, None, None, None, None)
+    except TypeError:
+        return False
+    except ValueError:  # no signature to inspect (a builtin): assume it does
+        return True
+    return True
+
+
 def _run_batch(ctrl: Controller, sc: Scenario, config: SimConfig, gains_batched: bool = False,
                update_for: Callable[[Any], Callable[..., Any]] | None = None,
-               gains: Any = None) -> Trajectory:
+               gains: Any = None, reference: Reference | None = None) -> Trajectory:
     """The one closed loop (:func:`_loop`) on a batch of scenarios (a leading axis on every leaf).
 
     With a :class:`~redpar.control.ComponentLaw` (``ctrl.law``: the built-in laws with their
@@ -771,7 +895,8 @@ def _run_batch(ctrl: Controller, sc: Scenario, config: SimConfig, gains_batched:
     with ``update_for(g).update``-style per-scenario updates (``update_for(g)`` the update for
     one scenario's gains ``g``; default ``ctrl.update``), ``vmap``-ed over the batch: measured
     faster for such a controller than its ``update`` vmapped inside the batch-last loop, whose
-    layout changes every tick (``update`` works on (2,) vectors).
+    layout changes every tick (``update`` works on (2,) vectors).  ``reference``: a checked
+    :class:`Reference` ((T, 2) shared or (B, T, 2) leaves) the law follows, or ``None`` (set points).
     """
     n = int(jnp.shape(sc.q0)[0])
     rob_plant = jax.vmap(lambda s: s.plant.robot(s.robot))(sc)
@@ -786,23 +911,32 @@ def _run_batch(ctrl: Controller, sc: Scenario, config: SimConfig, gains_batched:
             state0: Any = jnp.zeros((), jnp.int32)  # a tick count: the law's state is unobservable
 
             def update(tick: Array, hx: Array, hy: Array, vx: Array, vy: Array, tx: Array,
-                       ty: Array) -> tuple[Array, Array]:
-                tau = law.fn(robot, law_gains, (hx, hy), (vx, vy), (tx, ty), opts.materialise, opts.gravity)
+                       ty: Array, *des: Pair) -> tuple[Array, Array]:
+                tau = law.fn(robot, law_gains, (hx, hy), (vx, vy), (tx, ty), opts.materialise, opts.gravity,
+                             *des)
                 return tau, tick + 1
         else:  # the same loop per scenario (components of shape ()), vmapped over the batch
             update_of = (lambda g: ctrl.update) if update_for is None else update_for
+            if reference is not None and not _takes_reference(update_of(gains)):
+                raise InvalidInputError("the controller's update(state, q, qd, q_des) does not take the "
+                                        "reference's qd_des and qdd_des: it cannot follow a reference")
 
-            def one(s: Scenario, rp: RobotParams, g: Any) -> Trajectory:
+            def one(s: Scenario, rp: RobotParams, g: Any, ref: Reference | None) -> Trajectory:
                 upd = update_of(g)
 
                 def update(state: Any, hx: Array, hy: Array, vx: Array, vy: Array, tx: Array,
-                           ty: Array) -> tuple[Array, Any]:
-                    return upd(state, jnp.stack([hx, hy]), jnp.stack([vx, vy]), jnp.stack([tx, ty]))
+                           ty: Array, *des: Pair) -> tuple[Array, Any]:
+                    return upd(state, jnp.stack([hx, hy]), jnp.stack([vx, vy]), jnp.stack([tx, ty]),
+                               *(jnp.stack(d) for d in des))
 
-                return _loop(update, ctrl.init(), s, rp, config)
+                comps = None if ref is None else _reference_components(ref, False)
+                return _loop(update, ctrl.init(), s, rp, config, comps)
 
-            return jax.vmap(one, in_axes=(0, 0, 0 if gains_batched else None))(sc, rob_plant, gains)
-        return _loop(update, state0, _to_batch_last(sc, True), _to_batch_last(rob_plant, True), config)
+            ref_axis = 0 if reference is not None and reference.batched else None
+            return jax.vmap(one, in_axes=(0, 0, 0 if gains_batched else None, ref_axis))(
+                sc, rob_plant, gains, reference)
+        comps = None if reference is None else _reference_components(reference, True)
+        return _loop(update, state0, _to_batch_last(sc, True), _to_batch_last(rob_plant, True), config, comps)
 
 
 def _has_gravity(r: RobotParams) -> bool | None:
@@ -853,6 +987,26 @@ def _check_inputs(controller: Controller, sc: Scenario, config: SimConfig, batch
                                  f"SimConfig.dt = {config.dt} s")
 
 
+def _check_reference(reference: Any, config: SimConfig, batch: int | None) -> Reference | None:
+    """``reference`` as a :class:`Reference` whose tick count is the run's and whose batch axis (if
+    any) is the scenarios' (``batch`` None: one scenario, no batch axis allowed); ``None`` stays."""
+    if reference is None:
+        return None
+    ref = Reference.of(reference)
+    shape = tuple(jnp.shape(ref.q))
+    if any(tuple(jnp.shape(x)) != shape for x in (ref.qd, ref.qdd)):
+        raise InvalidInputError(f"Reference: q, qd and qdd must have one shape, got {shape}, "
+                                f"{tuple(jnp.shape(ref.qd))} and {tuple(jnp.shape(ref.qdd))}")
+    allowed = [(config.steps, 2)] + ([] if batch is None else [(batch, config.steps, 2)])
+    if shape not in allowed:
+        what = " or ".join(str(a) for a in allowed)
+        raise InvalidInputError(f"Reference: expected shape {what} (T = SimConfig.steps = {config.steps} "
+                                f"ticks at dt = {config.dt} s), got {shape}"
+                                + (" (use simulate_batch for a reference per scenario)"
+                                   if batch is None and len(shape) == 3 else ""))
+    return ref
+
+
 def _raise_if_diverged(traj: Trajectory, config: SimConfig) -> None:
     div = np.atleast_1d(np.asarray(traj.diverged))
     if div.any():
@@ -871,41 +1025,48 @@ def _robots(controller: Controller, sc: Scenario) -> list[RobotParams]:
 
 
 def simulate_batch(controller: Controller, scenarios: Scenario, config: SimConfig = SimConfig(),
-                   check: bool = True) -> Trajectory:
+                   check: bool = True, reference: Reference | Any | None = None) -> Trajectory:
     """Run a batch of scenarios (a leading axis on every leaf) through the batched closed loop.
 
     The controller's :class:`~redpar.control.ComponentLaw` runs on the whole batch at once where
     it has one (the built-in factories with their defaults); otherwise the loop runs per
-    scenario, ``vmap``-ed over the batch.  Returns a batched :class:`Trajectory`; eager calls with
-    ``check`` raise :class:`SimulationDiverged` naming the scenarios that diverged.
+    scenario, ``vmap``-ed over the batch.  ``reference`` (a :class:`Reference`, or an object with
+    its ``q``, ``qd``, ``qdd``: (T, 2) shared or (B, T, 2) per scenario, T = ``config.steps``):
+    the law follows it instead of the scenarios' fixed targets.  Returns a batched
+    :class:`Trajectory`; eager calls with ``check`` raise :class:`SimulationDiverged` naming the
+    scenarios that diverged.
     """
     _check_inputs(controller, scenarios, config, batched=True)
+    ref = _check_reference(reference, config, int(jnp.shape(scenarios.q0)[0]))
     cfg = _resolve(config, _robots(controller, scenarios))
-    traj = jax.jit(lambda s: _run_batch(controller, s, cfg))(scenarios)
+    traj = jax.jit(lambda s, r: _run_batch(controller, s, cfg, reference=r))(scenarios, ref)
     if check and is_concrete(traj.diverged):
         _raise_if_diverged(traj, config)
     return traj
 
 
 def simulate(controller: Controller, scenario: Scenario, config: SimConfig = SimConfig(),
-             check: bool = True) -> Trajectory:
+             check: bool = True, reference: Reference | Any | None = None) -> Trajectory:
     """Run one closed-loop scenario (see the module docstring for the loop): a batch of one.
 
+    ``reference`` (a :class:`Reference` with (T, 2) leaves, T = ``config.steps``, or an object
+    with its ``q``, ``qd``, ``qdd``): the law follows it instead of ``scenario.target``.
     Traceable: inside ``jit``/``grad`` it returns the trajectory with its ``diverged`` flag.
     Called eagerly it compiles the loop for this controller and, with ``check``, raises
     :class:`SimulationDiverged` if the run diverged.
     """
     _check_inputs(controller, scenario, config, batched=False)
+    ref = _check_reference(reference, config, None)
     cfg = _resolve(config, _robots(controller, scenario))
 
     # always through jit: inside it every scenario leaf is traced (also when only some leaves
     # are traced by an outer grad), and the model's eager input checks stay out of the loop
-    def one(s: Scenario) -> Trajectory:
+    def one(s: Scenario, r: Reference | None) -> Trajectory:
         batch = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], s)
-        traj = _run_batch(controller, batch, cfg)
+        traj = _run_batch(controller, batch, cfg, reference=r)
         return jax.tree_util.tree_map(lambda x: x[0], traj)
 
-    traj = jax.jit(one)(scenario)
+    traj = jax.jit(one)(scenario, ref)
     if check and is_concrete(traj.diverged):  # not inside grad/jit, nor with traced gains
         _raise_if_diverged(traj, config)
     return traj
@@ -919,17 +1080,17 @@ def _batch_runner(factory: ControllerFactory, config: SimConfig,
                   gains_batched: bool) -> Callable[..., Trajectory]:
     """The jitted ``run(model, gains, scenarios)`` for a factory and a resolved config."""
 
-    def run(model: RobotParams, gains: Any, sc: Scenario) -> Trajectory:
+    def run(model: RobotParams, gains: Any, sc: Scenario, reference: Reference | None = None) -> Trajectory:
         return _run_batch(factory(model, gains), sc, config, gains_batched,
-                          lambda g: factory(model, g).update, gains)
+                          lambda g: factory(model, g).update, gains, reference)
 
     return jax.jit(run)
 
 
 def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConfig(),
                          check: bool = True, gains_batched: bool = False,
-                         gravity: bool | None = None) -> Callable[[RobotParams, Any, Scenario], Trajectory]:
-    """A compiled batch simulator ``run(model_robot, gains, scenarios) -> Trajectory``.
+                         gravity: bool | None = None) -> Callable[..., Trajectory]:
+    """A compiled batch simulator ``run(model_robot, gains, scenarios, reference=None) -> Trajectory``.
 
     ``factory`` is e.g. :func:`redpar.control.smc_controller`: the controller is built inside
     the compiled function from the model robot and gains (PyTrees, traced), so one compilation
@@ -939,7 +1100,10 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
     a diverged scenario raises :class:`SimulationDiverged`.  ``gravity`` (None, True, False)
     fills ``config.compile.gravity`` when given (see :class:`CompileOptions`: ``None`` leaves
     the gravity terms out when every robot's gravity is concretely zero; ``False`` promises
-    that, e.g. for the tuning objective, whose robots are traced).
+    that, e.g. for the tuning objective, whose robots are traced).  ``reference`` (as in
+    :func:`simulate_batch`: (T, 2) shared or (B, T, 2) per scenario): the law follows it; each
+    of the three kinds (none, shared, per scenario) is its own compiled program, and without one
+    the program is the set-point loop's.
 
     The loop is the one of :func:`simulate_batch`: a controller with a
     :class:`~redpar.control.ComponentLaw` (:func:`~redpar.control.smc_controller`,
@@ -953,11 +1117,14 @@ def make_batch_simulator(factory: ControllerFactory, config: SimConfig = SimConf
     if gravity is not None:
         config = dataclasses.replace(config, compile=dataclasses.replace(config.compile, gravity=gravity))
 
-    def run(model: RobotParams, gains: Any, scenarios: Scenario) -> Trajectory:
+    def run(model: RobotParams, gains: Any, scenarios: Scenario,
+            reference: Reference | Any | None = None) -> Trajectory:
         if not isinstance(scenarios, Scenario):
             raise InvalidInputError(f"scenarios must be a Scenario, got {type(scenarios).__name__}")
+        ref = _check_reference(reference, config, int(jnp.shape(scenarios.q0)[0]))
         cfg = _resolve(config, (model, scenarios.robot))
-        traj = _batch_runner(factory, cfg, bool(gains_batched))(model, gains, scenarios)
+        runner = _batch_runner(factory, cfg, bool(gains_batched))
+        traj = runner(model, gains, scenarios) if ref is None else runner(model, gains, scenarios, ref)
         if check and is_concrete(traj.diverged):
             _raise_if_diverged(traj, config)
         return traj
