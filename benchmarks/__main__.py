@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 #: Benchmarks run only when named (``python -m benchmarks soak``): the soak, the five-seed baselines and
-#: the five-seed schedule comparison take about ten minutes or more each.
-ON_REQUEST = frozenset({"soak", "baselines", "schedule"})
+#: the five-seed schedule comparison take about ten minutes or more each, the multi-process one several.
+ON_REQUEST = frozenset({"soak", "baselines", "schedule", "distributed"})
 
 
 def available() -> list[str]:

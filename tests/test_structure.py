@@ -147,6 +147,7 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.params": _BASE,
     "redpar.schedule_format": set(),
     "redpar.gain_limits": set(),
+    "redpar.distributed": {"redpar.errors"},
     # the model: private definitions behind two public faces, model_jax (one pose, matrices, checks)
     # and kernels (components of any shape)
     "redpar._numerics": {"redpar._types", "redpar._jaxcfg"},
@@ -158,10 +159,10 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.control": _BASE | _MODEL | {"redpar.distribution"},
     "redpar.sim": _BASE | _MODEL | {"redpar.control", "redpar._xla"},
     "redpar.verify": _BASE | _MODEL | {"redpar.control", "redpar.distribution", "redpar.verify",
-                                       "redpar._cli_common"},
+                                       "redpar._cli_common", "redpar.distributed"},
     "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
-                                       "redpar.schedule_format", "redpar.gain_limits"},
+                                       "redpar.schedule_format", "redpar.gain_limits", "redpar.distributed"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from .. import distributed
 from .._cli_common import (
     check_number,
     check_output_dir,
@@ -82,6 +83,7 @@ MAX_SCENARIOS = 4096
 @params_option
 @mode_option
 @json_option
+@distributed.cli_options
 def tune_command(
     out: Path,
     budget: int,
@@ -97,6 +99,9 @@ def tune_command(
     params: Path | None,
     mode: str | None,
     json_out: bool,
+    coordinator: str | None,
+    num_processes: str | None,
+    process_id: str | None,
 ) -> None:
     """Tune the SMC gains by gradient descent (Adam or L-BFGS) through the closed loop.
 
@@ -104,8 +109,11 @@ def tune_command(
     the schedule), tuning.json (the run) and loss_curve.png, trajectories.png,
     heldout_errors.png (and schedule_map.png for a schedule) into --out.  With --params the
     scenarios perturb that file's [robot], [drive] and [friction] (e.g. an identified plant)
-    instead of the paper's robot and the default plant.
+    instead of the paper's robot and the default plant.  With --coordinator, --num-processes and
+    --process-id the training batch is sharded over every process's devices; process 0 writes.
     """
+    cluster = distributed.cluster_from_cli(coordinator, num_processes, process_id)  # before JAX
+    primary = cluster is None or cluster.primary
     # the scenario batch is sharded over one XLA device per core; the loop's compile choices suit the flags
     compile_options = closed_loop_xla(all_cores=True)
     from . import objective as obj
@@ -119,13 +127,15 @@ def tune_command(
     check_number("--n-heldout", n_heldout, 1, MAX_SCENARIOS)
     check_number("--train-duration", train_duration, 0.05, 10.0, unit="s")
     check_number("--lr", lr, 0.0, 10.0, lo_open=True)
-    check_output_dir(out)
+    if primary:  # the only process that writes
+        check_output_dir(out)
     sections = load_sections(params)
     robot = sections.get("robot", RobotParams.paper())
     if mode is not None:
         robot = robot.replace(working_mode=parse_mode(mode))
     plant = PlantParams(drive=sections.get("drive", DriveParams()),
                         friction=sections.get("friction", FrictionParams()))
+    distributed.initialize(cluster)  # the inputs are checked: join the other processes
     t0 = time.perf_counter()
     spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
     # the module's defaults, read at call time: the training horizon is the only override
@@ -136,7 +146,10 @@ def tune_command(
         spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
         robot=robot, plant=plant,
     )
-    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress, method=method))
+    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress and primary,
+                                      method=method))
+    if not primary:  # the held-out evaluation (per process) and the files are process 0's
+        return
     paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
     tuned = evaluate(problem, result.gains if result.schedule is None else result.schedule, result.cutoff_hz)
     elapsed = time.perf_counter() - t0

@@ -66,12 +66,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
-from .. import _xla, control, sim
+from .. import _xla, control, distributed, sim
 from ..errors import InvalidInputError, TuningError
 from ..params import PlantParams, RobotParams, SMCGains
 from ..schedule_format import FIELDS
@@ -152,9 +152,9 @@ class TuningProblem:
 
 
 def shard_batch(tree: Any, mesh: Mesh) -> Any:
-    """Place every leaf's leading (scenario) axis across the mesh's ``batch`` axis."""
-    sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    return jax.device_put(tree, sharding)
+    """Place every leaf's leading (scenario) axis across the mesh's ``batch`` axis (on every process's
+    devices in a multi-process run: :func:`redpar.distributed.shard`)."""
+    return distributed.shard(tree, mesh, "batch")
 
 
 def make_problem(
@@ -209,7 +209,8 @@ def make_problem(
     grid = grid[region_contains(obj.certified_region(robot), grid)]
     pts = np.vstack([scen.draws["target"], grid])
     c0_pts = np.asarray(obj.beta_limit_constants(model, reference, pts, sample_period=train_config.dt))
-    mesh = Mesh(np.asarray(devs), ("batch",))
+    mesh = distributed.global_mesh("batch", devs)
+    distributed.check_same("training scenarios or models", scen.train, model)  # multi-process: one problem
     train = shard_batch(scen.train, mesh)
     cap_train = shard_batch(jnp.asarray(obj.friction_capacity(scen.train)), mesh)
     pspace = obj.param_space(space)
@@ -351,7 +352,7 @@ def make_objective(
     shape; ``info`` holds ``diverged`` (count) and the batch-mean loss ``components``.
     """
     # the robots are traced inside the objective: say here whether they are all horizontal
-    horizontal = sim._horizontal(problem.model, problem.train.robot)
+    horizontal = sim._horizontal(problem.model, problem.scenarios.train.robot)  # host values, not shards
     why = _xla.disagreement(problem.train_config.compile)  # the flags now: built here, not traced
     if why is not None:
         warnings.warn(f"{why} (the tuning gradient compiles and runs far slower without multi-output "
@@ -705,7 +706,7 @@ def evaluate(
     if not isinstance(gains, SMCGains | sched.GainSchedule):
         raise InvalidInputError(f"gains must be SMCGains or a GainSchedule, got {type(gains).__name__}")
     batch = problem.scenarios.heldout if which == "heldout" else problem.scenarios.train
-    cap = problem.capacity_heldout if which == "heldout" else np.asarray(problem.capacity_train)
+    cap = problem.capacity_heldout if which == "heldout" else obj.friction_capacity(problem.scenarios.train)
     fc = problem.reference_cutoff_hz if cutoff_hz is None else float(cutoff_hz)
     batch = obj.with_cutoff(batch, jnp.asarray(fc))
     targets = np.asarray(batch.target)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from .. import distributed
 from .._cli_common import (
     check_output_dir,
     closed_loop_xla,
@@ -31,23 +32,33 @@ __all__ = ["register", "verify"]
 @mode_option
 @seed_option
 @json_option
-def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out: bool) -> None:
+@distributed.cli_options
+def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out: bool,
+           coordinator: str | None, num_processes: str | None, process_id: str | None) -> None:
     """Run every verification check; write report.md, report.json and PNG maps into --out.
 
-    Exits with status 1 (check failed) if any check fails.
+    Exits with status 1 (check failed) if any check fails.  With --coordinator, --num-processes
+    and --process-id the pose grids are sharded over every process's devices; process 0 writes.
     """
+    cluster = distributed.cluster_from_cli(coordinator, num_processes, process_id)  # before JAX
+    primary = cluster is None or cluster.primary
     closed_loop_xla()
     from .report import run_verification, write_report
 
     t0 = time.perf_counter()
-    check_output_dir(out)  # before the work: a folder that cannot be written fails at once (exit 3)
+    if primary:  # before the work: a folder that cannot be written fails at once (exit 3)
+        check_output_dir(out)
     robot = robot_from_options(params, mode)
     sections = load_sections(params)
     default = PlantParams.default()
     plant = PlantParams(drive=sections.get("drive", default.drive),
                         friction=sections.get("friction", default.friction))
+    distributed.initialize(cluster)  # the inputs are checked: join the other processes
+    distributed.check_same("parameters", robot, plant)
     result = run_verification(robot, plant=plant, smc=sections.get("smc", SMCGains.paper()),
                               pd=sections.get("pd", PDGains.paper()), seed=seed)
+    if not primary:  # the report is process 0's
+        return
     write_report(result, out)
     failed = [c["name"] for c in result["checks"] if not c["passed"]]
     elapsed = time.perf_counter() - t0
