@@ -8,11 +8,13 @@ cond(J)) and the validity mask at each state (q, q̇):
 - NumPy: :func:`benchmarks.numpy_model.model_terms_numpy`, the same closed forms vectorised with the same
   care (structure of arrays, closed-form 2×2 eigenvalues, cache-sized chunks; the fair baseline), checked
   against the JAX result on every run (the benchmark fails if they differ by more than 1e-9 relative).
+The record also holds what XLA made of the JAX side (``xla_program``: kernels, bytes moved and flops per
+point, ``benchmarks/_hlo.py``): the profile behind the figures.
 
 The two are timed in one process on the same points, interleaved (JAX, NumPy, JAX, NumPy, ...) so that the
 load of a shared machine falls on both alike; the medians of R repeats and their ratio are reported, with the
 CPU time (all threads) of each: XLA may run the batch on several threads, NumPy runs on one.  Targets:
-≥ 5e6 points/s and ≥ 4× the NumPy baseline.
+≥ 1e7 points/s and ≥ 4× the NumPy baseline.
 
 XLA settings: the JAX side runs with XLA's defaults (what ``import redpar`` gives).  ``--compare-xla`` also
 measures, in a fresh process, with the XLA:CPU options the ``redpar`` command sets for the closed loop
@@ -41,12 +43,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from benchmarks import _hlo
 from benchmarks.numpy_model import FIELDS, model_terms_numpy
 from redpar import RobotParams, _xla
 from redpar import model_jax as mj  # (imports JAX in float64)
 
 #: Targets: JAX points per second, and JAX over the fair NumPy baseline.
-TARGET_POINTS_PER_S = 5e6
+TARGET_POINTS_PER_S = 1e7
 TARGET_RATIO = 4.0
 #: Largest relative difference |jax − numpy| / (1 + |numpy|) accepted over every output.
 AGREEMENT = 1e-9
@@ -94,6 +97,7 @@ def run(points: int = 1_000_000, repeats: int = 7, chunk: int = 4096,
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(p, qj, qdj))
     first_s = time.perf_counter() - t0
+    hlo = _hlo.stats(fn.lower(p, qj, qdj).compile())
 
     def run_jax() -> None:
         jax.block_until_ready(fn(p, qj, qdj))
@@ -108,6 +112,8 @@ def run(points: int = 1_000_000, repeats: int = 7, chunk: int = 4096,
         "devices": f"{jax.device_count()} x {jax.devices()[0].platform}", "cpu_count": os.cpu_count(),
         "python": platform.python_version(), "jax_version": jax.__version__, "numpy_version": np.__version__,
         "load_average_start": list(os.getloadavg()), "jax_compile_and_first_s": first_s,
+        "xla_program": {"kernels": hlo["kernels"], "bytes_per_point": hlo["bytes_accessed"] / points,
+                "flops_per_point": hlo["flops"] / points},
     }
     if not jax_only:
         ref = model_terms_numpy(p, q, qd, chunk=chunk)
@@ -165,6 +171,9 @@ def main(argv: list[str] | None = None) -> int:
           f"load {rec['load_average_start']}")
     print(f"jax   (jit+vmap):    {j['points_per_s']:14,.0f} points/s  median {j['median_s'] * 1e3:8.1f} ms "
           f"(CPU {j['median_cpu_s'] * 1e3:.1f} ms; compile+first {rec['jax_compile_and_first_s']:.2f} s)")
+    x = rec["xla_program"]
+    print(f"  XLA program: {x['kernels']} kernels, {x['bytes_per_point']:.0f} bytes moved and "
+          f"{x['flops_per_point']:.0f} flops per point")
     ok = True
     if not args.jax_only:
         m = rec["numpy"]
@@ -184,9 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.compare_xla and not args.jax_only:
         other = _compare_xla(args)
         if other is not None:
-            rec["jax_closed_loop_xla"] = other["jax"]
-            print(f"jax with the closed loop's XLA options (fresh process): "
-                  f"{other['jax']['points_per_s']:,.0f} points/s")
+            rec["jax_closed_loop_xla"] = {**other["jax"], "xla_program": other["xla_program"]}
+            x, oj = other["xla_program"], other["jax"]
+            print(f"jax with the closed loop's XLA options (fresh process): {oj['points_per_s']:,.0f} "
+                  f"points/s (CPU {oj['median_cpu_s'] * 1e3:.1f} ms; {x['kernels']} kernels, "
+                  f"{x['bytes_per_point']:.0f} bytes and {x['flops_per_point']:.0f} flops per point)")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rec, indent=2) + "\n", encoding="utf-8")

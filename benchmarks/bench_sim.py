@@ -9,8 +9,9 @@ the compile choices that suit the XLA flags passed explicitly, ``benchmarks/_cor
 Printed: the compile time (first call minus a run), the best and the median wall time of
 ``repeats`` runs, the aggregated control steps per second (scenarios × ticks / wall time) of
 both, the same per CPU-second (robust on a shared machine), and the model evaluations per second
-this implies.  Target: ≥ 2e6 control steps/s on 2 cores after compilation, judged on
-the median run.  The figures, dated, go to ``--out`` (default ``out/bench_sim.json``).
+this implies, and what XLA made of the loop (``xla_program``: the kernels each device launches per tick,
+``benchmarks/_hlo.py``).  Target: ≥ 3e6 control steps/s on 2 cores after compilation, judged on the
+median run.  The figures, dated, go to ``--out`` (default ``out/bench_sim.json``).
 
 Set-up, as the ``redpar`` command has it (``benchmarks/_cores.py``): the closed loop's XLA:CPU
 options (:func:`redpar.configure_xla`; ``REDPAR_XLA_DEFAULTS=0`` measures without them) and one
@@ -18,7 +19,9 @@ XLA host device per core, since XLA:CPU runs the loop's small kernels on one thr
 the scenario batch is sharded across the devices (``jax.sharding.NamedSharding`` on the leading
 axis: the scenarios are independent, so each device runs its share of the same compiled loop).
 If JAX was already started otherwise, the benchmark re-runs itself in a fresh process.
-``--devices 1`` measures one device.
+``--devices 1`` measures one device.  ``--scaling 8,32,128,512`` adds the profile of the loop: its CPU
+time per tick on one device against the batch size, split into a fixed part (kernel launches) and a part per
+scenario (``scaling`` in the record).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import sys
 import time
 from typing import Any
 
-from benchmarks import _cores, _record
+from benchmarks import _cores, _hlo, _record
 
 _cores.setup()  # one XLA host device per core, before JAX starts (see benchmarks/_cores.py)
 
@@ -45,7 +48,7 @@ from redpar.params import RobotParams, SMCGains  # noqa: E402
 #: Model evaluations (redpar.model_jax.task_dynamics) per control tick: 4 substeps × 4 RK4
 #: stages in the plant, 1 in the SMC law (measurement FK/IK and the divergence test are extra).
 MODEL_EVALS_PER_TICK = 17
-TARGET_STEPS_PER_S = 2e6
+TARGET_STEPS_PER_S = 3e6
 
 
 def scenarios(n: int) -> sim.Scenario:
@@ -79,6 +82,9 @@ def run(n_scenarios: int = 256, duration: float = 3.0, friction: str = "smooth",
     t0 = time.perf_counter()
     jax.block_until_ready(runner(robot, gains, sc))
     first = time.perf_counter() - t0
+    resolved = sim._resolve(cfg, [robot, robot])  # the program the runner compiled, for its statistics
+    hlo = _hlo.stats(sim._batch_runner(control.smc_controller, resolved, False)
+                     .lower(robot, gains, sc).compile())
     walls, cpus = [], []
     for _ in range(repeats):
         w, c = time.perf_counter(), time.process_time()
@@ -97,8 +103,33 @@ def run(n_scenarios: int = 256, duration: float = 3.0, friction: str = "smooth",
         "steps_per_cpu_s": steps / min(cpus),
         "model_evals_per_s": steps * MODEL_EVALS_PER_TICK / best,
         "diverged": int(np.asarray(traj.diverged).sum()), "devices": n_dev,
+        "xla_program": {"kernels_per_tick": max(hlo["loop_body_kernels"], default=0)},
         "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
+
+
+def scaling(sizes: list[int], duration: float = 1.0, friction: str = "smooth",
+            repeats: int = 5) -> dict[str, Any]:
+    """The profile of the loop on one device: the CPU time per tick at each batch size (medians of
+    ``repeats``, sizes interleaved) and its least-squares line a + b·B — a, the per-tick cost that does not
+    grow with the batch (kernel launches), b the cost per scenario-tick."""
+    cfg = sim.SimConfig(duration=duration, friction=friction, compile=_cores.compile_options())
+    robot, gains = RobotParams.paper(), SMCGains.paper()
+    runner = sim.make_batch_simulator(control.smc_controller, cfg)
+    batches = {n: scenarios(n) for n in sizes}
+    for sc in batches.values():
+        jax.block_until_ready(runner(robot, gains, sc))
+    cpu: dict[int, list[float]] = {n: [] for n in sizes}
+    for _ in range(repeats):
+        for n, sc in batches.items():
+            c = time.process_time()
+            jax.block_until_ready(runner(robot, gains, sc))
+            cpu[n].append((time.process_time() - c) / cfg.steps)
+    per_tick = {n: float(np.median(v)) for n, v in cpu.items()}
+    b, a = np.polyfit(np.asarray(sizes, float), np.asarray([per_tick[n] for n in sizes]), 1)
+    return {"sizes": sizes, "duration_s": duration,
+            "cpu_s_per_tick": {str(n): v for n, v in per_tick.items()},
+            "fixed_cpu_s_per_tick": float(a), "cpu_s_per_scenario_tick": float(b)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--friction", choices=sim.FRICTION_MODES, default="smooth")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--devices", type=int, default=None, help="XLA devices to shard over (default: all)")
+    ap.add_argument("--scaling", default="", metavar="B1,B2,...",
+                    help="also profile the CPU time per tick against the batch size on one device")
     ap.add_argument("--out", default="out/bench_sim.json", help="JSON record (default %(default)s)")
     args = ap.parse_args([] if argv is None else argv)
     rc = _cores.rerun_if_needed("benchmarks.bench_sim", argv, args.devices)
@@ -124,11 +157,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  control steps  {r['steps_per_s']:12.4g} /s aggregated, best run; median "
           f"{r['steps_per_s_median']:.4g} /s  ({r['steps_per_cpu_s']:.4g} per CPU-second)")
     print(f"  model evals    {r['model_evals_per_s']:12.4g} /s  ({MODEL_EVALS_PER_TICK} per tick)")
+    x = r["xla_program"]
+    print(f"  XLA program    {x['kernels_per_tick']} kernels per tick (each device)")
     ok = r["steps_per_s_median"] >= TARGET_STEPS_PER_S
     print(f"  target {TARGET_STEPS_PER_S:.0e} steps/s (median run): {'met' if ok else 'NOT met'}; "
           f"diverged: {r['diverged']}")
-    out = _record.write(args.out, {**_record.stamp("sim"), **r, "repeats": args.repeats,
-                                   "target_steps_per_s": TARGET_STEPS_PER_S, "target_met": ok})
+    rec = {**_record.stamp("sim"), **r, "repeats": args.repeats, "target_steps_per_s": TARGET_STEPS_PER_S,
+           "target_met": ok}
+    if args.scaling:
+        sc = scaling([int(v) for v in args.scaling.split(",") if v], friction=args.friction)
+        rec["scaling"] = sc
+        print(f"  one device: CPU per tick = {sc['fixed_cpu_s_per_tick'] * 1e6:.1f} µs + "
+              f"{sc['cpu_s_per_scenario_tick'] * 1e9:.0f} ns per scenario (batch sizes {sc['sizes']})")
+    out = _record.write(args.out, rec)
     print(f"  written {out}")
     return 0
 

@@ -5,6 +5,7 @@ several scenario seeds; and the time of one value-and-gradient over 64 scenarios
 
     python -m benchmarks tuning                       # default run (a few minutes on 2 cores)
     python -m benchmarks.bench_tuning --quick         # shrunk: seconds of simulation, for a smoke run
+    python -m benchmarks.bench_tuning --spaces "" --profile   # the value-and-gradient alone, profiled
     python -m benchmarks.bench_tuning --help
 
 Like ``bench_sim``, it exposes one XLA host device per core (``benchmarks/_cores.py``) and the
@@ -38,6 +39,11 @@ import numpy as np
 from benchmarks import _cores
 
 _cores.setup()  # one XLA host device per core: the tuning batch is sharded over them
+
+#: Targets of one value-and-gradient over 64 scenarios × 3 s: its time after compilation, and the first
+#: call's (compilation included).
+TARGET_VG_S = 0.2
+TARGET_COMPILE_S = 5.0
 
 
 def _train_config(duration: float) -> Any:
@@ -145,7 +151,41 @@ def _value_and_grad_timing(args: argparse.Namespace) -> dict[str, Any]:
             "mode": "reverse, jax.checkpoint on the tick", "compile_s": compile_s,
             "value_and_grad_s": float(np.median(runs)), "value_compile_s": v_compile,
             "value_s": float(np.median(vruns)), "grad_over_value": float(np.median(runs) / np.median(vruns)),
-            "target_s": 0.3, "target_compile_s": 10.0}
+            "target_s": TARGET_VG_S, "target_compile_s": TARGET_COMPILE_S,
+            "targets_met": {"value_and_grad": float(np.median(runs)) <= TARGET_VG_S,
+                            "compile": compile_s <= TARGET_COMPILE_S}}
+
+
+def _compile_profile(args: argparse.Namespace) -> dict[str, Any]:
+    """Where the first call's time goes, for the value-and-gradient of :func:`_value_and_grad_timing`:
+    tracing, lowering and XLA's compilation apart (wall and CPU seconds, ahead of time), and the kernels
+    the compiled program launches (per tick in each loop body: the forward scan, the backward scan)."""
+    import jax.numpy as jnp
+
+    from benchmarks import _hlo
+    from redpar import sim
+    from redpar.tuning import ScenarioSpec, embedding, make_problem, pack
+    from redpar.tuning import tuner as tune_mod
+
+    cfg = _train_config(args.vg_duration)
+    pb = make_problem(ScenarioSpec(n_train=args.vg_scenarios, n_heldout=1, seed=args.seed), space="full",
+                      train_config=cfg)
+    flat = sim._horizontal(pb.model, pb.scenarios.train.robot)
+    fg = tune_mod._objective_fns.__wrapped__(pb.weights, cfg, pb.aggregate, True, flat)[1]
+    a, b = embedding(pb.space)
+    th = jnp.asarray(a @ np.asarray(pack(pb.space, pb.reference, pb.reference_cutoff_hz)) + b)
+    xs = (*tune_mod._objective_args(pb), jnp.asarray(0.0))
+    out: dict[str, Any] = {}
+    clock = (time.perf_counter(), time.process_time())
+    stage: Any = fg
+    for name, step in (("trace", lambda f: f.trace(th, *xs)), ("lower", lambda t: t.lower()),
+                       ("compile", lambda low: low.compile())):
+        stage = step(stage)
+        now = (time.perf_counter(), time.process_time())
+        out[f"{name}_s"], out[f"{name}_cpu_s"] = now[0] - clock[0], now[1] - clock[1]
+        clock = now
+    out["xla_program"] = _hlo.stats(stage)
+    return out
 
 
 def _modes(args: argparse.Namespace) -> dict[str, Any]:
@@ -201,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip-vg", action="store_true", help="skip the 64 × 3 s value-and-gradient timing")
     p.add_argument("--modes", action="store_true",
                    help="also time reverse+remat, plain reverse and forward mode (3 more compilations)")
+    p.add_argument("--profile", action="store_true",
+                   help="also split the value-and-gradient's first call into tracing, lowering and "
+                        "compilation, with its kernel counts (one more compilation)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="shrink everything (a smoke run)")
     p.add_argument("--out", default="out/bench_tuning.json")
@@ -223,6 +266,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{vgt['value_and_grad_s']:.3f} s (compile {vgt['compile_s']:.1f} s); value only "
               f"{vgt['value_s']:.3f} s (compile {vgt['value_compile_s']:.1f} s); "
               f"ratio {vgt['grad_over_value']:.1f}", flush=True)
+    if args.profile:
+        prof = _compile_profile(args)
+        result["compile_profile"] = prof
+        loops = prof["xla_program"]["loop_body_kernels"]
+        print(f"first call: trace {prof['trace_s']:.1f} s ({prof['trace_cpu_s']:.1f} CPU), lower "
+              f"{prof['lower_s']:.1f} s ({prof['lower_cpu_s']:.1f}), compile {prof['compile_s']:.1f} s "
+              f"({prof['compile_cpu_s']:.1f} CPU); kernels per loop iteration {loops}", flush=True)
     if args.modes:
         print(f"differentiation modes, {args.n_train} scenarios × {args.duration} s:", flush=True)
         result["modes"] = _modes(args)
