@@ -243,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="also time reverse+remat, plain reverse and forward mode (3 more compilations)")
     p.add_argument("--profile", action="store_true",
                    help="also split the value-and-gradient's first call into tracing, lowering and "
-                        "compilation, with its kernel counts (one more compilation)")
+                        "compilation, with its kernel counts (one more compilation; with --skip-vg the "
+                        "tracing is not shortened by the timing's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="shrink everything (a smoke run)")
     p.add_argument("--out", default="out/bench_tuning.json")
