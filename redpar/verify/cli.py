@@ -20,6 +20,7 @@ from .._cli_common import (
     robot_from_options,
     seed_option,
 )
+from .._progress import progress_option, stage
 from ..errors import CheckFailed
 from ..params import PDGains, PlantParams, SMCGains
 
@@ -32,6 +33,7 @@ __all__ = ["register", "verify"]
 @mode_option
 @seed_option
 @json_option
+@progress_option
 @distributed.cli_options
 def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out: bool,
            coordinator: str | None, num_processes: str | None, process_id: str | None) -> None:
@@ -59,7 +61,8 @@ def verify(out: Path, params: Path | None, mode: str | None, seed: int, json_out
                               pd=sections.get("pd", PDGains.paper()), seed=seed)
     if not primary:  # the report is process 0's
         return
-    write_report(result, out)
+    with stage("writing report.md, report.json and the figures"):
+        write_report(result, out)
     failed = [c["name"] for c in result["checks"] if not c["passed"]]
     elapsed = time.perf_counter() - t0
     if json_out:
