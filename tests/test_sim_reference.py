@@ -209,6 +209,25 @@ def test_gradient_through_a_reference_run_matches_finite_differences():
     assert float(np.linalg.norm(fd)) > 1e-3 * float(val)  # the gains matter
 
 
+def test_a_tasks_sampled_reference_runs_as_it_is():
+    """The task module's sampled reference (NumPy arrays with segments) goes straight into the loop:
+    a 2 cm circle at 1 Hz for one period, started at rest on it, followed within a millimetre by the
+    paper's SMC in the default (quantised, delayed) loop."""
+    from redpar.task import parse_task, sample
+
+    task = parse_task({"task": {"path": {"kind": "circle", "centre": [0.205, 0.118], "radius": 0.02,
+                                         "period_s": 1.0, "repetitions": 1}}})
+    ref = sample(task, period=1e-3)
+    cfg = sim.SimConfig(duration=len(ref.q) * 1e-3, friction="smooth")
+    sc = sim.Scenario.make(ref.q[-1], ref.q[0])
+    tr = sim.simulate(control.smc_controller(ROBOT, SMCGains.paper()), sc, cfg, reference=ref)
+    err = np.linalg.norm(np.asarray(tr.q) - ref.q, axis=-1)
+    assert float(np.max(np.linalg.norm(ref.q - ref.q[0], axis=-1))) > 0.03  # it went round the circle
+    # measured 0.33 mm (the quantised, delayed, filtered loop at 12.6 cm/s); without the reference's
+    # q̇_d, q̈_d the same loop lags by 13 mm
+    assert float(err.max()) < 1e-3, float(err.max())
+
+
 # --------------------------------------------------------------------------- input
 
 
