@@ -9,6 +9,7 @@ from pathlib import Path
 
 import click
 
+from .. import distributed
 from .._cli_common import (
     check_number,
     check_output_dir,
@@ -85,6 +86,7 @@ MAX_SCENARIOS = 4096
 @params_option
 @mode_option
 @json_option
+@distributed.cli_options
 def tune_command(
     out: Path,
     budget: int,
@@ -100,6 +102,9 @@ def tune_command(
     params: Path | None,
     mode: str | None,
     json_out: bool,
+    coordinator: str | None,
+    num_processes: str | None,
+    process_id: str | None,
 ) -> None:
     """Tune the SMC gains by gradient descent (Adam or L-BFGS) through the closed loop.
 
@@ -107,15 +112,19 @@ def tune_command(
     the schedule), tuning.json (the run) and loss_curve.png, trajectories.png,
     heldout_errors.png (and schedule_map.png for a schedule) into --out.  With --params the
     scenarios perturb that file's [robot], [drive] and [friction] (e.g. an identified plant)
-    instead of the paper's robot and the default plant.
+    instead of the paper's robot and the default plant.  With --coordinator, --num-processes and
+    --process-id the training batch is sharded over every process's devices; process 0 writes.
     """
+    cluster = distributed.cluster_from_cli(coordinator, num_processes, process_id)  # before JAX
+    primary = cluster is None or cluster.primary
     # every input is checked before the (long) tuning starts, and before JAX starts
     check_number("--budget", budget, 1, MAX_BUDGET)
     check_number("--n-train", n_train, 1, MAX_SCENARIOS)
     check_number("--n-heldout", n_heldout, 1, MAX_SCENARIOS)
     check_number("--train-duration", train_duration, 0.05, 10.0, unit="s")
     check_number("--lr", lr, 0.0, 10.0, lo_open=True)
-    check_output_dir(out)
+    if primary:  # the only process that writes
+        check_output_dir(out)
     from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
 
     sections = load_sections(params)
@@ -131,6 +140,7 @@ def tune_command(
     from .report import write_outputs
     from .tuner import TuneConfig, evaluate, make_problem, tune
 
+    distributed.initialize(cluster)  # the inputs are checked: join the other processes
     t0 = time.perf_counter()
     spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
     # the module's defaults, read at call time: the training horizon is the only override
@@ -143,9 +153,11 @@ def tune_command(
             spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
             robot=robot, plant=plant,
         )
-    # the bar follows --progress/--no-progress (redpar._progress reads it from the command)
-    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress is not False,
-                                      method=method))
+    # the bar follows --progress/--no-progress (redpar._progress reads it from the command); process 0's only
+    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr,
+                                      progress=progress is not False and primary, method=method))
+    if not primary:  # the held-out evaluation (per process) and the files are process 0's
+        return
     n_held = problem.scenarios.spec.n_heldout
     with stage(f"held-out evaluation of the paper's gains ({n_held} scenarios, exact loop)",
                compiling="the exact closed loop"):
