@@ -36,6 +36,7 @@ from .. import model_jax as mj
 from ..errors import InvalidInputError
 from ..params import FrictionParams, RobotParams, SMCGains
 from ._batching import map_poses
+from .claims import Claim
 
 __all__ = [
     "CheckResult",
@@ -52,8 +53,12 @@ __all__ = [
     "energy_balance_residuals",
     "friction_gain_bound",
     "friction_gain_certified",
+    "friction_gain_claims",
+    "friction_gain_needed",
     "lyapunov_residuals",
+    "mass_bound_claims",
     "mass_matrix_lower_bound",
+    "proximal_schur",
     "skew_symmetry_residuals",
 ]
 
@@ -106,31 +111,76 @@ def _robot(p: Any) -> RobotParams:
 # --------------------------------------------------------------------------- mass matrix
 
 
+def _arm_inertia_terms(p: RobotParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per arm (3,): a = m1 lc1² + I1 + m2 l1² + I_act, b = m2 l1 lc2, c = m2 lc2² + I2 [kg·m²], the
+    entries of A_i(α) = [[a, b cos α], [b cos α, c]] in ½[θ̇ ψ̇] A_i [θ̇ ψ̇]ᵀ (docs/model.md §4)."""
+    l1 = float(p.proximal_length)
+    a = (np.asarray(p.proximal_mass) * np.asarray(p.proximal_com) ** 2 + np.asarray(p.proximal_inertia)
+         + np.asarray(p.distal_mass) * l1**2 + np.asarray(p.actuator_inertia))
+    b = np.asarray(p.distal_mass) * l1 * np.asarray(p.distal_com)
+    c = np.asarray(p.distal_mass) * np.asarray(p.distal_com) ** 2 + np.asarray(p.distal_inertia)
+    return a, b, c
+
+
+def proximal_schur(p: RobotParams) -> np.ndarray:
+    """s_i = a_i − b_i²/c_i [kg·m²] (3,): the least kinetic-energy coefficient of θ̇_i² over every ψ̇_i and
+    every α_i, min over (ψ̇, α) of [θ̇ ψ̇] A_i(α) [θ̇ ψ̇]ᵀ / θ̇² (at |cos α| = 1; a_i if c_i = 0).
+    s_i ≥ J1_i + I_act,i: at least the proximal link's and the rotor's inertia about the joint."""
+    a, b, c = _arm_inertia_terms(_robot(p))
+    return a - np.divide(b**2, c, out=np.zeros_like(a), where=c > 0)
+
+
 def mass_matrix_lower_bound(p: RobotParams, sigma_u: float) -> float:
     """Sound lower bound on λ_min(M̂) [kg] at every pose with σ_min(U) ≥ ``sigma_u``.
 
     In absolute link angles (θ_i, ψ_i) each arm's kinetic energy is ½[θ̇ ψ̇] A_i [θ̇ ψ̇]ᵀ with
-    A_i = [[m1 lc1² + I1 + m2 l1² + I_act, m2 l1 lc2 cos α], [·, m2 lc2² + I2]], whose smallest
-    eigenvalue is least at |cos α| = 1: μ_i.  So q̇ᵀM̂q̇ ≥ min_i μ_i Σ θ̇_i² + m_e‖q̇‖², and
-    Σ θ̇_i² = ‖Jq̇‖² ≥ σ_min(U)²‖q̇‖²/l1² (JᵀJ = Σ u_i u_iᵀ/(l1² sin²α_i) ⪰ UᵀU/l1²).  Loose (it drops
-    the distal links' rotation and the 1/sin² factors) but valid at every such pose, not only
-    at samples.
+    A_i = [[a, b cos α], [b cos α, c]] (:func:`_arm_inertia_terms`).  Minimising over ψ̇ (completing the
+    square) gives ≥ (a − b² cos²α/c) θ̇² ≥ s_i θ̇², s_i = :func:`proximal_schur`.  So
+    q̇ᵀM̂q̇ ≥ min_i s_i Σ θ̇_i² + m_e‖q̇‖², and Σ θ̇_i² = ‖Jq̇‖² ≥ σ_min(U)²‖q̇‖²/l1² (JᵀJ = Σ u_i u_iᵀ/(l1²
+    sin²α_i) ⪰ UᵀU/l1²).  Valid at every such pose, not only at samples; each step is a claim of
+    :func:`mass_bound_claims`.  It drops the 1/sin² factors and the distal links' own rotation: near a
+    parallel singularity of a robot with heavy distal links it is loose (they keep M̂ away from 0
+    there), for light distal links it is attained.
+    """
+    s = float(np.min(proximal_schur(p)))
+    return s * float(sigma_u) ** 2 / float(p.proximal_length) ** 2 + float(p.end_effector_mass)
+
+
+def _mass_terms(p: RobotParams, q: Any) -> tuple[Any, Any, Any, Any]:
+    m = mj.mass_matrix_task(p, q)
+    mg = mj.singularity_margins(p, q)
+    _, alpha = mj.inverse_kinematics(p, q)
+    return jnp.linalg.eigvalsh(m)[0], mg.sigma_min_u, mg.sigma_min_j, jnp.cos(alpha)
+
+
+_mass_terms_batch = jax.jit(jax.vmap(_mass_terms, in_axes=(None, 0)))
+
+
+def mass_bound_claims(p: RobotParams, points: Any) -> dict[str, Claim]:
+    """The steps of :func:`mass_matrix_lower_bound` as :class:`~redpar.verify.claims.Claim` objects at the
+    poses ``points`` (n, 2) [m], the model's side from :mod:`redpar.model_jax` (M̂, J, α):
+
+    - ``schur`` (n, 3): s_i ≤ a_i − b_i² cos²α_i/c_i, the least KE coefficient of θ̇_i² at the pose's α_i
+      (equal at |cos α_i| = 1);
+    - ``jacobian``: σ_min(U)²/l1² ≤ σ_min(J)² [rad²/m²];
+    - ``mass``: the bound at the pose's own σ_min(U) ≤ λ_min(M̂) [kg].
     """
     p = _robot(p)
-    a = (np.asarray(p.proximal_mass) * np.asarray(p.proximal_com) ** 2 + np.asarray(p.proximal_inertia)
-         + np.asarray(p.distal_mass) * float(p.proximal_length) ** 2 + np.asarray(p.actuator_inertia))
-    b = np.asarray(p.distal_mass) * float(p.proximal_length) * np.asarray(p.distal_com)
-    c = np.asarray(p.distal_mass) * np.asarray(p.distal_com) ** 2 + np.asarray(p.distal_inertia)
-    mu = float(np.min(0.5 * (a + c) - np.sqrt((0.5 * (a - c)) ** 2 + b**2)))
-    return mu * float(sigma_u) ** 2 / float(p.proximal_length) ** 2 + float(p.end_effector_mass)
-
-
-def _mass_eig(p: RobotParams, q: Any) -> Any:
-    m = mj.mass_matrix_task(p, q)
-    return jnp.linalg.eigvalsh(m)[0], mj.singularity_margins(p, q).sigma_min_u
-
-
-_mass_eig_batch = jax.jit(jax.vmap(_mass_eig, in_axes=(None, 0)))
+    pts = _batch(points, None, (2,), "points")
+    lam, sig_u, sig_j, cos_a = (np.asarray(v) for v in map_poses(_mass_terms_batch, (p,), pts)[0])
+    a, b, c = _arm_inertia_terms(p)
+    at_pose = a - np.divide(b**2 * cos_a**2, c, out=np.zeros_like(cos_a), where=c > 0)
+    l1 = float(p.proximal_length)
+    bound = np.array([mass_matrix_lower_bound(p, s) for s in sig_u])
+    scale = float(np.max(a))
+    return {
+        "schur": Claim("schur", "s_i ≤ a_i − b_i² cos²α_i / c_i [kg·m²]", proximal_schur(p)[None, :], at_pose,
+                       1e-12 * scale),
+        "jacobian": Claim("jacobian", "σ_min(U)²/l1² ≤ σ_min(J)² [rad²/m²]", sig_u**2 / l1**2, sig_j**2,
+                          1e-9 * np.max(sig_j**2)),
+        "mass": Claim("mass", "mass_matrix_lower_bound(σ_min(U)(q)) ≤ λ_min(M̂(q)) [kg]", bound, lam,
+                      1e-12 * np.max(lam)),
+    }
 
 
 def check_mass_matrix(p: RobotParams, points: Any, sigma_u: float) -> CheckResult:
@@ -138,7 +188,7 @@ def check_mass_matrix(p: RobotParams, points: Any, sigma_u: float) -> CheckResul
     :func:`mass_matrix_lower_bound`.  Residual: max(0, bound − λ_min)/bound (0 when it holds)."""
     p = _robot(p)
     pts = _batch(points, None, (2,), "points")
-    lam, sig = (np.asarray(v) for v in _mass_eig_batch(p, jnp.asarray(pts)))
+    lam, sig = (np.asarray(v) for v in map_poses(_mass_terms_batch, (p,), pts)[0][:2])
     if np.any(sig < sigma_u):
         raise InvalidInputError(f"check_mass_matrix: {int(np.sum(sig < sigma_u))} point(s) have "
                                 f"σ_min(U) below {sigma_u}")
@@ -340,15 +390,32 @@ def check_energy_balance(p: RobotParams, q0: Any, qd0: Any, torque: Any, *, eps:
 # --------------------------------------------------------------------------- friction and K
 
 
-def _friction_phi(p: RobotParams, q: Any, coulomb: Any, viscous: Any, max_speed: Any) -> Any:
-    """φ_i = Σ_j |J_ji| f̄_j with f̄_j = τ_c,j + b_j ‖J_j‖ v̄: the bound on |(Jᵀf)_i| [N] (2,)."""
+def _friction_terms(p: RobotParams, q: Any, coulomb: Any, viscous: Any, max_speed: Any) -> tuple[Any, Any]:
+    """(J (3, 2) [rad/m], f̄ (3,) [N·m]) with f̄_j = τ_c,j + b_j ‖J_j‖ v̄: the bound on |f_j| at task speeds
+    ‖q̇‖ ≤ v̄ (|ω_j| = |J_j q̇| ≤ ‖J_j‖ v̄)."""
     jac = mj.jacobian_active(p, q)
-    fbar = coulomb + viscous * jnp.linalg.norm(jac, axis=1) * max_speed
+    return jac, coulomb + viscous * jnp.linalg.norm(jac, axis=1) * max_speed
+
+
+def _friction_phi(p: RobotParams, q: Any, coulomb: Any, viscous: Any, max_speed: Any) -> Any:
+    """φ_i = Σ_j |J_ji| f̄_j: the bound on |(Jᵀf)_i| [N] (2,)."""
+    jac, fbar = _friction_terms(p, q, coulomb, viscous, max_speed)
     return jnp.abs(jac).T @ fbar
 
 
 _phi_batch = jax.jit(jax.vmap(lambda p, c, v, s, q: _friction_phi(p, q, c, v, s),
                               in_axes=(None, None, None, None, 0)))
+_fric_terms_batch = jax.jit(jax.vmap(lambda p, c, v, s, q: _friction_terms(p, q, c, v, s),
+                                     in_axes=(None, None, None, None, 0)))
+
+
+def _friction_args(p: Any, points: Any, friction: Any, max_speed: float, layer_width: float
+                   ) -> tuple[RobotParams, np.ndarray]:
+    if not isinstance(friction, FrictionParams):
+        raise InvalidInputError(f"friction: expected FrictionParams, got {type(friction).__name__}")
+    if not (max_speed >= 0 and layer_width > 0):
+        raise InvalidInputError("max_speed must be >= 0 and layer_width > 0")
+    return _robot(p), _batch(points, None, (2,), "points")
 
 
 def friction_gain_bound(p: RobotParams, points: Any, friction: FrictionParams, *,
@@ -362,14 +429,85 @@ def friction_gain_bound(p: RobotParams, points: Any, friction: FrictionParams, *
     V̇ ≤ −Σ_{|s_i|≥δ} |s_i|(K_i tanh(w) − φ_i) + Σ_{|s_i|<δ} δ φ_i < 0 whenever
     min_i K_i > (φ_1 + φ_2)/tanh(w).  The returned value is (φ_1 + φ_2)/tanh(w); β cancels.
     """
-    if not isinstance(friction, FrictionParams):
-        raise InvalidInputError(f"friction: expected FrictionParams, got {type(friction).__name__}")
-    if not (max_speed >= 0 and layer_width > 0):
-        raise InvalidInputError("max_speed must be >= 0 and layer_width > 0")
-    pts = _batch(points, None, (2,), "points")
-    phi = np.asarray(map_poses(_phi_batch, (_robot(p), friction.coulomb, friction.viscous,
+    p, pts = _friction_args(p, points, friction, max_speed, layer_width)
+    phi = np.asarray(map_poses(_phi_batch, (p, friction.coulomb, friction.viscous,
                                             jnp.asarray(float(max_speed))), pts)[0])
     return phi.sum(axis=1) / np.tanh(layer_width)
+
+
+#: Directions on the boundary of the layer for :func:`friction_gain_needed`: t = (1, τ) and (τ, 1) for
+#: 4001 values τ ∈ [−1, 1] each, refined once about the best; the ratio is smooth in τ between kinks at
+#: the zeros of (Jt)_j, which the refinement brackets.
+_GAIN_DIRECTIONS: int = 4001
+
+
+def _gain_ratio(jac: np.ndarray, fbar: np.ndarray, t: np.ndarray, w: float) -> np.ndarray:
+    """Σ_j f̄_j |(J t)_j| / Σ_i t_i tanh(w t_i) for poses (n,) and directions t (n, m, 2) → (n, m)."""
+    num = np.sum(fbar[:, None, :] * np.abs(np.einsum("njc,nmc->nmj", jac, t)), axis=-1)
+    return num / np.sum(t * np.tanh(w * t), axis=-1)
+
+
+def friction_gain_needed(p: RobotParams, points: Any, friction: FrictionParams, *,
+                         max_speed: float = DEFAULT_MAX_SPEED,
+                         layer_width: float = DEFAULT_LAYER_WIDTH) -> tuple[np.ndarray, np.ndarray]:
+    """The least K [N] (n,) for which the worst admissible friction keeps V̇ < 0 outside the layer, by
+    search, and the direction t* (n, 2) (‖t*‖_∞ = 1) of s = δ t* where it binds.
+
+    With K_1 = K_2 = K, V̇ = −K Σ_i s_i tanh(βs_i) − sᵀJᵀf and the worst f (|f_j| ≤ f̄_j) makes
+    −sᵀJᵀf = Σ_j f̄_j |(Js)_j|, so the needed K is the supremum over ‖s‖_∞ ≥ δ of their ratio.  It is
+    homogeneous of degree 0 in the numerator and the denominator grows faster than linearly along each
+    ray, so the supremum lies on ‖s‖_∞ = δ: s = δt, and β cancels (w = βδ).  The ground truth of
+    :func:`friction_gain_bound`'s claim (:func:`friction_gain_claims`).
+    """
+    p, pts = _friction_args(p, points, friction, max_speed, layer_width)
+    jac, fbar = (np.asarray(v) for v in map_poses(_fric_terms_batch, (p, friction.coulomb, friction.viscous,
+                                                                     jnp.asarray(float(max_speed))), pts)[0])
+    w = float(layer_width)
+    tau = np.linspace(-1.0, 1.0, _GAIN_DIRECTIONS)
+    t = np.concatenate([np.column_stack([np.ones_like(tau), tau]), np.column_stack([tau, np.ones_like(tau)])])
+    r = _gain_ratio(jac, fbar, np.broadcast_to(t, (len(pts),) + t.shape), w)
+    k = np.argmax(r, axis=1)
+    best = t[k]  # (n, 2)
+    # refine about the best: ±one grid step along the free coordinate
+    step = 2.0 / (_GAIN_DIRECTIONS - 1)
+    free = np.where(np.abs(best[:, 0]) == 1.0, 1, 0)
+    off = np.linspace(-step, step, 201)
+    tt = np.repeat(best[:, None, :], len(off), axis=1)
+    tt[np.arange(len(pts)), :, free] = np.clip(best[np.arange(len(pts)), free][:, None] + off, -1.0, 1.0)
+    r2 = _gain_ratio(jac, fbar, tt, w)
+    k2 = np.argmax(r2, axis=1)
+    return r2[np.arange(len(pts)), k2], tt[np.arange(len(pts)), k2]
+
+
+def friction_gain_claims(p: RobotParams, points: Any, friction: FrictionParams, *,
+                         max_speed: float = DEFAULT_MAX_SPEED,
+                         layer_width: float = DEFAULT_LAYER_WIDTH) -> dict[str, Claim]:
+    """The steps of :func:`friction_gain_bound` as :class:`~redpar.verify.claims.Claim` objects at ``points``
+    (n, 2) [m]:
+
+    - ``friction_axis`` (n, 8, 2): |(Jᵀf)_i| ≤ φ_i for the 8 vertex frictions f ∈ {±f̄_1}×{±f̄_2}×{±f̄_3}
+      (|(Jᵀf)_i| is convex in f, so its maximum over the box is at a vertex: exact, factor 1);
+    - ``gain`` (n,): the gain the worst friction needs (:func:`friction_gain_needed`) ≤ the bound
+      (φ_1 + φ_2)/tanh(w).  Since the needed gain is at least max_i φ_i/tanh(w) (s = δe_i), the bound is
+      within a factor 2 of it.
+    """
+    p, pts = _friction_args(p, points, friction, max_speed, layer_width)
+    jac, fbar = (np.asarray(v) for v in map_poses(_fric_terms_batch, (p, friction.coulomb, friction.viscous,
+                                                                     jnp.asarray(float(max_speed))), pts)[0])
+    phi = np.asarray(map_poses(_phi_batch, (p, friction.coulomb, friction.viscous,
+                                            jnp.asarray(float(max_speed))), pts)[0])
+    signs = np.array([[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)], dtype=float)
+    f = signs[None, :, :] * fbar[:, None, :]  # (n, 8, 3)
+    jtf = np.abs(np.einsum("njc,nmj->nmc", jac, f))
+    needed, _ = friction_gain_needed(p, pts, friction, max_speed=max_speed, layer_width=layer_width)
+    bound = friction_gain_bound(p, pts, friction, max_speed=max_speed, layer_width=layer_width)
+    scale = float(np.max(phi)) if phi.size else 1.0
+    return {
+        "friction_axis": Claim("friction_axis", "|(Jᵀf)_i| ≤ φ_i = Σ_j |J_ji| f̄_j [N]", jtf, phi[:, None, :],
+                               1e-12 * scale),
+        "gain": Claim("gain", "K needed by the worst friction ≤ (φ_1 + φ_2)/tanh(w) [N]", needed, bound,
+                      1e-12 * scale),
+    }
 
 
 def friction_gain_certified(p: RobotParams, sin_lower: Any, friction: FrictionParams, *,
@@ -398,9 +536,8 @@ def _vdot_friction(p: RobotParams, g: SMCGains, q: Any, qd: Any, q_des: Any, cou
                    viscous: Any, max_speed: Any) -> Any:
     """V̇ under law (26) with the worst friction torques |f_j| ≤ f̄_j: f = −f̄ ⊙ sign(J s), which
     maximises −sᵀJᵀf (friction that pushes along s instead of dissipating)."""
-    jac = mj.jacobian_active(p, q)
+    jac, fbar = _friction_terms(p, q, coulomb, viscous, max_speed)
     s = ctl.sliding_variable(g, q, qd, q_des)
-    fbar = coulomb + viscous * jnp.linalg.norm(jac, axis=1) * max_speed
     f_worst = -fbar * jnp.sign(jac @ s)
     force = ctl.smc_force(p, g, q, qd, q_des)
     return _vdot(p, g, q, qd, q_des, force, friction=lambda w: f_worst)[0]

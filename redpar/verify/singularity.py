@@ -57,6 +57,7 @@ from .. import model_jax as mj
 from ..errors import InvalidInputError
 from ..params import RobotParams
 from ._batching import map_poses
+from .claims import Claim
 
 __all__ = [
     "DEFAULT_EPS_SIN",
@@ -67,10 +68,13 @@ __all__ = [
     "SUBSETS",
     "WORKING_MODES",
     "CellBounds",
+    "CellSteps",
     "CertifiedRegion",
     "GridMargins",
     "PointMargins",
     "cell_bounds",
+    "cell_claims",
+    "cell_probe_points",
     "certify_region",
     "margins_at",
     "margins_grid",
@@ -238,23 +242,32 @@ def _range_cos_gamma(d_lo: np.ndarray, d_hi: np.ndarray, la: float, lb: float) -
     return lo, hi
 
 
-def cell_bounds(p: RobotParams, centres: Any, half: Any, arms: Sequence[int] = (0, 1, 2),
-                centre_margins: PointMargins | None = None) -> CellBounds:
-    """Sound bounds of |sin α_i| and σ_min(U_S) over square cells (module docstring, steps 1–5).
+class CellSteps(NamedTuple):
+    """The intermediate quantities of the cell certificate (module docstring, steps 1–4), per cell
+    (n,) or per cell and arm (n, 3); every angle in rad, every length in m."""
 
-    Args:
-        centres: (n, 2) cell centres [m]; half: (n,) or scalar half-side [m].
-        arms: the arm set S for σ_min(U_S) (and whose |sin α| count).
-        centre_margins: :func:`point_margins` at the centres, if already computed.
-    """
-    p = _robot(p)
-    a = list(_arms(arms))
-    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
-    h = np.broadcast_to(np.asarray(half, dtype=np.float64), (len(c),))
-    pm = _evaluate(p, c)[0] if centre_margins is None else centre_margins
+    reach: np.ndarray  #: (n,) every arm reaches every point of the cell (from the distance range)
+    d_lo: np.ndarray  #: (n, 3) distance from A_i to the cell (step 1)
+    d_hi: np.ndarray  #: (n, 3) distance from A_i to the cell's farthest corner (step 1)
+    d_c: np.ndarray  #: (n, 3) distance from A_i to the centre
+    sin_lower: np.ndarray  #: (n, 3) min |sin α_i| over the cell (step 2)
+    sin_upper: np.ndarray  #: (n, 3) max |sin α_i| over the cell (step 2)
+    rho: np.ndarray  #: (n, 1) the Lipschitz radius: the half-diagonal √2·h (‖q − c‖ ≤ ρ on the cell)
+    dphi: np.ndarray  #: (n, 3) bound of |φ_i(q) − φ_i(c)|, asin(ρ/d_c) (step 3)
+    gamma_c: np.ndarray  #: (n, 3) γ'_i at the centre
+    gamma_lo: np.ndarray  #: (n, 3) min of γ'_i over the cell (exact range of cos γ', step 3)
+    gamma_hi: np.ndarray  #: (n, 3) max of γ'_i over the cell
+    dpsi: np.ndarray  #: (n, 3) bound Δψ_i of |ψ_i(q) − ψ_i(c)| (π where some arm cannot reach)
+    slack: np.ndarray  #: (n,) Σ_{i∈S} sin(min(Δψ_i, π/2)): the bound of |σ²(q) − σ²(c)| (step 4)
+    sigma2_c: np.ndarray  #: (n,) σ_min(U_S)² at the centre (the model's)
+
+
+def _cell_steps(p: RobotParams, c: np.ndarray, h: np.ndarray, a: list[int], pm: PointMargins) -> CellSteps:
+    """Steps 1–4 of the module docstring for cells of centres ``c`` (n, 2), half-sides ``h`` (n,)."""
     l1, l2 = float(p.proximal_length), float(p.distal_length)
     base = np.asarray(p.base_positions)
     rel = c[:, None, :] - base[None, :, :]  # (n, 3, 2)
+    # step 1: distances, exactly (interval hull of the box)
     gap = np.maximum(np.abs(rel) - h[:, None, None], 0.0)
     d_lo = np.sqrt(np.sum(gap**2, axis=-1))
     far = np.abs(rel) + h[:, None, None]
@@ -269,7 +282,7 @@ def cell_bounds(p: RobotParams, centres: Any, half: Any, arms: Sequence[int] = (
     k_min_abs = np.where((k_lo <= 0.0) & (k_hi >= 0.0), 0.0, np.minimum(np.abs(k_lo), np.abs(k_hi)))
     sin_upper = np.sqrt(np.clip(1.0 - np.minimum(k_min_abs, 1.0) ** 2, 0.0, 1.0))
     sin_lower = np.maximum(sin_lower - ROUNDING_SLACK, 0.0)
-    # step 3: distal directions
+    # step 3: distal directions; the cell lies in the disc of radius ρ = half-diagonal about c
     rho = np.sqrt(2.0) * h[:, None]
     dphi = np.where(rho < d_c, np.arcsin(np.minimum(rho / np.maximum(d_c, 1e-300), 1.0)), np.pi)
     safe_lo = np.maximum(d_lo, 1e-300)
@@ -282,17 +295,137 @@ def cell_bounds(p: RobotParams, centres: Any, half: Any, arms: Sequence[int] = (
     dpsi = np.where(reach[:, None], dphi + dgam, np.pi)
     slack = np.sum(np.sin(np.minimum(dpsi[:, a], 0.5 * np.pi)), axis=-1)
     # step 4: parallel margin, from the model's centre value
-    if a == [0, 1, 2]:
-        sig_c = np.asarray(pm.sigma_min_u)
-    else:
-        sig_c = sigma_min_u_subset(pm.psi, a)
-    s2 = sig_c**2
-    sigma_lower = np.where(reach, np.sqrt(np.maximum(s2 - slack, 0.0)), 0.0)
+    sig_c = np.asarray(pm.sigma_min_u) if a == [0, 1, 2] else sigma_min_u_subset(pm.psi, a)
+    return CellSteps(reach, d_lo, d_hi, d_c, sin_lower, sin_upper, rho, dphi, g_c, g_min, g_max, dpsi,
+                     slack, sig_c**2)
+
+
+def _cells(p: RobotParams, centres: Any, half: Any) -> tuple[np.ndarray, np.ndarray]:
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    h = np.broadcast_to(np.asarray(half, dtype=np.float64), (len(c),))
+    if not (np.all(np.isfinite(c)) and np.all(np.isfinite(h)) and np.all(h > 0)):
+        raise InvalidInputError("centres must be finite and half > 0")
+    return c, h
+
+
+def cell_bounds(p: RobotParams, centres: Any, half: Any, arms: Sequence[int] = (0, 1, 2),
+                centre_margins: PointMargins | None = None) -> CellBounds:
+    """Sound bounds of |sin α_i| and σ_min(U_S) over square cells (module docstring, steps 1–5).
+
+    Args:
+        centres: (n, 2) cell centres [m]; half: (n,) or scalar half-side [m].
+        arms: the arm set S for σ_min(U_S) (and whose |sin α| count).
+        centre_margins: :func:`point_margins` at the centres, if already computed.
+    """
+    p = _robot(p)
+    a = list(_arms(arms))
+    c, h = _cells(p, centres, half)
+    pm = _evaluate(p, c)[0] if centre_margins is None else centre_margins
+    st = _cell_steps(p, c, h, a, pm)
+    reach = st.reach
+    sigma_lower = np.where(reach, np.sqrt(np.maximum(st.sigma2_c - st.slack, 0.0)), 0.0)
     sigma_lower = np.maximum(sigma_lower - ROUNDING_SLACK, 0.0)
     cap = 0.5 * len(a)
-    sigma_upper = np.where(reach, np.sqrt(np.minimum(s2 + slack, cap)), np.sqrt(cap))
+    sigma_upper = np.where(reach, np.sqrt(np.minimum(st.sigma2_c + st.slack, cap)), np.sqrt(cap))
     centre_ok = np.asarray(pm.reachable) & np.all(np.asarray(pm.sin_alpha)[:, a] > 0, axis=-1)
-    return CellBounds(reach, sin_lower, sin_upper, sigma_lower, sigma_upper, centre_ok)
+    return CellBounds(reach, st.sin_lower, st.sin_upper, sigma_lower, sigma_upper, centre_ok)
+
+
+def cell_probe_points(p: RobotParams, centres: Any, half: Any, per_edge: int = 8) -> np.ndarray:
+    """Where the cell bounds are attained or nearly so, (n, k, 2) [m] per cell: the four corners,
+    ``per_edge`` points along each edge, the point of the cell nearest to each base A_i (where d_i
+    is least) and the centre; k = 4 + 4·per_edge + 3 + 1."""
+    c, h = _cells(_robot(p), centres, half)
+    lo, hi = c - h[:, None], c + h[:, None]
+    t = (np.arange(per_edge) + 0.5) / per_edge
+    pts = [np.stack([np.column_stack([lo[:, 0], lo[:, 1]]), np.column_stack([hi[:, 0], lo[:, 1]]),
+                     np.column_stack([lo[:, 0], hi[:, 1]]), np.column_stack([hi[:, 0], hi[:, 1]])], axis=1)]
+    for k in range(per_edge):
+        x = lo[:, 0] + t[k] * (hi[:, 0] - lo[:, 0])
+        y = lo[:, 1] + t[k] * (hi[:, 1] - lo[:, 1])
+        pts.append(np.stack([np.column_stack([x, lo[:, 1]]), np.column_stack([x, hi[:, 1]]),
+                             np.column_stack([lo[:, 0], y]), np.column_stack([hi[:, 0], y])], axis=1))
+    base = np.asarray(p.base_positions)
+    pts.append(np.clip(base[None, :, :], lo[:, None, :], hi[:, None, :]))
+    pts.append(c[:, None, :])
+    return np.concatenate(pts, axis=1)
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    return np.abs((x + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def cell_claims(p: RobotParams, centres: Any, half: Any, points: Any,
+                arms: Sequence[int] = (0, 1, 2)) -> dict[str, Claim]:
+    """Every step of the cell certificate (module docstring) as a :class:`~redpar.verify.claims.Claim`,
+    its bound side from :func:`cell_bounds`' own intermediate quantities and its other side from the
+    model at ``points`` (n, k, 2) [m], k points inside each cell (e.g. :func:`cell_probe_points`).
+
+    Claims (per cell, point and, where it says so, arm): ``distance_lower`` d_lo ≤ d_i(q),
+    ``distance_upper`` d_i(q) ≤ d_hi; ``sin_lower`` / ``sin_upper`` the bounds of |sin α_i(q)|;
+    ``phi`` |φ_i(q) − φ_i(c)| ≤ asin(ρ/d_c) with the Lipschitz radius ρ = √2·h; ``gamma``
+    |γ'_i(q) − γ'_i(c)| ≤ max|γ'_i − γ'_i(c)| over the exact range; ``psi`` |ψ_i(q) − ψ_i(c)| ≤ Δψ_i;
+    ``sigma2_change`` |σ²(q) − σ²(c)| ≤ Σ sin Δψ_i; ``sigma_lower`` / ``sigma_upper`` the final bounds of
+    σ_min(U_S)(q).  Cells that some arm cannot wholly reach get only the distance and φ claims (pure
+    geometry; their other bounds are not claimed); the points must lie in their cells (checked).
+    """
+    p = _robot(p)
+    a = list(_arms(arms))
+    c, h = _cells(p, centres, half)
+    q = np.asarray(points, dtype=np.float64)
+    if q.ndim != 3 or q.shape[0] != len(c) or q.shape[2] != 2 or not np.all(np.isfinite(q)):
+        raise InvalidInputError(f"points: expected finite ({len(c)}, k, 2), got shape {q.shape}")
+    if np.any(np.abs(q - c[:, None, :]) > h[:, None, None] * (1 + 1e-12)):
+        raise InvalidInputError("points: every point must lie in its cell")
+    n, k = q.shape[:2]
+    pc = _evaluate(p, c)[0]
+    st = _cell_steps(p, c, h, a, pc)
+    b = cell_bounds(p, c, h, a, centre_margins=pc)
+    pq = _evaluate(p, q.reshape(-1, 2))[0]
+    d = np.asarray(pq.distance).reshape(n, k, 3)
+    base = np.asarray(p.base_positions)
+    rel_q = q[:, :, None, :] - base[None, None]
+    rel_c = c[:, None, :] - base[None]
+    phi_q = np.arctan2(rel_q[..., 1], rel_q[..., 0])  # direction of C − A_i: geometry, every cell
+    phi_c = np.arctan2(rel_c[..., 1], rel_c[..., 0])
+    out = {
+        "distance_lower": Claim("distance_lower", "d_lo ≤ d_i(q) [m]", st.d_lo[:, None, :], d, 1e-15),
+        "distance_upper": Claim("distance_upper", "d_i(q) ≤ d_hi [m]", d, st.d_hi[:, None, :], 1e-15),
+        "phi": Claim("phi", "|φ_i(q) − φ_i(c)| ≤ asin(ρ/d_i(c)), ρ = √2·h [rad]",
+                     _wrap(phi_q - phi_c[:, None, :]), st.dphi[:, None, :], 1e-12),
+    }
+    ok = st.reach & np.asarray(pq.reachable).reshape(n, k).all(axis=1)
+    if not np.any(ok):
+        return out
+    m = np.flatnonzero(ok)
+    sin_q = np.asarray(pq.sin_alpha).reshape(n, k, 3)[m]
+    psi_q = np.asarray(pq.psi).reshape(n, k, 3)[m]
+    psi_c = np.asarray(pc.psi)[m]
+    s = np.asarray(p.working_mode, dtype=np.float64)
+    # ψ_i = φ_i − s_i γ'_i: the model's ψ gives γ'_i = s_i (φ_i − ψ_i)
+    gam_q = _wrap(s * (phi_q[m] - psi_q))
+    gam_c = _wrap(s * (phi_c[m] - psi_c))
+    sig2_q = sigma_min_u_subset(psi_q, a) ** 2
+    sig_q = np.sqrt(sig2_q)
+    eps = 1e-12
+    out |= {
+        "sin_lower": Claim("sin_lower", "min over the cell ≤ |sin α_i(q)|", st.sin_lower[m][:, None, :],
+                           sin_q, eps),
+        "sin_upper": Claim("sin_upper", "|sin α_i(q)| ≤ max over the cell", sin_q,
+                           st.sin_upper[m][:, None, :], eps),
+        "gamma": Claim("gamma", "|γ'_i(q) − γ'_i(c)| ≤ max over the exact range of γ'_i [rad]",
+                       np.abs(gam_q - gam_c[:, None, :]),
+                       np.maximum(st.gamma_hi - st.gamma_c, st.gamma_c - st.gamma_lo)[m][:, None, :], 1e-9),
+        "psi": Claim("psi", "|ψ_i(q) − ψ_i(c)| ≤ Δψ_i [rad]", _wrap(psi_q - psi_c[:, None, :]),
+                     st.dpsi[m][:, None, :], 1e-9),
+        "sigma2_change": Claim("sigma2_change", "|σ_min(U_S)²(q) − σ_min(U_S)²(c)| ≤ Σ_S sin(min(Δψ_i, π/2))",
+                               np.abs(sig2_q - st.sigma2_c[m][:, None]), st.slack[m][:, None], eps),
+        "sigma_lower": Claim("sigma_lower", "certified lower bound ≤ σ_min(U_S)(q)",
+                             b.sigma_lower[m][:, None], sig_q, eps),
+        "sigma_upper": Claim("sigma_upper", "σ_min(U_S)(q) ≤ certified upper bound", sig_q,
+                             b.sigma_upper[m][:, None], eps),
+    }
+    return out
 
 
 # --------------------------------------------------------------------------- certified region
