@@ -56,3 +56,26 @@ else
 	$(MUTMUT_ENV) $(VENV)/bin/mutmut run --max-children $(JOBS) $(MUTANTS) || true
 	$(VENV)/bin/mutmut results --all true | $(PY) scripts/mutation_sample.py summary
 endif
+
+# Mutation check of the other packages (docs/mutation.md): PKG=model|control|distribution|sim|verify|tuning|
+# identify, each with its own tests ([tool.redpar.mutate.PKG] in pyproject.toml), or PKG=all for one uniform
+# sample over all of them; in out/mutate/PKG/.  MUTANTS, JOBS, SAMPLE and SEED as for mutate-deploy.
+PKG ?=
+MUTATE_DIR = out/mutate/$(PKG)
+MUTMUT_IN = cd $(MUTATE_DIR) && $(MUTMUT_ENV) $(CURDIR)/$(VENV)/bin/mutmut
+SUMMARY = $(CURDIR)/$(PY) $(CURDIR)/scripts/mutation_sample.py
+.PHONY: mutate
+mutate: $(STAMP)
+	@test -n "$(PKG)" || { echo "usage: make mutate PKG=model|control|distribution|sim|verify|tuning|identify|all" \
+	  "[SAMPLE=N SEED=S | MUTANTS=pattern] [JOBS=N]"; exit 2; }
+	$(PY) -m pip install --quiet mutmut==$(MUTMUT_VERSION)
+	$(PY) scripts/mutation_sample.py setup $(PKG) $(MUTATE_DIR)
+ifneq ($(SAMPLE),)
+	$(MUTMUT_IN) run 'redpar.no-such-mutant' > /dev/null || true
+	$(MUTMUT_IN) results --all true | $(SUMMARY) sample $(SAMPLE) $(SEED) > $(CURDIR)/$(MUTATE_DIR)/sample.txt
+	$(MUTMUT_IN) run --max-children $(JOBS) $$(cat $(CURDIR)/$(MUTATE_DIR)/sample.txt) || true
+	$(MUTMUT_IN) results --all true | $(SUMMARY) summary $(CURDIR)/$(MUTATE_DIR)/sample.txt
+else
+	$(MUTMUT_IN) run --max-children $(JOBS) $(MUTANTS) || true
+	$(MUTMUT_IN) results --all true | $(SUMMARY) summary
+endif

@@ -11,14 +11,22 @@ mutmut lists them (a uniform sample without replacement, reproducible for the sa
 counts the statuses (of the names in the file, if given; else of every checked mutant), prints the strict
 kill rate ``(killed + timeout + segfault) / checked`` with its exact (Clopper–Pearson) 95 % interval, and
 lists the mutants that were not killed.  It exits 1 when nothing was checked.
+
+``setup PKG DIR`` prepares ``make mutate PKG=...``'s project folder: ``DIR/pyproject.toml`` is this
+project's with ``[tool.mutmut]`` taking the package's files and tests from ``[tool.redpar.mutate.PKG]``
+(``PKG`` = ``all``: every package's, for one uniform sample), mutants in ``DIR/mutants``, and links
+``DIR/redpar``, ``DIR/tests`` to the sources (mutmut copies them into ``DIR/mutants``).
 """
 
 from __future__ import annotations
 
+import json
 import random
 import re
 import sys
+import tomllib
 from collections import Counter
+from pathlib import Path
 
 from scipy.stats import binomtest
 
@@ -67,7 +75,62 @@ def summary(status: dict[str, str], only: list[str] | None) -> int:
     return 0
 
 
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def package_config(name: str, pyproject: Path = ROOT / "pyproject.toml") -> dict[str, object]:
+    """The ``[tool.mutmut]`` table for package ``name`` (or ``all``): the shared settings of this project's
+    ``[tool.mutmut]`` with ``only_mutate``, ``do_not_mutate`` and the test selection of
+    ``[tool.redpar.mutate.NAME]``; raises KeyError naming the packages for an unknown name."""
+    data = tomllib.loads(pyproject.read_text(encoding="utf-8"))
+    base = dict(data["tool"]["mutmut"])
+    pkgs = data["tool"]["redpar"]["mutate"]
+    if name != "all" and name not in pkgs:
+        raise KeyError(f"unknown package {name!r}; known: {', '.join(sorted(pkgs))}, all")
+    chosen = list(pkgs.values()) if name == "all" else [pkgs[name]]
+    union = lambda key: sorted({v for p in chosen for v in p.get(key, [])})  # noqa: E731
+    base.update(only_mutate=union("only_mutate"),
+                do_not_mutate=sorted(set(base.get("do_not_mutate", [])) | set(union("do_not_mutate"))),
+                pytest_add_cli_args_test_selection=union("tests"), mutants_dir="mutants")
+    return base
+
+
+def _toml_table(name: str, table: dict[str, object]) -> str:
+    """``[name]`` with scalar and list-of-scalar values (JSON's string escapes are TOML's basic strings')."""
+    return "\n".join([f"[{name}]"] + [f"{k} = {json.dumps(v, ensure_ascii=False)}" for k, v in table.items()])
+
+
+def setup(name: str, folder: Path, root: Path = ROOT) -> Path:
+    """Write ``folder/pyproject.toml`` (this project's, ``[tool.mutmut]`` for ``name``) and the source
+    links."""
+    folder.mkdir(parents=True, exist_ok=True)
+    text = (root / "pyproject.toml").read_text(encoding="utf-8")
+    keep, skip = [], False
+    for line in text.splitlines():  # drop [tool.mutmut] and [tool.redpar.mutate.*]; the rest as it is
+        if line.startswith("["):
+            skip = line.strip() == "[tool.mutmut]" or line.startswith("[tool.redpar.mutate.")
+        if not skip:
+            keep.append(line)
+    cfg = package_config(name, root / "pyproject.toml")
+    out = folder / "pyproject.toml"
+    body = "\n".join(keep).rstrip() + "\n\n" + _toml_table("tool.mutmut", cfg) + "\n"
+    out.write_text(body, encoding="utf-8")
+    for link in ("redpar", "tests"):
+        target = folder / link
+        if target.is_symlink() or target.exists():
+            target.unlink()
+        target.symlink_to(root / link, target_is_directory=True)
+    return out
+
+
 def main(argv: list[str]) -> int:
+    if len(argv) == 3 and argv[0] == "setup":
+        try:
+            print(setup(argv[1], Path(argv[2])))
+        except KeyError as exc:
+            print(exc.args[0], file=sys.stderr)
+            return 2
+        return 0
     status = parse(sys.stdin.read().splitlines())
     if len(argv) == 3 and argv[0] == "sample":
         print("\n".join(sample(list(status), int(argv[1]), int(argv[2]))))
@@ -78,7 +141,8 @@ def main(argv: list[str]) -> int:
             with open(argv[1]) as f:
                 only = [line.strip() for line in f if line.strip()]
         return summary(status, only)
-    print(__doc__.strip().splitlines()[0], "\nusage: sample N SEED | summary [NAMES_FILE]", file=sys.stderr)
+    print(__doc__.strip().splitlines()[0], "\nusage: sample N SEED | summary [NAMES_FILE] | setup PKG DIR",
+          file=sys.stderr)
     return 2
 
 

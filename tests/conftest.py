@@ -7,6 +7,7 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 import redpar  # noqa: E402
@@ -24,6 +25,15 @@ settings.register_profile("ci", max_examples=30, derandomize=True, print_blob=Tr
 settings.register_profile("dev", max_examples=60, **_common)
 settings.register_profile("thorough", max_examples=500, **_common)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+
+@pytest.fixture(autouse=True)
+def _retrace_in_mutmut_stats():
+    """In mutmut's coverage pass (``make mutate``, docs/mutation.md) every test traces its jitted functions
+    itself: a function traced by an earlier test runs from JAX's cache and would not count as covered."""
+    if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+        jax.clear_caches()
+    yield
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):

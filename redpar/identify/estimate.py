@@ -10,16 +10,25 @@ viscous b_i and Coulomb τ_c,i — which, the links given, the data separate.
 
 1. :func:`least_squares`: the free parameters by weighted least squares on the stacked task-force equations,
    with the fixed parameters' contribution moved to the right-hand side.  Weights: the inverse standard
-   deviation of each task axis' residual from a first, unweighted pass (the two axes' noise differ).  Standard
-   deviations σ from the residual covariance, Cov = s²(AᵀWA)⁻¹, s² = RSS_W / (m − p).  (The rows are
-   correlated by the low-pass filter, about f_s/(2f_c) samples per independent one, so these σ are optimistic
-   by roughly √(f_s/(2f_c)) ≈ 8: the report states both.)
+   deviation of each task axis' residual from a first, unweighted pass (the two axes' noise differ).
+
+   Standard deviations σ.  The residuals are not independent: the encoder noise reaches the regressor through
+   q, q̇, q̈ of the *filtered* position (the zero-phase low-pass and two differences), so consecutive rows
+   carry the same noise for about f_s/f_c samples, and the textbook s²(AᵀWA)⁻¹ (``sigma_iid``) is
+   optimistic — 3.6–6.3× against the spread over noise seeds (tests/test_identify_uncertainty.py).  σ is
+   the heteroskedasticity-and-autocorrelation-consistent sandwich (Newey–West, Bartlett kernel):
+   Cov = B S B, B = (AᵀWA)⁻¹, S = Σ_{|l|≤L} (1 − |l|/(L+1)) Σ_t g_t g_{t+l}ᵀ with g_t = Σ_axis a_t r_t the
+   score of sample t, over the samples' own time indices (records apart, dropped samples contributing 0), and
+   L = :data:`HAC_LAGS_PER_CUTOFF` · f_s/f_c lags (:func:`hac_lags`).  S is computed as the overlapping
+   batch means (1/(L+1)) Σ_t h_t h_tᵀ, h_t the sums of g over windows of L + 1 samples — the same sum,
+   O(n p²).
 2. :func:`constrained`: the same problem in cvxpy (Clarabel) with the physical-consistency constraints
    m_e ≥ 0, I_act,i ≥ 0, b_i ≥ 0, τ_c,i ≥ 0 — the estimate that is written.  With ``link_prior_rel`` > 0 it
    also varies the link parameters that act without gravity (J₁, m₂, m₂l_c2, J₂ per arm) about the prior,
-   held by a Gaussian penalty of that relative standard deviation, subject to m₂ > 0 and the planar
-   pseudo-inertia LMI per link: the report's diagnostic of how far the data would move the links and how
-   uncertain the rotor inertias become when the links are not trusted (J₁ + l₁²m₂ + I_act is one base
+   held by a Gaussian penalty of that relative standard deviation (σ from the same sandwich, the prior
+   entering as independent observations: Cov = H⁻¹(S/s⁴ + P)H⁻¹, H = AᵀWA/s² + P), subject to m₂ > 0 and
+   the planar pseudo-inertia LMI per link: the report's diagnostic of how far the data would move the links
+   and how uncertain the rotor inertias become when the links are not trusted (J₁ + l₁²m₂ + I_act is one base
    parameter, so I_act is separable from the links only through the prior).
 
 The planar pseudo-inertia condition (the planar analogue of Wensing, Kim and Slotine's LMI).  A planar rigid
@@ -43,6 +52,7 @@ calibration's (``torque_per_volt``).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -50,7 +60,8 @@ import numpy as np
 from . import regressor as reg
 from .data import IdentificationError, Samples
 
-__all__ = ["DEFAULT_FREE", "LINK_PARAMS", "Estimate", "constrained", "least_squares", "stack", "validate"]
+__all__ = ["DEFAULT_FREE", "HAC_LAGS_PER_CUTOFF", "LINK_PARAMS", "Estimate", "constrained", "hac_lags",
+           "least_squares", "sample_index", "stack", "validate"]
 
 #: The parameters estimated by default (module docstring).
 DEFAULT_FREE: tuple[str, ...] = (
@@ -64,11 +75,37 @@ LINK_PARAMS: tuple[str, ...] = tuple(
                                 "distal_inertia_joint") for i in range(3))
 
 
+#: Newey–West lags per f_s/f_c samples (module docstring): the filtered noise is correlated over about
+#: f_s/f_c samples; twice that keeps the truncation bias small while the estimator's own noise stays at a
+#: few per cent of σ (L = 250 at 8 Hz for 10⁴ samples).  Chosen against the spread over noise seeds
+#: (tests/test_identify_uncertainty.py, docs/identification.md §5).
+HAC_LAGS_PER_CUTOFF: float = 2.0
+
+
+def hac_lags(cutoff_hz: float, sample_rate_hz: float = 1000.0) -> int:
+    """The Newey–West lag count L for data low-passed at ``cutoff_hz`` (samples at ``sample_rate_hz``)."""
+    if not (cutoff_hz > 0 and sample_rate_hz > 0):
+        raise IdentificationError(f"cutoff_hz and sample_rate_hz must be > 0, got {cutoff_hz}, "
+                                  f"{sample_rate_hz}")
+    return int(math.ceil(HAC_LAGS_PER_CUTOFF * sample_rate_hz / cutoff_hz))
+
+
+def sample_index(samples: Samples, rows: np.ndarray | None = None, lags: int = 0) -> np.ndarray:
+    """The time index (n_rows,) int of each row :func:`stack` returns (same ``rows``): the sample number,
+    records placed ``lags`` + 1 samples apart so that no lag of the sandwich links two records."""
+    sel = samples.fit if rows is None else rows
+    pos = np.arange(samples.t.size) + np.asarray(samples.segment) * (int(lags) + 1)
+    return pos[sel]
+
+
 class Estimate(NamedTuple):
     """An estimate: ``names`` of the estimated parameters with ``values`` and standard deviations ``sigma``;
     ``pi`` (28,) the full standard vector (the others from the prior); ``method``; ``residual_rms_n`` (2,)
     N per task axis on the fitted samples; ``weights`` (2,) 1/N; ``n_rows`` fitted equations;
-    ``condition_number`` of the column-scaled regressor of the estimated parameters; ``status``."""
+    ``condition_number`` of the column-scaled regressor of the estimated parameters; ``status``;
+    ``sigma_iid`` the σ that treats the rows as independent (s²(AᵀWA)⁻¹); ``sigma_method`` how ``sigma``
+    was computed; ``hac_lags`` L of the sandwich (0: none, ``sigma`` is ``sigma_iid``); ``cov`` (p, p) the
+    covariance ``sigma`` is the root of the diagonal of."""
 
     names: tuple[str, ...]
     values: np.ndarray
@@ -80,6 +117,48 @@ class Estimate(NamedTuple):
     n_rows: int
     condition_number: float
     status: str
+    sigma_iid: np.ndarray | None = None
+    sigma_method: str = "residual covariance, rows independent"
+    hac_lags: int = 0
+    cov: np.ndarray | None = None
+
+
+def _bartlett_meat(g: np.ndarray, index: np.ndarray, lags: int) -> np.ndarray:
+    """S = Σ_{|l|≤L} (1 − |l|/(L+1)) Σ_t g_t g_{t+l}ᵀ (p, p) for scores ``g`` (n, p) at the increasing integer
+    times ``index`` (n,); absent times count as zero scores.  As (1/(L+1)) Σ_t h_t h_tᵀ, h_t the sum of g over
+    the window [t − L, t] of the zero-padded series (each pair i, j shares L + 1 − |i − j| windows)."""
+    span = int(index[-1] - index[0]) + 1
+    full = np.zeros((span + 2 * lags, g.shape[1]))
+    full[index - index[0] + lags] = g
+    c = np.concatenate([np.zeros((1, g.shape[1])), np.cumsum(full, axis=0)])
+    h = c[lags + 1:] - c[: c.shape[0] - lags - 1]  # windows of L + 1
+    return h.T @ h / (lags + 1)
+
+
+def _sandwich(aw: np.ndarray, res: np.ndarray, index: np.ndarray | None, lags: int, s2: float,
+              prior_prec: np.ndarray | None = None) -> np.ndarray:
+    """Cov of the (penalised) least squares on the interleaved rows ``aw`` (2n, p) with residuals ``res``
+    (2n,): H⁻¹(S/s⁴ + P)H⁻¹, H = AᵀA/s² + P (P the prior precision, 0 without); S the Bartlett meat of the
+    per-sample scores (both task axes of a sample summed), or s²AᵀA (independent rows) without ``index``."""
+    p = aw.shape[1]
+    prior = np.zeros((p, p)) if prior_prec is None else prior_prec
+    hess = aw.T @ aw / s2 + prior
+    hinv = np.linalg.inv(hess)
+    if index is None or lags <= 0:
+        return hinv @ (aw.T @ aw / s2 + prior) @ hinv
+    g = (aw * res[:, None]).reshape(-1, 2, p).sum(axis=1)  # (n, p) scores per sample
+    meat = _bartlett_meat(g, np.asarray(index, dtype=np.int64), int(lags))
+    dof = aw.shape[0] / max(aw.shape[0] - p, 1)  # the s² estimate's small-sample factor, for the meat too
+    return hinv @ (dof * meat / s2**2 + prior) @ hinv
+
+
+def _check_index(index: np.ndarray | None, n: int) -> np.ndarray | None:
+    if index is None:
+        return None
+    idx = np.asarray(index)
+    if idx.shape != (n,) or not np.issubdtype(idx.dtype, np.integer) or np.any(np.diff(idx) <= 0):
+        raise IdentificationError(f"index: expected ({n},) strictly increasing integers (sample_index)")
+    return idx
 
 
 def stack(samples: Samples, robot: object, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -117,15 +196,19 @@ def _check_identifiable(a: np.ndarray, names: tuple[str, ...], scale: np.ndarray
 
 
 def least_squares(y: np.ndarray, force: np.ndarray, pi0: np.ndarray,
-                  free: tuple[str, ...] = DEFAULT_FREE) -> Estimate:
+                  free: tuple[str, ...] = DEFAULT_FREE, index: np.ndarray | None = None,
+                  lags: int = 0) -> Estimate:
     """Weighted least squares of the ``free`` parameters, the others at ``pi0`` (module docstring).
 
-    ``y`` (n, 2, 28), ``force`` (n, 2) N.  Raises :class:`IdentificationError` when the free parameters are
-    not all identifiable from these rows (naming them)."""
+    ``y`` (n, 2, 28), ``force`` (n, 2) N.  With ``index`` (n,) (:func:`sample_index`) and ``lags`` > 0
+    (:func:`hac_lags`) σ is the Newey–West sandwich, otherwise the independent-rows σ.  Raises
+    :class:`IdentificationError` when the free parameters are not all identifiable from these rows (naming
+    them)."""
     idx = [reg.param_index(nm) for nm in free]
     fixed = [j for j in range(reg.N_PARAMS) if j not in idx]
     pi0 = np.asarray(pi0, float)
     n = y.shape[0]
+    index = _check_index(index, n)
     a3 = y[:, :, idx]  # (n, 2, p)
     rhs = force - np.einsum("nij,j->ni", y[:, :, fixed], pi0[fixed])  # (n, 2)
     scale = _scales(pi0, idx)
@@ -139,28 +222,40 @@ def least_squares(y: np.ndarray, force: np.ndarray, pi0: np.ndarray,
     x = np.linalg.lstsq(aw, bw, rcond=None)[0]
     res = bw - aw @ x
     dof = max(aw.shape[0] - len(idx), 1)
-    s2 = float(res @ res) / dof
-    cov = s2 * np.linalg.inv(aw.T @ aw)
+    s2 = max(float(res @ res) / dof, 1e-300)
+    cov_iid = s2 * np.linalg.inv(aw.T @ aw)
+    cov = _sandwich(aw, res, index, lags, s2)
     pi = pi0.copy()
     pi[idx] = x
     r = rhs - np.einsum("nij,j->ni", a3, x)
+    sig_iid = np.sqrt(np.diag(cov_iid))
     return Estimate(tuple(free), x, np.sqrt(np.diag(cov)), pi, "weighted least squares",
-                    np.sqrt(np.mean(r**2, axis=0)), w, 2 * n, cond, "optimal")
+                    np.sqrt(np.mean(r**2, axis=0)), w, 2 * n, cond, "optimal", sig_iid, _method(index, lags),
+                    int(lags) if index is not None else 0, cov)
+
+
+def _method(index: np.ndarray | None, lags: int) -> str:
+    if index is None or lags <= 0:
+        return "residual covariance, rows independent"
+    return f"Newey-West sandwich (Bartlett kernel, {int(lags)} lags of 1 ms)"
 
 
 def constrained(y: np.ndarray, force: np.ndarray, pi0: np.ndarray, free: tuple[str, ...] = DEFAULT_FREE,
                 link_prior_rel: float = 0.0, min_inertia: float = 1e-7,
-                weights: np.ndarray | None = None) -> Estimate:
+                weights: np.ndarray | None = None, index: np.ndarray | None = None,
+                lags: int = 0) -> Estimate:
     """The physically consistent estimate (module docstring): free parameters ≥ 0; with ``link_prior_rel``
     > 0 the link parameters vary about the prior ``pi0`` within that relative standard deviation, subject to
     the planar pseudo-inertia LMI per link; cvxpy (Clarabel).
 
     ``weights`` (2,): the per-axis weights (default: those of :func:`least_squares`, which also supplies the
-    residual variance that scales the prior against the data).  σ from the posterior covariance
-    (AᵀWA/s² + P)⁻¹ of the linearised problem.  Raises :class:`IdentificationError` if the solver fails.
+    residual variance that scales the prior against the data).  σ from the sandwich H⁻¹(S/s⁴ + P)H⁻¹ of the
+    linearised problem (``index`` and ``lags`` as in :func:`least_squares`; without them S = s²AᵀWA and σ is
+    the posterior (AᵀWA/s² + P)⁻¹'s).  Raises :class:`IdentificationError` if the solver fails.
     """
     import cvxpy as cp
 
+    index = _check_index(index, y.shape[0])
     ls = least_squares(y, force, pi0, free)
     w = ls.weights if weights is None else np.asarray(weights, float)
     pi0 = np.asarray(pi0, float)
@@ -198,10 +293,11 @@ def constrained(y: np.ndarray, force: np.ndarray, pi0: np.ndarray, free: tuple[s
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or u.value is None:
         raise IdentificationError(f"the constrained estimation failed: solver status {prob.status}")
     xv = s * np.asarray(u.value, float)
-    prec = aw.T @ aw / s2
+    prior_prec = np.zeros((len(idx), len(idx)))
     if link:
-        prec[link, link] += 1.0 / prior_sd**2
-    cov = np.linalg.inv(prec)
+        prior_prec[link, link] = 1.0 / prior_sd**2
+    cov_iid = np.linalg.inv(aw.T @ aw / s2 + prior_prec)
+    cov = _sandwich(aw, bw - aw @ xv, index, lags, s2, prior_prec)
     pi = pi0.copy()
     pi[idx] = xv
     r = rhs - np.einsum("nij,j->ni", y[:, :, idx], xv)
@@ -210,7 +306,9 @@ def constrained(y: np.ndarray, force: np.ndarray, pi0: np.ndarray, free: tuple[s
               "constrained least squares (cvxpy): friction, payload and rotor inertias >= 0, links from the "
               "prior")
     return Estimate(names, xv, np.sqrt(np.diag(cov)), pi, method,
-                    np.sqrt(np.mean(r**2, axis=0)), w, 2 * y.shape[0], ls.condition_number, str(prob.status))
+                    np.sqrt(np.mean(r**2, axis=0)), w, 2 * y.shape[0], ls.condition_number, str(prob.status),
+                    np.sqrt(np.diag(cov_iid)), _method(index, lags), int(lags) if index is not None else 0,
+                    cov)
 
 
 def validate(y: np.ndarray, force: np.ndarray, pi: np.ndarray) -> dict[str, object]:

@@ -171,9 +171,12 @@ def identify(sources: Sequence[str | Path | dat.Record], prior: Prior,
     y, force = est.stack(samples, prior.robot)
     pi0 = prior.pi
     base = reg.base_parameters(y.reshape(-1, reg.N_PARAMS), scale=est._scales(pi0, list(range(reg.N_PARAMS))))
-    wls = est.least_squares(y, force, pi0, free)
-    con = est.constrained(y, force, pi0, free, weights=wls.weights)
-    links = est.constrained(y, force, pi0, free, link_prior_rel=link_prior_rel, weights=wls.weights)
+    lags = est.hac_lags(samples.cutoff_hz, dat.SAMPLE_RATE_HZ)  # σ: the Newey–West sandwich (estimate.py)
+    index = est.sample_index(samples, lags=lags)
+    wls = est.least_squares(y, force, pi0, free, index=index, lags=lags)
+    con = est.constrained(y, force, pi0, free, weights=wls.weights, index=index, lags=lags)
+    links = est.constrained(y, force, pi0, free, link_prior_rel=link_prior_rel, weights=wls.weights,
+                            index=index, lags=lags)
     t2 = time.perf_counter()
     params = reg.to_params(con.pi, prior.robot, prior.drive, prior.friction)
     vsamples = None

@@ -11,7 +11,6 @@ provenance (sources, method, date, estimates ± σ) is a comment header, which t
 from __future__ import annotations
 
 import datetime as _dt
-import math
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +37,8 @@ def estimates_table(res: IdentificationResult, truth: Prior | None = None) -> li
             "wls": float(res.wls.values[k]), "wls_sigma": float(res.wls.sigma[k]),
             "estimate": float(res.constrained.values[kc]), "sigma": float(res.constrained.sigma[kc]),
         }
+        if res.constrained.sigma_iid is not None:
+            row["sigma_iid"] = float(res.constrained.sigma_iid[kc])
         if tpi is not None:
             row["truth"] = float(tpi[j])
             row["rel_error"] = (row["estimate"] / row["truth"] - 1.0) if tpi[j] != 0 else None
@@ -67,9 +68,12 @@ def report_dict(res: IdentificationResult, truth: Prior | None = None,
         "links_free_diagnostic": links,
         "condition_number": res.wls.condition_number,
         "residual_rms_n": res.chosen.residual_rms_n.tolist(),
-        "sigma_note": "sigma from the residual covariance; the rows are correlated by the low-pass filter "
-                      f"(about {1000.0 / (2 * s.cutoff_hz):.0f} samples per independent one), so the sigmas "
-                      f"are optimistic by about {math.sqrt(1000.0 / (2 * s.cutoff_hz)):.0f}x",
+        "sigma_method": res.chosen.sigma_method,
+        "sigma_note": "sigma: the Newey-West (HAC) sandwich, because the encoder noise reaches the "
+                      "regressor through the filtered, differentiated position and is correlated over about "
+                      f"{1000.0 / s.cutoff_hz:.0f} samples; it matches the spread of the estimates over "
+                      "noise seeds (docs/identification.md, section 5); sigma_iid treats the rows as "
+                      "independent and is several times too small",
         "base_parameters": {
             "rank": res.base.rank, "condition_number": res.base.condition_number,
             "combinations": res.base.combinations, "unidentifiable": list(res.base.unidentifiable),
@@ -163,7 +167,11 @@ def _markdown(doc: dict[str, Any]) -> str:
             e = r.get("rel_error")
             row += f" {r['truth']:.5g} | {'' if e is None else f'{100 * e:+.1f} %'} |"
         out.append(row)
-    out += ["", doc["sigma_note"] + ".", ""]
+    out += ["", f"σ: {doc['sigma_method']}.  {doc['sigma_note'][0].upper()}{doc['sigma_note'][1:]}."]
+    ratios = [r["sigma"] / r["sigma_iid"] for r in doc["estimates"] if r.get("sigma_iid")]
+    if ratios:
+        out[-1] += f"  Here σ is {min(ratios):.1f}–{max(ratios):.1f}× sigma_iid."
+    out.append("")
     lf = doc["links_free_diagnostic"]
     rot = [p for p in lf["parameters"] if p["name"].endswith("reflected_inertia")]
     out += ["## If the links were not trusted", "",
