@@ -3,6 +3,7 @@
 - :mod:`~redpar.verify.strategies`: hypothesis strategies (poses with margins, velocities,
   targets, parameter perturbations).
 - :mod:`~redpar.verify.properties`: property checks returning residuals (:class:`CheckResult`).
+- :mod:`~redpar.verify.claims`: a certificate's steps as evaluated inequalities (:class:`Claim`).
 - :mod:`~redpar.verify.singularity`: margins on grids (sharded over devices), certified
   singularity-free regions, redundancy comparison.
 - :mod:`~redpar.verify.torque`: torque-feasible workspace (cvxpy, closed-form cross-check).
@@ -23,6 +24,7 @@ _EXPORTS: dict[str, str] = {
     "beta_max": "linear",
     "beta_max_map": "linear",
     "linearise_loop": "linear",
+    "Claim": "claims",
     "CheckResult": "properties",
     "check_energy_balance": "properties",
     "check_friction_gain": "properties",
@@ -32,7 +34,10 @@ _EXPORTS: dict[str, str] = {
     "energy_balance_residuals": "properties",
     "friction_gain_bound": "properties",
     "friction_gain_certified": "properties",
+    "friction_gain_claims": "properties",
+    "friction_gain_needed": "properties",
     "lyapunov_residuals": "properties",
+    "mass_bound_claims": "properties",
     "mass_matrix_lower_bound": "properties",
     "skew_symmetry_residuals": "properties",
     "VerifySettings": "report",
@@ -40,6 +45,7 @@ _EXPORTS: dict[str, str] = {
     "write_report": "report",
     "CertifiedRegion": "singularity",
     "GridMargins": "singularity",
+    "cell_claims": "singularity",
     "certify_region": "singularity",
     "margins_grid": "singularity",
     "redundancy_comparison": "singularity",

@@ -30,6 +30,10 @@ The argument, for a cell of centre c and half-diagonal ρ (so ‖q − c‖ ≤ 
    it by the tests).
 5. Bounds are lowered by ``ROUNDING_SLACK`` (1e-12) for float64 rounding.
 
+Each step's intermediate quantities are :class:`CellSteps` (the one computation :func:`cell_bounds` uses),
+and :func:`cell_claims` states every step as a :class:`~redpar.verify.claims.Claim` with the model's value
+at given points of the cells (:func:`cell_probe_points`: corners, edges, the points nearest the bases).
+
 Cells are refined as a quadtree: a cell whose lower bounds meet (ε₁, ε₂) is certified; one
 whose *upper* bounds (the same intervals, the other way) fail everywhere is discarded; the
 rest are split in four, down to ``levels`` refinements.  Undecided cells at the finest level
