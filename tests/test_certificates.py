@@ -226,3 +226,29 @@ def test_friction_gain_certified_dominates_the_pointwise_bound_where_the_margin_
     cert = np.array([pr.friction_gain_certified(P, [s], f) for s in sin_min])
     assert np.all(cert >= cl["gain"].rhs * (1 - 1e-12))
     assert np.max(cert / cl["gain"].rhs) < 10.0
+
+
+# --------------------------------------------------------------------------- force map
+
+
+@pytest.mark.parametrize("arms", [(0, 1, 2), (0, 1)])
+def test_force_map_bounds_hold_and_are_tight(arms):
+    from redpar.verify import torque as tq
+
+    pts, _ = _poses(P, 12, seed=8, eps=0.1)
+    lp = tq.make_force_lp(len(arms))
+    tau = np.array([2.0, 1.5, 1.0])
+    cl = tq.force_claims(P, pts, tau, lp, arms)
+    assert all(c.holds for c in cl.values()), {k: c.worst for k, c in cl.items()}
+    # the inradius is the support function's minimum (at a kink, d ⟂ some g_k): the least of 4096
+    # directions exceeds it by at most the sampling error Σ‖τ̄_i g_i‖·π/4096
+    from redpar import model_jax as mj
+
+    jac = np.stack([np.asarray(mj.jacobian_active(P, q))[list(arms)] for q in pts])
+    err = np.sum(np.linalg.norm(jac * tau[list(arms)][None, :, None], axis=2), axis=1) * np.pi / 4096
+    f = cl["support"].factor(axis=1)
+    r0 = np.asarray(cl["support"].lhs)[:, 0]
+    assert np.all(f >= 1.0) and np.all(f <= 1.0 + err / r0)
+    # the LP's bracket is cos(π/2m) wide: t*/r ≤ 1/cos(π/64) = 1.0012
+    r = cl["lp_upper"].ratio()
+    assert r.min() >= 1 - 1e-7 and r.max() <= 1 / np.cos(np.pi / 64) + 1e-7

@@ -121,3 +121,36 @@ def test_least_squares_weights_each_task_axis_by_its_own_noise(axis):
     # each weight is 1/RMS of ~4000 residuals: within 5 % of the true 10 (σ of an RMS estimate ≈ 1/√(2n))
     assert ratio == pytest.approx(10.0, rel=0.05)
     np.testing.assert_allclose(e.residual_rms_n, sd, rtol=0.05)
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_smc_and_pd_laws_use_each_axis_own_gains(axis):
+    """Law (26) and the PD law (16) in vector form, diagonal gains (Λ, K, β; K_p, K_v) that differ only on
+    ``axis``, against the component code of redpar.control."""
+    from redpar import control as ctl
+    from redpar.params import PDGains, SMCGains
+
+    def on_axis(base: float, other: float) -> np.ndarray:
+        v = np.full(2, base)
+        v[axis] = other
+        return v
+
+    g = SMCGains(lam=on_axis(7.5, 11.0), k=on_axis(8.0, 3.0), beta=on_axis(40.0, 90.0))
+    q, qd = np.array([0.21, 0.12]), np.array([0.05, -0.08])
+    q_des, qd_des, qdd_des = np.array([0.2, 0.13]), np.array([0.02, 0.01]), np.array([-0.3, 0.4])
+    dyn = mj.task_dynamics(P, jnp.asarray(q), jnp.asarray(qd))
+    m, c, n = (np.asarray(v) for v in (dyn.mass, dyn.coriolis, dyn.gravity))
+    lam, k, beta = (np.diag(np.asarray(v)) for v in (g.lam, g.k, g.beta))
+    e, ed = q - q_des, qd - qd_des
+    s = lam @ e + ed
+    expect = m @ (qdd_des - lam @ ed) + c @ (qd_des - lam @ e) + n - k @ np.tanh(beta @ s)
+    got = ctl.smc_force(P, g, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(q_des), jnp.asarray(qd_des),
+                        jnp.asarray(qdd_des))
+    np.testing.assert_allclose(np.asarray(got), expect, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(ctl.sliding_variable(g, jnp.asarray(q), jnp.asarray(qd),
+                                                               jnp.asarray(q_des), jnp.asarray(qd_des))), s,
+                               rtol=1e-12)
+    pd = PDGains(kp=on_axis(400.0, 900.0), kv=on_axis(20.0, 35.0))
+    got = ctl.pd_force(pd, jnp.asarray(q), jnp.asarray(qd), jnp.asarray(q_des), jnp.asarray(qd_des))
+    expect = np.diag(np.asarray(pd.kp)) @ (q_des - q) + np.diag(np.asarray(pd.kv)) @ (qd_des - qd)
+    np.testing.assert_allclose(np.asarray(got), expect, rtol=1e-12)

@@ -50,6 +50,7 @@ _EXPORTS: dict[str, str] = {
     "margins_grid": "singularity",
     "redundancy_comparison": "singularity",
     "region_contains": "singularity",
+    "force_claims": "torque",
     "force_inradius": "torque",
     "force_map": "torque",
     "make_force_lp": "torque",

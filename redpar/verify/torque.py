@@ -35,10 +35,12 @@ from .. import model_jax as mj
 from ..errors import CheckFailed, InvalidInputError
 from ..params import RobotParams
 from ._batching import map_poses
+from .claims import Claim
 
 __all__ = [
     "DEFAULT_DIRECTIONS",
     "ForceLP",
+    "force_claims",
     "force_inradius",
     "force_map",
     "make_force_lp",
@@ -140,3 +142,31 @@ def force_map(p: RobotParams, points: Any, tau_max: Any, arms: Sequence[int] = (
         out["lp"] = t
         out["lp_lower"] = t * np.cos(np.pi / (2 * len(lp.directions)))
     return out
+
+
+def force_claims(p: RobotParams, points: Any, tau_max: Any, lp: ForceLP, arms: Sequence[int] = (0, 1, 2),
+                 n_directions: int = 4096) -> dict[str, Claim]:
+    """The force map's bounds as :class:`~redpar.verify.claims.Claim` objects at ``points`` (n, 2) [m]:
+
+    - ``support`` (n, n_directions): the closed-form inradius r ≤ h_Z(d) = Σ_i τ̄_i |d·g_i| for unit
+      directions d over [0, π) (r is their minimum, so the least sampled h_Z exceeds r by at most
+      Σ_i ‖τ̄_i g_i‖·π/n_directions);
+    - ``lp_upper`` (n,): r ≤ t*, the LP's value (the disc of radius r fits in Z, so t* ≥ r);
+    - ``lp_lower`` (n,): t* cos(π/2m) ≤ r (the convex hull of ±t* d_k contains that disc).
+    """
+    out = force_map(p, points, tau_max, arms, lp)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    a = [int(i) for i in arms]
+    tm = np.broadcast_to(np.asarray(tau_max, dtype=np.float64), (3,))[a]
+    jac = np.asarray(map_poses(_jac_batch, (p,), pts)[0][0])[:, a, :]
+    ang = np.pi * np.arange(n_directions) / n_directions
+    d = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    h = np.sum(np.abs(np.einsum("mc,nic->nmi", d, jac * tm[None, :, None])), axis=-1)  # (n, m)
+    r, t = out["closed_form"], out["lp"]
+    tol = 1e-7 * np.max(r)  # the LP solver's tolerance
+    return {
+        "support": Claim("support", "inradius r ≤ h_Z(d) for every unit d [N]", r[:, None], h,
+                         1e-12 * np.max(h)),
+        "lp_upper": Claim("lp_upper", "r ≤ t* (LP) [N]", r, t, tol),
+        "lp_lower": Claim("lp_lower", "t*·cos(π/2m) ≤ r [N]", out["lp_lower"], r, tol),
+    }
