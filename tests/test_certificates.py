@@ -42,7 +42,7 @@ def test_claim_sides_and_factor():
     np.testing.assert_allclose(c.ratio(), [[4.0, 2.0], [8.0, 2.0]])
     assert not Claim("y", "", np.array([1.0, np.nan]), np.array([2.0, 2.0])).holds  # NaN never holds
     assert Claim("z", "", np.array([1.0 + 1e-13]), np.array([1.0]), atol=1e-12).holds
-    assert c.as_dict()["samples"] == 4
+    assert c.as_dict()["samples"] == 4 and c.as_dict()["closest_ratio"] == 2.0
 
 
 # --------------------------------------------------------------------------- the region's cells

@@ -62,6 +62,11 @@ class Claim(NamedTuple):
             return rhs / lhs
 
     def as_dict(self) -> dict[str, Any]:
+        """JSON-ready: the statement, ``holds``, ``worst`` (max lhs − rhs), ``samples`` and ``closest_ratio``,
+        the least rhs/lhs over the samples whose sides are both positive (1: the bound is met with equality
+        somewhere; a large value: loose everywhere)."""
         lhs, rhs = np.broadcast_arrays(self.lhs, self.rhs)
+        pos = (lhs > 0) & (rhs > 0)
+        closest = float(np.min(rhs[pos] / lhs[pos])) if np.any(pos) else float("nan")
         return {"name": self.name, "statement": self.statement, "holds": self.holds, "worst": self.worst,
-                "atol": float(self.atol), "samples": int(lhs.size), "factor": float(self.factor())}
+                "atol": float(self.atol), "samples": int(lhs.size), "closest_ratio": closest}
