@@ -15,7 +15,8 @@ lists the mutants that were not killed.  It exits 1 when nothing was checked.
 ``setup PKG DIR`` prepares ``make mutate PKG=...``'s project folder: ``DIR/pyproject.toml`` is this
 project's with ``[tool.mutmut]`` taking the package's files and tests from ``[tool.redpar.mutate.PKG]``
 (``PKG`` = ``all``: every package's, for one uniform sample), mutants in ``DIR/mutants``, and links
-``DIR/redpar``, ``DIR/tests`` to the sources (mutmut copies them into ``DIR/mutants``).
+``DIR/redpar``, ``DIR/tests``, ``DIR/benchmarks``, ``DIR/examples`` to the sources (mutmut copies them into
+``DIR/mutants``).
 """
 
 from __future__ import annotations
@@ -76,6 +77,8 @@ def summary(status: dict[str, str], only: list[str] | None) -> int:
 
 
 ROOT = Path(__file__).resolve().parent.parent
+#: Folders the tests import or read besides redpar/ and tests/ (test_model_batch imports benchmarks).
+_ALSO = ("benchmarks", "examples")
 
 
 def package_config(name: str, pyproject: Path = ROOT / "pyproject.toml") -> dict[str, object]:
@@ -91,7 +94,8 @@ def package_config(name: str, pyproject: Path = ROOT / "pyproject.toml") -> dict
     union = lambda key: sorted({v for p in chosen for v in p.get(key, [])})  # noqa: E731
     base.update(only_mutate=union("only_mutate"),
                 do_not_mutate=sorted(set(base.get("do_not_mutate", [])) | set(union("do_not_mutate"))),
-                pytest_add_cli_args_test_selection=union("tests"), mutants_dir="mutants")
+                pytest_add_cli_args_test_selection=union("tests"), mutants_dir="mutants",
+                also_copy=sorted(set(base.get("also_copy", [])) | {f"{d}/" for d in _ALSO}))
     return base
 
 
@@ -115,7 +119,7 @@ def setup(name: str, folder: Path, root: Path = ROOT) -> Path:
     out = folder / "pyproject.toml"
     body = "\n".join(keep).rstrip() + "\n\n" + _toml_table("tool.mutmut", cfg) + "\n"
     out.write_text(body, encoding="utf-8")
-    for link in ("redpar", "tests"):
+    for link in ("redpar", "tests", *_ALSO):
         target = folder / link
         if target.is_symlink() or target.exists():
             target.unlink()
