@@ -184,6 +184,36 @@ def test_monte_carlo_replicas_differ_only_by_the_encoder_noise():
     assert not np.array_equal(r0.theta, r1.theta)
 
 
+def test_clean_run_torques_are_the_inverse_dynamics_of_its_deviated_path():
+    """The replicas' torques are the plant's along the path they follow (deviation and its fade in/out
+    included): the end point from the joint angles (forward kinematics), differentiated numerically, gives
+    back Jᵀτ = Y(q, q̇, q̈)π to the finite differences' error."""
+    import jax
+    import jax.numpy as jnp
+
+    from redpar import model_jax as mj
+
+    fk = jax.vmap(lambda x: mj.forward_kinematics(ROBOT, x))
+    clean = mc.clean_run(_excitation(), TRUTH.robot, TRUTH.pi, deviation_m=3e-4, seed=3)
+    plain = mc.clean_run(_excitation(), TRUTH.robot, TRUTH.pi)
+    q = np.asarray(fk(jnp.asarray(clean.theta)))
+    dev = np.linalg.norm(q - np.asarray(fk(jnp.asarray(plain.theta))), axis=1)
+    assert 1e-4 < np.sqrt(np.mean(dev**2)) < 1e-3 and dev[0] < 1e-12 and dev[-1] < 1e-12  # ends: at rest
+    h = clean.t[1] - clean.t[0]
+    qd = np.gradient(q, h, axis=0)
+    qdd = np.gradient(qd, h, axis=0)
+    sl = slice(5, -5)  # one-sided differences at the ends
+    force = np.einsum("nij,j->ni", np.asarray(reg.regressor_batch(ROBOT, q[sl], qd[sl], qdd[sl])), TRUTH.pi)
+    jac = np.asarray(jax.vmap(lambda x: mj.jacobian_active(ROBOT, x))(jnp.asarray(q[sl])))
+    jt_tau = np.einsum("nij,ni->nj", jac, clean.tau[sl])
+    # central differences of a 1 kHz path: error of order h² times the fourth derivative, ~1e-6 of the
+    # forces; the Coulomb sign flips where a joint reverses, so those samples are left out
+    omega = np.einsum("nij,nj->ni", jac, qd[sl])
+    away = np.all(np.abs(omega) > 1e-2, axis=1)
+    assert away.mean() > 0.8
+    np.testing.assert_allclose(jt_tau[away], force[away], rtol=0, atol=1e-4 * np.abs(force).max())
+
+
 def test_identify_reports_the_sandwich_sigma_and_the_independent_one(tmp_path):
     """``identify.json`` and ``report.md``: σ is the Newey–West σ of the chosen estimate (recomputed here
     from the same rows), with the independent-rows σ beside it."""
