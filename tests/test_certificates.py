@@ -62,6 +62,7 @@ def test_every_cell_claim_holds_at_corners_edges_and_nearest_points(cell_claims)
                                 "psi", "sigma2_change", "sigma_lower", "sigma_upper"}
     for name, claim in cell_claims.items():
         assert claim.holds, (name, claim.worst)
+        assert claim.name == name and "≤" in claim.statement
     # enough reachable cells to mean something (the others get only the distance claims)
     assert np.broadcast_arrays(cell_claims["psi"].lhs, cell_claims["psi"].rhs)[0].shape[0] > 300
 
@@ -136,6 +137,7 @@ def test_mass_bound_steps_hold_and_the_bound_is_within_3x_for_the_paper_robot():
     cl = pr.mass_bound_claims(P, pts)
     for name, claim in cl.items():
         assert claim.holds, (name, claim.worst)
+        assert claim.name == name and "≤" in claim.statement  # what the report prints for it
     # measured: λ_min(M̂) is 2.78× the bound at the best pose (σ_min(U) ≈ 1.2, about the centroid; 30000
     # poses), 2.80× here; the distal links' own inertia (c_i ψ̇²) is what the bound leaves out
     assert cl["mass"].ratio().min() < 3.0
