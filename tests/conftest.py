@@ -47,6 +47,15 @@ def _strict_figures():
         yield
 
 
+@pytest.fixture(autouse=True)
+def _retrace_in_mutmut_stats():
+    """In mutmut's coverage pass (``make mutate``, docs/mutation.md) every test traces its jitted functions
+    itself: a function traced by an earlier test runs from JAX's cache and would not count as covered."""
+    if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+        jax.clear_caches()
+    yield
+
+
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     """Print how many generated CLI cases tests/test_cli_fuzz.py ran (by test), when it ran."""
     counts = getattr(config, "redpar_cli_fuzz_cases", None)
