@@ -8,7 +8,8 @@ the certified singularity-free region of the robot (the paper's, or ``--params``
 region the tuning scenarios are drawn from) and, for a schedule, in its domain.  Any fault in the file or
 the target is one line on stderr and exit code 3.  The gains at the target, exported there as constant
 gains, are checked against the safe envelope (:func:`redpar.envelope.violations` of the default export
-rig): each violation is one warning line on stderr, and the β limit is printed.
+rig): each violation is one warning line on stderr, and the β limit is printed.  Importing this module is
+cheap (:mod:`redpar._cli_common`).
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 
 from ._cli_common import (
+    InputPath,
+    check_in_workspace,
     emit_json,
     json_option,
     load_sections,
@@ -33,7 +35,7 @@ __all__ = ["gains_command", "register"]
 
 
 @click.command("gains")
-@click.option("--tuned", "tuned", type=click.Path(dir_okay=True, path_type=Path), required=True,
+@click.option("--tuned", "tuned", type=InputPath("file", "tuned-gains file"), required=True,
               help="The tuning output (tuned.json): constant gains or a gain schedule.")
 @click.option("--target", type=str, required=True, help="Target position x,y [m].")
 @params_option
@@ -41,15 +43,18 @@ __all__ = ["gains_command", "register"]
 @json_option
 def gains_command(tuned: Path, target: str, params: Path | None, mode: str | None, json_out: bool) -> None:
     """Print the SMC gains (Λ, K, β per axis) and the velocity-filter bandwidth used at a target."""
+    x, y = parse_point(target, "--target")
+    robot = robot_from_options(params, mode)
+    check_in_workspace((x, y), robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
+    import numpy as np
+
     from .sim import DEFAULT_VELOCITY_CUTOFF_HZ
     from .tuned import load_tuned
     from .tuning.objective import certified_region
     from .verify.singularity import region_contains
 
-    x, y = parse_point(target, "--target")
     doc = load_tuned(tuned)
     cutoff = doc.cutoff_or(DEFAULT_VELOCITY_CUTOFF_HZ)
-    robot = robot_from_options(params, mode)
     if not bool(region_contains(certified_region(robot), np.array([[x, y]]))[0]):
         raise InvalidInputError(f"--target {x:g},{y:g}: outside the robot's certified singularity-free "
                                 "region")

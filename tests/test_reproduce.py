@@ -15,6 +15,7 @@ from redpar import reproduce as rp
 from redpar.cli import main
 from redpar.params import PlantParams, RobotParams, SMCGains
 from redpar.spec import controller_model
+from tests.figure_checks import assert_figures_checked
 
 SETTINGS = rp.ReproSettings.quick()
 
@@ -90,6 +91,7 @@ def test_figures_written(result):
               "fig09_smc_phase_x.png", "fig10_smc_phase_y.png", "band.png", "beta_sweep.png",
               "friction_sweep.png"):
         assert n in names and (out / n).stat().st_size > 5000
+    assert_figures_checked(out, names)
 
 
 def test_first_chattering_beta_of_the_closed_loop_is_the_linear_limit():

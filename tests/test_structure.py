@@ -134,7 +134,8 @@ def test_no_module_is_shadowed_by_a_package_attribute(package):
 
 #: What each layer of the data flow may import from redpar (docs/architecture.md): params → model →
 #: verify | control → sim → tuning → deploy; identify beside deploy.  Anything not listed is refused.
-_BASE = {"redpar.errors", "redpar.params", "redpar._pytree", "redpar._types", "redpar._jaxcfg"}
+_BASE = {"redpar.errors", "redpar.params", "redpar._pytree", "redpar._types", "redpar._jaxcfg",
+         "redpar._lazy"}
 #: The model's private modules: imported only by its two public faces (and each other).
 _MODEL_PRIVATE = {"redpar._numerics", "redpar._kinematics", "redpar._dynamics"}
 #: The model's public faces, what the layers above it import.
@@ -143,6 +144,7 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.errors": set(),
     "redpar._pytree": {"redpar._jaxcfg"},
     "redpar._types": set(),
+    "redpar._lazy": set(),
     "redpar._jaxcfg": set(),
     "redpar.params": _BASE,
     "redpar.schedule_format": set(),
@@ -152,6 +154,7 @@ ALLOWED: dict[str, set[str]] = {
                             "redpar.sim"},
     "redpar.envelope": _BASE | _MODEL | {"redpar.spec", "redpar.verify", "redpar.deploy.region",
                                          "redpar.deploy.safety", "redpar.deploy.schedule_np"},
+    "redpar.distributed": {"redpar.errors"},
     # the model: private definitions behind two public faces, model_jax (one pose, matrices, checks)
     # and kernels (components of any shape)
     "redpar._numerics": {"redpar._types", "redpar._jaxcfg"},
@@ -163,11 +166,13 @@ ALLOWED: dict[str, set[str]] = {
     "redpar.control": _BASE | _MODEL | {"redpar.distribution"},
     "redpar.sim": _BASE | _MODEL | {"redpar.control", "redpar._xla"},
     "redpar.verify": _BASE | _MODEL | {"redpar.control", "redpar.distribution", "redpar.verify",
-                                       "redpar._cli_common", "redpar.envelope", "redpar.spec"},
+                                       "redpar._cli_common", "redpar._plotting", "redpar._progress",
+                                       "redpar.distributed", "redpar.envelope", "redpar.spec"},
     "redpar.tuning": _BASE | _MODEL | {"redpar.control", "redpar.sim", "redpar.verify",
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
                                        "redpar.schedule_format", "redpar.envelope", "redpar.spec",
-                                       "redpar.tuned", "redpar.deploy.schedule_np"},
+                                       "redpar.tuned", "redpar.deploy.schedule_np", "redpar._plotting",
+                                       "redpar._progress", "redpar.distributed"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {
@@ -175,7 +180,7 @@ FORBIDDEN: dict[str, set[str]] = {
     "redpar.identify": {"redpar.tuning", "redpar.cli", "redpar.demo"},
 }
 #: The deploy loop's per-tick modules: no JAX-based module imported directly (the tick must not call JAX).
-TICK_MODULES = ("controller", "model_np", "estimator", "safety", "clock", "log", "board", "loop")
+TICK_MODULES = ("controller", "model_np", "estimator", "reference", "safety", "clock", "log", "board", "loop")
 JAX_MODULES = {"redpar.model_jax", "redpar.kernels", *_MODEL_PRIVATE, "redpar.sim", "redpar.control",
                "redpar.distribution", "redpar.verify", "redpar.tuning", "redpar._xla"}
 

@@ -1,4 +1,5 @@
-"""``redpar export`` and ``redpar deploy`` (thin shells over :mod:`redpar.deploy`)."""
+"""``redpar export`` and ``redpar deploy`` (thin shells over :mod:`redpar.deploy`, imported in the commands
+after their inputs are checked: importing this module is cheap, :mod:`redpar._cli_common`)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,14 @@ import os
 import shutil
 import signal
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from .. import _signals
 from .._cli_common import (
+    InputPath,
+    check_in_workspace,
     check_number,
     check_output_dir,
     check_output_file,
@@ -23,9 +27,13 @@ from .._cli_common import (
     parse_mode,
     parse_point,
 )
+from .._progress import progress_option, stage
 from ..errors import EXIT_CODES, BoardError, InvalidInputError, SafetyTrip, one_line
-from ..params import DriveParams, RobotParams, SMCGains
-from ..tuned import TunedGains
+from .bounds import MAX_DURATION_S
+
+if TYPE_CHECKING:
+    from ..params import DriveParams, RobotParams
+    from ..tuned import TunedGains
 
 __all__ = ["register"]
 
@@ -43,8 +51,8 @@ def _parse_channels(text: str, name: str) -> tuple[int, int, int]:
 
 def _gains_file(path: Path) -> TunedGains:
     """``--gains FILE``: the tuning output, constant gains or a gain schedule
-    (:func:`redpar.tuned.load_tuned`,
-    the one reader), an input file like ``--params`` (errors are exit 3, naming the option)."""
+    (:func:`redpar.tuned.load_tuned`, the one reader), an input file like ``--params`` (errors are exit 3,
+    naming the option)."""
     from ..tuned import load_tuned
 
     try:
@@ -80,6 +88,7 @@ def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, Drive
     """The robot and drives of ``--params`` (the paper's and the defaults without it), refused (exit 3, naming
     the field) outside the envelope's physical ranges before anything is computed with them."""
     from ..envelope import physical_violations
+    from ..params import DriveParams, RobotParams
 
     sec = load_sections(params)
     robot = sec.get("robot", RobotParams.paper())
@@ -113,7 +122,7 @@ def _warn_unsafe(art: object) -> None:
 @click.option(
     "--gains",
     "gains_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=InputPath("file", "gains file"),
     default=None,
     help="Tuned gains: tuned.json with constant gains (gains.lam/k/beta, per-axis lists of 2) or a gain "
     "schedule (carried in the artifact; the gains at --target as its constant gains), and its "
@@ -150,6 +159,7 @@ def _warn_unsafe(art: object) -> None:
 @mode_option
 @allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print a JSON summary of the artifact.")
+@progress_option
 def export_cmd(
     gains_path: Path | None,
     out: Path,
@@ -162,20 +172,27 @@ def export_cmd(
     json_out: bool,
 ) -> None:
     """Export the SMC controller as a versioned, hashed JSON artifact for `redpar deploy`."""
+    from ..params import SMCGains
+
+    # every input is checked before any work, and nothing is written before all of them passed
+    xy = None if target is None else parse_point(target, "--target")
+    check_output_file(out)
+    robot, drive = _hardware(params, mode)
+    if xy is not None:
+        check_in_workspace(xy, robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
+    sec = load_sections(params)
+    nyquist = 0.5 / float(drive.sample_period)
+    if velocity_cutoff_hz is not None:  # checked before JAX when given (the default after, below)
+        check_number("--velocity-cutoff-hz", velocity_cutoff_hz, 0.0, nyquist, lo_open=True, hi_open=True,
+                     unit="Hz (below the Nyquist frequency of the drive's sample period)")
     closed_loop_xla()
     from ..envelope import check_allow_unsafe, clip_region, default_region, default_target
     from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
     from .artifact import build_artifact, save_artifact
     from .region import conservative_disc
 
-    # every input is checked before any work, and nothing is written before all of them passed
     check_allow_unsafe(allow_unsafe)  # an unknown FIELD is exit 3 before any work
-    xy = None if target is None else parse_point(target, "--target")
-    check_output_file(out)
-    robot, drive = _hardware(params, mode)
-    sec = load_sections(params)
     cutoff = DEFAULT_VELOCITY_CUTOFF_HZ if velocity_cutoff_hz is None else velocity_cutoff_hz
-    nyquist = 0.5 / float(drive.sample_period)
     check_number("--velocity-cutoff-hz", cutoff, 0.0, nyquist, lo_open=True, hi_open=True,
                  unit="Hz (below the Nyquist frequency of the drive's sample period)")
     gains: SMCGains | None = None
@@ -198,22 +215,24 @@ def export_cmd(
         gains, source = sec["smc"], f"params:{params.name if params else ''}[smc]"
     else:
         gains, source = SMCGains.paper(), "paper (Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA)"
-    region = default_region(robot) if region_kind == "certified" else conservative_disc(robot)
+    with stage(f"the workspace region ({region_kind})"):
+        region = default_region(robot) if region_kind == "certified" else conservative_disc(robot)
     if schedule is not None:  # the schedule defines gains inside its domain only: the region's cells there
         region = clip_region(region, schedule.lo, schedule.hi)
     if xy is None:
         xy = default_target(robot, region)
-    art = build_artifact(
-        robot,
-        drive,
-        gains,
-        xy,
-        region=region,
-        velocity_cutoff_hz=cutoff,
-        gains_source=source,
-        allow_unsafe=allow_unsafe,
-        schedule=schedule,
-    )
+    with stage("building the artifact and checking its safe envelope (the exact β limit over the region)"):
+        art = build_artifact(
+            robot,
+            drive,
+            gains,
+            xy,
+            region=region,
+            velocity_cutoff_hz=cutoff,
+            gains_source=source,
+            allow_unsafe=allow_unsafe,
+            schedule=schedule,
+        )
     _warn_unsafe(art)
     save_artifact(art, out)
     info = {
@@ -252,7 +271,7 @@ def export_cmd(
 @click.option(
     "--artifact",
     "artifact_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=InputPath("file", "artifact file"),
     required=True,
     help="Controller artifact from `redpar export`.",
 )
@@ -292,6 +311,7 @@ def export_cmd(
 @params_option
 @allow_unsafe_option
 @click.option("--json", "json_out", is_flag=True, help="Print the summary as JSON.")
+@progress_option
 def deploy_cmd(
     artifact_path: Path,
     board: str,
@@ -313,13 +333,7 @@ def deploy_cmd(
     json_out: bool,
 ) -> int:
     """Run the exported controller at 1 kHz on the simulated board or the Sensoray 626 (Comedi)."""
-    closed_loop_xla()
-    from .artifact import HardwareProfile
-    from .log import RECORD_BYTES
-    from .loop import MAX_DURATION_S, LoopConfig
-    from .runner import deploy
-
-    # every input is checked before any file is created and before the board is touched
+    # every input is checked before any file is created and before the board is touched (and before JAX)
     check_number("--duration", duration, 0.0, MAX_DURATION_S, lo_open=True, unit="s")
     check_number("--spin-us", spin_us, 0.0, None, unit="µs")
     if cpu is not None:
@@ -331,7 +345,16 @@ def deploy_cmd(
     q0 = None if start is None else parse_point(start, "--start")
     check_output_dir(out)
     robot, drive = _hardware(params, None)
-    art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
+    if q0 is not None:
+        check_in_workspace(q0, robot, "--start")
+    closed_loop_xla()
+    from .artifact import HardwareProfile
+    from .log import RECORD_BYTES
+    from .loop import LoopConfig
+    from .runner import deploy
+
+    with stage("checking the artifact against the hardware and its safe envelope"):
+        art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
     if not spin_us <= 1e6 * art.sample_period:
         raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")
     _check_disk(out, duration, art.sample_period, RECORD_BYTES)
@@ -368,7 +391,8 @@ def deploy_cmd(
         try:
             with _signals.live_outputs(b.zero_outputs):
                 click.echo(banner, err=True)
-                b.configure(art)
+                with stage(f"configuring {b.name}"):
+                    b.configure(art)
         except BaseException:
             lock.discard()  # nothing was written: leave --out as it was
             raise
@@ -383,7 +407,7 @@ def deploy_cmd(
         sig = signal.Signals[reason]
         _signals.announce(sig)  # the one line (the CLI prints it once, whoever recorded the signal)
         return _signals.exit_code(sig)
-    if reason in ("safety", "watchdog", "fault"):
+    if reason in ("safety", "watchdog", "fault", "simulator_overrun"):
         ev = summary["safety_events"][-1] if summary["safety_events"] else {"kind": reason, "detail": ""}
         msg = f"{reason} stop: {ev['kind']}: {ev['detail']} (outputs zeroed; {out / 'summary.json'})"
         if reason == "fault" and summary.get("fault_source") not in (None, "board"):
@@ -391,7 +415,7 @@ def deploy_cmd(
             click.echo(f"redpar: internal error: {one_line(msg)} (fault source: {summary['fault_source']})",
                        err=True)
             return EXIT_CODES["internal"]
-        raise BoardError(msg) if reason == "fault" else SafetyTrip(msg)
+        raise BoardError(msg) if reason in ("fault", "simulator_overrun") else SafetyTrip(msg)
     return 0
 
 

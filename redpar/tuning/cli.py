@@ -1,4 +1,5 @@
-"""The ``redpar tune`` subcommand: a thin shell over :mod:`redpar.tuning`."""
+"""The ``redpar tune`` subcommand: a thin shell over :mod:`redpar.tuning` (imported in the command, after
+its inputs are checked: importing this module is cheap, :mod:`redpar._cli_common`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import click
 
+from .. import distributed
 from .._cli_common import (
     check_number,
     check_output_dir,
@@ -21,7 +23,7 @@ from .._cli_common import (
     parse_mode,
     seed_option,
 )
-from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
+from .._progress import stage
 
 __all__ = ["MAX_BUDGET", "MAX_SCENARIOS", "register", "tune_command"]
 
@@ -78,10 +80,13 @@ MAX_SCENARIOS = 4096
 @click.option(
     "--lr", type=float, default=0.2, show_default=True, help="Adam's learning rate (log-gain units)."
 )
-@click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar.")
+@click.option("--progress/--no-progress", default=None,
+              help="Show (or hide) stage lines with elapsed times and the progress bar on stderr "
+              "[default: shown when stderr is a terminal, the bar not under --json].")
 @params_option
 @mode_option
 @json_option
+@distributed.cli_options
 def tune_command(
     out: Path,
     budget: int,
@@ -93,10 +98,13 @@ def tune_command(
     train_duration: float,
     method: str,
     lr: float,
-    progress: bool,
+    progress: bool | None,
     params: Path | None,
     mode: str | None,
     json_out: bool,
+    coordinator: str | None,
+    num_processes: str | None,
+    process_id: str | None,
 ) -> None:
     """Tune the SMC gains by gradient descent (Adam or L-BFGS) through the closed loop.
 
@@ -104,8 +112,27 @@ def tune_command(
     the schedule), tuning.json (the run) and loss_curve.png, trajectories.png,
     heldout_errors.png (and schedule_map.png for a schedule) into --out.  With --params the
     scenarios perturb that file's [robot], [drive] and [friction] (e.g. an identified plant)
-    instead of the paper's robot and the default plant.
+    instead of the paper's robot and the default plant.  With --coordinator, --num-processes and
+    --process-id the training batch is sharded over every process's devices; process 0 writes.
     """
+    cluster = distributed.cluster_from_cli(coordinator, num_processes, process_id)  # before JAX
+    primary = cluster is None or cluster.primary
+    # every input is checked before the (long) tuning starts, and before JAX starts
+    check_number("--budget", budget, 1, MAX_BUDGET)
+    check_number("--n-train", n_train, 1, MAX_SCENARIOS)
+    check_number("--n-heldout", n_heldout, 1, MAX_SCENARIOS)
+    check_number("--train-duration", train_duration, 0.05, 10.0, unit="s")
+    check_number("--lr", lr, 0.0, 10.0, lo_open=True)
+    if primary:  # the only process that writes
+        check_output_dir(out)
+    from ..params import DriveParams, FrictionParams, PlantParams, RobotParams
+
+    sections = load_sections(params)
+    robot = sections.get("robot", RobotParams.paper())
+    if mode is not None:
+        robot = robot.replace(working_mode=parse_mode(mode))
+    plant = PlantParams(drive=sections.get("drive", DriveParams()),
+                        friction=sections.get("friction", FrictionParams()))
     # the scenario batch is sharded over one XLA device per core; the loop's compile choices suit the flags
     compile_options = closed_loop_xla(all_cores=True)
     from . import objective as obj
@@ -113,35 +140,35 @@ def tune_command(
     from .report import write_outputs
     from .tuner import TuneConfig, evaluate, make_problem, tune
 
-    # every input is checked before the (long) tuning starts
-    check_number("--budget", budget, 1, MAX_BUDGET)
-    check_number("--n-train", n_train, 1, MAX_SCENARIOS)
-    check_number("--n-heldout", n_heldout, 1, MAX_SCENARIOS)
-    check_number("--train-duration", train_duration, 0.05, 10.0, unit="s")
-    check_number("--lr", lr, 0.0, 10.0, lo_open=True)
-    check_output_dir(out)
-    sections = load_sections(params)
-    robot = sections.get("robot", RobotParams.paper())
-    if mode is not None:
-        robot = robot.replace(working_mode=parse_mode(mode))
-    plant = PlantParams(drive=sections.get("drive", DriveParams()),
-                        friction=sections.get("friction", FrictionParams()))
+    distributed.initialize(cluster)  # the inputs are checked: join the other processes
     t0 = time.perf_counter()
     spec = obj.ScenarioSpec(n_train=n_train, n_heldout=n_heldout, seed=seed)
     # the module's defaults, read at call time: the training horizon is the only override
     train_cfg = dataclasses.replace(tune_mod.DEFAULT_TRAIN_CONFIG, duration=train_duration,
                                     compile=compile_options)
     eval_cfg = dataclasses.replace(tune_mod.DEFAULT_EVAL_CONFIG, compile=compile_options)
-    problem = make_problem(
-        spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
-        robot=robot, plant=plant,
-    )
-    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr, progress=progress, method=method))
-    paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
-    tuned = evaluate(problem, result.gains if result.schedule is None else result.schedule, result.cutoff_hz)
+    with stage(f"drawing {n_train} training and {n_heldout} held-out scenarios and the chattering-limit "
+               "points"):
+        problem = make_problem(
+            spec, space=space, aggregate=robust, train_config=train_cfg, eval_config=eval_cfg,
+            robot=robot, plant=plant,
+        )
+    # the bar follows --progress/--no-progress (redpar._progress reads it from the command); process 0's only
+    result = tune(problem, TuneConfig(budget=budget, learning_rate=lr,
+                                      progress=progress is not False and primary, method=method))
+    if not primary:  # the held-out evaluation (per process) and the files are process 0's
+        return
+    n_held = problem.scenarios.spec.n_heldout
+    with stage(f"held-out evaluation of the paper's gains ({n_held} scenarios, exact loop)",
+               compiling="the exact closed loop"):
+        paper = evaluate(problem, problem.reference, problem.reference_cutoff_hz)
+    with stage(f"held-out evaluation of the tuned gains ({n_held} scenarios)"):
+        tuned = evaluate(problem, result.gains if result.schedule is None else result.schedule,
+                         result.cutoff_hz)
     elapsed = time.perf_counter() - t0
-    paths = write_outputs(out, problem, result, paper, tuned, seed, budget, extra={"total_wall_s": elapsed},
-                          params=None if params is None else str(params))
+    with stage("writing tuned.json, tuning.json and the figures"):
+        paths = write_outputs(out, problem, result, paper, tuned, seed, budget,
+                              extra={"total_wall_s": elapsed}, params=None if params is None else str(params))
     from .report import acceptance
 
     acc = acceptance(paper, tuned)

@@ -66,12 +66,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from tqdm.auto import tqdm
+from jax.sharding import Mesh
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
-from .. import _xla, control, sim
+from .. import _progress, _xla, control, distributed, sim
 from .. import envelope as env
 from ..errors import InvalidInputError, TuningError
 from ..params import PlantParams, RobotParams, SMCGains
@@ -155,9 +154,9 @@ class TuningProblem:
 
 
 def shard_batch(tree: Any, mesh: Mesh) -> Any:
-    """Place every leaf's leading (scenario) axis across the mesh's ``batch`` axis."""
-    sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    return jax.device_put(tree, sharding)
+    """Place every leaf's leading (scenario) axis across the mesh's ``batch`` axis (on every process's
+    devices in a multi-process run: :func:`redpar.distributed.shard`)."""
+    return distributed.shard(tree, mesh, "batch")
 
 
 def make_problem(
@@ -219,7 +218,8 @@ def make_problem(
         inside = np.all((pts >= domain[0] - 1e-12) & (pts <= domain[1] + 1e-12), axis=1)
         pts = pts[inside]
     pen_loop = obj.penalty_loop(model, pts, train_config.dt)
-    mesh = Mesh(np.asarray(devs), ("batch",))
+    mesh = distributed.global_mesh("batch", devs)
+    distributed.check_same("training scenarios or models", scen.train, model)  # multi-process: one problem
     train = shard_batch(scen.train, mesh)
     cap_train = shard_batch(jnp.asarray(obj.friction_capacity(scen.train)), mesh)
     train_targets = np.asarray(scen.train.target)
@@ -362,7 +362,7 @@ def make_objective(
     shape; ``info`` holds ``diverged`` (count) and the batch-mean loss ``components``.
     """
     # the robots are traced inside the objective: say here whether they are all horizontal
-    horizontal = sim._horizontal(problem.model, problem.train.robot)
+    horizontal = sim._horizontal(problem.model, problem.scenarios.train.robot)  # host values, not shards
     why = _xla.disagreement(problem.train_config.compile)  # the flags now: built here, not traced
     if why is not None:
         warnings.warn(f"{why} (the tuning gradient compiles and runs far slower without multi-output "
@@ -507,7 +507,7 @@ class _Run:
         self.events: list[dict] = []
         self.best_loss, self.best_theta, self.since_best, self.consecutive = math.inf, theta.copy(), 0, 0
         self.t0 = time.perf_counter()
-        self.bar = tqdm(total=steps, desc=desc, disable=not progress, leave=False, dynamic_ncols=True)
+        self.bar = _progress.bar(total=steps, desc=desc, unit=unit, enabled=progress)
 
     def __enter__(self) -> _Run:
         return self
@@ -717,7 +717,7 @@ def evaluate(
     if not isinstance(gains, SMCGains | sched.GainSchedule):
         raise InvalidInputError(f"gains must be SMCGains or a GainSchedule, got {type(gains).__name__}")
     batch = problem.scenarios.heldout if which == "heldout" else problem.scenarios.train
-    cap = problem.capacity_heldout if which == "heldout" else np.asarray(problem.capacity_train)
+    cap = problem.capacity_heldout if which == "heldout" else obj.friction_capacity(problem.scenarios.train)
     fc = problem.reference_cutoff_hz if cutoff_hz is None else float(cutoff_hz)
     batch = obj.with_cutoff(batch, jnp.asarray(fc))
     targets = np.asarray(batch.target)
@@ -874,7 +874,9 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         raise InvalidInputError(f"theta0: expected shape ({problem.space.size},), got {theta0.shape}")
     _, vg = make_objective(problem, remat=config.remat, scenario_clip=config.scenario_clip)
     tc = time.perf_counter()
-    first = vg(theta0)  # compiles; reused as the first evaluation
+    with _progress.stage("the training objective's first value and gradient",
+                         compiling="the closed loop in reverse mode"):
+        first = vg(theta0)  # compiles; reused as the first evaluation
     compile_s = time.perf_counter() - tc
     cache = {"first": first}
 

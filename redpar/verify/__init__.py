@@ -3,6 +3,7 @@
 - :mod:`~redpar.verify.strategies`: hypothesis strategies (poses with margins, velocities,
   targets, parameter perturbations).
 - :mod:`~redpar.verify.properties`: property checks returning residuals (:class:`CheckResult`).
+- :mod:`~redpar.verify.claims`: a certificate's steps as evaluated inequalities (:class:`Claim`).
 - :mod:`~redpar.verify.singularity`: margins on grids (sharded over devices), certified
   singularity-free regions, redundancy comparison.
 - :mod:`~redpar.verify.torque`: torque-feasible workspace (cvxpy, closed-form cross-check).
@@ -12,8 +13,7 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from .._lazy import lazy_attributes
 
 #: The public API: name -> submodule.  Loaded lazily (PEP 562) so that ``redpar --help`` and the
 #: other subcommands do not pay for importing cvxpy, python-control and matplotlib.
@@ -23,6 +23,7 @@ _EXPORTS: dict[str, str] = {
     "beta_max": "linear",
     "beta_max_map": "linear",
     "linearise_loop": "linear",
+    "Claim": "claims",
     "CheckResult": "properties",
     "check_energy_balance": "properties",
     "check_friction_gain": "properties",
@@ -32,7 +33,10 @@ _EXPORTS: dict[str, str] = {
     "energy_balance_residuals": "properties",
     "friction_gain_bound": "properties",
     "friction_gain_certified": "properties",
+    "friction_gain_claims": "properties",
+    "friction_gain_needed": "properties",
     "lyapunov_residuals": "properties",
+    "mass_bound_claims": "properties",
     "mass_matrix_lower_bound": "properties",
     "skew_symmetry_residuals": "properties",
     "VerifySettings": "report",
@@ -40,10 +44,12 @@ _EXPORTS: dict[str, str] = {
     "write_report": "report",
     "CertifiedRegion": "singularity",
     "GridMargins": "singularity",
+    "cell_claims": "singularity",
     "certify_region": "singularity",
     "margins_grid": "singularity",
     "redundancy_comparison": "singularity",
     "region_contains": "singularity",
+    "force_claims": "torque",
     "force_inradius": "torque",
     "force_map": "torque",
     "make_force_lp": "torque",
@@ -52,14 +58,4 @@ _EXPORTS: dict[str, str] = {
 
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, globals())

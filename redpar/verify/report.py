@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import _progress
 from .._cli_common import write_json
 from ..errors import InvalidInputError
 from ..params import DriveParams, FrictionParams, PDGains, PlantParams, RobotParams, SMCGains
@@ -116,7 +117,8 @@ def _regions(p: RobotParams, s: VerifySettings) -> dict[str, Any]:
     lo, hi = singularity.workspace_box(p)
     xs = np.arange(lo[0], hi[0] + 1e-12, s.map_grid_m)
     ys = np.arange(lo[1], hi[1] + 1e-12, s.map_grid_m)
-    maps = {m: singularity.margins_grid(p.replace(working_mode=m), xs, ys) for m in singularity.WORKING_MODES}
+    maps = {m: singularity.margins_grid(p.replace(working_mode=m), xs, ys)
+            for m in _progress.bar(singularity.WORKING_MODES, desc="margin maps", unit="mode")}
     targets_in = {k: bool(singularity.region_contains(region, np.array(v))[0]) for k,
         v in PAPER_TARGETS.items()}
     return {"rows": rows, "regions": regions, "region": region, "maps": maps, "targets_in": targets_in}
@@ -178,7 +180,7 @@ def _torque_feasible(p: RobotParams, drive: DriveParams, s: VerifySettings,
     worst_bracket = 0.0
     force_fine: dict[str, np.ndarray] = {}
     fine_pts = _grid_in_region(region, s.map_grid_m * 2)
-    for name, arms in singularity.SUBSETS.items():
+    for name, arms in _progress.bar(singularity.SUBSETS.items(), desc="force maps", unit="arm set"):
         fm = torque.force_map(p, fpts, tau_max, arms, lps[len(arms)])
         cf = fm["closed_form"]
         # relative distance of the closed form outside the LP bracket [lower, upper]
@@ -188,6 +190,9 @@ def _torque_feasible(p: RobotParams, drive: DriveParams, s: VerifySettings,
         force["sets"][name] = {"min_N": float(cf.min()), "median_N": float(np.median(cf)),
                                "max_N": float(cf.max()), "lp_min_N": float(fm["lp"].min())}
         force_fine[name] = torque.force_map(p, fine_pts, tau_max, arms)["closed_form"]
+    # the figure's map (force_map.png): the closed form on a finer grid, whose minima lie nearer the edge
+    force["map"] = {"grid_m": s.map_grid_m * 2, "points": len(fine_pts),
+                    "min_N": {k: float(v.min()) for k, v in force_fine.items()}}
     force_tol = 1e-6
     check = properties.CheckResult(
         "force_lp_vs_closed_form", worst_bracket <= force_tol, worst_bracket, 4 * len(fpts), force_tol,
@@ -298,15 +303,22 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
         timings[name] = now - tick[0]
         tick[0] = now
 
+    steps = _progress.Steps()  # stage lines on stderr, inside a command
+    steps.next("certified regions (all three arms and each pair) and the margin maps of the 8 working modes")
     reg = _regions(p, s)
     lap("regions")
+    steps.next(f"property checks on {s.n_states} states and {s.n_trajectories} energy trajectories",
+               compiling="the model's checks")
     props = _property_checks(p, smc, plant.friction, s, reg["region"], rng)
     lap("properties")
+    steps.next("torque-feasible workspace (cvxpy LPs against the closed form)")
     tf = _torque_feasible(p, plant.drive, s, reg["region"])
     lap("torque")
+    steps.next("the safe envelope of the configured gains, the β limit and the linear analysis (python-control)")
     envl = _envelope(p, plant, smc, float(velocity_cutoff_hz))
     lin = _linear(p, plant, smc, pd, s, reg["region"], envl, float(velocity_cutoff_hz))
     lap("linear")
+    steps.close()
     checks = [*props["checks"], tf["check"], envl["check"], *lin["checks"]]
     result = _result(p, s, reg, props, tf, envl, lin, checks, timings)
     result["_figures"] = {"maps": reg["maps"], "regions": reg["regions"], "force_points": tf["fine_pts"],
@@ -393,6 +405,12 @@ def _markdown(r: dict[str, Any]) -> str:
               "| actuated arms | min [N] | median [N] | max [N] |", "|---|---|---|---|"]
     for name, v in tf["sets"].items():
         lines.append(f"| {name} | {v['min_N']:.3f} | {v['median_N']:.3f} | {v['max_N']:.3f} |")
+    if "map" in tf:
+        from .plots import force_map_note
+
+        fm = tf["map"]
+        lines += ["", f"force_map.png (three arms: min {fm['min_N']['1-2-3']:.3f} N): "
+                  + force_map_note(fm["grid_m"], fm["points"], tf["grid_m"], tf["points"]) + "."]
     ls, lpd = r["linear"]["smc_at_target"], r["linear"]["pd_at_target"]
     outside = ("yes" if not envl["violations"]
                else "**NO**: " + "; ".join(envl["violations"]).replace("|", "\\|"))
