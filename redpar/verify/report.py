@@ -314,7 +314,7 @@ def run_verification(p: RobotParams | None = None, *, plant: PlantParams | None 
     steps.next("torque-feasible workspace (cvxpy LPs against the closed form)")
     tf = _torque_feasible(p, plant.drive, s, reg["region"])
     lap("torque")
-    steps.next("the safe envelope of the configured gains, the β limit and the linear analysis (python-control)")
+    steps.next("the safe envelope of the configured gains, the β limit, the linear analysis (python-control)")
     envl = _envelope(p, plant, smc, float(velocity_cutoff_hz))
     lin = _linear(p, plant, smc, pd, s, reg["region"], envl, float(velocity_cutoff_hz))
     lap("linear")
@@ -368,9 +368,41 @@ def _fmt(v: float) -> str:
     return f"{v:.3e}" if (v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e4)) else f"{v:.4g}"
 
 
+def _linear_md(r: dict[str, Any]) -> list[str]:
+    """report.md's linear-analysis section: the β limit with its assumptions, the map's range, the envelope of
+    the configured gains, the SMC and PD loops at their targets."""
+    b, bm, envl, cr = r["beta_limit"], r["beta_map"], r["envelope"], r["certified_region"]
+    ls, lpd = r["linear"]["smc_at_target"], r["linear"]["pd_at_target"]
+    outside = ("yes" if not envl["violations"]
+               else "**NO**: " + "; ".join(envl["violations"]).replace("|", "\\|"))
+    if b is not None:
+        a = b["beta_limit_assumptions"]
+        bm_, bb_ = b["beta_max_s_per_m"], b["beta_bound_s_per_m"]
+        limit = (f"- **β limit {bm_[0]:.2f}, {bm_[1]:.2f} s/m** (the one every command reports: {a['loop']}, "
+                 f"{a['hold']} hold at {a['sample_period_s'] * 1e3:g} ms, no computation delay, the "
+                 f"{a['velocity']} at {a['velocity_cutoff_hz']:g} Hz, {a['plant']}; least over {b['points']} "
+                 f"poses of the default export region at {tuple(round(v, 4) for v in b['worst_point_m'])} "
+                 "m); "
+                 f"the envelope's bound with the {a['margin']:g} margin: {bb_[0]:.2f}, {bb_[1]:.2f} s/m")
+    else:
+        limit = "- β limit: undefined (no pose of the default region is certified)"
+    return ["", "## Linear analysis (1 kHz, zero-order hold, no computation delay, the filtered velocity)",
+              "", limit,
+              f"- over the certified region (ε = {cr['eps_sin']:g}) the limit for the configured gains "
+              f"ranges {bm['region_min']:.2f} … {bm['region_max']:.2f} s/m ({bm['region_points']} poses; "
+              "beta_max.png)",
+              "- configured gains inside the safe envelope: " + outside,
+              f"- SMC at the target with the configured β: spectral radius {ls['spectral_radius']:.5f} "
+              f"(stable: {ls['stable']}), gain margins {np.round(ls['gain_margin'], 3).tolist()}, "
+              f"phase margins {np.round(ls['phase_margin_deg'], 2).tolist()} deg",
+              f"- PD at (0.3, 0.15): spectral radius {lpd['spectral_radius']:.5f}, gain margins "
+              f"{np.round(lpd['gain_margin'], 2).tolist()}, phase margins "
+              f"{np.round(lpd['phase_margin_deg'], 2).tolist()} deg, min damping "
+              f"{lpd['min_damping']:.3f}", ""]
+
+
 def _markdown(r: dict[str, Any]) -> str:
     cr = r["certified_region"]
-    b, bm, envl = r["beta_limit"], r["beta_map"], r["envelope"]
     fg = r["friction_gain"]
     lines = ["# redpar verify", "",
              f"Robot: the paper's parameters (Table I), working mode {tuple(r['robot']['working_mode'])}.",
@@ -411,34 +443,8 @@ def _markdown(r: dict[str, Any]) -> str:
         fm = tf["map"]
         lines += ["", f"force_map.png (three arms: min {fm['min_N']['1-2-3']:.3f} N): "
                   + force_map_note(fm["grid_m"], fm["points"], tf["grid_m"], tf["points"]) + "."]
-    ls, lpd = r["linear"]["smc_at_target"], r["linear"]["pd_at_target"]
-    outside = ("yes" if not envl["violations"]
-               else "**NO**: " + "; ".join(envl["violations"]).replace("|", "\\|"))
-    if b is not None:
-        a = b["beta_limit_assumptions"]
-        bm_, bb_ = b["beta_max_s_per_m"], b["beta_bound_s_per_m"]
-        limit = (f"- **β limit {bm_[0]:.2f}, {bm_[1]:.2f} s/m** (the one every command reports: {a['loop']}, "
-                 f"{a['hold']} hold at {a['sample_period_s'] * 1e3:g} ms, no computation delay, the "
-                 f"{a['velocity']} at {a['velocity_cutoff_hz']:g} Hz, {a['plant']}; least over {b['points']} "
-                 f"poses of the default export region at {tuple(round(v, 4) for v in b['worst_point_m'])} "
-                 "m); "
-                 f"the envelope's bound with the {a['margin']:g} margin: {bb_[0]:.2f}, {bb_[1]:.2f} s/m")
-    else:
-        limit = "- β limit: undefined (no pose of the default region is certified)"
-    lines += ["", "## Linear analysis (1 kHz, zero-order hold, no computation delay, the filtered velocity)",
-              "", limit,
-              f"- over the certified region (ε = {cr['eps_sin']:g}) the limit for the configured gains "
-              f"ranges {bm['region_min']:.2f} … {bm['region_max']:.2f} s/m ({bm['region_points']} poses; "
-              "beta_max.png)",
-              "- configured gains inside the safe envelope: " + outside,
-              f"- SMC at the target with the configured β: spectral radius {ls['spectral_radius']:.5f} "
-              f"(stable: {ls['stable']}), gain margins {np.round(ls['gain_margin'], 3).tolist()}, "
-              f"phase margins {np.round(ls['phase_margin_deg'], 2).tolist()} deg",
-              f"- PD at (0.3, 0.15): spectral radius {lpd['spectral_radius']:.5f}, gain margins "
-              f"{np.round(lpd['gain_margin'], 2).tolist()}, phase margins "
-              f"{np.round(lpd['phase_margin_deg'], 2).tolist()} deg, min damping "
-              f"{lpd['min_damping']:.3f}", "",
-              "## Friction and the switching gain", "",
+    lines += _linear_md(r)
+    lines += ["## Friction and the switching gain", "",
               f"With τ_c = {fg['coulomb_Nm']} N·m, b = {fg['viscous_Nms']} N·m·s/rad and ‖q̇‖ ≤ "
               f"{fg['max_speed_mps']} m/s, V̇ < 0 outside the boundary layer ‖βs‖_∞ ≥ {fg['layer_width']:g} "
               f"needs K > {fg['k_needed_region_max_N']:.3f} N over the certified region (max over its cells' "
