@@ -4,6 +4,7 @@ bounds, the hard caps and physical ranges no flag passes, overflow named as over
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -129,13 +130,32 @@ def test_absurd_models_are_refused_naming_the_field_and_silently(field, robot, d
     assert [v.field for v in found] == [field] and found[0].hard
 
 
-def test_an_overflowing_switching_gain_is_reported_as_overflow():
-    """K·β beyond float64 is named as the overflow it is (not as a non-finite K), with no NumPy warning."""
-    rig = _rig()
-    spec = ControllerSpec.build(rig, SMCGains(lam=7.5, k=1e200, beta=1e200), (0.3, 0.1), 100.0)
+def test_an_overflowing_switching_gain_is_reported_as_overflow(tmp_path):
+    """K and β whose arithmetic would overflow float64 are refused as the overflow they are (not as a
+    non-finite K), in one line and with no NumPy warning: by the gains' own validation when the artifact is
+    read, and by the envelope for a product K·β that overflows."""
+    import json
+
+    from redpar.deploy import build_artifact, content_hash, load_artifact
+
+    doc = json.loads(json.dumps(build_artifact(region=TEST_DISC).doc))
+    doc["controller"]["gains"]["k"] = [1e200, 1e200]
+    doc["controller"]["gains"]["beta"] = [1e200, 1e200]
+    doc["content_hash"]["value"] = content_hash(doc)
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(doc))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        found = env.violations(rig, spec)
+        with pytest.raises(ArtifactError, match="overflow"):
+            load_artifact(path)
+    rig = _rig()
+    spec = ControllerSpec.build(rig, SMCGains(lam=7.5, k=8.0, beta=40.0), (0.3, 0.1), 100.0)
+    huge = SMCGains(lam=7.5, k=1e59, beta=1e59)
+    object.__setattr__(huge, "k", np.full(2, 1e300))  # past the gains' own check: the envelope's
+    object.__setattr__(huge, "beta", np.full(2, 1e300))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        found = env.violations(rig, replace(spec, gains=huge))
     beta = [v.message for v in found if v.field == "beta"]
     assert beta and "overflows" in beta[0] and "K·β" in beta[0]
 

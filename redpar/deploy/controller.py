@@ -377,7 +377,8 @@ class _TickSetup:
         #: the gain schedule (``None``: the artifact's constant gains at every target)
         self.schedule = art.schedule
         self.zero_codes = [self.dac.zero_code] * 3
-        self._constant_gains = tuple(TickGains.from_gains(art.gains))
+        # a rig run (redpar excite's tracker, redpar.deploy.artifact.RigRun) carries no SMC gains
+        self._constant_gains = None if art.gains is None else tuple(TickGains.from_gains(art.gains))
         # the law is the SMC unless a subclass overrides command(): then the step calls it
         self._configure_kernel(self.region.contains, type(self).command is _TickSetup.command)
         if reference is None:

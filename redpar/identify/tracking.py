@@ -34,7 +34,6 @@ import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 from .. import model_jax as mj
 from ..deploy.artifact import ControllerArtifact, RigRun
 from ..deploy.controller import TickController
-from ..deploy.model_np import TickTarget
 from ..errors import InvalidInputError
 from ..params import FrictionParams, PlantParams
 from . import regressor as reg
@@ -100,9 +99,10 @@ class TrackingController(TickController):
         self.period = art.sample_period
         super().__init__(art)
 
-    def _use_target(self, x: float, y: float) -> None:
-        """The set point only: the tracker's law is its own PD + feedforward, not the artifact's SMC gains."""
-        self.target = TickTarget(x, y)
+    def _gains_at(self, table: object) -> tuple[float, ...]:
+        """No SMC gains in the reference rows: the tracker's law is its own PD + feedforward (a rig run
+        carries no gains)."""
+        return (0.0,) * 6
 
     def reset(self) -> None:
         super().reset()
