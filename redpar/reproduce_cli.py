@@ -21,7 +21,8 @@ def register(group: click.Group) -> None:
     @group.command("reproduce")
     @out_option("out/reproduce")
     @click.option("--beta", type=float, default=None,
-                  help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, chosen inside the 1 kHz limit).")
+                  help=f"SMC tanh slope β [s/m] (default {REPRO_BETA:g}, inside the safe envelope's β limit, "
+                       "which reproduce.json reports as beta_limit).")
     @click.option("--quick", is_flag=True, help="Reduced sweeps: 4 β values, 3 friction scales.")
     @json_option
     @progress_option
@@ -49,8 +50,15 @@ def register(group: click.Group) -> None:
         echo(f"  SMC (Λ 7.5, K 8, β {settings.beta:g}) → {SMC_TARGET}: mean steady-state error "
              f"{smc['steady_state_error_m'] * 1e3:.4f} mm, RMS torque {smc['rms_torque_Nm']:.4f} N·m, "
              f"chattering {smc['chattering']:.3g} N·m/s")
-        echo(f"  β limit (1 kHz, linearised): {js['beta_limit']['sampled_loop_with_estimator']:.1f} s/m; "
-             f"acceptance: PD ≥ 1 mm {js['acceptance']['pd_error_at_least_1mm']}, "
+        from .envelope import BetaLimit
+
+        echo(f"  {BetaLimit.from_dict(js['beta_limit']).line()}")
+        ls = js["beta_sweep_linear_settings"]
+        first = "none" if ls["first_chattering_beta"] is None else (
+            f"{ls['first_chattering_beta']:.1f} s/m = {ls['first_over_limit']:.3f} × the limit there")
+        echo(f"  closed loop with the limit's settings at {SMC_TARGET}: limit "
+             f"{ls['limit_at_target_s_per_m']:.1f} s/m, first chattering β {first}")
+        echo(f"  acceptance: PD ≥ 1 mm {js['acceptance']['pd_error_at_least_1mm']}, "
              f"SMC ≤ PD/10 {js['acceptance']['smc_at_most_tenth_of_pd']}")
         echo(f"  wrote {Path(out) / 'reproduce.json'} and {len(js.get('figures', []))} figures "
              f"in {js['seconds']['total']:.1f} s")

@@ -288,7 +288,7 @@ def test_full_tick_matches_the_jax_pipeline(art):
             v = np.asarray(v)
         np.testing.assert_allclose([ctrl.x, ctrl.y], q, atol=1e-12)
         np.testing.assert_allclose([ctrl.vx, ctrl.vy], v, atol=1e-9)
-        tau_j, _, _, s_tau = _SMC_JAX(art.robot, art.gains, jnp.asarray(q), jnp.asarray(v),
+        tau_j, _, _, s_tau = _SMC_JAX(art.model, art.gains, jnp.asarray(q), jnp.asarray(v),
                                       jnp.asarray(row[:2]), jnp.asarray(row[2:4]), jnp.asarray(row[4:]))
         tau_j = np.asarray(tau_j)
         # the estimate agrees to 1e-9 m/s (the filter's difference quotient of 1e-12 m positions), so the

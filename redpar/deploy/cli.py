@@ -28,12 +28,12 @@ from .._cli_common import (
     parse_point,
 )
 from .._progress import progress_option, stage
-from ..errors import EXIT_CODES, ArtifactError, BoardError, InvalidInputError, SafetyTrip, one_line
+from ..errors import EXIT_CODES, BoardError, InvalidInputError, SafetyTrip, one_line
 from .bounds import MAX_DURATION_S
 
 if TYPE_CHECKING:
     from ..params import DriveParams, RobotParams
-    from .schedule_np import TunedGains
+    from ..tuned import TunedGains
 
 __all__ = ["register"]
 
@@ -49,21 +49,16 @@ def _parse_channels(text: str, name: str) -> tuple[int, int, int]:
     return vals  # type: ignore[return-value]
 
 
-def _gains_file(path: Path, default_cutoff_hz: float) -> TunedGains:
+def _gains_file(path: Path) -> TunedGains:
     """``--gains FILE``: the tuning output, constant gains or a gain schedule
-    (:func:`~redpar.deploy.schedule_np.load_tuned`), an input file like ``--params`` (errors are exit 3,
+    (:func:`redpar.tuned.load_tuned`, the one reader), an input file like ``--params`` (errors are exit 3,
     naming the option)."""
-    from .schedule_np import load_tuned
+    from ..tuned import load_tuned
 
     try:
-        return load_tuned(path, default_cutoff_hz)
-    except RecursionError:
-        raise InvalidInputError(f"--gains {path}: not a gains file: JSON nested too deeply") from None
+        return load_tuned(path)
     except InvalidInputError as exc:
         raise InvalidInputError(f"--gains: {one_line(str(exc))}") from exc
-    except ValueError as exc:  # e.g. a number of more digits than Python converts
-        msg = one_line(str(exc))
-        raise InvalidInputError(f"--gains {path}: not a usable JSON gains file: {msg}") from exc
 
 
 def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) -> object:
@@ -71,18 +66,40 @@ def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) 
 
     try:
         return load_artifact(path, hardware, allow_unsafe=allow_unsafe)  # type: ignore[arg-type]
-    except RecursionError:
-        raise ArtifactError(f"{path}: not an artifact: JSON nested too deeply") from None
+    except InvalidInputError as exc:  # a missing or unreadable file
+        raise InvalidInputError(f"--artifact: {one_line(str(exc))}") from exc
+
+
+def _beta_info(art: object) -> dict:
+    """The artifact's β limit for the JSON output (``beta_limit``: the keys of
+    :meth:`redpar.envelope.BetaLimit.to_dict`; ``None`` for a schedule, whose limit is per pose)."""
+    lim = getattr(art, "beta_limit", None)
+    return {"beta_limit": None if lim is None else lim.to_dict()}
+
+
+def _beta_line(art: object) -> str:
+    lim = getattr(art, "beta_limit", None)
+    if lim is None:
+        return "  β limit: per pose of the schedule (every pose of the region's grid inside its bound)"
+    return f"  {lim.line()}"
 
 
 def _hardware(params: Path | None, mode: str | None) -> tuple[RobotParams, DriveParams]:
+    """The robot and drives of ``--params`` (the paper's and the defaults without it), refused (exit 3, naming
+    the field) outside the envelope's physical ranges before anything is computed with them."""
+    from ..envelope import physical_violations
     from ..params import DriveParams, RobotParams
 
     sec = load_sections(params)
     robot = sec.get("robot", RobotParams.paper())
     if mode is not None:
         robot = robot.replace(working_mode=parse_mode(mode))
-    return robot, sec.get("drive", DriveParams())
+    drive = sec.get("drive", DriveParams())
+    bad = physical_violations(robot, drive)
+    if bad:
+        raise InvalidInputError(f"--params {params}: not a physically sensible rig: "
+                                + "; ".join(v.message for v in bad))
+    return robot, drive
 
 
 #: ``--allow-unsafe FIELD`` (repeatable): downgrade that field's safe-envelope refusal to a warning.
@@ -120,7 +137,9 @@ def _warn_unsafe(art: object) -> None:
     show_default=True,
     help="Artifact file to write.",
 )
-@click.option("--target", default="0.3,0.1", show_default=True, help="Set point x,y [m].")
+@click.option("--target", default=None,
+              help="Set point x,y [m] (default 0.3,0.1, the paper's SMC target, when the region holds "
+                   "it, else the region's grid node nearest the base centroid).")
 @click.option(
     "--velocity-cutoff-hz",
     type=float,
@@ -144,7 +163,7 @@ def _warn_unsafe(art: object) -> None:
 def export_cmd(
     gains_path: Path | None,
     out: Path,
-    target: str,
+    target: str | None,
     velocity_cutoff_hz: float | None,
     region_kind: str,
     params: Path | None,
@@ -156,19 +175,21 @@ def export_cmd(
     from ..params import SMCGains
 
     # every input is checked before any work, and nothing is written before all of them passed
-    xy = parse_point(target, "--target")
+    xy = None if target is None else parse_point(target, "--target")
     check_output_file(out)
     robot, drive = _hardware(params, mode)
-    check_in_workspace(xy, robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
+    if xy is not None:
+        check_in_workspace(xy, robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
     sec = load_sections(params)
     nyquist = 0.5 / float(drive.sample_period)
     if velocity_cutoff_hz is not None:  # checked before JAX when given (the default after, below)
         check_number("--velocity-cutoff-hz", velocity_cutoff_hz, 0.0, nyquist, lo_open=True, hi_open=True,
                      unit="Hz (below the Nyquist frequency of the drive's sample period)")
     closed_loop_xla()
+    from ..envelope import check_allow_unsafe, clip_region, default_region, default_target
     from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
-    from .artifact import build_artifact, check_allow_unsafe, save_artifact
-    from .region import certified_cells, conservative_disc
+    from .artifact import build_artifact, save_artifact
+    from .region import conservative_disc
 
     check_allow_unsafe(allow_unsafe)  # an unknown FIELD is exit 3 before any work
     cutoff = DEFAULT_VELOCITY_CUTOFF_HZ if velocity_cutoff_hz is None else velocity_cutoff_hz
@@ -177,10 +198,10 @@ def export_cmd(
     gains: SMCGains | None = None
     schedule = None
     if gains_path is not None:
-        tuned = _gains_file(gains_path, cutoff)
+        tuned = _gains_file(gains_path)
         source = f"file:{gains_path.name}"
         if velocity_cutoff_hz is None:  # the bandwidth the gains were tuned with
-            cutoff = tuned.velocity_cutoff_hz
+            cutoff = tuned.cutoff_or(cutoff)
             check_number(f"--gains {gains_path}: velocity_cutoff_hz", cutoff, 0.0, nyquist, lo_open=True,
                          hi_open=True, unit="Hz (below the Nyquist frequency of the drive's sample period)")
         if tuned.schedule is not None:
@@ -195,7 +216,11 @@ def export_cmd(
     else:
         gains, source = SMCGains.paper(), "paper (Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA)"
     with stage(f"the workspace region ({region_kind})"):
-        region = certified_cells(robot) if region_kind == "certified" else conservative_disc(robot)
+        region = default_region(robot) if region_kind == "certified" else conservative_disc(robot)
+    if schedule is not None:  # the schedule defines gains inside its domain only: the region's cells there
+        region = clip_region(region, schedule.lo, schedule.hi)
+    if xy is None:
+        xy = default_target(robot, region)
     with stage("building the artifact and checking its safe envelope (the exact β limit over the region)"):
         art = build_artifact(
             robot,
@@ -220,6 +245,8 @@ def export_cmd(
         "region": art.region.shape,
         "region_source": art.region.source,
         "limits": art.limits.to_dict(),
+        "velocity_cutoff_hz": art.velocity_cutoff_hz,
+        **_beta_info(art),
     }
     if json_out:
         emit_json(info)
@@ -237,6 +264,7 @@ def export_cmd(
         f"  limits: torque {list(art.limits.torque_nm)} N·m, |q̇| ≤ {art.limits.task_speed_m_s} m/s, "
         f"closure ≤ {art.limits.closure_residual_m} m, watchdog {art.limits.watchdog_s * 1e3:.0f} ms"
     )
+    click.echo(_beta_line(art))
 
 
 @click.command("deploy")
@@ -370,9 +398,10 @@ def deploy_cmd(
             raise
         summary = deploy(art, b, cfg, out_dir=out, plots=not no_plots, raise_on_stop=False, lock=lock)
     if json_out:
-        emit_json(summary)
+        emit_json({**summary, **_beta_info(art)})
     else:
         _print_summary(summary, out)
+        click.echo(_beta_line(art))
     reason = summary["stop_reason"]
     if reason in ("SIGINT", "SIGTERM"):
         sig = signal.Signals[reason]

@@ -168,7 +168,7 @@ def tune_command(
     elapsed = time.perf_counter() - t0
     with stage("writing tuned.json, tuning.json and the figures"):
         paths = write_outputs(out, problem, result, paper, tuned, seed, budget,
-                              extra={"total_wall_s": elapsed})
+                              extra={"total_wall_s": elapsed}, params=None if params is None else str(params))
     from .report import acceptance
 
     acc = acceptance(paper, tuned)
@@ -177,6 +177,8 @@ def tune_command(
             {
                 "gains": {n: getattr(result.gains, n) for n in ("lam", "k", "beta")},
                 "velocity_cutoff_hz": result.cutoff_hz,
+                "adjustments": list(result.adjustments),
+                "beta_limit": None if result.beta_limit is None else result.beta_limit.to_dict(),
                 "space": problem.space.name,
                 "method": method,
                 "heldout": {"paper": paper.summary, "tuned": tuned.summary},
@@ -201,6 +203,10 @@ def tune_command(
         f"×{acc['loss_ratio']:.2f}; steady-state error {paper.summary['steady_state_error_m'] * 1e3:.4f} "
         f"-> {tuned.summary['steady_state_error_m'] * 1e3:.4f} mm, ×{acc['steady_state_error_ratio']:.2f}"
     )
+    for note in result.adjustments:
+        click.echo(f"  adjusted into the safe envelope: {note}")
+    if result.beta_limit is not None:
+        click.echo(f"  {result.beta_limit.line()}")
     click.echo(
         f"  acceptance {'passed' if acc['passed'] else 'NOT passed'}: "
         + ", ".join(f"{k}={v}" for k, v in acc.items() if isinstance(v, bool))
