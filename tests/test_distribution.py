@@ -72,7 +72,9 @@ def test_preload_matches_cvxpy(q, f, p, flip):
         assert bool(ok)  # the default pattern sign(n) is always reachable
 
 
-@given(q=poses, f=forces, lim=limits, lam_pref=st.floats(-1.0, 1.0))
+# XLA:CPU flushes subnormal numbers to zero, so a subnormal preference is 0 to the kernel (the flag would be
+# compared against a value the computation never saw)
+@given(q=poses, f=forces, lim=limits, lam_pref=st.floats(-1.0, 1.0, allow_subnormal=False))
 def test_limit_distribution_matches_cvxpy(q, f, lim, lam_pref):
     jac, force, n = _setup(q, f)
     a = np.asarray(mj.min_norm_distribution(jnp.asarray(jac), jnp.asarray(force)))
