@@ -383,16 +383,17 @@ def deploy_cmd(
     # The folder's run lock first: a second deploy into the same --out is refused (exit 3) before it opens
     # the device (its configure would write 0 V on the first run's channels).  Then, from the banner on, a
     # SIGINT/SIGTERM zeroes whatever the board has (nothing before it opens the device) and stops the run at
-    # its first tick, with the stop in summary.json, instead of ending the process at once.  A missing
-    # library or device fails in configure, before anything is logged.
+    # its first tick, with the stop in summary.json, instead of ending the process at once.  The one
+    # registration spans configure *and* the run: a signal between the two (configure returns, the loop has
+    # not yet registered its own) is recorded and stops the loop at its first tick, never an exit without
+    # summary.json.  A missing library or device fails in configure, before anything is logged.
     from .runlock import RunLock
 
-    with RunLock(out) as lock:
+    with RunLock(out) as lock, _signals.live_outputs(b.zero_outputs):
+        click.echo(banner, err=True)
         try:
-            with _signals.live_outputs(b.zero_outputs):
-                click.echo(banner, err=True)
-                with stage(f"configuring {b.name}"):
-                    b.configure(art)
+            with stage(f"configuring {b.name}"):
+                b.configure(art)
         except BaseException:
             lock.discard()  # nothing was written: leave --out as it was
             raise
