@@ -20,8 +20,14 @@ $(STAMP): pyproject.toml setup.py redpar/deploy/_tick.c
 demo: $(STAMP)
 	$(VENV)/bin/redpar demo --out $(OUT)
 
+# The suite in two passes: everything but the wall-clock tests on TEST_WORKERS processes (pytest-xdist, one
+# test file per worker at a time, so a module's compiled fixtures are built once), then the `timing` tests
+# (real-time loops, busy neighbours) alone, so that no other test steals their CPU.  TEST_WORKERS=0 runs the
+# first pass in this process.  Both passes share the compilation cache (tests/conftest.py).
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m 'not timing'
+	$(PY) -m pytest -q -m timing
 
 bench: $(STAMP)
 	$(PY) -m benchmarks

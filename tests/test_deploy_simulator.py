@@ -169,6 +169,7 @@ def test_the_command_names_the_simulator_in_its_one_line(art, tmp_path, monkeypa
 
 
 @pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
+@pytest.mark.timing
 def test_ten_one_second_realtime_sim_deploys_all_complete(default_artifact_file, tmp_path, capsys):
     """`redpar deploy --board sim --realtime --duration 1`, ten times, with the default timing guards (3 ms
     staleness, 50 ms watchdog): every run completes its 1000 ticks (exit 0, no safety event)."""
@@ -199,6 +200,7 @@ def _runnable_elsewhere(samples: int = 10) -> float:
     return sorted(counts)[len(counts) // 2]
 
 
+@pytest.mark.timing
 def test_a_sim_deploy_beside_two_cpu_bound_processes_does_not_trip(default_artifact_file, tmp_path, capsys):
     """`make demo`'s deploy stage (`redpar deploy --board sim`, normal scheduling, the default guards) with
     two CPU-bound processes running beside it on the machine's cores: 3 s complete, no safety event.

@@ -179,6 +179,7 @@ def test_a_failing_thread_is_exit_6_with_one_line_and_the_summary_says_so(artifa
 
 
 @pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted (root or CAP_SYS_NICE)")
+@pytest.mark.timing
 def test_a_realtime_run_puts_the_log_flusher_just_below_the_loop(art, tmp_path):
     """With real time, the flusher thread runs SCHED_FIFO one below the loop (80 → 79): it holds the GIL
     around each fdatasync, and at normal priority a busy machine could deschedule it right then and keep the

@@ -130,6 +130,7 @@ def _cfg(**kw):
 
 
 # ---------------------------------------------------------------------- start-up order
+@pytest.mark.timing
 @pytest.mark.parametrize("mode", ["granted", "mocked-150ms"])
 def test_realtime_start_then_all_ticks_without_a_watchdog_trip(art, mode, monkeypatch):
     """Real time requested on the SimBoard: the settings (here, as root, really applied — or mocked to take
