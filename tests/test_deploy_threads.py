@@ -92,7 +92,10 @@ def test_a_failing_watchdog_thread_stops_the_run_at_zero(art, tmp_path, capfd):
     res = run_loop(art, board, LoopConfig(duration_s=2.0, handle_signals=False), clock=clock, log=log)
     data = read_log(tmp_path)
     _assert_stopped_on_the_thread(res, data, "redpar-watchdog", "OverflowError")
-    assert 200 < res.ticks < 1500  # stopped soon after the failure, not at the end of the 2 s run
+    # stopped soon after the failure 0.3 s in, not at the end of the 2 s run: in run time (ticks, a loaded
+    # machine skips deadlines); the allowance is the watchdog's own period of checks and a busy scheduler
+    t_trip = float(data["t_s"][-2])
+    assert 0.3 <= t_trip < 1.5, t_trip
     assert board.applied_torque == (0.0, 0.0, 0.0) and board.latched
     assert capfd.readouterr().err == ""  # no thread traceback (threading.excepthook never ran)
 
