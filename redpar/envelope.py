@@ -63,6 +63,8 @@ __all__ = [
     "LAM_T_MAX",
     "PROJECT_KEEP",
     "UNSAFE_FIELDS",
+    "TASK_MERGE_M",
+    "TASK_POSE_STEP_M",
     "Bound",
     "BetaLimit",
     "EnvelopeCheck",
@@ -86,6 +88,7 @@ __all__ = [
     "rig_violations",
     "scale_at",
     "scale_with_jacobian",
+    "task_poses",
     "torque_reserve",
     "violations",
 ]
@@ -111,6 +114,11 @@ CLOSURE_MAX_M: float = 5.0e-3
 WATCHDOG_MIN_S: float = 2.0e-3
 WATCHDOG_MAX_S: float = 0.2
 WATCHDOG_MIN_PERIODS: int = 3
+#: The gains of a task are checked at poses along its reference this far apart in arc length [m] (a quarter of
+#: the β grid: the β limit and a schedule's gains vary over centimetres), plus every segment's first and last
+#: sample; poses closer than TASK_MERGE_M to one already taken are one (a repeated path revisits them).
+TASK_POSE_STEP_M: float = 5.0e-3
+TASK_MERGE_M: float = 1.0e-3
 #: Margins assumed for a region that states none (those of :func:`default_region`).
 DEFAULT_REGION_MARGINS: dict[str, float] = {"min_sin_alpha": 0.3, "min_sigma_min_u": 0.3}
 #: :func:`project` leaves each projected quantity this fraction of its bound (Λ, K, f_c) or of the β
@@ -255,6 +263,37 @@ BOUNDS: tuple[Bound, ...] = (
         "schedule.domain",
         "the schedule's domain covers the region",
         "outside it the schedule defines no gains, so a target there could not be set",
+    ),
+    Bound(
+        "task.region",
+        "every sample of the task's reference at least its margin_m inside the region (and inside the task's "
+        "own box or disc)",
+        "the loop trips when the end point leaves the region; with the margin at the path tolerance (its "
+        "default), a run that stays within its path tolerance never reaches the edge",
+    ),
+    Bound(
+        "task.speed",
+        "‖q̇_d‖ ≤ min(the task's max_speed_m_s, limits.task_speed_m_s) at every sample",
+        "the speed guard trips at limits.task_speed_m_s: the reference itself may not ask for that speed",
+    ),
+    Bound(
+        "task.accel",
+        "‖q̈_d‖ ≤ the task's max_accel_m_s2 at every sample",
+        "a sanity bound on the reference, well inside what the torque allows (docs/tasks.md)",
+    ),
+    Bound(
+        "task.torque",
+        "max_i |τ_ff,i|/τ̄_i ≤ the task's torque_fraction at every sample, τ_ff the minimum-norm inverse "
+        "dynamics of the controller's model along (q_d, q̇_d, q̈_d)",
+        "τ_ff is the feed-forward part of law (26) on the reference: the rest of τ̄ is left to the feedback "
+        "(errors, friction, the switching term)",
+    ),
+    Bound(
+        "task.gains",
+        "at the task's poses (every 5 mm of its path): β ≤ (1 − 0.1)·β_max there for the gains the "
+        "controller uses there (constant, or the schedule's), Λ and K within the bounds of lam and k",
+        "the region's 2 cm grid does not hold every pose the task visits, and the β limit (and a schedule's "
+        "gains) vary with the pose",
     ),
 )
 #: The guarded fields, as ``allow_unsafe`` / ``--allow-unsafe FIELD`` names them.
@@ -1113,15 +1152,13 @@ def _limit_words(lim: BetaLimit) -> str:
 
 def _schedule_gains(spec: ControllerSpec, points: np.ndarray) -> np.ndarray:
     """The schedule's gains (n, 3, 2) — Λ [1/s], K [N], β [s/m] per axis — at ``points`` (n, 2) [m], by the
-    deploy tick's own evaluator."""
+    deploy side's evaluator (:meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_many`, the one that lays a
+    reference table's gains out)."""
     import numpy as np
 
     assert spec.schedule is not None
-    out = np.empty((len(points), 3, 2))
-    for i, (x, y) in enumerate(points):
-        g = spec.schedule.gains_at(float(x), float(y))
-        out[i] = (g.lam, g.k, g.beta)
-    return out
+    pts = np.asarray(points, float).reshape(-1, 2)
+    return spec.schedule.gains_many(pts[:, 0], pts[:, 1])
 
 
 def _schedule_domain(rig: Rig, spec: ControllerSpec, boundary_pts: np.ndarray, found: _Found) -> None:
@@ -1235,13 +1272,157 @@ def _check(rig: Rig, spec: ControllerSpec) -> EnvelopeCheck:
     force_pts, beta_pts = _gain_points(rig, spec, cert, region_ok)
     if spec.schedule is None:
         lim = _constant_gains(rig, spec, force_pts, beta_pts, found)
+        if spec.task is not None:
+            _task_rows(rig, spec, cert is not None, lam_max, None, found)
         return EnvelopeCheck(tuple(found.violations), dict(found.bounds), lim)
     reserve = torque_reserve(rig, force_pts) if len(force_pts) else None
     if reserve is not None:
         found.bounds["k"] = found.bounds["schedule.k"] = (None, np.full(2, reserve))
     _schedule_domain(rig, spec, force_pts if region_ok else np.zeros((0, 2)), found)
     _schedule_rows(rig, spec, beta_pts, reserve, lam_max, found)
+    if spec.task is not None:
+        _task_rows(rig, spec, cert is not None, lam_max, reserve, found)
     return EnvelopeCheck(tuple(found.violations), dict(found.bounds))
+
+
+def task_poses(reference: Any, step: float = TASK_POSE_STEP_M, merge: float = TASK_MERGE_M) -> np.ndarray:
+    """The sample indices (m,) of a task's reference (:class:`redpar.task.Reference`) where the ``task.gains``
+    row is checked: the first sample of every ``step`` [m] of arc length along q_d, every segment's first and
+    last sample and the last one, without the samples within ``merge`` [m] of one taken before (a repeated
+    path revisits its poses; a stop holds one).  In time order."""
+    import numpy as np
+
+    q = np.asarray(reference.q, float)
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
+    bins = np.floor(arc / step)
+    keep = np.flatnonzero(np.diff(bins, prepend=-1.0) != 0.0)
+    ends = [i for s in reference.segments for i in (s.start_index, s.stop_index - 1)]
+    keep = np.unique(np.concatenate([keep, np.asarray(ends, dtype=np.int64), [len(q) - 1]]))
+    cells = np.floor(q[keep] / merge).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    return keep[np.sort(first)]
+
+
+def _task_rows(rig: Rig, spec: ControllerSpec, certified: bool, lam_max: float, reserve: float | None,
+               found: _Found) -> None:
+    """The task's rows (``task.*``, and ``target``: the task's start): every sample of its reference at the
+    rig's period against the region with the task's margin, the speed, acceleration and feed-forward torque
+    limits (:func:`redpar.task.task_violations`, the task module's pieces), the loop's speed limit, and the
+    gains at :func:`task_poses`.  Each refusal names the first offending sample: its index, time, value
+    and bound."""
+    import numpy as np
+
+    from .task import (
+        feedforward_torque,
+        first_above,
+        region_clearance,
+        task_regions,
+        task_violations,
+        torque_capacity,
+    )
+
+    task, ref = spec.task_record, spec.reference(rig.sample_period)
+    assert task is not None and ref is not None
+    t = ref.t
+
+    def at(i: int) -> str:
+        return f"sample {i} (t = {t[i]:.3f} s)"
+
+    start = np.asarray(ref.start, float)
+    if np.max(np.abs(np.asarray(spec.target, float) - start)) > 1e-12:
+        found.add("target", f"{_fmt(spec.target)} m is not where the task starts ({_fmt(start)} m): with a "
+                            "task, target_m is its reference's first point")
+    regions = task_regions(task, rig.robot, rig.region)
+    cap = task.region.margin_m + 0.01
+    clearances = [region_clearance(r, ref.q, cap) for r in regions]
+    inside = np.min(np.stack(clearances), axis=0) >= 0.0
+    capacity = torque_capacity(rig.drive, rig.limits.torque_nm)
+    torque = np.zeros((len(t), 3))
+    if certified and np.any(inside):  # the model's torques mean something only inside the region
+        # the controller's model already holds the reflected rotor inertia: the drive adds none
+        torque[inside] = feedforward_torque(spec.model, rig.drive.replace(rotor_inertia=0.0),
+                                            _rows(ref, inside))
+    fields = {"region": "task.region", "speed": "task.speed", "accel": "task.accel", "torque": "task.torque"}
+    prefix = f"{task.source}: "
+    for v in task_violations(task, ref, regions, torque, capacity, clearances):
+        found.add(fields[v.check], v.message.removeprefix(prefix))
+    found.bounds["task.speed"] = (None, min(task.max_speed_m_s, rig.limits.task_speed_m_s))
+    speed = np.hypot(*ref.qd.T)
+    i = first_above(speed, rig.limits.task_speed_m_s)
+    if i is not None and not any(v.field == "task.speed" for v in found.violations):
+        found.add("task.speed", f"{at(i)} moves at ‖q̇‖ = {speed[i]:.4g} m/s > limits.task_speed_m_s = "
+                                f"{_fmt(rig.limits.task_speed_m_s)} m/s (the loop's speed trip)")
+    if not certified or not np.all(inside):
+        return  # outside the region the gains' rows mean nothing (task.region names the sample)
+    _task_gains(rig, spec, ref, lam_max, reserve, found)
+
+
+def _rows(ref: Any, mask: np.ndarray) -> Any:
+    """The samples of ``ref`` where ``mask`` holds, as :func:`redpar.task.feedforward_torque` reads them."""
+    return _Rows(ref.q[mask], ref.qd[mask], ref.qdd[mask])
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """q, q̇, q̈ (n, 2) of some samples of a reference."""
+
+    q: Any
+    qd: Any
+    qdd: Any
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+
+def _task_gains(rig: Rig, spec: ControllerSpec, ref: Any, lam_max: float, reserve: float | None,
+                found: _Found) -> None:
+    """``task.gains``: the gains the controller uses at each of :func:`task_poses` (constant, or the
+    schedule's there) against the bounds of Λ and K and the β limit at that pose; the refusal names the
+    first offending sample and how many of the poses exceed."""
+    import numpy as np
+
+    idx = task_poses(ref)
+    pts = np.asarray(ref.q, float)[idx]
+    t = ref.t
+    n = len(idx)
+    if spec.schedule is not None:
+        out = [k for k, (x, y) in enumerate(pts) if not spec.schedule.contains(float(x), float(y))]
+        if out:
+            k = out[0]
+            found.add("task.gains", f"sample {idx[k]} (t = {t[idx[k]]:.3f} s) at {_fmt(pts[k])} m lies "
+                                    "outside the schedule's domain: no gains are defined there "
+                                    f"({len(out)} of {n} poses)")
+            return
+        g = _schedule_gains(spec, pts)
+    else:
+        g0 = np.array([np.broadcast_to(np.asarray(v, float), (2,))
+                       for v in (spec.gains.lam, spec.gains.k, spec.gains.beta)])
+        g = np.repeat(g0[None], n, axis=0)
+    bad: list[tuple[int, str]] = []
+    for row, sym, cap, unit, what in ((0, "Λ", lam_max, "1/s", "the bound of lam"),
+                                      (1, "K", reserve, "N", "the torque reserve of k")):
+        if cap is None or spec.schedule is None:  # constant Λ, K: the rows lam and k
+            continue
+        over = np.flatnonzero(np.any(g[:, row] > cap, axis=1))
+        if over.size:
+            k = int(over[0])
+            bad.append((k, f"{sym} = {_fmt(g[k, row])} {unit} > {_fmt(cap)} {unit} ({what}) there; "
+                           f"{over.size} of {n} poses exceed"))
+    if np.all(np.isfinite(g[:, 1] * g[:, 2])):
+        s = _schedule_scale(spec, g, pts, rig.sample_period)
+        cap_b = (1.0 - BETA_MARGIN) * s[:, None] * g[:, 2]
+        over = np.flatnonzero(np.any(g[:, 2] > cap_b, axis=1))
+        if over.size:
+            k = int(over[0])
+            bad.append((k, f"β = {_fmt(g[k, 2])} s/m > (1 − {BETA_MARGIN:g})·β_max = {_fmt(cap_b[k])} s/m "
+                           f"there (the sampled loop's chattering limit for the gains there); {over.size} of "
+                           f"{n} poses exceed"))
+    else:
+        bad.append((0, "K·β overflows"))
+    if bad:
+        k, what = min(bad)
+        found.add("task.gains", f"sample {idx[k]} (t = {t[idx[k]]:.3f} s) at {_fmt(pts[k])} m: {what} (the "
+                                f"poses every {TASK_POSE_STEP_M * 1e3:g} mm of the task's path)")
 
 
 _CACHE: dict[str, EnvelopeCheck] = {}

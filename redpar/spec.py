@@ -10,7 +10,9 @@
   with the drives' reflected rotor inertia N²J_m at the actuated joints, :func:`controller_model` — the
   model the tuner tunes against, the one the β limit of :mod:`redpar.envelope` assumes and the one the deploy
   tick's law evaluates), the gains at the target or a gain schedule, the velocity estimator's bandwidth and
-  the target (room is left for a reference task: ``task``, an optional document carried as it is).
+  the target, and optionally the **task** it follows (``task``: the document of
+  :func:`redpar.task.task_to_dict`'s ``[task]`` table, read back with :func:`redpar.task.task_from_dict`;
+  without one the controller holds ``target``).
 
 Both are frozen records, JAX-free at import (the parameter classes are loaded when a record is built from a
 document).  :meth:`Rig.to_dict` / :meth:`Rig.from_dict` and :meth:`ControllerSpec.to_dict` /
@@ -32,6 +34,7 @@ if TYPE_CHECKING:  # pragma: no cover - typing only: the records are JAX-free at
     from .deploy.safety import SafetyLimits
     from .deploy.schedule_np import ScheduleTable
     from .params import DriveParams, RobotParams, SMCGains
+    from .task import Reference, Task
 
 __all__ = [
     "COUNTER_BITS",
@@ -44,6 +47,7 @@ __all__ = [
     "default_cutoff_hz",
     "default_limits",
     "gains_from_mapping",
+    "task_document",
 ]
 
 #: The law every controller spec names: (26) with tanh(β·), minimum-norm distribution (17)–(18).
@@ -188,7 +192,9 @@ class Rig:
 class ControllerSpec:
     """What the controller is (module docstring).  ``gains`` are the gains at ``target`` — the schedule's
     there when ``schedule`` is set; ``model`` the robot the law evaluates (:func:`controller_model` of the
-    rig by default); ``task`` an optional reference-task document (``None``: hold ``target``)."""
+    rig by default); ``task`` the task it follows, as its document (the ``[task]`` table of
+    :func:`redpar.task.task_to_dict`, every default explicit; ``None``: hold ``target``).  With a task,
+    ``target`` is where its reference starts (a schedule's ``gains`` are its gains there)."""
 
     model: RobotParams
     gains: SMCGains
@@ -204,18 +210,31 @@ class ControllerSpec:
         cls,
         rig: Rig,
         gains: SMCGains | None,
-        target: tuple[float, float],
+        target: tuple[float, float] | None,
         velocity_cutoff_hz: float,
         gains_source: str = "",
         schedule: ScheduleTable | None = None,
         model: RobotParams | None = None,
-        task: Mapping[str, Any] | None = None,
+        task: Task | Mapping[str, Any] | None = None,
     ) -> ControllerSpec:
         """The spec for ``rig``: ``model`` defaults to :func:`controller_model` of the rig; with a
-        ``schedule`` the gains are its gains at ``target`` (``gains`` must then be ``None``).  Raises
-        InvalidInputError (both given) or ArtifactError (the schedule does not cover the target)."""
+        ``schedule`` the gains are its gains at ``target`` (``gains`` must then be ``None``).  ``task``: a
+        :class:`~redpar.task.Task` or its document (:func:`task_document`); ``target`` must then be where
+        its reference starts (``target=None`` takes it).  Raises InvalidInputError (gains and a schedule, a
+        target that is not the task's start) or ArtifactError (the schedule does not cover the target, a
+        task document that does not parse)."""
         from .params import SMCGains
 
+        doc = None if task is None else task_document(task, "controller.task")
+        if doc is not None:
+            start = _task_reference(doc, rig.sample_period).start
+            if target is not None and max(abs(float(target[0]) - start[0]),
+                                          abs(float(target[1]) - start[1])) > 1e-12:
+                raise InvalidInputError(f"a task's controller starts at the task's start {list(start)} m, "
+                                        f"not at the target {list(target)} m: give one of them")
+            target = start
+        if target is None:
+            raise InvalidInputError("a controller spec needs a target (or a task, whose start it takes)")
         tgt = (float(target[0]), float(target[1]))
         if schedule is not None:
             if gains is not None:
@@ -233,7 +252,7 @@ class ControllerSpec:
             velocity_cutoff_hz=float(velocity_cutoff_hz),
             gains_source=str(gains_source),
             schedule=schedule,
-            task=task,
+            task=doc,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -281,11 +300,21 @@ class ControllerSpec:
             gains_source=str(doc.get("gains_source", "")),
             schedule=sched,
             law=str(doc["law"]),
-            task=doc.get("task"),
+            task=None if doc.get("task") is None else task_document(doc["task"], f"{where}.task"),
         )
         if sched is not None:
             spec.check_gains_at_target(where)
         return spec
+
+    @property
+    def task_record(self) -> Task | None:
+        """The :class:`~redpar.task.Task` the controller follows (parsed once per document), or ``None``."""
+        return None if self.task is None else _task_record(self.task)
+
+    def reference(self, period: float) -> Reference | None:
+        """The task's reference sampled every ``period`` [s] (:func:`redpar.task.sample`, computed once per
+        task and period), or ``None`` without a task."""
+        return None if self.task is None else _task_reference(self.task, float(period))
 
     def check_gains_at_target(self, where: str = "controller") -> None:
         """Refuse (ArtifactError) gains that are not the schedule's at the target: a reader of constant gains
@@ -304,6 +333,86 @@ class ControllerSpec:
                     f"{b.tolist()} at the target {list(self.target)} m (gains must be the schedule's at "
                     "the target)"
                 )
+
+
+def task_document(task: Task | Mapping[str, Any], where: str = "controller.task") -> dict[str, Any]:
+    """The ``controller.task`` document of ``task`` (a :class:`~redpar.task.Task`, or a document to check):
+    the ``[task]`` table of :func:`redpar.task.task_to_dict`, validated against
+    :data:`redpar.task.TASK_TABLE_SCHEMA` and read back with :func:`redpar.task.task_from_dict` (every fault
+    an :class:`~redpar.errors.ArtifactError` naming ``where``).  A ``disc`` task (tuning's distribution of
+    set-points, :func:`redpar.task.default_task`) has no reference and is refused."""
+    import json
+
+    from .task import Task, task_to_dict
+
+    if isinstance(task, Task):
+        if task.kind == "disc":
+            raise ArtifactError(f"{where}: a disc task is a distribution of set-points (tuning's default), "
+                                "not a reference a controller can follow")
+        return task_to_dict(task)["task"]
+    if not isinstance(task, Mapping):
+        raise ArtifactError(f"{where}: expected the task's table (an object), got {type(task).__name__}")
+    import jsonschema
+
+    from .task import TASK_TABLE_SCHEMA
+
+    validator = jsonschema.Draft202012Validator(TASK_TABLE_SCHEMA)
+    err = jsonschema.exceptions.best_match(validator.iter_errors(task))
+    if err is not None:
+        at = "/".join(str(p) for p in err.absolute_path)
+        raise ArtifactError(f"{where}{'/' + at if at else ''}: malformed task: {err.message}")
+    doc = json.loads(json.dumps(task))  # a plain copy, detached from the caller's
+    record = _task_record(doc, where)
+    if record.kind == "disc":
+        raise ArtifactError(f"{where}: a disc task is a distribution of set-points (tuning's default), not a "
+                            "reference a controller can follow")
+    return doc
+
+
+_TASKS: dict[str, Any] = {}
+
+
+def _doc_key(doc: Mapping[str, Any]) -> str:
+    import json
+
+    return json.dumps(doc, sort_keys=True, separators=(",", ":"))
+
+
+def _task_record(doc: Mapping[str, Any], where: str = "controller.task") -> Task:
+    """The task of a ``controller.task`` document, parsed once per content (ArtifactError naming
+    ``where``)."""
+    from .task import task_from_dict
+
+    key = _doc_key(doc)
+    if key not in _TASKS:
+        try:
+            task = task_from_dict({"task": dict(doc)}, where)
+        except InvalidInputError as exc:
+            raise ArtifactError(f"{where}: malformed task: {exc}") from exc
+        if len(_TASKS) >= 32:
+            _TASKS.pop(next(iter(_TASKS)))
+        _TASKS[key] = task
+    return _TASKS[key]  # type: ignore[no-any-return]
+
+
+_REFERENCES: dict[tuple[str, float], Any] = {}
+
+
+def _task_reference(doc: Mapping[str, Any], period: float) -> Reference:
+    """:func:`redpar.task.sample` of the task of ``doc`` at ``period``, once per (content, period)."""
+    from .task import sample
+
+    key = (_doc_key(doc), period)
+    if key not in _REFERENCES:
+        task = _task_record(doc)
+        try:
+            ref = sample(task, period)
+        except InvalidInputError as exc:
+            raise ArtifactError(f"controller.task: {exc}") from exc
+        if len(_REFERENCES) >= 8:
+            _REFERENCES.pop(next(iter(_REFERENCES)))
+        _REFERENCES[key] = ref
+    return _REFERENCES[key]  # type: ignore[no-any-return]
 
 
 #: ``gains`` beside a schedule must equal the schedule's gains at the target to this relative tolerance (the

@@ -1,6 +1,6 @@
 /*
  * redpar.deploy._tick — the deploy loop's tick compiled: counts -> joint angles -> end point (FK) ->
- * filtered velocity -> guards -> SMC law (26) with a moving reference -> minimum-norm torques -> limits ->
+ * filtered velocity -> guards (the tracking error among them) -> SMC law (26) with a moving reference -> minimum-norm torques -> limits ->
  * DAC codes, in one METH_FASTCALL call, on the doubles of one C struct.
  *
  * This is a mirror of the plain-Python tick of redpar/deploy/controller.py (PyTickKernel), which is the
@@ -20,6 +20,7 @@
  * Configuration (TickController builds it; see controller.py `_kernel_constants` for the order):
  *   _configure(consts: tuple of N_CONSTS floats, contains: callable, code_objs: tuple | None, fused: bool)
  *   _set_rows(rows: C-contiguous float64 buffer (N, 12)): the reference rows (reference.ROW_COLUMNS)
+ *   _set_tolerance(e2_max: float): the square of the path tolerance [m^2] (inf: no tracking guard)
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -30,8 +31,8 @@
 
 #define N_ROW 12
 /* per arm (8) x 3 + model (9) + decoder (1 + 3 + 3 + 3) + filter (1) + DAC (2 + 3 + 3) + tau_max (3)
- * + limits (3) + flags (7) */
-#define N_CONSTS (24 + 9 + 10 + 1 + 8 + 3 + 3 + 7)
+ * + limits (3) + flags (8) */
+#define N_CONSTS (24 + 9 + 10 + 1 + 8 + 3 + 3 + 8)
 
 typedef struct {
     PyObject_HEAD
@@ -51,7 +52,8 @@ typedef struct {
     double dk[3], dkinv[3];
     double tau_max[3];
     double v2_max, res_max, sin_min;
-    long f_sat, f_ws, f_vel, f_clo, f_sing, f_fault, f_trip;
+    double e2_max; /* the path tolerance squared [m^2]; inf: no tracking guard */
+    long f_sat, f_ws, f_vel, f_clo, f_sing, f_fault, f_trip, f_track;
     PyObject *contains;  /* region.contains(x, y) -> bool */
     PyObject *codes;     /* list of 3 ints, set in place */
     PyObject *code_objs; /* tuple of the ints 0 .. dac_top, or NULL (then ints are made per tick) */
@@ -196,6 +198,10 @@ static long sense(Kernel *s, long long r1, long long r2, long long r3, double dt
         flags |= s->f_ws;
     if (s->vx * s->vx + s->vy * s->vy > s->v2_max)
         flags |= s->f_vel;
+    double ex = x - s->xd;
+    double ey = y - s->yd;
+    if (ex * ex + ey * ey > s->e2_max)
+        flags |= s->f_track;
     return flags;
 }
 
@@ -589,6 +595,8 @@ static PyObject *Kernel_configure(Kernel *s, PyObject *const *args, Py_ssize_t n
     s->f_sing = (long)p[4];
     s->f_fault = (long)p[5];
     s->f_trip = (long)p[6];
+    s->f_track = (long)p[7];
+    s->e2_max = INFINITY;
     if (code_objs != Py_None) {
         if (!PyTuple_Check(code_objs) || PyTuple_GET_SIZE(code_objs) != s->dac_top + 1) {
             PyErr_SetString(PyExc_ValueError, "_configure: code_objs must be the tuple of codes 0 .. top");
@@ -643,6 +651,19 @@ static PyObject *Kernel_set_rows(Kernel *s, PyObject *arg)
     Py_RETURN_NONE;
 }
 
+static PyObject *Kernel_set_tolerance(Kernel *s, PyObject *arg)
+{
+    double e2 = PyFloat_AsDouble(arg);
+    if (e2 == -1.0 && PyErr_Occurred())
+        return NULL;
+    if (!(e2 > 0.0)) {
+        PyErr_SetString(PyExc_ValueError, "_set_tolerance: the squared path tolerance must be > 0 (inf: none)");
+        return NULL;
+    }
+    s->e2_max = e2;
+    Py_RETURN_NONE;
+}
+
 static int Kernel_traverse(Kernel *s, visitproc visit, void *arg)
 {
     Py_VISIT(s->contains);
@@ -692,6 +713,8 @@ static PyMethodDef Kernel_methods[] = {
      "_configure(consts, contains, code_objs, fused): the constants (see controller._kernel_constants)."},
     {"_set_rows", (PyCFunction)Kernel_set_rows, METH_O,
      "_set_rows(rows): the reference rows, a C-contiguous float64 array (N, 12); restarts at row 0."},
+    {"_set_tolerance", (PyCFunction)Kernel_set_tolerance, METH_O,
+     "_set_tolerance(e2_max): the path tolerance squared [m^2] (inf: no tracking guard)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -3,7 +3,7 @@
 The artifact is a codec over two records (:mod:`redpar.spec`): it writes, reads, hashes and validates
 documents, and asks :mod:`redpar.envelope` whether what they describe may run.
 
-Layout (``schema_version`` 3; :data:`ARTIFACT_SCHEMA` is the JSON Schema, validated with ``jsonschema``):
+Layout (``schema_version`` 4; :data:`ARTIFACT_SCHEMA` is the JSON Schema, validated with ``jsonschema``):
 
 - ``schema_version`` (int), ``artifact`` (``"redpar.controller"``), ``redpar_version``, ``created_utc``.
 - ``rig`` (:class:`~redpar.spec.Rig`): ``robot`` (:class:`~redpar.params.RobotParams` as a table: the robot as
@@ -17,8 +17,9 @@ Layout (``schema_version`` 3; :data:`ARTIFACT_SCHEMA` is the JSON Schema, valida
   the law evaluates: the rig's robot with N²J_m at the joints), ``gains`` {``lam``, ``k``, ``beta``: per-axis
   lists of 2}, ``gains_source``, ``target_m`` (2,), ``estimator`` {``velocity``: ``"filtered_difference"``,
   ``cutoff_hz``}, optionally ``schedule`` (the document of :func:`redpar.schedule_format.schedule_document`;
-  ``gains`` are then its gains at ``target_m``, checked on load) and ``task`` (an object: a reference task,
-  reserved — carried as it is and hashed).
+  ``gains`` are then its gains at ``target_m``, checked on load) and ``task`` (the task the controller
+  follows: the ``[task]`` table of :func:`redpar.task.task_to_dict`, validated against
+  :data:`redpar.task.TASK_TABLE_SCHEMA`; ``target_m`` is then where its reference starts).
 - ``allowed_unsafe`` (optional): the envelope fields the export was told to accept.
 - ``content_hash``: {``algorithm``: ``"sha256"``, ``value``}: the SHA-256 of the canonical serialisation of
   every other field (``json.dumps(sort_keys=True, separators=(",", ":"), ensure_ascii=True,
@@ -26,7 +27,9 @@ Layout (``schema_version`` 3; :data:`ARTIFACT_SCHEMA` is the JSON Schema, valida
 
 Versions 1 and 2 (one flat layout: ``robot``, ``sample_period_s``, ``calibration``, ``estimator``, ``limits``,
 ``region`` at the top, ``controller`` without ``model`` and ``estimator``; a ``schedule`` needs version 2)
-still load: their controller believed the bare ``robot``, which becomes its ``model``.
+still load: their controller believed the bare ``robot``, which becomes its ``model``.  Version 3 is this
+layout without a task (a ``task`` needs version 4, so that a redpar that cannot follow a task refuses the
+file instead of holding its target).  Files of versions 1–3 deploy as set points.
 :func:`load_artifact` refuses — with :class:`~redpar.errors.ArtifactError` (CLI exit 4) — a file that is
 not JSON, fails its version's schema, has another ``schema_version``, whose hash does not match (tampered),
 whose parameters are invalid, that lies outside the safe envelope (:mod:`redpar.envelope`; a field named in
@@ -55,7 +58,8 @@ from ..errors import ArtifactError, InvalidInputError, RedparError
 from ..params import DriveParams, RobotParams, SMCGains
 from ..schedule_format import BASIS, DEGREE, FIELDS
 from ..sim import DEFAULT_VELOCITY_CUTOFF_HZ
-from ..spec import COUNTER_BITS, ESTIMATOR, LAW, ControllerSpec, Rig, default_limits
+from ..spec import COUNTER_BITS, DEFAULT_TARGET, ESTIMATOR, LAW, ControllerSpec, Rig, default_limits
+from ..task import TASK_TABLE_SCHEMA, Reference, Task
 from .region import Region
 from .safety import SafetyLimits
 from .schedule_np import ScheduleTable, schedule_from_dict
@@ -78,12 +82,15 @@ __all__ = [
     "load_artifact",
     "rig_run",
     "save_artifact",
+    "with_task",
 ]
 
-#: Version of the artifact layout written by :func:`build_artifact` (3: the rig and the controller spec).
-SCHEMA_VERSION = 3
-#: The versions :func:`load_artifact` reads (1: constant gains; 2: an optional schedule; 3: this layout).
-READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3)
+#: Version of the artifact layout written by :func:`build_artifact` (4: the rig and the controller spec, with
+#: an optional task).
+SCHEMA_VERSION = 4
+#: The versions :func:`load_artifact` reads (1: constant gains; 2: an optional schedule; 3: the rig and the
+#: controller spec; 4: and a task).
+READABLE_VERSIONS: tuple[int, ...] = (1, 2, 3, 4)
 
 _NUM = {"type": "number"}
 _POS = {"type": "number", "exclusiveMinimum": 0}
@@ -196,35 +203,43 @@ def _document_schema(props: Mapping[str, Any], required: list[str], title: str) 
     }
 
 
-#: The JSON Schema (draft 2020-12) of a version-3 artifact file (:data:`SCHEMA_VERSION`).
-ARTIFACT_SCHEMA: dict[str, Any] = _document_schema(
-    {
-        "rig": _obj(
-            {
-                "robot": _ROBOT,
-                "sample_period_s": _POS,
-                "calibration": _CALIBRATION,
-                "limits": _LIMITS,
-                "region": _REGION,
-            }
-        ),
-        "controller": _obj(
-            {
-                "law": {"const": LAW},
-                "model": _ROBOT,
-                "gains": _GAINS,
-                "gains_source": {"type": "string"},
-                "target_m": _vec(2),
-                "estimator": _ESTIMATOR,
-                "schedule": _SCHEDULE,
-                "task": {"type": "object"},
-            },
-            required=["law", "model", "gains", "gains_source", "target_m", "estimator"],
-        ),
-    },
-    ["rig", "controller"],
-    "redpar controller artifact",
-)
+def _layout_schema(task: Mapping[str, Any], title: str) -> dict[str, Any]:
+    """The schema of the rig/controller layout (versions 3 and 4), ``task`` the controller's task entry."""
+    return _document_schema(
+        {
+            "rig": _obj(
+                {
+                    "robot": _ROBOT,
+                    "sample_period_s": _POS,
+                    "calibration": _CALIBRATION,
+                    "limits": _LIMITS,
+                    "region": _REGION,
+                }
+            ),
+            "controller": _obj(
+                {
+                    "law": {"const": LAW},
+                    "model": _ROBOT,
+                    "gains": _GAINS,
+                    "gains_source": {"type": "string"},
+                    "target_m": _vec(2),
+                    "estimator": _ESTIMATOR,
+                    "schedule": _SCHEDULE,
+                    "task": dict(task),
+                },
+                required=["law", "model", "gains", "gains_source", "target_m", "estimator"],
+            ),
+        },
+        ["rig", "controller"],
+        title,
+    )
+
+
+#: The JSON Schema (draft 2020-12) of a version-4 artifact file (:data:`SCHEMA_VERSION`): ``controller.task``
+#: is the task's table (:data:`redpar.task.TASK_TABLE_SCHEMA`).
+ARTIFACT_SCHEMA: dict[str, Any] = _layout_schema(TASK_TABLE_SCHEMA, "redpar controller artifact")
+#: The JSON Schema of version 3 (read only): the same layout, without a task.
+V3_SCHEMA: dict[str, Any] = _layout_schema({"not": {}}, "redpar controller artifact (version 3)")
 #: The JSON Schema of the flat layout of versions 1 and 2 (read only).
 LEGACY_SCHEMA: dict[str, Any] = _document_schema(
     {
@@ -249,7 +264,8 @@ LEGACY_SCHEMA: dict[str, Any] = _document_schema(
     "redpar controller artifact (versions 1 and 2)",
 )
 _VALIDATORS = {
-    3: jsonschema.Draft202012Validator(ARTIFACT_SCHEMA),
+    4: jsonschema.Draft202012Validator(ARTIFACT_SCHEMA),
+    3: jsonschema.Draft202012Validator(V3_SCHEMA),
     1: jsonschema.Draft202012Validator(LEGACY_SCHEMA),
 }
 
@@ -327,10 +343,17 @@ class ControllerArtifact(_RigView):
         lambda self: self.controller.velocity_cutoff_hz, doc="The velocity estimator's bandwidth [Hz]."
     )
     gains_source = property(lambda self: self.controller.gains_source, doc="Where the gains came from.")
+    task = property(lambda self: self.controller.task_record,
+                    doc="The task the controller follows (:class:`~redpar.task.Task`), or None: a set point.")
 
     @property
     def schema_version(self) -> int:
         return int(self.doc["schema_version"])
+
+    def reference(self) -> Reference | None:
+        """The task's reference at the rig's sample period (:func:`redpar.task.sample`, computed once), or
+        ``None`` for a set point."""
+        return self.controller.reference(self.sample_period)
 
 
 def gains_from_file(path: str | Path) -> SMCGains:
@@ -381,7 +404,7 @@ def build_artifact(
     robot: RobotParams | None = None,
     drive: DriveParams | None = None,
     gains: SMCGains | None = None,
-    target: tuple[float, float] = (0.3, 0.1),
+    target: tuple[float, float] | None = None,
     region: Region | None = None,
     limits: SafetyLimits | None = None,
     velocity_cutoff_hz: float | None = None,
@@ -390,9 +413,14 @@ def build_artifact(
     allow_unsafe: Any = (),
     schedule: Mapping[str, Any] | ScheduleTable | None = None,
     model: RobotParams | None = None,
-    task: Mapping[str, Any] | None = None,
+    task: Task | Mapping[str, Any] | None = None,
 ) -> ControllerArtifact:
     """Assemble, hash and validate an artifact (the paper's robot, default drives and paper gains by default).
+
+    ``task`` (optional): the task the controller follows (a :class:`~redpar.task.Task` or its document,
+    :func:`redpar.spec.task_document`), carried as ``controller.task``; ``target`` is then where its reference
+    starts (``None``, the default, takes it; without a task ``None`` is the paper's SMC target
+    :data:`redpar.spec.DEFAULT_TARGET`).  The envelope checks the task at every sample (its ``task.*`` rows).
 
     ``schedule`` (optional): a gain schedule — its document or a
     :class:`~redpar.deploy.schedule_np.ScheduleTable` — carried as ``controller.schedule``; ``gains`` are then
@@ -421,10 +449,18 @@ def build_artifact(
             )
         except InvalidInputError as exc:
             raise ArtifactError(f"export: malformed artifact: {exc}") from exc
+    if target is None and task is None:
+        target = DEFAULT_TARGET
     try:
         spec = ControllerSpec.build(rig, gains, target, cutoff, gains_source, table, model, task)
     except ArtifactError as exc:
         raise ArtifactError(f"export: {exc}") from exc
+    return _assemble(rig, spec, allowed, created_utc)
+
+
+def _assemble(rig: Rig, spec: ControllerSpec, allowed: tuple[str, ...], created_utc: str | None = None,
+              source: str = "export") -> ControllerArtifact:
+    """The document of ``rig`` and ``spec`` (this version's layout, hashed) validated into an artifact."""
     doc: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION,
         "artifact": "redpar.controller",
@@ -436,7 +472,24 @@ def build_artifact(
     if allowed:
         doc["allowed_unsafe"] = list(allowed)
     doc["content_hash"] = {"algorithm": "sha256", "value": content_hash(doc)}
-    return artifact_from_doc(doc, allow_unsafe=allowed, source="export")
+    return artifact_from_doc(doc, allow_unsafe=allowed, source=source)
+
+
+def with_task(art: ControllerArtifact, task: Task | Mapping[str, Any], allow_unsafe: Any = (),
+              source: str = "deploy --task") -> ControllerArtifact:
+    """``art``'s rig and controller (model, gains or schedule, estimator) following ``task`` instead: a new
+    document of this version, hashed, and checked against the safe envelope exactly as :func:`build_artifact`
+    checks an export (``redpar deploy --task``).  Its ``gains_source`` names the artifact it came from.
+    Raises ArtifactError (outside the envelope, a task that does not parse)."""
+    allowed = env.check_allow_unsafe(allow_unsafe)
+    c = art.controller
+    try:
+        spec = ControllerSpec.build(art.rig, None if c.schedule is not None else c.gains, None,
+                                    c.velocity_cutoff_hz, f"{c.gains_source} (artifact "
+                                    f"{art.content_hash[:12]}…)", c.schedule, c.model, task)
+    except ArtifactError as exc:
+        raise ArtifactError(f"{source}: {exc}") from exc
+    return _assemble(art.rig, spec, allowed, source=source)
 
 
 @dataclass(frozen=True)
@@ -454,6 +507,11 @@ class RigRun(_RigView):
     envelope_warnings: tuple[str, ...] = ()
     gains = None
     schedule = None
+    task = None
+
+    def reference(self) -> None:
+        """A rig run follows its own controller's reference, not a task: ``None``."""
+        return None
 
     @property
     def model(self) -> RobotParams:
@@ -498,7 +556,11 @@ def _version(doc: Mapping[str, Any], source: str) -> int:
 
 
 def _validate(doc: Mapping[str, Any], ver: int, source: str) -> None:
-    err = jsonschema.exceptions.best_match(_VALIDATORS[3 if ver == 3 else 1].iter_errors(doc))
+    if ver == 3 and isinstance(doc.get("controller"), Mapping) and "task" in doc["controller"]:
+        raise ArtifactError(f"{source}: malformed artifact at controller/task: a task needs schema_version "
+                            "4, the file says 3 (a redpar that reads version 3 would hold its target instead "
+                            "of following the task)")
+    err = jsonschema.exceptions.best_match(_VALIDATORS[ver if ver >= 3 else 1].iter_errors(doc))
     if err is not None:
         where = "/".join(str(p) for p in err.absolute_path) or "(top level)"
         raise ArtifactError(f"{source}: malformed artifact at {where}: {err.message}")
@@ -513,7 +575,7 @@ def _sections(doc: Mapping[str, Any]) -> tuple[Mapping[str, Any], Mapping[str, A
     """The (``rig``, ``controller``) sections of a schema-valid document of any readable version: versions 1
     and 2 are rearranged into the version-3 layout (their controller believed the bare robot: its
     ``model``)."""
-    if int(doc["schema_version"]) == 3:
+    if int(doc["schema_version"]) >= 3:
         return doc["rig"], doc["controller"]
     rig = {k: doc[k] for k in ("robot", "sample_period_s", "calibration", "limits", "region")}
     ctrl = {**doc["controller"], "model": doc["robot"], "estimator": doc["estimator"]}

@@ -28,13 +28,20 @@ values as attributes (on the compiled kernel: fields of its C struct), so a tick
 **The reference.**  The law follows a :class:`~redpar.deploy.reference.ReferenceTable` laid out once into
 rows of 12 floats (q_d, q̇_d, q̈_d and the six gains): tick k uses row min(k, N − 1), k counted from
 :meth:`TickController.reset` (or from :meth:`TickController.set_reference`), so advancing the reference is
-an index increment, and after the table's last row (at rest) the tick holds it.  A set point
-(:meth:`TickController.set_target`, and the artifact's target by default) is the one-row table at rest.  The
-gains of a row are the table's own, or the artifact's constant gains, or — for an artifact with a gain
-schedule — the schedule's at the row's position, evaluated in plain Python
-(:meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_at`) when the reference is set, never per tick.
-:meth:`TickController.advance_reference` skips rows (a loop that misses n deadlines can keep the reference on
-the wall clock).
+an index increment, and after the table's last row (at rest) the tick holds it.  An artifact with a task
+follows the task's reference by default (:meth:`~redpar.deploy.reference.ReferenceTable.from_task` of
+:func:`redpar.task.sample` at the loop's period, with the task's path and goal tolerances); a set point
+(:meth:`TickController.set_target`, and the target of an artifact without a task) is the one-row table at
+rest.  The gains of a row are the table's own, or the artifact's constant gains, or — for an artifact with a
+gain schedule — the schedule's at the row's position, evaluated for every row at once
+(:meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_many`) when the reference is set, never per tick.
+:meth:`TickController.advance_reference` skips rows (the deploy loop does it for the deadlines it misses, so
+that the reference stays on the wall clock).
+
+**Tolerances** (a task's, as ros2_control's joint_trajectory_controller has them): with a table's
+``path_tolerance_m`` the tick's pose guards include the tracking error, ‖q̂ − q_d‖ above it trips
+(``TRACKING``: zero outputs, the run stops); with its ``start_tolerance_m`` :meth:`TickController.check_start`
+refuses a run whose measured start is farther from the first row (the loop asks before its first deadline).
 
 A subclass with another law (e.g. :class:`redpar.identify.tracking.TrackingController`) overrides
 :meth:`TickController.command` only; the compiled step then calls it between the sense and output stages.
@@ -47,13 +54,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, SafetyTrip
 from ..params import DriveParams
 from .artifact import ControllerArtifact
 from .estimator import EncoderDecoder, VelocityFilter
 from .model_np import ScalarModel, TickGains, TickTarget
 from .reference import ReferenceTable
-from .safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRIP_MASK, VELOCITY, WORKSPACE
+from .safety import CLOSURE, FAULT, SATURATED, SINGULAR, TRACKING, TRIP_MASK, VELOCITY, WORKSPACE
 
 try:
     from ._tick import Kernel as _CompiledKernel
@@ -154,12 +161,13 @@ def _kernel_constants(c: _TickSetup) -> tuple[float, ...]:
     """The compiled kernel's constants, in ``_tick.c``'s order: the model's
     (:meth:`~redpar.deploy.model_np.ScalarModel.constants`), the decoder's (bits, preload ×3, scale ×3,
     offset ×3), the filter's 2π f_c, the DAC's (half, top, codes per N·m ×3, N·m per code ×3), the torque
-    limits ×3, ‖q̇‖²_max, the closure and singularity limits, and the flag bits it sets."""
+    limits ×3, ‖q̇‖²_max, the closure and singularity limits, and the flag bits it sets (the path tolerance
+    travels apart: :meth:`_TickSetup.set_reference`)."""
     dec, dac = c.decoder, c.dac
     return tuple(float(v) for v in (
         *c.model.constants(), dec.bits, *dec.preload, *dec.scale, *dec.offset, c.filter.omega,
         dac.half, dac.max_code, *dac.k, *dac.kinv, *c.tau_max, c.v2_max, c.res_max, c.sin_min,
-        SATURATED, WORKSPACE, VELOCITY, CLOSURE, SINGULAR, FAULT, TRIP_MASK))
+        SATURATED, WORKSPACE, VELOCITY, CLOSURE, SINGULAR, FAULT, TRIP_MASK, TRACKING))
 
 
 class PyTickKernel:
@@ -182,6 +190,13 @@ class PyTickKernel:
         self.codes = [self.dac.zero_code] * 3
         self.saturation_count = 0
         self._rows: tuple[tuple[TickGains, TickTarget], ...] = ()
+        self._e2_max = math.inf
+
+    def _set_tolerance(self, e2_max: float) -> None:
+        e2 = float(e2_max)
+        if not e2 > 0.0:
+            raise ValueError("_set_tolerance: the squared path tolerance must be > 0 (inf: none)")
+        self._e2_max = e2
 
     def _set_rows(self, rows: np.ndarray) -> None:
         self._rows = tuple((TickGains(*r[6:]), TickTarget(*r[:6])) for r in np.asarray(rows).tolist())
@@ -245,7 +260,8 @@ class PyTickKernel:
 
     def sense(self, r1: int, r2: int, r3: int, dt: float) -> int:
         """Counts → θ (unwrapped) → q̂ (forward kinematics) → q̂̇ (the filter); returns the pose guards'
-        flags (``CLOSURE``, ``WORKSPACE``, ``VELOCITY``)."""
+        flags (``CLOSURE``, ``WORKSPACE``, ``VELOCITY``, and ``TRACKING`` when ‖q̂ − q_d‖ exceeds the
+        reference's path tolerance)."""
         t1, t2, t3 = self.decoder.update(r1, r2, r3)
         self.theta1 = t1
         self.theta2 = t2
@@ -264,6 +280,10 @@ class PyTickKernel:
             flags |= WORKSPACE
         if vx * vx + vy * vy > self.v2_max:
             flags |= VELOCITY
+        ex = x - self._ref.x
+        ey = y - self._ref.y
+        if ex * ex + ey * ey > self._e2_max:
+            flags |= TRACKING
         return flags
 
     def law(self) -> tuple[float, float, float]:
@@ -382,7 +402,14 @@ class _TickSetup:
         # the law is the SMC unless a subclass overrides command(): then the step calls it
         self._configure_kernel(self.region.contains, type(self).command is _TickSetup.command)
         if reference is None:
-            self._use(ReferenceTable.at_rest(float(art.target[0]), float(art.target[1]), art.sample_period))
+            task = getattr(art, "task", None)
+            ref = None if task is None else art.reference()
+            if ref is None:
+                x, y = float(art.target[0]), float(art.target[1])
+                self._use(ReferenceTable.at_rest(x, y, art.sample_period))
+            else:
+                tol = (task.path_tolerance_m, task.goal_tolerance_m)
+                self.set_reference(ReferenceTable.from_task(ref, *tol))
         else:
             self.set_reference(reference)
         self.reset()
@@ -437,7 +464,7 @@ class _TickSetup:
                                     f"{math.sqrt(speed2[i]):.4g} m/s, above the limit "
                                     f"{math.sqrt(self.v2_max):g} m/s (limits.task_speed_m_s)")
         if not table.has_gains and self.schedule is not None:
-            table = table.with_gains_from(self.schedule.gains_at)
+            table = table.with_gains_from(self.schedule)
         self._use(table)
 
     def _use(self, table: ReferenceTable) -> None:
@@ -445,6 +472,8 @@ class _TickSetup:
         rows = table.rows(None if table.has_gains else self._gains_at(table))
         rows.setflags(write=False)
         self._set_rows(rows)  # type: ignore[attr-defined]
+        tol = table.path_tolerance_m
+        self._set_tolerance(math.inf if tol is None else tol * tol)  # type: ignore[attr-defined]
         self._row_array = rows  # kept alive beside the kernel's view of it
         self.reference = table
         last = len(table) - 1
@@ -452,6 +481,29 @@ class _TickSetup:
         self.gains = TickGains(*(float(v) for v in rows[0, 6:]))
         #: where the reference ends, at rest (for a set point: the set point); TickTarget
         self.target = TickTarget(float(table.x[last]), float(table.y[last]))
+
+    @property
+    def path_tolerance_m(self) -> float | None:
+        """The reference's path tolerance [m] (``None``: no tracking guard)."""
+        return self.reference.path_tolerance_m
+
+    def check_start(self) -> None:
+        """Refuse to start (:class:`~redpar.errors.SafetyTrip`, the outputs still zero) when the measured pose
+        — the estimate of the last :meth:`step`, which the loop's warm-up ran on a real reading — lies farther
+        than the reference's ``start_tolerance_m`` from its first row.  A reference without one (a set point)
+        starts anywhere."""
+        tol = self.reference.start_tolerance_m
+        if tol is None:
+            return
+        x0, y0 = float(self.reference.x[0]), float(self.reference.y[0])
+        x, y = float(self.x), float(self.y)  # type: ignore[attr-defined]
+        d = math.hypot(x - x0, y - y0)
+        if not d <= tol:
+            raise SafetyTrip(
+                f"the robot is at ({x:.4f}, {y:.4f}) m, {d * 1e3:.3f} mm from where the task starts "
+                f"({x0:.4f}, {y0:.4f}) m, more than its goal tolerance of {tol * 1e3:g} mm: nothing was run "
+                "(outputs zero); bring it there first (e.g. deploy a set point there), or give the task "
+                "start = [x, y] where the robot is (its first move then starts there)")
 
     def _gains_at(self, table: ReferenceTable) -> tuple[float, ...]:
         """The gains of a table without its own: the constant gains, or the schedule's at a set point."""

@@ -15,12 +15,17 @@ module imports NumPy, and matplotlib only to draw.
   carrying each flag); ``stop`` (``reason``, from ``summary.json`` or, without one, read off the last
   records; ``flags`` of the last tick; ``shutdown_record``: whether the run reached its stop phase — a
   killed process leaves none; ``detail``, the stopping event's); ``gains`` (Λ, K, β of the artifact, per
-  axis; null without it); ``reference`` (``"set point"`` or ``"path"``: whether the logged reference
-  ``x_d, y_d`` moved); ``errors``: ``final_m`` (‖q̂ − q_d‖ at the last tick), ``stops`` (every stretch of at
+  axis; null without it); ``reference`` (``"task"`` when the artifact carries one, else ``"set point"`` or
+  ``"path"``: whether the logged reference ``x_d, y_d`` moved); ``task`` (its ``name``, ``kind``,
+  ``description``; null without one); ``tracking`` and ``stops``: for a task, the tracking error per segment
+  and the steady-state error at each stop — :func:`redpar.deploy.tracking.log_tracking`, the computation
+  behind ``summary.json``'s keys of the same names (null and an empty list without a task); ``errors``:
+  ``final_m`` (‖q̂ − q_d‖ at the last tick), ``settled_1mm_s`` (the time from which the error stayed under
+  1 mm to the last tick; null if it never did) and, for a log without a task, ``stops`` (every stretch of at
   least :data:`STOP_MIN_S` with the reference at rest: its reference, start and end, and the error at its
-  end [m]), ``path`` (``rms_m``, ``max_m`` of ‖q̂ − q_d‖ over the ticks outside the stops, ``ticks``; null
-  for a set point), ``settled_1mm_s`` (the time from which the error stayed under 1 mm to the last tick;
-  null if it never did).  The errors are those of the controller's estimate q̂ (the log's ``x``, ``y``).
+  end [m]) and ``path`` (``rms_m``, ``max_m`` of ‖q̂ − q_d‖ over the ticks outside the stops, ``ticks``;
+  null for a set point) — a task's own segments and stops replace them.  The errors are those of the
+  controller's estimate q̂ (the log's ``x``, ``y``).
 
 - :func:`format_summary` — that summary as text; :func:`write_csv` — one row per tick, every column
   named with its unit (:data:`~redpar.deploy.log.UNITS`) plus ``flag_names``; :func:`plot` — the figures
@@ -55,6 +60,7 @@ from .safety import (
     WATCHDOG,
     flag_names,
 )
+from .tracking import log_tracking, task_of
 
 __all__ = ["ANIMATION_FORMATS", "STOP_MIN_S", "RunLog", "animate", "animation_frames", "format_summary",
            "load", "plot", "robot_of", "summarize", "write_csv"]
@@ -143,6 +149,14 @@ def _pct(x: np.ndarray) -> dict[str, float]:
     return {"p50": float(p[0]), "p99": float(p[1]), "p999": float(p[2]), "max": float(np.max(x))}
 
 
+def _robot_doc(doc: Mapping[str, Any] | None) -> Any:
+    """The robot table of an artifact document: ``rig.robot`` (versions 3 and 4) or ``robot`` (1 and 2)."""
+    if not isinstance(doc, Mapping):
+        return None
+    rig = doc.get("rig")
+    return rig.get("robot") if isinstance(rig, Mapping) else doc.get("robot")
+
+
 def _gains(doc: Mapping[str, Any] | None) -> dict[str, list[float]] | None:
     """Λ, K, β of an artifact document (``controller.gains``), or ``None``."""
     try:
@@ -204,9 +218,11 @@ def summarize(run: RunLog) -> dict[str, Any]:
     missed = int(np.sum(np.maximum(np.diff(k) - 1, 0))) if k.size > 1 else 0
     x, y, xd, yd = run.column("x"), run.column("y"), run.column("x_d"), run.column("y_d")
     err = np.hypot(x - xd, y - yd)
-    stops, in_stop = _stops(t, xd, yd, err)
+    task = task_of(run.artifact)
+    found = log_tracking(run.data, run.artifact) if task is not None else None
+    stops, in_stop = _stops(t, xd, yd, err) if found is None else ([], np.zeros(t.size, dtype=bool))
     varies = bool(t.size > 1 and (np.any(xd != xd[0]) or np.any(yd != yd[0])))
-    moving = ~in_stop if varies else np.zeros(t.size, dtype=bool)  # the path: the ticks outside the stops
+    moving = ~in_stop if varies and found is None else np.zeros(t.size, dtype=bool)  # outside the stops
     stop = _stop_from_log(run)
     if run.summary is not None and isinstance(run.summary.get("stop_reason"), str):
         stop["reason"], stop["source"] = run.summary["stop_reason"], "summary.json"
@@ -243,7 +259,11 @@ def summarize(run: RunLog) -> dict[str, Any]:
         "stop": stop,
         "gains": _gains(run.artifact),
         "target_m": list(run.target()),
-        "reference": "path" if varies else "set point",
+        "reference": "task" if found is not None else "path" if varies else "set point",
+        "task": None if task is None else {"name": task.name, "kind": task.kind,
+                                           "description": task.description},
+        "tracking": None if found is None else found["tracking"],
+        "stops": [] if found is None else found["stops"],
         "errors": {
             "final_m": float(err[-1]) if err.size else None,
             "stops": stops,
@@ -284,12 +304,29 @@ def format_summary(s: Mapping[str, Any]) -> str:
     e = s["errors"]
     target = s["target_m"]
     lines.append(f"  reference: {s['reference']}" + (f" at ({target[0]:g}, {target[1]:g}) m"
-                                                     if s["reference"] == "set point" else ""))
+                                                     if s["reference"] == "set point" else "")
+                 + (f" — {s['task']['description']}" if s.get("task") else ""))
     lines.append(f"  error at the end {_mm(e['final_m'])}; settled under 1 mm from "
                  + ("never" if e["settled_1mm_s"] is None else f"t = {e['settled_1mm_s']:.3f} s"))
     if e["path"] is not None:
         lines.append(f"  along the path ({e['path']['ticks']} ticks): rms {_mm(e['path']['rms_m'])}, max "
                      f"{_mm(e['path']['max_m'])}")
+    tr = s.get("tracking")
+    if tr:
+        lines.append(f"  tracking over {tr['ticks']} ticks: rms {_mm(tr['rms_m'])}, max {_mm(tr['max_m'])} "
+                     f"(path tolerance {_mm(tr['path_tolerance_m'])}: "
+                     f"{'within' if tr['within_path_tolerance'] else 'EXCEEDED'})")
+        for seg in tr["segments"][:12]:
+            lines.append(f"    {seg['kind']:<5} t {seg['start_s']:6.2f}–{seg['end_s']:6.2f} s: rms "
+                         f"{_mm(seg['rms_m'])}, max {_mm(seg['max_m'])}")
+        if len(tr["segments"]) > 12:
+            lines.append(f"    … {len(tr['segments']) - 12} more segments (--json lists them all)")
+        for st in s["stops"][:8]:
+            tgt = st["target_m"]
+            ok = {True: "within", False: "OUTSIDE", None: "not reached"}[st["within_goal_tolerance"]]
+            lines.append(f"  stop at ({tgt[0]:.4f}, {tgt[1]:.4f}) m, end of its dwell t {st['end_s']:.2f} s: "
+                         f"steady-state error {_mm(st['steady_state_error_m'])} ({ok} the goal tolerance "
+                         f"{_mm(tr['goal_tolerance_m'])})")
     stops = e["stops"]
     for st in stops[:8]:
         lines.append(f"  stop at ({st['x_d_m']:.4f}, {st['y_d_m']:.4f}) m, t {st['t_start_s']:.2f}–"
@@ -331,7 +368,8 @@ def plot(run: RunLog, folder: str | Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     robot = robot_of(run) if run.artifact is not None else None  # the mechanism at the run's end
     return [plot_timing(run.data, folder / "timing.png"),
-            plot_tracking(run.data, run.target(), folder / "tracking.png", robot=robot)]
+            plot_tracking(run.data, run.target(), folder / "tracking.png", robot=robot,
+                          tracking=log_tracking(run.data, run.artifact))]
 
 
 # ---------------------------------------------------------------------------------------------- animation
@@ -345,8 +383,8 @@ def robot_of(run: RunLog) -> Any:
     from ..params import RobotParams
 
     try:
-        return RobotParams.from_dict(run.artifact["robot"])  # type: ignore[index]
-    except (KeyError, TypeError):
+        return RobotParams.from_dict(_robot_doc(run.artifact))
+    except (KeyError, TypeError, AttributeError):
         raise InvalidInputError(
             f"{run.dir}: the log does not carry the robot's geometry (a version-1 log has no artifact in its "
             f"header): give the artifact it ran, --artifact controller.json"

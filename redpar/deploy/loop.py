@@ -7,16 +7,18 @@ A run has four phases (:func:`run_loop`, one :class:`_Run` holding the run's sta
    not yet, reset the controller, start the (idle) watchdog thread, apply the real-time settings
    (affinity, ``SCHED_FIFO``, ``mlockall``), collect and disable the garbage collector, activate the
    board and warm the tick up (a read, a few controller steps and a zero write, so that first-call costs
-   and allocations happen here, not on the first deadline).  However long this takes, no deadline and no
-   watchdog timer is running yet.
+   and allocations happen here, not on the first deadline); a controller with ``check_start`` (a task's)
+   refuses here, before any output, to start away from its reference's first row.  However long this takes,
+   no deadline and no watchdog timer is running yet.
 2. **arm** — the first deadline t0 is set one period after start-up ended, and the watchdog is armed
    with t0 as its first heartbeat.
 3. **tick** — one :meth:`_Run.tick` per period: tick k's deadline is t0 + k·T (absolute: no drift however
    late a tick is); wait (the clock's sleep-then-spin), read, step the controller, write, stamp the
-   watchdog, record.  ``lateness`` is wake − deadline, ``compute`` the controller's step alone (counts →
-   DAC codes), ``cycle`` wake → write done.  A tick whose work ends after the next deadline is an
-   *overrun*; the loop then resumes on the next future grid point (the skipped periods are counted as
-   ``missed``), never bunching ticks to catch up.
+   watchdog, record.  The controller's reference advances one row per deadline, missed ones included
+   (``advance_reference``), so that row k is the reference of deadline k.  ``lateness`` is wake −
+   deadline, ``compute`` the controller's step alone (counts → DAC codes), ``cycle`` wake → write done.
+   A tick whose work ends after the next deadline is an *overrun*; the loop then resumes on the next
+   future grid point (the skipped periods are counted as ``missed``), never bunching ticks to catch up.
 4. **stop** — always, on every path (end, trip, exception, signal, watchdog): zero the outputs,
    deactivate the board, stop the watchdog, undo the real-time settings, re-enable the collector, append
    the final ``SHUTDOWN`` record and close the log.
@@ -156,6 +158,8 @@ class LoopResult:
     the first deadline [s]; ``watchdog_stall_age_s``: the heartbeat's age when the watchdog fired;
     ``watchdog_zero_after_beat_s``: last heartbeat → zero written (NaN when the watchdog did not fire).
     ``startup_s``: duration of the start phase; ``realtime_apply_s``: of the real-time settings alone.
+    ``final_q``: the last estimate [m]; ``final_reference``: the reference of the last tick [m] (the target
+    of a set point).
     """
 
     ticks: int = 0
@@ -171,6 +175,7 @@ class LoopResult:
     compute_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     cycle_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     final_q: tuple[float, float] = (math.nan, math.nan)
+    final_reference: tuple[float, float] = (math.nan, math.nan)
     final_codes: list[int] = field(default_factory=list)
     realtime_messages: list[str] = field(default_factory=list)
     wall_s: float = 0.0
@@ -338,6 +343,8 @@ class _Run:
         self.gc_was_enabled = gc.isenabled()
         # the tick's callees and limits, looked up once
         self.read, self.write, self.step = board.read, board.write, controller.step
+        # a missed deadline advances the reference too: the reference stays on the deadline grid (wall clock)
+        self.advance: Callable[[int], None] | None = getattr(controller, "advance_reference", None)
         self.now, self.sleep_until = clock.now, clock.sleep_until
         self.stale_after, self.max_stale = art.limits.stale_after_s, art.limits.max_stale_reads
         self.dry = config.dry_run
@@ -404,6 +411,9 @@ class _Run:
         try:
             for _ in range(WARMUP_STEPS):
                 ctrl.step(c[0], c[1], c[2], self.period)
+            check_start = getattr(ctrl, "check_start", None)
+            if check_start is not None:  # a task starts where the robot is (its goal tolerance) or not
+                check_start()
             ctrl.reset()
         except Exception:
             self.res.fault_source = "controller"
@@ -513,6 +523,8 @@ class _Run:
         res.compute_us = self.comp[:m].copy()
         res.cycle_us = self.cyc[:m].copy()
         res.final_q = (self.ctrl.x, self.ctrl.y) if self.n > 0 else (math.nan, math.nan)
+        c = self.ctrl
+        res.final_reference = (c.xd, c.yd) if self.has_ref else self.target  # type: ignore[attr-defined]
         res.final_codes = list(self.zero)
         res.wall_s = max(0.0, self.t_end - self.t0) if self.n > 0 else 0.0
         return res
@@ -610,6 +622,8 @@ class _Run:
             res.overruns += 1
             k_next = int(math.floor((end - self.t0) / self.period)) + 1
             res.missed += (k_next if self.n_max is None else min(k_next, self.n_max)) - self.k
+            if self.advance is not None:
+                self.advance(k_next - self.k)
             self.k = k_next
         if self.n_max is not None and self.k >= self.n_max:
             res.stop_reason = "completed"
@@ -763,4 +777,10 @@ def _trip_detail(c: LoopController, trip: int, stale_run: int, age: float, lim: 
         parts.append("non-finite torque")
     if "watchdog" in names:
         parts.append("the watchdog latched the outputs at zero during this tick")
+    if "tracking" in names:
+        xd, yd = getattr(c, "xd", math.nan), getattr(c, "yd", math.nan)
+        tol = getattr(c, "path_tolerance_m", None)
+        parts.append(f"tracking error ‖q̂ − q_d‖ = {math.hypot(c.x - xd, c.y - yd) * 1e3:.3f} mm from the "
+                     f"reference ({xd:.5f}, {yd:.5f}) m (row {getattr(c, 'ref_index', '?')}) > the path "
+                     f"tolerance {math.nan if tol is None else tol * 1e3:g} mm")
     return "; ".join(parts)

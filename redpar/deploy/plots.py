@@ -58,38 +58,89 @@ def plot_timing(log: Mapping[str, Any], path: str | Path) -> Path:
 
 
 def plot_tracking(log: Mapping[str, Any], target: Sequence[float], path: str | Path,
-                  robot: RobotParams | None = None) -> Path:
-    """End point x(t), y(t) against the target, the path in the plane (with the mechanism at the end of the
-    run, from the measured joint angles, when ``robot`` is given), and the joint torques written."""
+                  robot: RobotParams | None = None, tracking: Mapping[str, Any] | None = None) -> Path:
+    """The run against its reference, from the log's columns: x(t), y(t) over the reference x_d(t), y_d(t)
+    (a set point: the target); the path followed over the reference in the plane (with the mechanism at the
+    end of the run, from the measured joint angles, when ``robot`` is given, and the task's stops); the
+    tracking error ‖q̂ − q_d‖ along the run (with the task's path tolerance and its segments when
+    ``tracking`` — :func:`redpar.deploy.tracking.log_tracking` of the log — is given); and the joint torques
+    written."""
     m = _ticks(log)
     t = np.asarray(log["t_s"])[m]
-    x = np.asarray(log["x"])[m]
-    y = np.asarray(log["y"])[m]
-    fig, ax = subplots(1, 3, figsize=(15, 5.4))
-    ax[0].plot(t, x, color="C0", label="x")
-    ax[0].plot(t, y, color="C1", label="y")
-    ax[0].axhline(target[0], color="C0", ls="--", lw=0.8, label=f"target x = {target[0]:.3g} m")
-    ax[0].axhline(target[1], color="C1", ls="--", lw=0.8, label=f"target y = {target[1]:.3g} m")
-    ax[0].set_xlabel("t [s]")
-    ax[0].set_ylabel("end point [m]")
-    ax[0].set_title("end point against time", fontsize=10)
-    legend_outside(ax[0], "below", ncols=2)
-    ax[1].plot(x, y, color="C2", label="end-point path")
-    ax[1].plot([target[0]], [target[1]], "k*", ms=10, label="target")
+    x, y = np.asarray(log["x"])[m], np.asarray(log["y"])[m]
+    xd, yd = np.asarray(log["x_d"])[m], np.asarray(log["y_d"])[m]
+    moving = bool(xd.size > 1 and (np.any(xd != xd[0]) or np.any(yd != yd[0])))
+    err_mm = 1e3 * np.hypot(x - xd, y - yd)
+    fig, ax = subplots(2, 2, figsize=(13, 9.6))
+    a = ax[0, 0]
+    a.plot(t, x, color="C0", label="x (estimate)")
+    a.plot(t, y, color="C1", label="y (estimate)")
+    if moving:
+        a.plot(t, xd, color="k", ls="--", lw=0.8, zorder=3, label="x_d, y_d (reference)")
+        a.plot(t, yd, color="k", ls="--", lw=0.8, zorder=3)
+    else:
+        a.axhline(target[0], color="C0", ls="--", lw=0.8, label=f"target x = {target[0]:.3g} m")
+        a.axhline(target[1], color="C1", ls="--", lw=0.8, label=f"target y = {target[1]:.3g} m")
+    a.set_xlabel("t [s]")
+    a.set_ylabel("end point [m]")
+    a.set_title("end point against time", fontsize=10)
+    legend_outside(a, "below", ncols=2)
+    a = ax[0, 1]
+    a.plot(x, y, color="C2", lw=1.6, label="path followed (estimate)")
+    if moving:
+        a.plot(xd, yd, color="k", ls="--", lw=0.8, zorder=3, label="reference")
+    if not moving:
+        a.plot([target[0]], [target[1]], "k*", ms=10, label="target")
+    stops = [st["target_m"] for st in (tracking or {}).get("stops", []) if st.get("target_m") is not None]
+    if stops:
+        sx, sy = np.asarray(stops, float).T
+        a.plot(sx, sy, "ks", mfc="none", ms=7, label="stops")
     if robot is not None and x.size:
         theta = [float(np.asarray(log[f"theta{i}"])[m][-1]) for i in (1, 2, 3)]
-        draw_mechanism(ax[1], robot, (float(x[-1]), float(y[-1])), theta=theta,
+        draw_mechanism(a, robot, (float(x[-1]), float(y[-1])), theta=theta,
                        label="mechanism at the end (measured θ)")
-    ax[1].set_aspect("equal", adjustable="datalim")
-    ax[1].set_xlabel("x [m]")
-    ax[1].set_ylabel("y [m]")
-    ax[1].set_title("path in the plane", fontsize=10)
-    legend_outside(ax[1], "below", ncols=2)
+    if moving:  # the task's extent, not the whole mechanism: the path is what the panel shows
+        lo = np.minimum(np.min(xd), np.min(x)), np.minimum(np.min(yd), np.min(y))
+        hi = np.maximum(np.max(xd), np.max(x)), np.maximum(np.max(yd), np.max(y))
+        pad = 0.15 * max(hi[0] - lo[0], hi[1] - lo[1], 0.01)
+        a.set_xlim(lo[0] - pad, hi[0] + pad)
+        a.set_ylim(lo[1] - pad, hi[1] + pad)
+        a.set_aspect("equal", adjustable="box")
+    else:
+        a.set_aspect("equal", adjustable="datalim")
+    a.set_xlabel("x [m]")
+    a.set_ylabel("y [m]")
+    a.set_title("path in the plane" + (" over the reference" if moving else ""), fontsize=10)
+    legend_outside(a, "below", ncols=2)
+    a = ax[1, 0]
+    a.plot(t, err_mm, color="C3", lw=0.9, label="‖q̂ − q_d‖")
+    tr = (tracking or {}).get("tracking")
+    if tr:
+        a.axhline(1e3 * tr["path_tolerance_m"], color="k", ls="--", lw=0.8,
+                  label=f"path tolerance {1e3 * tr['path_tolerance_m']:g} mm")
+        for i, seg in enumerate(tr["segments"]):
+            if i % 2:
+                a.axvspan(seg["start_s"], seg["end_s"], color="0.92", zorder=0)
+        a.set_title(f"tracking error: rms {_mm(tr['rms_m'])}, max {_mm(tr['max_m'])} over "
+                    f"{len(tr['segments'])} segments (shaded: every other one)", fontsize=10)
+    else:
+        a.set_title("tracking error", fontsize=10)
+    if err_mm.size and np.all(np.isfinite(err_mm)) and np.max(err_mm) > 0:
+        a.set_yscale("log")
+    a.set_xlabel("t [s]")
+    a.set_ylabel("‖q̂ − q_d‖ [mm]")
+    legend_outside(a, "below", ncols=2)
+    a = ax[1, 1]
     for i in (1, 2, 3):
-        ax[2].plot(t, np.asarray(log[f"tau{i}"])[m], lw=0.8, label=f"τ{i}")
-    ax[2].set_xlabel("t [s]")
-    ax[2].set_ylabel("torque written [N·m]")
-    ax[2].set_title("joint torques written", fontsize=10)
-    legend_outside(ax[2], "below", ncols=3)
-    fig.suptitle(f"deploy run: tracking of the target {point_text(target)} m")
+        a.plot(t, np.asarray(log[f"tau{i}"])[m], lw=0.8, label=f"τ{i}")
+    a.set_xlabel("t [s]")
+    a.set_ylabel("torque written [N·m]")
+    a.set_title("joint torques written", fontsize=10)
+    legend_outside(a, "below", ncols=3)
+    fig.suptitle("deploy run: tracking of the reference" if moving
+                 else f"deploy run: tracking of the target {point_text(target)} m")
     return save_figure(fig, path)
+
+
+def _mm(v: float | None) -> str:
+    return "n/a" if v is None else f"{v * 1e3:.3g} mm"

@@ -21,8 +21,8 @@ Values are validated on construction (shapes, finiteness, positive gains, the fi
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -81,6 +81,11 @@ class ReferenceTable:
         x, y: q_d [m]; vx, vy: q̇_d [m/s]; ax, ay: q̈_d [m/s²]; each (N,) float64, contiguous, read-only.
         lam1, lam2, k1, k2, beta1, beta2: the gains per row (Λ [1/s], K [N], β [s/m]), all six or none
             (``None``: the controller's own gains, constant or its schedule's along the table).
+        path_tolerance_m: the largest tracking error ‖q̂ − q_d‖ [m] the tick accepts at any row (a task's
+            ``path_tolerance_m``): beyond it the tick trips (``TRACKING``: zero outputs, the run stops);
+            ``None``: no such guard (a set point, which starts far from its target).
+        start_tolerance_m: how far [m] the measured pose may be from the first row when the run starts (a
+            task's ``goal_tolerance_m``): the loop refuses to start farther away; ``None``: anywhere.
     """
 
     period_s: float
@@ -96,6 +101,8 @@ class ReferenceTable:
     k2: np.ndarray | None = None
     beta1: np.ndarray | None = None
     beta2: np.ndarray | None = None
+    path_tolerance_m: float | None = None
+    start_tolerance_m: float | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -124,6 +131,14 @@ class ReferenceTable:
                 raise InvalidInputError(f"reference gain {name!r}: row {i} is {float(col[i])!r}, "
                                         "expected > 0")
             object.__setattr__(self, name, col)
+        for name in ("path_tolerance_m", "start_tolerance_m"):
+            tol = getattr(self, name)
+            if tol is not None:
+                number = isinstance(tol, int | float) and not isinstance(tol, bool)
+                if not (number and math.isfinite(tol) and tol > 0):
+                    raise InvalidInputError(f"reference {name} must be a finite positive number [m] or None, "
+                                            f"got {tol!r}")
+                object.__setattr__(self, name, float(tol))
         last = n - 1
         speed = math.hypot(self.vx[last], self.vy[last])
         accel = math.hypot(self.ax[last], self.ay[last])
@@ -170,6 +185,16 @@ class ReferenceTable:
         return cls(period_s, q[:, 0], q[:, 1], qd[:, 0], qd[:, 1], qdd[:, 0], qdd[:, 1], **gains)
 
     @classmethod
+    def from_task(cls, reference: Any, path_tolerance_m: float | None = None,
+                  start_tolerance_m: float | None = None) -> ReferenceTable:
+        """The table of a task's sampled reference (:func:`redpar.task.sample`: ``t``, ``q``, ``qd``, ``qdd``,
+        ``period``), with the task's tolerances (``path_tolerance_m``, and its ``goal_tolerance_m`` as
+        ``start_tolerance_m``)."""
+        table = cls.from_samples(reference.q, reference.qd, reference.qdd, reference.period, t=reference.t)
+        return dataclasses.replace(table, path_tolerance_m=path_tolerance_m,
+                                   start_tolerance_m=start_tolerance_m)
+
+    @classmethod
     def at_rest(cls, x: float, y: float, period_s: float) -> ReferenceTable:
         """The set point (x, y) [m]: one row at rest."""
         return cls(period_s, [x], [y], [0.0], [0.0], [0.0], [0.0])
@@ -192,16 +217,23 @@ class ReferenceTable:
         n = len(self)
         cols = [_pairs(name, v, n) for name, v in (("lam", lam), ("k", k), ("beta", beta))]
         kw = {name: cols[i // 2][:, i % 2] for i, name in enumerate(GAIN_COLUMNS)}
-        return ReferenceTable(self.period_s, *(getattr(self, c) for c in MOTION_COLUMNS), **kw)
+        return ReferenceTable(self.period_s, *(getattr(self, c) for c in MOTION_COLUMNS), **kw,
+                              path_tolerance_m=self.path_tolerance_m,
+                              start_tolerance_m=self.start_tolerance_m)
 
-    def with_gains_from(self, gains_at: Callable[[float, float], Any]) -> ReferenceTable:
-        """This reference with the gains ``gains_at(x_k, y_k)`` at each row's position (e.g. a schedule's
-        :meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_at`: anything with ``lam``, ``k``, ``beta``
-        pairs), evaluated here once per row (the tick only reads them)."""
-        out = np.empty((len(self), 3, 2))
-        for i, (x, y) in enumerate(zip(self.x.tolist(), self.y.tolist(), strict=True)):
-            g = gains_at(x, y)
-            out[i] = (g.lam, g.k, g.beta)
+    def with_gains_from(self, source: Any) -> ReferenceTable:
+        """This reference with the gains of ``source`` at each row's position, evaluated here once per table
+        (the tick only reads them): a gain schedule (anything with ``gains_many(x, y)`` → (N, 3, 2), e.g.
+        :meth:`~redpar.deploy.schedule_np.ScheduleTable.gains_many`: every row at once, vectorised) or a
+        function ``gains_at(x, y)`` returning ``lam``, ``k``, ``beta`` pairs (called once per row)."""
+        many = getattr(source, "gains_many", None)
+        if many is not None:
+            out = np.asarray(many(self.x, self.y), dtype=np.float64)
+        else:
+            out = np.empty((len(self), 3, 2))
+            for i, (x, y) in enumerate(zip(self.x.tolist(), self.y.tolist(), strict=True)):
+                g = source(x, y)
+                out[i] = (g.lam, g.k, g.beta)
         return self.with_gains(out[:, 0], out[:, 1], out[:, 2])
 
     def rows(self, gains: tuple[float, float, float, float, float, float] | None = None) -> np.ndarray:
@@ -223,6 +255,7 @@ class ReferenceTable:
     def __repr__(self) -> str:
         extent = (f"x [{self.x.min():.4g}, {self.x.max():.4g}] m, "
                   f"y [{self.y.min():.4g}, {self.y.max():.4g}] m")
+        tol = "" if self.path_tolerance_m is None else f", path tolerance {self.path_tolerance_m:g} m"
         return (f"ReferenceTable({len(self)} rows at {self.period_s:g} s, {extent}"
-                f"{', with gains' if self.has_gains else ''})")
+                f"{', with gains' if self.has_gains else ''}{tol})")
 

@@ -8,7 +8,8 @@ that fails before its first tick (its board does not configure, activate or warm
 found it — its own files removed, the earlier run's moved back, the lock's own file removed — and raises.
 
 ``summary.json`` keys: ``ticks``, ``overruns``, ``missed_deadlines``, ``lateness_us``, ``compute_us`` and
-``cycle_us`` (each ``{p50, p99, p999, max}``), ``final_error_m`` (‖q̂ − q_d‖ of the last estimate),
+``cycle_us`` (each ``{p50, p99, p999, max}``), ``final_error_m`` (‖q̂ − q_d‖ of the last estimate against
+the last tick's reference), ``reference_final_m`` (that reference),
 ``safety_events`` (list of ``{kind, tick, t_s, detail}``), ``stop_reason`` (``completed``, ``safety``,
 ``watchdog``, ``simulator_overrun``, ``fault``, ``SIGINT``, ``SIGTERM``), ``fault_source`` (``board``,
 ``controller``, ``internal`` or null), ``saturated_ticks``, ``stale_reads``, ``final_output_codes``,
@@ -22,6 +23,12 @@ thread that failed — ``redpar-watchdog``, ``redpar-log-flush`` — and its err
 ``sim_true_final_error_m``, ``sim_final_torque_nm`` (the torque the plant feels after the stop: zero) and
 ``sim_plant`` (``plant``: ``numpy`` or ``jax``, ``reads``, ``read_us_mean``, ``read_us_max``: the board's
 reads, plant integration included; ``plant_s_total``).
+
+A run of an artifact with a task also has ``task`` (``name``, ``kind``, ``description``, ``samples``,
+``duration_s`` of its reference, ``path_tolerance_m``, ``goal_tolerance_m``; null for a set point),
+``tracking`` and ``stops`` (:mod:`redpar.deploy.tracking`, computed from the run's log as ``redpar log``
+computes them: the tracking error along the task, per segment, and the steady-state error at each stop;
+null and an empty list for a set point or a run without a log).
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from .controller import LoopController
 from .log import TickLog, read_log
 from .loop import LoopConfig, LoopResult, percentiles, run_loop
 from .runlock import RUN_FILES, RunLock
+from .tracking import log_tracking
 
 #: Log records preallocated at most (the log grows by this many when a longer run fills it): 2 minutes at
 #: 1 kHz, 29 MB — under ``mlockall(MCL_FUTURE)`` the whole mapping is resident.
@@ -51,7 +59,10 @@ __all__ = ["deploy", "summarize"]
 def summarize(art: ControllerArtifact, board: Board, cfg: LoopConfig, res: LoopResult) -> dict[str, Any]:
     """The summary dictionary of a run (see the module docstring)."""
     xd, yd = art.target
+    rx, ry = res.final_reference if math.isfinite(sum(res.final_reference)) else (xd, yd)
     qx, qy = res.final_q
+    task = getattr(art, "task", None)
+    ref = None if task is None else art.reference()
     summary: dict[str, Any] = {
         "ticks": res.ticks,
         "overruns": res.overruns,
@@ -59,7 +70,8 @@ def summarize(art: ControllerArtifact, board: Board, cfg: LoopConfig, res: LoopR
         "lateness_us": percentiles(res.lateness_us),
         "compute_us": percentiles(res.compute_us),
         "cycle_us": percentiles(res.cycle_us),
-        "final_error_m": math.hypot(qx - xd, qy - yd) if math.isfinite(qx + qy) else None,
+        "final_error_m": math.hypot(qx - rx, qy - ry) if math.isfinite(qx + qy) else None,
+        "reference_final_m": [rx, ry],
         "safety_events": res.safety_events,
         "stop_reason": res.stop_reason,
         "fault_source": res.fault_source,
@@ -83,10 +95,16 @@ def summarize(art: ControllerArtifact, board: Board, cfg: LoopConfig, res: LoopR
         "realtime": res.realtime_messages,
         "error": None if res.error is None else f"{type(res.error).__name__}: {res.error}",
         "thread_failure": res.thread_failure,
+        "task": None if task is None or ref is None else {
+            "name": task.name, "kind": task.kind, "description": task.description, "samples": len(ref),
+            "duration_s": ref.duration_s, "path_tolerance_m": task.path_tolerance_m,
+            "goal_tolerance_m": task.goal_tolerance_m},
+        "tracking": None,
+        "stops": [],
     }
     q_true = getattr(board, "q", None)
     if q_true is not None and hasattr(board, "applied_torque"):
-        summary["sim_true_final_error_m"] = math.hypot(q_true[0] - xd, q_true[1] - yd)
+        summary["sim_true_final_error_m"] = math.hypot(q_true[0] - rx, q_true[1] - ry)
         summary["sim_final_torque_nm"] = list(board.applied_torque)  # type: ignore[attr-defined]
     if getattr(board, "simulated", False) and hasattr(board, "reads"):
         reads = max(int(board.reads), 1)  # type: ignore[attr-defined]
@@ -207,13 +225,16 @@ def _finish(
     summary = summarize(art, board, config, res)
     summary["previous_run_moved_to"] = None if moved is None else str(moved)
     if out is not None:
+        data = read_log(out)
+        found = log_tracking(data, art.doc)  # the computation `redpar log` makes of the same log
+        if found is not None:
+            summary.update(found)
         write_json(out / "summary.json", summary)
         if plots:
             from .plots import plot_timing, plot_tracking
 
-            data = read_log(out)
             plot_timing(data, out / "timing.png")
-            plot_tracking(data, art.target, out / "tracking.png", robot=art.robot)
+            plot_tracking(data, art.target, out / "tracking.png", robot=art.robot, tracking=found)
     if raise_on_stop:
         if res.stop_reason == "simulator_overrun":
             ev = res.safety_events[-1]

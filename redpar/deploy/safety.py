@@ -32,6 +32,7 @@ flag            bit    meaning                                                 t
 ``SHUTDOWN``    1024   the final record: outputs zeroed, board deactivated     (end)
 ``SIGNAL``      2048   SIGINT/SIGTERM requested the stop: zero written         yes
 ``THREAD``      4096   a thread of the loop (watchdog, log flusher) failed     yes
+``TRACKING``    8192   ‖q̂ − q_d‖ above the reference's path tolerance          yes
 ==============  =====  ======================================================  ===================
 """
 
@@ -59,6 +60,7 @@ __all__ = [
     "SINGULAR",
     "STALE",
     "THREAD",
+    "TRACKING",
     "TRIP_MASK",
     "VELOCITY",
     "WATCHDOG",
@@ -81,6 +83,7 @@ DRY_RUN = 512
 SHUTDOWN = 1024
 SIGNAL = 2048
 THREAD = 4096
+TRACKING = 8192
 
 FLAG_NAMES: dict[int, str] = {
     SATURATED: "saturated",
@@ -96,10 +99,11 @@ FLAG_NAMES: dict[int, str] = {
     SHUTDOWN: "shutdown",
     SIGNAL: "signal",
     THREAD: "thread",
+    TRACKING: "tracking",
 }
 #: Flags of a safety trip: zero torque on the tick they appear, and the loop stops (``SIGNAL`` also stops
 #: the loop with zero torque, but it is a request, not a trip).
-TRIP_MASK = WORKSPACE | VELOCITY | CLOSURE | SINGULAR | WATCHDOG | FAULT | THREAD
+TRIP_MASK = WORKSPACE | VELOCITY | CLOSURE | SINGULAR | WATCHDOG | FAULT | THREAD | TRACKING
 
 
 def flag_names(flags: int) -> list[str]:

@@ -42,6 +42,7 @@ __all__ = [
     "PlainGains",
     "ScheduleTable",
     "bspline_basis",
+    "bspline_basis_many",
     "plain_gains_from",
     "schedule_from_dict",
 ]
@@ -145,6 +146,77 @@ class ScheduleTable:
                 vals.append(base[a] * math.exp(acc))
             out.append((vals[0], vals[1]))
         return PlainGains(*out)
+
+    def gains_many(self, x: Any, y: Any) -> Any:
+        """The gains at many targets at once: (N, 3, 2) float64 — Λ [1/s], K [N], β [s/m] per axis (the
+        :data:`FIELDS` order) at each (x_k, y_k) [m] of ``x``, ``y`` (N,).  The same arithmetic as
+        :meth:`gains_at`, vectorised over the targets with NumPy (:func:`bspline_basis_many`): for the rows of
+        a reference table or the poses of an envelope check, where one call per target costs 30–60 µs.
+        InvalidInputError naming the first target that is not finite or lies outside the domain."""
+        import numpy as np
+
+        xs = np.asarray(x, dtype=np.float64).reshape(-1)
+        ys = np.asarray(y, dtype=np.float64).reshape(-1)
+        if xs.shape != ys.shape:
+            raise InvalidInputError(f"schedule targets: {xs.size} x values and {ys.size} y values")
+        bad = ~(np.isfinite(xs) & np.isfinite(ys))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InvalidInputError(f"schedule target {i} must be finite, got ({xs[i]!r}, {ys[i]!r})")
+        out_of = ~((xs >= self.lo[0] - DOMAIN_TOL_M) & (xs <= self.hi[0] + DOMAIN_TOL_M)
+                   & (ys >= self.lo[1] - DOMAIN_TOL_M) & (ys <= self.hi[1] + DOMAIN_TOL_M))
+        if out_of.any():
+            i = int(np.argmax(out_of))
+            raise InvalidInputError(f"target {i} ({xs[i]:g}, {ys[i]:g}) m lies outside the schedule's domain "
+                                    f"[{self.lo[0]:g}, {self.hi[0]:g}] × [{self.lo[1]:g}, {self.hi[1]:g}] m")
+        nx, ny = self.shape
+        u = np.minimum(np.maximum((xs - self.lo[0]) / (self.hi[0] - self.lo[0]), 0.0), 1.0)
+        v = np.minimum(np.maximum((ys - self.lo[1]) / (self.hi[1] - self.lo[1]), 0.0), 1.0)
+        si, bu = bspline_basis_many(nx, u)
+        sj, bv = bspline_basis_many(ny, v)
+        coef = np.asarray(self.log_scale, dtype=np.float64)  # (3, 2, nx, ny)
+        out = np.empty((xs.size, len(FIELDS), 2))
+        for f, name in enumerate(FIELDS):
+            base = getattr(self.base, name)
+            for a in range(2):
+                c = coef[f, a]
+                acc = np.zeros(xs.size)
+                for di in range(DEGREE + 1):
+                    row = c[si + di]  # (N, ny)
+                    inner = np.zeros(xs.size)
+                    for dj in range(DEGREE + 1):
+                        inner = inner + bv[:, dj] * np.take_along_axis(row, (sj + dj)[:, None], axis=1)[:, 0]
+                    acc = acc + bu[:, di] * inner
+                out[:, f, a] = base[a] * np.exp(acc)
+        return out
+
+
+def bspline_basis_many(n: int, u: Any) -> tuple[Any, Any]:
+    """:func:`bspline_basis` at each of ``u`` (N,) ∈ [0, 1] at once (NumPy, the same operations in the same
+    order): (first indices s (N,) int, basis values (N, 4))."""
+    import numpy as np
+
+    u = np.asarray(u, dtype=np.float64)
+    m = n - DEGREE
+    s = np.where(u > 0.0, np.minimum(np.floor(u * m), m - 1), 0).astype(np.int64)
+    i = s + DEGREE
+
+    def knot(j: Any) -> Any:
+        return np.minimum(np.maximum(j - DEGREE, 0), m) / m
+
+    left = [np.zeros_like(u) for _ in range(DEGREE + 1)]
+    right = [np.zeros_like(u) for _ in range(DEGREE + 1)]
+    basis = [np.ones_like(u)] + [np.zeros_like(u) for _ in range(DEGREE)]
+    for j in range(1, DEGREE + 1):
+        left[j] = u - knot(i + 1 - j)
+        right[j] = knot(i + j) - u
+        saved = np.zeros_like(u)
+        for r in range(j):
+            temp = basis[r] / (right[r + 1] + left[j - r])
+            basis[r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        basis[j] = saved
+    return s, np.stack(basis, axis=1)
 
 
 def _finite(value: Any, where: str, positive: bool = False) -> float:

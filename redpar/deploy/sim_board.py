@@ -115,11 +115,22 @@ def _scalar_step(robot: RobotParams, plant: PlantParams, friction_mode: str, sub
     return fn
 
 
+def _default_start(art: ControllerArtifact, robot: RobotParams) -> tuple[float, float]:
+    """Where the simulated robot starts unless told: where the artifact's task starts (its reference's first
+    row), else the base centroid."""
+    ref = art.reference() if getattr(art, "task", None) is not None else None
+    if ref is not None:
+        return float(ref.q[0, 0]), float(ref.q[0, 1])
+    c = np.asarray(robot.base_positions, float).mean(axis=0)
+    return float(c[0]), float(c[1])
+
+
 class SimBoard:
     """A simulated robot behind the :class:`~redpar.deploy.board.Board` protocol.
 
     Args:
-        q0, qd0: the true initial end point [m] (default: the base centroid) and velocity [m/s].
+        q0, qd0: the true initial end point [m] (default: where the artifact's task starts, else the base
+            centroid) and velocity [m/s].
         robot: the true robot (default: the artifact's model robot); the plant adds the rotor inertia.
         friction: joint friction of the plant (default :class:`~redpar.params.FrictionParams` defaults).
         drive: the true plant's drive (rotor inertia, torque limit; default: the artifact's drive).  The
@@ -214,7 +225,7 @@ class SimBoard:
         self.dac = DacCodec.from_drive(art.drive)
         self.written = [self.dac.zero_code] * 3
         self.tau_limit = tuple(float(v) for v in np.asarray(plant_drive.torque_limit, float))
-        q0 = self.q0 if self.q0 is not None else tuple(np.asarray(robot.base_positions).mean(axis=0).tolist())
+        q0 = self.q0 if self.q0 is not None else _default_start(art, robot)
         if not self.model.reachable(q0[0], q0[1]):
             raise BoardError(f"sim: start pose {list(q0)} m is out of reach")
         self._st = (float(q0[0]), float(q0[1]), self.qd0[0], self.qd0[1])
