@@ -4,8 +4,10 @@
 (:func:`redpar.tuned.load_tuned`, the one reader; the schedule evaluated by the deploy tick's own evaluator)
 and prints Λ, K, β per axis and the velocity estimator's bandwidth at the target; with ``--json`` exactly
 the keys ``lam``, ``k``, ``beta`` (per-axis lists [x, y]) and ``velocity_cutoff_hz``.  The target must lie in
-the certified singularity-free region of the robot (the paper's, or ``--params``/``--mode``; ε = 0.1, the
-region the tuning scenarios are drawn from) and, for a schedule, in its domain.  Any fault in the file or
+the region a controller may be sent to — the certified singularity-free cells an export carries
+(:func:`redpar.envelope.default_region` of the robot: the paper's, or ``--params``/``--mode``; margins 0.3),
+the one definition export and deploy use — and, for a schedule, in its domain (a schedule whose domain covers
+that region gives gains at every target in it).  Any fault in the file or
 the target is one line on stderr and exit code 3.  The gains at the target, exported there as constant
 gains, are checked against the safe envelope (:func:`redpar.envelope.violations` of the default export
 rig): each violation is one warning line on stderr, and the β limit is printed.  Importing this module is
@@ -46,18 +48,18 @@ def gains_command(tuned: Path, target: str, params: Path | None, mode: str | Non
     x, y = parse_point(target, "--target")
     robot = robot_from_options(params, mode)
     check_in_workspace((x, y), robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
-    import numpy as np
-
+    from . import envelope as env
     from .sim import DEFAULT_VELOCITY_CUTOFF_HZ
     from .tuned import load_tuned
-    from .tuning.objective import certified_region
-    from .verify.singularity import region_contains
 
     doc = load_tuned(tuned)
     cutoff = doc.cutoff_or(DEFAULT_VELOCITY_CUTOFF_HZ)
-    if not bool(region_contains(certified_region(robot), np.array([[x, y]]))[0]):
+    region = env.default_region(robot)
+    if not region.contains(x, y):
+        m = region.margins
         raise InvalidInputError(f"--target {x:g},{y:g}: outside the robot's certified singularity-free "
-                                "region")
+                                f"region (|sin α_i| ≥ {m.get('min_sin_alpha', 0.3):g}, σ_min(U) ≥ "
+                                f"{m.get('min_sigma_min_u', 0.3):g}), where an exported controller may go")
     g = doc.gains_at(x, y)
     out = {"lam": list(g.lam), "k": list(g.k), "beta": list(g.beta), "velocity_cutoff_hz": cutoff}
     limit = _envelope_lines(robot, load_sections(params).get("drive"), g, (x, y), cutoff)

@@ -114,7 +114,7 @@ def test_round_trip_with_a_schedule(art, tmp_path):
     """Version 3, schema-valid, hashed over the schedule; the load gives back the same table and the gains at
     the target (by the JAX evaluator, to 1e-12 relative: both sum the same 16 terms in another order)."""
     doc = json.loads(json.dumps(art.doc))
-    assert doc["schema_version"] == af.SCHEMA_VERSION == 3
+    assert doc["schema_version"] == af.SCHEMA_VERSION == 4
     jsonschema.validate(doc, af.ARTIFACT_SCHEMA)
     assert doc["controller"]["schedule"] == sch.schedule_to_dict(SMOOTH)  # the tuning side's document
     path = save_artifact(art, tmp_path / "controller.json")
@@ -198,7 +198,7 @@ def test_layout_versions_are_checked(tmp_path):
     path.write_text(json.dumps(_rehash({**doc, "schema_version": 1})))
     with pytest.raises(ArtifactError, match="needs schema_version 2 or later"):
         load_artifact(path)
-    for bad in (0, 4, True, "2"):
+    for bad in (0, 5, True, "2"):
         path.write_text(json.dumps(_rehash({**doc, "schema_version": bad})))
         with pytest.raises(ArtifactError, match="incompatible schema_version"):
             load_artifact(path)

@@ -87,7 +87,8 @@ def arts():
                                         actuator_inertia=float(drive.reflected_inertia))
     loaded = build_artifact(robot=robot, region=TEST_DISC, created_utc=TEST_CREATED_UTC,
                             velocity_cutoff_hz=60.0)
-    wide = dataclasses.replace(loaded, drive=drive.replace(dac_bits=18.0), counter_bits=20)
+    wide = dataclasses.replace(loaded, rig=dataclasses.replace(loaded.rig, drive=drive.replace(dac_bits=18.0),
+                                                                counter_bits=20))
     return {"paper": paper, "loaded": loaded, "wide": wide}
 
 

@@ -33,6 +33,7 @@ from .bounds import MAX_DURATION_S
 
 if TYPE_CHECKING:
     from ..params import DriveParams, RobotParams
+    from ..task import Task
     from ..tuned import TunedGains
 
 __all__ = ["register"]
@@ -61,6 +62,48 @@ def _gains_file(path: Path) -> TunedGains:
         raise InvalidInputError(f"--gains: {one_line(str(exc))}") from exc
 
 
+def _task_file(path: Path | None) -> Task | None:
+    """``--task FILE``: the task file, parsed and validated before JAX (:func:`redpar.task.load_task`; a
+    fault is exit 3 naming the option, the file, the table and the key)."""
+    if path is None:
+        return None
+    from ..task import load_task
+
+    try:
+        return load_task(path)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"--task: {one_line(str(exc))}") from exc
+
+
+def _tuned_task(tuned: TunedGains, where: str) -> Task | None:
+    """The task ``tuned.json`` was tuned for (its ``task``, the ``[task]`` table of
+    :func:`redpar.task.task_to_dict`), or ``None`` when it names none (exit 3 for one that does not parse)."""
+    if tuned.task is None:
+        return None
+    from ..task import task_from_dict
+
+    try:
+        return task_from_dict({"task": dict(tuned.task)}, f"{where}: task")
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"--gains: {one_line(str(exc))}") from exc
+
+
+def _tuned_centre(tuned: TunedGains, task: Task | None, robot: RobotParams) -> tuple[float, float]:
+    """Where the gains of ``tuned.json`` were tuned: the centre of its set-point task (the ``disc`` of
+    ``task``, tuning's default), else of its schedule's domain, else the base centroid (the centre of tuning's
+    default disc, :func:`redpar.task.default_task`)."""
+    if task is not None and task.disc is not None:
+        return float(task.disc.centre_m[0]), float(task.disc.centre_m[1])
+    if tuned.schedule is not None:
+        lo, hi = tuned.schedule.lo, tuned.schedule.hi
+        return 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])
+    from ..task import default_task
+
+    disc = default_task(robot).disc
+    assert disc is not None
+    return float(disc.centre_m[0]), float(disc.centre_m[1])
+
+
 def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) -> object:
     from .artifact import load_artifact
 
@@ -68,6 +111,13 @@ def _load_artifact(path: Path, hardware: object, allow_unsafe: tuple[str, ...]) 
         return load_artifact(path, hardware, allow_unsafe=allow_unsafe)  # type: ignore[arg-type]
     except InvalidInputError as exc:  # a missing or unreadable file
         raise InvalidInputError(f"--artifact: {one_line(str(exc))}") from exc
+
+
+def _task_info(art: object) -> dict:
+    """What the JSON output says of an artifact's task (:func:`redpar.deploy.tracking.task_info`)."""
+    from .tracking import task_info
+
+    return task_info(art.task, art.reference())  # type: ignore[attr-defined]
 
 
 def _beta_info(art: object) -> dict:
@@ -138,8 +188,12 @@ def _warn_unsafe(art: object) -> None:
     help="Artifact file to write.",
 )
 @click.option("--target", default=None,
-              help="Set point x,y [m] (default 0.3,0.1, the paper's SMC target, when the region holds "
-                   "it, else the region's grid node nearest the base centroid).")
+              help="Set point x,y [m] of a set-point artifact (default: with --gains, where the gains were "
+                   "tuned — the centre of tuned.json's targets; without, 0.3,0.1, the paper's SMC target, "
+                   "when the region holds it, else the region's grid node nearest the base centroid).")
+@click.option("--task", "task_path", type=InputPath("file", "task file"), default=None,
+              help="A task file (TOML, docs/tasks.md) for the controller to follow; checked at every "
+                   "sample against the safe envelope (default: the task tuned.json was tuned for, if any).")
 @click.option(
     "--velocity-cutoff-hz",
     type=float,
@@ -164,6 +218,7 @@ def export_cmd(
     gains_path: Path | None,
     out: Path,
     target: str | None,
+    task_path: Path | None,
     velocity_cutoff_hz: float | None,
     region_kind: str,
     params: Path | None,
@@ -175,11 +230,21 @@ def export_cmd(
     from ..params import SMCGains
 
     # every input is checked before any work, and nothing is written before all of them passed
+    if target is not None and task_path is not None:
+        raise click.UsageError("give --target (a set point) or --task (a task to follow), not both")
     xy = None if target is None else parse_point(target, "--target")
+    task = _task_file(task_path)  # before JAX: a bad task file is one line at once
     check_output_file(out)
     robot, drive = _hardware(params, mode)
     if xy is not None:
         check_in_workspace(xy, robot, "--target")  # before JAX: a point no arm reaches, or in millimetres
+    tuned = None if gains_path is None else _gains_file(gains_path)
+    if tuned is not None and xy is None and task is None:  # where the gains were tuned, or what for
+        tuned_for = _tuned_task(tuned, str(gains_path))
+        if tuned_for is not None and tuned_for.kind != "disc":
+            task = tuned_for
+        else:
+            xy = _tuned_centre(tuned, tuned_for, robot)
     sec = load_sections(params)
     nyquist = 0.5 / float(drive.sample_period)
     if velocity_cutoff_hz is not None:  # checked before JAX when given (the default after, below)
@@ -197,8 +262,8 @@ def export_cmd(
                  unit="Hz (below the Nyquist frequency of the drive's sample period)")
     gains: SMCGains | None = None
     schedule = None
-    if gains_path is not None:
-        tuned = _gains_file(gains_path)
+    if tuned is not None:
+        assert gains_path is not None
         source = f"file:{gains_path.name}"
         if velocity_cutoff_hz is None:  # the bandwidth the gains were tuned with
             cutoff = tuned.cutoff_or(cutoff)
@@ -219,9 +284,10 @@ def export_cmd(
         region = default_region(robot) if region_kind == "certified" else conservative_disc(robot)
     if schedule is not None:  # the schedule defines gains inside its domain only: the region's cells there
         region = clip_region(region, schedule.lo, schedule.hi)
-    if xy is None:
+    if xy is None and task is None:
         xy = default_target(robot, region)
-    with stage("building the artifact and checking its safe envelope (the exact β limit over the region)"):
+    what = "the exact β limit over the region" + ("" if task is None else ", the task at every sample")
+    with stage(f"building the artifact and checking its safe envelope ({what})"):
         art = build_artifact(
             robot,
             drive,
@@ -232,6 +298,7 @@ def export_cmd(
             gains_source=source,
             allow_unsafe=allow_unsafe,
             schedule=schedule,
+            task=task,
         )
     _warn_unsafe(art)
     save_artifact(art, out)
@@ -242,6 +309,7 @@ def export_cmd(
         "gains_source": source,
         "schedule": art.schedule is not None,
         "target_m": list(art.target),
+        "task": None if art.task is None else _task_info(art),
         "region": art.region.shape,
         "region_source": art.region.source,
         "limits": art.limits.to_dict(),
@@ -259,7 +327,15 @@ def export_cmd(
         click.echo(f"  gain schedule over x [{sc.lo[0]:g}, {sc.hi[0]:g}], y [{sc.lo[1]:g}, {sc.hi[1]:g}] m "
                    f"({sc.shape[0]} × {sc.shape[1]} control points); the gains above are its gains at the "
                    "target")
-    click.echo(f"  target {list(art.target)} m; region: {art.region.shape} from {art.region.source}")
+    if art.task is not None:
+        t = info["task"]
+        click.echo(f"  task {t['name'] or task_path or 'from ' + str(gains_path)}: {t['description']}; "
+                   f"{t['samples']} samples, {t['duration_s']:g} s, from {list(art.target)} m; path "
+                   f"tolerance {t['path_tolerance_m'] * 1e3:g} mm, goal tolerance "
+                   f"{t['goal_tolerance_m'] * 1e3:g} mm")
+    else:
+        click.echo(f"  target {list(art.target)} m (a set point)")
+    click.echo(f"  region: {art.region.shape} from {art.region.source}")
     click.echo(
         f"  limits: torque {list(art.limits.torque_nm)} N·m, |q̇| ≤ {art.limits.task_speed_m_s} m/s, "
         f"closure ≤ {art.limits.closure_residual_m} m, watchdog {art.limits.watchdog_s * 1e3:.0f} ms"
@@ -275,8 +351,14 @@ def export_cmd(
     required=True,
     help="Controller artifact from `redpar export`.",
 )
+@click.option("--task", "task_path", type=InputPath("file", "task file"), default=None,
+              help="Follow this task file (TOML, docs/tasks.md) with the artifact's gains, checked against "
+                   "the safe envelope at every sample as `redpar export --task` checks it (default: the "
+                   "artifact's own task, or its set point).")
 @click.option("--board", type=click.Choice(["sim", "comedi"]), default="sim", show_default=True)
-@click.option("--duration", type=float, default=10.0, show_default=True, help="Run length [s].")
+@click.option("--duration", type=float, default=None,
+              help="Run length [s] (default: the task's length; a set point: 10 s).  Shorter ends the task "
+                   "early; longer holds its last point.")
 @click.option(
     "--out",
     "out",
@@ -305,7 +387,8 @@ def export_cmd(
 @click.option("--enc-subdevice", type=int, default=5, show_default=True)
 @click.option("--enc-channels", default="0,1,2", show_default=True)
 @click.option(
-    "--start", default=None, help="Simulated start pose x,y [m] (--board sim; default: the centroid)."
+    "--start", default=None,
+    help="Simulated start pose x,y [m] (--board sim; default: where the task starts, else the centroid)."
 )
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @params_option
@@ -314,8 +397,9 @@ def export_cmd(
 @progress_option
 def deploy_cmd(
     artifact_path: Path,
+    task_path: Path | None,
     board: str,
-    duration: float,
+    duration: float | None,
     out: Path,
     dry_run: bool,
     realtime: bool | None,
@@ -334,7 +418,8 @@ def deploy_cmd(
 ) -> int:
     """Run the exported controller at 1 kHz on the simulated board or the Sensoray 626 (Comedi)."""
     # every input is checked before any file is created and before the board is touched (and before JAX)
-    check_number("--duration", duration, 0.0, MAX_DURATION_S, lo_open=True, unit="s")
+    if duration is not None:
+        check_number("--duration", duration, 0.0, MAX_DURATION_S, lo_open=True, unit="s")
     check_number("--spin-us", spin_us, 0.0, None, unit="µs")
     if cpu is not None:
         check_number("--cpu", cpu, 0, (os.cpu_count() or 1) - 1)
@@ -343,6 +428,7 @@ def deploy_cmd(
     ao = _parse_channels(ao_channels, "--ao-channels")
     enc = _parse_channels(enc_channels, "--enc-channels")
     q0 = None if start is None else parse_point(start, "--start")
+    task = _task_file(task_path)  # before JAX: a bad task file is one line at once
     check_output_dir(out)
     robot, drive = _hardware(params, None)
     if q0 is not None:
@@ -355,6 +441,14 @@ def deploy_cmd(
 
     with stage("checking the artifact against the hardware and its safe envelope"):
         art = _load_artifact(artifact_path, HardwareProfile(robot, drive), allow_unsafe)
+    if task is not None:
+        from .artifact import with_task
+
+        with stage("checking the task with the artifact's gains against the safe envelope at every sample"):
+            art = with_task(art, task, allow_unsafe, source=f"--task {task_path}")
+    ref = art.reference()  # type: ignore[attr-defined]
+    if duration is None:  # the task's length: one tick per row of its reference
+        duration = 10.0 if ref is None else len(ref) * art.sample_period
     if not spin_us <= 1e6 * art.sample_period:
         raise InvalidInputError(f"--spin-us must be in [0, {1e6 * art.sample_period:g}], got {spin_us}")
     _check_disk(out, duration, art.sample_period, RECORD_BYTES)
@@ -376,9 +470,10 @@ def deploy_cmd(
         )
     rt = (board == "comedi") if realtime is None else realtime
     cfg = LoopConfig(duration_s=duration, dry_run=dry_run, realtime=rt, cpu=cpu, spin_s=spin_us * 1e-6)
+    following = "" if ref is None else f", following {art.task.description}"  # type: ignore[attr-defined]
     banner = (
         f"redpar deploy: {artifact_path} (sha256 {art.content_hash[:12]}…) on {b.name} for {duration:g} s"
-        + (" — DRY RUN, outputs disabled" if dry_run else "")
+        + following + (" — DRY RUN, outputs disabled" if dry_run else "")
     )
     # The folder's run lock first: a second deploy into the same --out is refused (exit 3) before it opens
     # the device (its configure would write 0 V on the first run's channels).  Then, from the banner on, a
@@ -452,6 +547,16 @@ def _print_summary(s: dict, out: Path) -> None:
         )
     fe = s["final_error_m"]
     echo(f"  final error {fe * 1e3:.3f} mm" if fe is not None else "  final error: n/a")
+    tr = s.get("tracking")
+    if tr is not None:
+        mm = lambda v: "n/a" if v is None else f"{v * 1e3:.3f} mm"  # noqa: E731
+        echo(f"  tracking rms {mm(tr['rms_m'])}, max {mm(tr['max_m'])} over {len(tr['segments'])} segments "
+             f"(path tolerance {mm(tr['path_tolerance_m'])})")
+        for st in s["stops"]:
+            ok = {True: "within", False: "OUTSIDE", None: "not reached"}[st["within_goal_tolerance"]]
+            x, y = st["target_m"]
+            echo(f"    stop at ({x:.4f}, {y:.4f}) m: steady-state error {mm(st['steady_state_error_m'])} "
+                 f"({ok} the goal tolerance {mm(tr['goal_tolerance_m'])})")
     echo(
         f"  saturated ticks {s['saturated_ticks']}, stale reads {s['stale_reads']}, "
         f"safety events {len(s['safety_events'])}"

@@ -383,7 +383,10 @@ def robot_of(run: RunLog) -> Any:
     from ..params import RobotParams
 
     try:
-        return RobotParams.from_dict(_robot_doc(run.artifact))
+        doc = _robot_doc(run.artifact)
+        if doc is None:
+            raise KeyError("robot")
+        return RobotParams.from_dict(doc)
     except (KeyError, TypeError, AttributeError):
         raise InvalidInputError(
             f"{run.dir}: the log does not carry the robot's geometry (a version-1 log has no artifact in its "

@@ -47,7 +47,7 @@ from .controller import LoopController
 from .log import TickLog, read_log
 from .loop import LoopConfig, LoopResult, percentiles, run_loop
 from .runlock import RUN_FILES, RunLock
-from .tracking import log_tracking
+from .tracking import log_tracking, task_info
 
 #: Log records preallocated at most (the log grows by this many when a longer run fills it): 2 minutes at
 #: 1 kHz, 29 MB — under ``mlockall(MCL_FUTURE)`` the whole mapping is resident.
@@ -95,10 +95,7 @@ def summarize(art: ControllerArtifact, board: Board, cfg: LoopConfig, res: LoopR
         "realtime": res.realtime_messages,
         "error": None if res.error is None else f"{type(res.error).__name__}: {res.error}",
         "thread_failure": res.thread_failure,
-        "task": None if task is None or ref is None else {
-            "name": task.name, "kind": task.kind, "description": task.description, "samples": len(ref),
-            "duration_s": ref.duration_s, "path_tolerance_m": task.path_tolerance_m,
-            "goal_tolerance_m": task.goal_tolerance_m},
+        "task": None if task is None or ref is None else task_info(task, ref),
         "tracking": None,
         "stops": [],
     }

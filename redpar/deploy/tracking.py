@@ -33,7 +33,7 @@ import numpy as np
 
 from ..errors import InvalidInputError, RedparError
 
-__all__ = ["log_tracking", "reference_of", "task_of", "task_tracking"]
+__all__ = ["log_tracking", "reference_of", "task_info", "task_of", "task_tracking"]
 
 
 def task_of(artifact: Mapping[str, Any] | None) -> Any:
@@ -51,6 +51,15 @@ def task_of(artifact: Mapping[str, Any] | None) -> Any:
         return task_from_dict({"task": dict(doc)}, "controller.task")
     except (RedparError, TypeError, ValueError):
         return None
+
+
+def task_info(task: Any, reference: Any) -> dict[str, Any]:
+    """What a command's JSON says of a task (``summary.json``'s and ``redpar export --json``'s ``task``): its
+    ``name``, ``kind``, ``description``, the reference's ``samples`` and ``duration_s`` [s], and the
+    ``path_tolerance_m`` and ``goal_tolerance_m`` [m]."""
+    return {"name": task.name, "kind": task.kind, "description": task.description, "samples": len(reference),
+            "duration_s": float(reference.duration_s), "path_tolerance_m": float(task.path_tolerance_m),
+            "goal_tolerance_m": float(task.goal_tolerance_m)}
 
 
 def reference_of(task: Any, period: float) -> Any:
