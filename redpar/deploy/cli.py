@@ -390,6 +390,10 @@ def export_cmd(
     "--start", default=None,
     help="Simulated start pose x,y [m] (--board sim; default: where the task starts, else the centroid)."
 )
+@click.option("--virtual-time", is_flag=True,
+              help="--board sim only: run on a virtual clock, as fast as the machine computes (the plant "
+                   "advances by the loop's period per tick; no deadline waits, no watchdog thread, and the "
+                   "timing figures measure computation only).  For demos and scripted checks.")
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @params_option
 @allow_unsafe_option
@@ -411,6 +415,7 @@ def deploy_cmd(
     enc_subdevice: int,
     enc_channels: str,
     start: str | None,
+    virtual_time: bool,
     no_plots: bool,
     params: Path | None,
     allow_unsafe: tuple[str, ...],
@@ -428,6 +433,8 @@ def deploy_cmd(
     ao = _parse_channels(ao_channels, "--ao-channels")
     enc = _parse_channels(enc_channels, "--enc-channels")
     q0 = None if start is None else parse_point(start, "--start")
+    if virtual_time and board != "sim":
+        raise click.UsageError("--virtual-time needs --board sim (a real board runs on the real clock)")
     task = _task_file(task_path)  # before JAX: a bad task file is one line at once
     check_output_dir(out)
     robot, drive = _hardware(params, None)
@@ -454,11 +461,15 @@ def deploy_cmd(
     _check_disk(out, duration, art.sample_period, RECORD_BYTES)
     _warn_unsafe(art)
     if board == "sim":
+        from .clock import VirtualClock
         from .sim_board import SimBoard
 
-        b = SimBoard(q0=q0)
+        clock = VirtualClock() if virtual_time else None
+        b = SimBoard(q0=q0, clock=clock)
     else:
         from .comedi_board import ComediBoard
+
+        clock = None
 
         b = ComediBoard(
             device=device,
@@ -491,7 +502,8 @@ def deploy_cmd(
         except BaseException:
             lock.discard()  # nothing was written: leave --out as it was
             raise
-        summary = deploy(art, b, cfg, out_dir=out, plots=not no_plots, raise_on_stop=False, lock=lock)
+        summary = deploy(art, b, cfg, out_dir=out, clock=clock, plots=not no_plots, raise_on_stop=False,
+                         lock=lock)
     if json_out:
         emit_json({**summary, **_beta_info(art)})
     else:
