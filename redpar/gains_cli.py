@@ -60,6 +60,12 @@ def gains_command(tuned: Path, target: str, params: Path | None, mode: str | Non
         raise InvalidInputError(f"--target {x:g},{y:g}: outside the robot's certified singularity-free "
                                 f"region (|sin α_i| ≥ {m.get('min_sin_alpha', 0.3):g}, σ_min(U) ≥ "
                                 f"{m.get('min_sigma_min_u', 0.3):g}), where an exported controller may go")
+    sched = doc.schedule
+    if sched is not None and not sched.contains(x, y):  # in the region, but the schedule was not tuned there
+        raise InvalidInputError(
+            f"--target {x:g},{y:g}: inside the certified region but outside the schedule's domain "
+            f"[{sched.lo[0]:g}, {sched.hi[0]:g}] × [{sched.lo[1]:g}, {sched.hi[1]:g}] m, the box it was "
+            "tuned over (tune for a task whose region covers the target: redpar tune --task)")
     g = doc.gains_at(x, y)
     out = {"lam": list(g.lam), "k": list(g.k), "beta": list(g.beta), "velocity_cutoff_hz": cutoff}
     limit = _envelope_lines(robot, load_sections(params).get("drive"), g, (x, y), cutoff)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -160,3 +161,37 @@ def test_version_1_file_loads(capsys):
     assert t.schema_version == 1 and t.kind == "constant" and t.velocity_cutoff_hz == 85.0
     out = _json(["gains", "--tuned", str(path), "--target", TARGET, "--json"], capsys)
     assert out == {"lam": [9.5, 11.25], "k": [6.5, 7.0], "beta": [33.0, 29.5], "velocity_cutoff_hz": 85.0}
+
+
+def test_a_schedule_covering_the_region_gives_gains_at_every_certified_target(tmp_path, capsys):
+    """The region `redpar gains` accepts is the one an export carries (redpar.envelope.default_region): with a
+    schedule whose domain is that region's bounding box, every one of 12 targets drawn uniformly in the
+    region (seeded) gets its gains, equal to the deploy-side evaluator's; a target in the region but outside
+    a smaller domain is refused naming the domain and the way out."""
+    from redpar import envelope as env
+    from redpar.tuned import tuned_from_dict
+
+    region = env.default_region(RobotParams.paper())
+    x0, y0, x1, y1 = region.bounds()
+    wide = sch.GainSchedule.constant(SMCGains.paper(), np.array([x0, y0]), np.array([x1, y1]))
+    wide = wide.with_log_scale(np.random.default_rng(3).normal(0.0, 0.1, (3, 2, 4, 4)))
+    doc = {**CONSTANT, "schedule": sch.schedule_to_dict(wide)}
+    p = _write(tmp_path, doc)
+    table = tuned_from_dict(doc).schedule
+    rng = np.random.default_rng(7)
+    targets: list[tuple[float, float]] = []
+    while len(targets) < 12:
+        x, y = (float(v) for v in rng.uniform((x0, y0), (x1, y1)))
+        if region.contains(x, y):
+            targets.append((x, y))
+    assert max(math.hypot(x - CENTRE[0], y - CENTRE[1]) for x, y in targets) > 0.085  # beyond the 12 cm box
+    for x, y in targets:
+        out = _json(["gains", "--tuned", str(p), "--target", f"{x!r},{y!r}", "--json"], capsys)
+        g = table.gains_at(x, y)
+        assert out["lam"] == list(g.lam) and out["k"] == list(g.k) and out["beta"] == list(g.beta)
+    small = _write(tmp_path, {**CONSTANT, "schedule": sch.schedule_to_dict(_schedule())}, "small.json")
+    x, y = next((x, y) for x, y in targets if not (LO[0] <= x <= HI[0] and LO[1] <= y <= HI[1]))
+    assert main(["gains", "--tuned", str(small), "--target", f"{x!r},{y!r}"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "inside the certified region but outside the schedule's domain" in err[0]
+    assert "redpar tune --task" in err[0]
