@@ -1,4 +1,5 @@
-"""``redpar demo``: the whole pipeline on defaults — verify → reproduce → tune → export → deploy.
+"""``redpar demo``: the whole pipeline on defaults — verify → reproduce → tune → export → deploy, then the
+lab's task (a circle): tune for it, export it, deploy it on the simulated board and compare the paper's gains.
 
 Each stage is the corresponding ``redpar`` subcommand, run in this process (so JAX compiles
 once per function), writing into its own folder under ``--out``.  The demo then reads the
@@ -23,10 +24,14 @@ from . import _progress
 from ._cli_common import check_output_dir, closed_loop_xla, in_range, out_option, seed_option, write_json
 from .tuning.cli import MAX_BUDGET
 
-__all__ = ["MAX_DEPLOY_S", "MIN_DEPLOY_S", "Stage", "register", "run_demo"]
+__all__ = ["MAX_DEPLOY_S", "MIN_DEPLOY_S", "TASK_FILE", "Stage", "register", "run_demo"]
 
 #: The range of ``redpar demo --duration`` (the deploy stage's run on the simulated board) [s].
 MIN_DEPLOY_S, MAX_DEPLOY_S = 0.1, 3600.0
+#: The task of the demo's task stages: a circle of radius 5 cm at 0.5 Hz about the base centroid, three
+#: times, approached from the centre and ending with a 1 s stop (10 s in all; ``examples/tasks/circle.toml``
+#: of the checkout).
+TASK_FILE = Path(__file__).resolve().parents[1] / "examples" / "tasks" / "circle.toml"
 
 
 @dataclass
@@ -75,7 +80,7 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
     tune = ["tune", "--out", str(out / "tune"), "--seed", str(seed)]
     if budget is not None:
         tune += ["--budget", str(budget)]
-    return _with_schedule(out, _with_identification(out, [
+    return _with_task(out, _with_schedule(out, _with_identification(out, [
         Stage("verify", ["verify", "--out", str(out / "verify")], out / "verify"),
         Stage("reproduce", ["reproduce", "--out", str(out / "reproduce")], out / "reproduce"),
         Stage("tune", tune, out / "tune"),
@@ -83,7 +88,7 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
                          "--out", str(out / "controller.json")], out),
         Stage("deploy", ["deploy", "--artifact", str(out / "controller.json"), "--board", "sim",
                          "--duration", f"{duration:g}", "--out", str(out / "deploy")], out / "deploy"),
-    ]))
+    ])))
 
 
 def _with_identification(out: Path, stages: list[Stage]) -> list[Stage]:
@@ -105,6 +110,38 @@ def _with_schedule(out: Path, stages: list[Stage]) -> list[Stage]:
     args = list(tune.args)
     args[args.index("--out") + 1] = str(out / "tune_scheduled")
     return [*stages, Stage("tune-scheduled", [*args, "--space", "scheduled"], out / "tune_scheduled")]
+
+
+def _with_task(out: Path, stages: list[Stage]) -> list[Stage]:
+    """The task stages: tune for the circle (``tune --task``, the tuning stage's other options: its plant,
+    seed and budget), export the tuned gains for it (the task tuned.json names) and the paper's gains for the
+    same task, and deploy both on the simulated board for the task's length on a virtual clock (as fast as
+    the machine computes: the run's arithmetic is the loop's own, its timing is not the demo's point)."""
+    tune = next(st for st in stages if st.name == "tune")
+    args = list(tune.args)
+    args[args.index("--out") + 1] = str(out / "tune_task")
+    task = str(TASK_FILE)
+
+    def deploy(name: str, artifact: str, folder: str) -> Stage:
+        return Stage(name, ["deploy", "--artifact", str(out / artifact), "--board", "sim", "--virtual-time",
+                            "--out", str(out / folder)], out / folder)
+
+    return [*stages,
+            Stage("tune-task", [*args, "--task", task], out / "tune_task"),
+            Stage("export-task", ["export", "--gains", str(out / "tune_task" / "tuned.json"),
+                                  "--out", str(out / "controller_task.json")], out),
+            Stage("export-task-paper",
+                  ["export", "--task", task, "--out", str(out / "controller_task_paper.json")], out),
+            deploy("deploy-task", "controller_task.json", "deploy_task"),
+            deploy("deploy-task-paper", "controller_task_paper.json", "deploy_task_paper")]
+
+
+#: What a stage needs before it runs (a file an earlier stage writes): skipped, with the reason, without it.
+_NEEDS = {"export-task": ("tune_task/tuned.json", "no tune_task/tuned.json — skipping the task's export"),
+          "deploy": ("controller.json", "no controller.json — skipping deploy"),
+          "deploy-task": ("controller_task.json", "no controller_task.json — skipping the task's deploy"),
+          "deploy-task-paper": ("controller_task_paper.json",
+                                "no controller_task_paper.json — skipping the paper's run of the task")}
 
 
 def _clock(seconds: float) -> str:
@@ -132,9 +169,10 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
         if st.name == "export" and not (out / "tune" / "tuned.json").exists():
             st.args = [a for a in st.args if a not in ("--gains", str(out / "tune" / "tuned.json"))]
             echo("demo: no tuned.json — exporting the paper's gains instead")
-        if st.name == "deploy" and not (out / "controller.json").exists():
+        need = _NEEDS.get(st.name)
+        if need is not None and not (out / need[0]).exists():
             st.exit_code = first_failure or 3
-            echo("demo: no controller.json — skipping deploy")
+            echo(f"demo: {need[1]}")
             continue
         t0 = time.perf_counter()
         echo(f"\n── [{number}/{len(stages)}, {_clock(t0 - t_all)}] {st.name}: redpar {' '.join(st.args)}")
@@ -145,6 +183,7 @@ def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: floa
              f"(demo total {_clock(time.perf_counter() - t_all)})")
         if st.exit_code != 0 and first_failure == 0:
             first_failure = st.exit_code
+    _task_figure(out)
     total = time.perf_counter() - t_all
     summary = _summarise(out, stages, total)
     write_json(out / "demo.json", summary)
@@ -171,6 +210,33 @@ def _tuned(path: Path) -> dict[str, Any]:
             "adjustments": list(t.adjustments)}
 
 
+def _task_figure(out: Path) -> Path | None:
+    """``OUT/task_paths.png``: the paths the task's two runs followed over the reference and their tracking
+    errors (:func:`redpar.deploy.plots.plot_task_comparison`, from their logs); ``None`` when a run left no
+    readable log."""
+    from .deploy.log import read_log
+    from .deploy.plots import plot_task_comparison
+    from .errors import RedparError
+
+    runs = {}
+    for label, folder in (("tuned gains", "deploy_task"), ("paper's gains", "deploy_task_paper")):
+        try:
+            runs[label] = read_log(out / folder)
+        except (RedparError, OSError, ValueError):
+            return None
+    title = "the circle task on the simulated board: tuned against the paper's gains"
+    return plot_task_comparison(runs, out / "task_paths.png", title=title)
+
+
+def _run_of_task(summary: dict[str, Any]) -> dict[str, Any]:
+    """What the demo shows of a task run's ``summary.json``: its ``tracking`` and ``stops`` figures."""
+    stops = summary.get("stops") if isinstance(summary.get("stops"), list) else []
+    return {"ticks": summary.get("ticks"), "stop_reason": summary.get("stop_reason"),
+            "rms_m": _get(summary, "tracking.rms_m"), "max_m": _get(summary, "tracking.max_m"),
+            "stop_errors_m": [st.get("steady_state_error_m") for st in stops],
+            "within_goal_tolerance": [st.get("within_goal_tolerance") for st in stops]}
+
+
 def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
     ver = _read_json(out / "verify" / "report.json")
     rep = _read_json(out / "reproduce" / "reproduce.json")
@@ -178,6 +244,7 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
     sch = _read_json(out / "tune_scheduled" / "tuned.json")
     tuned = _tuned(out / "tune" / "tuned.json")
     dep = _read_json(out / "deploy" / "summary.json")
+    tun_task = _read_json(out / "tune_task" / "tuned.json")
     checks = ver.get("checks", []) if isinstance(ver.get("checks"), list) else []
     return {
         "stages": {s.name: {"exit_code": s.exit_code, "seconds": round(s.seconds, 2)} for s in stages},
@@ -226,6 +293,14 @@ def _summarise(out: Path, stages: list[Stage], total: float) -> dict[str, Any]:
             "final_error_m": dep.get("final_error_m"),
             "safety_events": dep.get("safety_events"),
         },
+        "task": {
+            "file": str(TASK_FILE),
+            "gains": _tuned(out / "tune_task" / "tuned.json").get("gains"),
+            "paper_loss": _get(tun_task, "heldout.paper.loss"),
+            "tuned_loss": _get(tun_task, "heldout.tuned.loss"),
+            "tuned": _run_of_task(_read_json(out / "deploy_task" / "summary.json")),
+            "paper": _run_of_task(_read_json(out / "deploy_task_paper" / "summary.json")),
+        },
     }
 
 
@@ -260,8 +335,22 @@ def _summary_lines(s: dict[str, Any]) -> list[str]:
         f" {_fmt(lat.get('p50'), '.0f')}/{_fmt(lat.get('p99'), '.0f')} µs; compute p50/p99"
         f" {_fmt(comp.get('p50'), '.1f')}/{_fmt(comp.get('p99'), '.1f')} µs;"
         f" final error {_fmt(d.get('final_error_m'), '.3g', 1e3, ' mm')}",
+        *_task_lines(s.get("task", {})),
         "═════════════════════════════════════════════════════════════════════════════",
     ]
+
+
+def _stop_mm(run: dict[str, Any]) -> str:
+    errs = run.get("stop_errors_m") or []
+    return ", ".join(_fmt(e, ".3g", 1e3, " mm") for e in errs) or "n/a"
+
+
+def _task_lines(k: dict[str, Any]) -> list[str]:
+    """The summary's lines on the task stages: the tracking error along the circle, tuned against paper."""
+    tu, pa = k.get("tuned") or {}, k.get("paper") or {}
+    mm = lambda r, key: _fmt(r.get(key), ".3g", 1e3, " mm")  # noqa: E731
+    return [f" task         circle: tracking rms {mm(tu, 'rms_m')} (tuned) vs {mm(pa, 'rms_m')} (paper); max "
+            f"{mm(tu, 'max_m')} vs {mm(pa, 'max_m')}; stop error {_stop_mm(tu)} vs {_stop_mm(pa)}"]
 
 
 def _figures(folder: Path, root: Path) -> list[str]:
@@ -313,10 +402,36 @@ def _report_md(out: Path, stages: list[Stage], s: dict[str, Any]) -> str:
               f"lateness {d.get('lateness_us')} µs; compute {d.get('compute_us')} µs; final error "
               f"{_fmt(d.get('final_error_m'), '.3g', 1e3, ' mm')}. Summary: "
               "[deploy/summary.json](deploy/summary.json).", "",
-              *_figures(out / "deploy", out), ""]
+              *_figures(out / "deploy", out), "",
+              *_task_section(out, s.get("task", {})), ""]
     from .identify.stages import report_lines
 
     return "\n".join(lines + report_lines(out))
+
+
+def _task_section(out: Path, k: dict[str, Any]) -> list[str]:
+    """The report's section on the task stages: the circle followed with the gains tuned for it and with the
+    paper's, with the comparison figure and each run's own tracking figure."""
+    tu, pa = k.get("tuned") or {}, k.get("paper") or {}
+    mm = lambda r, key: _fmt(r.get(key), ".3g", 1e3, " mm")  # noqa: E731
+    rows = [f"| {name} | {mm(r, 'rms_m')} | {mm(r, 'max_m')} | {_stop_mm(r)} | {r.get('ticks')} "
+            f"| {r.get('stop_reason')} |"
+            for name, r in (("tuned for the task", tu), ("paper's (Λ = 7.5, K = 8, β = 40)", pa))]
+    fig = ["![task_paths](task_paths.png)"] if (out / "task_paths.png").exists() else []
+    return ["## 5. The lab's task: a circle", "",
+            f"The task file `{Path(k.get('file') or TASK_FILE).name}` (docs/tasks.md): a circle of radius "
+            "5 cm at 0.5 Hz about the base centroid, three times, approached from the centre and ending with "
+            "a 1 s stop. `redpar tune --task` tuned the gains along it "
+            f"(`{json.dumps(k.get('gains'))}`; held-out objective {_fmt(k.get('paper_loss'))} with the "
+            f"paper's gains → {_fmt(k.get('tuned_loss'))}), `redpar export` carried the task in the artifact "
+            "(checked against the safe envelope at every sample), and `redpar deploy` followed it on the "
+            "simulated board for the task's length (virtual clock). The paper's gains ran the same task.", "",
+            "| gains | tracking rms | tracking max | stop error | ticks | stop |",
+            "|---|---|---|---|---|---|",
+            *rows, "",
+            "Summaries: [deploy_task/summary.json](deploy_task/summary.json), "
+            "[deploy_task_paper/summary.json](deploy_task_paper/summary.json).", "", *fig, "",
+            *_figures(out / "deploy_task", out)]
 
 
 def _schedule_section(out: Path, s: dict[str, Any]) -> list[str]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from redpar.demo import run_demo
+from redpar.demo import TASK_FILE, run_demo
 
 
 def _fake_runner(fail: str | None = None):
@@ -55,8 +55,15 @@ def test_demo_runs_stages_in_order_and_summarises(tmp_path):
                              echo=lines.append)
     assert code == 0
     assert [c[0] for c in calls] == ["verify", "reproduce", "excite", "excite", "identify", "tune", "export",
-                                     "deploy", "tune"]
+                                     "deploy", "tune", "tune", "export", "export", "deploy", "deploy"]
     assert calls[5][-4:] == ["--seed", "3", "--budget", "7"]
+    # the task stages: one more tuning run (the tuning stage's, for the circle), its export and the paper's
+    # gains' export of the same task, and both deployed on a virtual clock
+    assert calls[9] == [*calls[5][:calls[5].index("--out") + 1], str(tmp_path / "out" / "tune_task"),
+                        *calls[5][calls[5].index("--out") + 2:], "--task", str(TASK_FILE)]
+    assert calls[10][calls[10].index("--gains") + 1].endswith("tune_task/tuned.json")
+    assert calls[11][:3] == ["export", "--task", str(TASK_FILE)]
+    assert all("--virtual-time" in c and "--duration" not in c for c in calls[12:])
     # the last stage tunes a schedule on the same scenarios and plant, into its own folder
     assert calls[8] == [*calls[5][:calls[5].index("--out") + 1], str(tmp_path / "out" / "tune_scheduled"),
                         *calls[5][calls[5].index("--out") + 2:], "--space", "scheduled"]
@@ -84,9 +91,11 @@ def test_demo_reports_first_failure_and_carries_on(tmp_path):
     code, summary = run_demo(tmp_path / "out", runner=runner, echo=lines.append)
     assert code == 1
     # no tuned.json: export falls back to the paper's gains, and deploy still runs
+    # no tune_task/tuned.json: the task's export and deploy of tuned gains are skipped, the paper's run stays
     assert [c[0] for c in calls] == ["verify", "reproduce", "excite", "excite", "identify", "tune", "export",
-                                     "deploy", "tune"]
+                                     "deploy", "tune", "tune", "export", "deploy"]
     assert "--gains" not in calls[6]
+    assert summary["stages"]["deploy-task"]["exit_code"] == 1 and "deploy_task_paper" in calls[11][-1]
     assert summary["stages"]["tune"]["exit_code"] == 1
     assert any("FAILED(1)" in line for line in lines)
 
@@ -102,3 +111,52 @@ def test_demo_exports_the_tuned_json_as_tune_wrote_it(tmp_path):
     import redpar.demo as demo
 
     assert not hasattr(demo, "_beta_within_envelope")
+
+
+def test_the_task_stages_export_deploy_and_report_the_circle_for_real(tmp_path):
+    """The task stages run by the real commands (export --gains of a tuned.json that names the circle, export
+    --task with the paper's gains, two 10 s deploys on the simulated board's virtual clock); only the tuning
+    runs (and the other stages) are faked: ``tune --task`` writes the tuned.json TASKTUNE's tuner writes,
+    gains and the ``task`` document.  The summary carries both runs' tracking, and the report draws the
+    paths over the reference."""
+    from redpar.cli import main
+    from redpar.task import load_task, task_to_dict
+
+    fake, calls = _fake_runner()
+
+    def runner(args: list[str]) -> int:
+        out = Path(args[args.index("--out") + 1])
+        if args[0] == "tune" and "--task" in args:
+            calls.append(args)
+            out.mkdir(parents=True)
+            task = load_task(Path(args[args.index("--task") + 1]))
+            (out / "tuned.json").write_text(json.dumps({
+                "gains": {"lam": [9.0, 9.5], "k": [8.0, 8.0], "beta": [35.0, 35.0]},
+                "velocity_cutoff_hz": 85.0,
+                "task": task_to_dict(task)["task"],
+                "heldout": {"paper": {"loss": 2.0}, "tuned": {"loss": 1.5}}}))
+            return 0
+        if "task" in out.name:  # export-task, export-task-paper, deploy-task, deploy-task-paper
+            calls.append(args)
+            return main([*args, "--no-plots"] if args[0] == "deploy" else args)
+        return fake(args)
+
+    out = tmp_path / "out"
+    code, summary = run_demo(out, runner=runner, echo=lambda _: None)
+    assert code == 0, summary["stages"]
+    k = summary["task"]
+    for run in (k["tuned"], k["paper"]):
+        # the whole 10 s circle (one tick per reference row), followed within its 10 mm path tolerance and
+        # ending inside the 1 mm goal tolerance (tests/test_task_deploy.py bounds the tracking itself)
+        assert run["ticks"] == 10001 and run["stop_reason"] == "completed"
+        assert 0.0 < run["rms_m"] <= run["max_m"] < 0.01
+        assert len(run["stop_errors_m"]) == 1 and run["within_goal_tolerance"] == [True]
+    assert k["tuned"]["rms_m"] != k["paper"]["rms_m"]  # two controllers, two runs
+    assert k["gains"]["lam"] == [9.0, 9.5] and k["tuned_loss"] == 1.5
+    assert json.loads((out / "controller_task.json").read_text())["controller"]["task"]["name"] == \
+        "circle 5 cm at 0.5 Hz"
+    report = (out / "report.md").read_text()
+    assert "## 5. The lab's task: a circle" in report and "![task_paths](task_paths.png)" in report
+    from tests.figure_checks import assert_figures_checked
+
+    assert_figures_checked(out, ["task_paths.png"])

@@ -1,4 +1,4 @@
-"""Plots of a deploy (or excite) log, PNG: timing and tracking.
+"""Plots of a deploy (or excite) log, PNG: timing and tracking (and several runs of one task compared).
 
 Both take the log as :func:`redpar.deploy.log.read_log` returns it (only its columns are read), so they draw
 a finished run's figures from its folder alone; both write with :func:`redpar._plotting.save_figure`.
@@ -18,7 +18,7 @@ from .safety import SHUTDOWN
 if TYPE_CHECKING:  # pragma: no cover - annotations only: a log's figures need no JAX to be imported
     from ..params import RobotParams
 
-__all__ = ["plot_timing", "plot_tracking"]
+__all__ = ["plot_task_comparison", "plot_timing", "plot_tracking"]
 
 #: The timing panels: (column, what it measures).
 _TIMING = (("lateness_us", "lateness (wake − deadline)"),
@@ -144,3 +144,37 @@ def plot_tracking(log: Mapping[str, Any], target: Sequence[float], path: str | P
 
 def _mm(v: float | None) -> str:
     return "n/a" if v is None else f"{v * 1e3:.3g} mm"
+
+
+def plot_task_comparison(runs: Mapping[str, Mapping[str, Any]], path: str | Path, title: str = "") -> Path:
+    """Runs of one task side by side, from their logs (``runs``: label → :func:`redpar.deploy.log.read_log`
+    of each run, e.g. the paper's gains and tuned ones): the paths followed over the reference (the first
+    run's ``x_d, y_d``) in the plane, and each run's tracking error ‖q̂ − q_d‖ [mm] against time."""
+    fig, ax = subplots(1, 2, figsize=(13, 5.4))
+    a, b = ax[0], ax[1]
+    first = True
+    for i, (label, log) in enumerate(runs.items()):
+        m = _ticks(log)
+        t = np.asarray(log["t_s"])[m]
+        x, y = np.asarray(log["x"])[m], np.asarray(log["y"])[m]
+        xd, yd = np.asarray(log["x_d"])[m], np.asarray(log["y_d"])[m]
+        if first:
+            a.plot(xd, yd, color="k", ls="--", lw=0.9, zorder=3, label="reference")
+            first = False
+        a.plot(x, y, color=f"C{i}", lw=1.4, label=f"{label} (estimate)")
+        err = 1e3 * np.hypot(x - xd, y - yd)
+        rms = float(np.sqrt(np.mean(err * err))) if err.size else float("nan")
+        peak = float(np.max(err, initial=0.0))
+        b.plot(t, err, color=f"C{i}", lw=0.9, label=f"{label}: rms {rms:.3g} mm, max {peak:.3g} mm")
+    a.set_aspect("equal", adjustable="datalim")
+    a.set_xlabel("x [m]")
+    a.set_ylabel("y [m]")
+    a.set_title("paths followed over the reference", fontsize=10)
+    legend_outside(a, "below", ncols=2)
+    b.set_yscale("log")
+    b.set_xlabel("t [s]")
+    b.set_ylabel("‖q̂ − q_d‖ [mm]")
+    b.set_title("tracking error along the task", fontsize=10)
+    legend_outside(b, "below", ncols=1)
+    fig.suptitle(title or "one task, several controllers")
+    return save_figure(fig, path)
