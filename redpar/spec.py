@@ -23,7 +23,7 @@ composes, hashes and validates the whole file); ``from_dict`` raises
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -378,21 +378,28 @@ def _doc_key(doc: Mapping[str, Any]) -> str:
     return json.dumps(doc, sort_keys=True, separators=(",", ":"))
 
 
+def _cached(cache: dict[Any, Any], key: Any, limit: int, make: Callable[[], Any]) -> Any:
+    """``cache[key]``, made by ``make()`` the first time; the oldest entry goes when ``limit`` are held."""
+    if key not in cache:
+        value = make()
+        if len(cache) >= limit:
+            cache.pop(next(iter(cache)))
+        cache[key] = value
+    return cache[key]
+
+
 def _task_record(doc: Mapping[str, Any], where: str = "controller.task") -> Task:
     """The task of a ``controller.task`` document, parsed once per content (ArtifactError naming
     ``where``)."""
     from .task import task_from_dict
 
-    key = _doc_key(doc)
-    if key not in _TASKS:
+    def make() -> Task:
         try:
-            task = task_from_dict({"task": dict(doc)}, where)
+            return task_from_dict({"task": dict(doc)}, where)
         except InvalidInputError as exc:
             raise ArtifactError(f"{where}: malformed task: {exc}") from exc
-        if len(_TASKS) >= 32:
-            _TASKS.pop(next(iter(_TASKS)))
-        _TASKS[key] = task
-    return _TASKS[key]  # type: ignore[no-any-return]
+
+    return _cached(_TASKS, _doc_key(doc), 32, make)  # type: ignore[no-any-return]
 
 
 _REFERENCES: dict[tuple[str, float], Any] = {}
@@ -402,17 +409,13 @@ def _task_reference(doc: Mapping[str, Any], period: float) -> Reference:
     """:func:`redpar.task.sample` of the task of ``doc`` at ``period``, once per (content, period)."""
     from .task import sample
 
-    key = (_doc_key(doc), period)
-    if key not in _REFERENCES:
-        task = _task_record(doc)
+    def make() -> Reference:
         try:
-            ref = sample(task, period)
+            return sample(_task_record(doc), period)
         except InvalidInputError as exc:
             raise ArtifactError(f"controller.task: {exc}") from exc
-        if len(_REFERENCES) >= 8:
-            _REFERENCES.pop(next(iter(_REFERENCES)))
-        _REFERENCES[key] = ref
-    return _REFERENCES[key]  # type: ignore[no-any-return]
+
+    return _cached(_REFERENCES, (_doc_key(doc), period), 8, make)  # type: ignore[no-any-return]
 
 
 #: ``gains`` beside a schedule must equal the schedule's gains at the target to this relative tolerance (the

@@ -31,7 +31,7 @@ from redpar.deploy.safety import SIGNAL, WATCHDOG
 from tests.deploy_helpers import CENTROID, LOOSE_LIMITS, LOOSE_UNSAFE, TEST_DISC, fifo_permitted
 from tests.figure_checks import assert_figures_checked
 
-#: wall-clock runs (real time, stalls, signals between ticks): alone, after the parallel pass (see the Makefile)
+#: wall-clock runs (real time, stalls, signals between ticks): alone, after the parallel pass (the Makefile)
 pytestmark = pytest.mark.timing
 
 TARGET = (0.3, 0.1)
