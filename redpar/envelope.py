@@ -787,9 +787,11 @@ def default_target(robot: RobotParams, region: Region) -> tuple[float, float]:
 
 
 def clip_region(region: Region, lo: Sequence[float], hi: Sequence[float]) -> Region:
-    """A ``cells`` region restricted to its cells inside the box [lo, hi] [m] (e.g. a gain schedule's
-    domain: outside it the schedule defines no gains); any other shape, or a box that keeps no cell, is
-    returned as it is (the envelope then names what is wrong)."""
+    """A ``cells`` region restricted to the box [lo, hi] [m] (e.g. a gain schedule's domain: outside it the
+    schedule defines no gains): each cell intersected with the box shrunk inwards to the region's grid
+    (``grid_m``), so that a coarse cell across the box's edge keeps its part inside (a sub-rectangle of a
+    certified cell is certified) and the clipped edge lies less than one grid step inside the box; any other
+    shape, or a box that keeps no cell, is returned as it is (the envelope then names what is wrong)."""
     import numpy as np
 
     from .deploy.region import Region
@@ -797,18 +799,23 @@ def clip_region(region: Region, lo: Sequence[float], hi: Sequence[float]) -> Reg
     if region.shape != "cells":
         return region
     c = np.asarray(region.params["cells_m"], float)
-    tol = 1e-12
-    keep = (
-        (c[:, 0] >= lo[0] - tol)
-        & (c[:, 1] >= lo[1] - tol)
-        & (c[:, 2] <= hi[0] + tol)
-        & (c[:, 3] <= hi[1] + tol)
-    )
-    if not np.any(keep) or np.all(keep):
+    h = float(region.params["grid_m"])
+    ox, oy = float(c[:, 0].min()), float(c[:, 1].min())
+    tol = 1e-9
+    # the box's edges on the cells' grid (origin ox, oy; step h), rounded inwards
+    # (never past the box by a rounding: the grid test of the region tolerates 1e-6 of a step)
+    bx0 = max(ox + h * math.ceil((float(lo[0]) - ox) / h - tol), float(lo[0]))
+    by0 = max(oy + h * math.ceil((float(lo[1]) - oy) / h - tol), float(lo[1]))
+    bx1 = min(ox + h * math.floor((float(hi[0]) - ox) / h + tol), float(hi[0]))
+    by1 = min(oy + h * math.floor((float(hi[1]) - oy) / h + tol), float(hi[1]))
+    cut = np.stack([np.maximum(c[:, 0], bx0), np.maximum(c[:, 1], by0),
+                    np.minimum(c[:, 2], bx1), np.minimum(c[:, 3], by1)], axis=1)
+    keep = (cut[:, 2] - cut[:, 0] > 0.5 * h) & (cut[:, 3] - cut[:, 1] > 0.5 * h)
+    if not np.any(keep) or (np.all(keep) and np.array_equal(cut, c)):
         return region
     return Region(
         shape="cells",
-        params={**dict(region.params), "cells_m": c[keep].tolist()},
+        params={**dict(region.params), "cells_m": cut[keep].tolist()},
         description=f"{region.description}, within x [{lo[0]:.4g}, {hi[0]:.4g}], y [{lo[1]:.4g}, "
         f"{hi[1]:.4g}] m",
         margins=dict(region.margins),

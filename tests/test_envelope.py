@@ -178,3 +178,9 @@ def test_clip_region_keeps_the_cells_inside_a_box():
     assert len(c) < len(reg.params["cells_m"]) and np.all(c[:, :2] >= lo) and np.all(c[:, 2:] <= hi)
     assert env.clip_region(TEST_DISC, lo, hi) is TEST_DISC  # other shapes are kept
     assert isinstance(clipped, Region)
+    # the coarse cells across the box's edge keep their part inside it: on a 0.5 mm grid of the box, every
+    # point of the region more than one grid step (1 mm) inside the box's edge is in the clipped region
+    xs, ys = np.meshgrid(np.arange(lo[0] + 1e-3, hi[0] - 1e-3, 5e-4),
+                         np.arange(lo[1] + 1e-3, hi[1] - 1e-3, 5e-4))
+    pts = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    np.testing.assert_array_equal(clipped.contains_many(pts), reg.contains_many(pts))

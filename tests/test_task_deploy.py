@@ -292,3 +292,37 @@ def test_virtual_time_needs_the_simulated_board(circle_art, tmp_path, capsys):
 def test_older_artifacts_load_as_set_points(fixture):
     art = load_artifact(ROOT / "tests" / "data" / fixture)
     assert art.task is None and art.reference() is None
+
+
+def test_a_schedule_whose_domain_covers_the_task_exports_and_follows_it_with_its_gains(tmp_path):
+    """A scheduled tuned.json over the 13 cm square about the centroid (the circle's 10 cm extent inside it
+    with 15 mm to spare: the task's 10 mm margin from the region, which export clips to the domain, and the
+    region's 1 mm grid) exports the circle (no sample refused), and the deploy tick's table carries the
+    schedule's gains at each row's position, precomputed for every row at once, equal bit for bit to one
+    evaluation per row."""
+    from redpar.deploy import TickController
+    from redpar.params import RobotParams, SMCGains
+    from redpar.tuned import tuned_from_dict
+    from redpar.tuning import schedule as sch
+
+    centre = np.asarray(RobotParams.paper().base_positions).mean(axis=0)
+    lo, hi = sch.default_domain(centre, 0.065)
+    s = sch.GainSchedule.constant(SMCGains.paper(), lo, hi)
+    s = s.with_log_scale(np.random.default_rng(5).normal(0.0, 0.05, (3, 2, 4, 4)))
+    doc = {"gains": PAPER, "velocity_cutoff_hz": 85.0, "schedule": sch.schedule_to_dict(s),
+           "task": task_to_dict(load_task(CIRCLE))["task"]}
+    g = tmp_path / "tuned.json"
+    g.write_text(json.dumps(doc))
+    out = tmp_path / "a.json"
+    assert cli_main(["export", "--gains", str(g), "--out", str(out)]) == 0
+    art = load_artifact(out)
+    assert art.schedule is not None and art.task is not None
+    table = TickController(art).reference
+    assert table.has_gains and len(table) == 10001
+    sched = tuned_from_dict(doc).schedule
+    for i in (0, 1234, 5000, 10000):
+        gi = sched.gains_at(float(table.x[i]), float(table.y[i]))
+        assert (table.lam1[i], table.lam2[i], table.k1[i], table.k2[i], table.beta1[i], table.beta2[i]) == \
+            (*gi.lam, *gi.k, *gi.beta)
+    # the schedule does vary along the circle: the rows are not one constant copied
+    assert float(np.ptp(table.k1)) > 1e-3
