@@ -326,3 +326,22 @@ def test_a_schedule_whose_domain_covers_the_task_exports_and_follows_it_with_its
             (*gi.lam, *gi.k, *gi.beta)
     # the schedule does vary along the circle: the rows are not one constant copied
     assert float(np.ptp(table.k1)) > 1e-3
+
+
+@pytest.mark.parametrize("command", ["export", "deploy"])
+def test_a_bad_task_file_is_exit_3_with_one_line_before_anything_is_written(command, circle_art, tmp_path,
+                                                                           capsys):
+    bad = _write_task(tmp_path, "bad", "[task]\n[task.path]\nkind = \"spiral\"\n")
+    out = tmp_path / ("a.json" if command == "export" else "run")
+    args = [command, "--task", str(bad), "--out", str(out)]
+    if command == "deploy":
+        args += ["--artifact", str(circle_art), "--virtual-time"]
+    code = cli_main(args)
+    err = _errors(capsys)
+    assert code == 3 and len(err) == 1 and err[0].startswith("redpar: error: --task: ") and not out.exists()
+
+
+def test_export_takes_a_target_or_a_task_not_both(tmp_path):
+    out = tmp_path / "a.json"
+    assert cli_main(["export", "--task", str(CIRCLE), "--target", "0.2,0.1", "--out", str(out)]) == 2
+    assert not out.exists()
