@@ -81,15 +81,18 @@ def run_parallel(stages: Sequence[PipelineStage], *, jobs: int, echo: Callable[[
                  on_start: Callable[[PipelineStage], None] | None = None,
                  on_end: Callable[[PipelineStage], None] | None = None,
                  extra_args: Callable[[PipelineStage], list[str]] | None = None,
-                 command: Sequence[str] | None = None, poll_s: float = 0.02) -> None:
+                 command: Sequence[str] | None = None,
+                 alone: Callable[[PipelineStage], bool] | None = None, poll_s: float = 0.02) -> None:
     """Run ``stages`` (module docstring) and set each one's ``exit_code`` and ``seconds`` [s].
 
     ``prepare(stage)`` runs when a stage is ready, before it starts: it may change ``stage.args``, and
     returning False skips the stage (its ``exit_code`` must then be set by ``prepare``).  ``on_start`` and
     ``on_end`` are told when a stage starts and ends (with ``exit_code`` and ``seconds`` set);
     ``extra_args(stage)`` are appended to its command line.  ``command``: the program and its first
-    arguments (default ``python -m redpar``).  A stage named in ``after`` that is not in ``stages`` is an
-    error (``ValueError``), as is ``jobs < 1``.
+    arguments (default ``python -m redpar``).  ``alone(stage)`` true: the stage starts only when no other
+    runs, and none starts while it runs (a real-time loop, whose timing figures must not measure its
+    neighbours).  A stage named in ``after`` that is not in ``stages`` is an error (``ValueError``), as is
+    ``jobs < 1``.
     """
     from . import _signals
 
@@ -101,6 +104,7 @@ def run_parallel(stages: Sequence[PipelineStage], *, jobs: int, echo: Callable[[
         if unknown:
             raise ValueError(f"run_parallel: stage {st.name!r} comes after unknown stages {unknown}")
     cmd = list(command) if command is not None else [sys.executable, "-m", "redpar"]
+    alone = alone if alone is not None else (lambda st: False)
     lock = threading.Lock()
     pending = list(stages)
     done: set[str] = set()
@@ -120,9 +124,9 @@ def run_parallel(stages: Sequence[PipelineStage], *, jobs: int, echo: Callable[[
         while pending or running:
             started = False
             for st in list(pending):
-                if stopping.is_set() or len(running) >= jobs:
+                if stopping.is_set() or len(running) >= jobs or any(alone(r) for r, *_ in running.values()):
                     break
-                if any(a not in done for a in st.after):
+                if any(a not in done for a in st.after) or (alone(st) and running):
                     continue
                 pending.remove(st)
                 if prepare is not None and not prepare(st):

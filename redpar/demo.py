@@ -24,10 +24,13 @@ from . import _progress
 from ._cli_common import check_output_dir, closed_loop_xla, in_range, out_option, seed_option, write_json
 from .tuning.cli import MAX_BUDGET
 
-__all__ = ["MAX_DEPLOY_S", "MIN_DEPLOY_S", "TASK_FILE", "Stage", "register", "run_demo"]
+__all__ = ["MAX_DEPLOY_S", "MAX_JOBS", "MIN_DEPLOY_S", "TASK_FILE", "Stage", "default_jobs", "register",
+           "run_demo"]
 
 #: The range of ``redpar demo --duration`` (the deploy stage's run on the simulated board) [s].
 MIN_DEPLOY_S, MAX_DEPLOY_S = 0.1, 3600.0
+#: The most stages ``redpar demo --jobs`` runs side by side.
+MAX_JOBS = 16
 #: The task of the demo's task stages: a circle of radius 5 cm at 0.5 Hz about the base centroid, three
 #: times, approached from the centre and ending with a 1 s stop (10 s in all; ``examples/tasks/circle.toml``
 #: of the checkout).
@@ -44,6 +47,8 @@ class Stage:
     exit_code: int | None = None
     seconds: float = 0.0
     outputs: dict[str, Any] = field(default_factory=dict)
+    #: The stages whose outputs this one reads (it starts once they have ended).
+    after: tuple[str, ...] = ()
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -80,7 +85,7 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
     tune = ["tune", "--out", str(out / "tune"), "--seed", str(seed)]
     if budget is not None:
         tune += ["--budget", str(budget)]
-    return _with_task(out, _with_schedule(out, _with_identification(out, [
+    stages = _with_task(out, _with_schedule(out, _with_identification(out, [
         Stage("verify", ["verify", "--out", str(out / "verify")], out / "verify"),
         Stage("reproduce", ["reproduce", "--out", str(out / "reproduce")], out / "reproduce"),
         Stage("tune", tune, out / "tune"),
@@ -89,6 +94,27 @@ def build_stages(out: Path, seed: int, budget: int | None, duration: float) -> l
         Stage("deploy", ["deploy", "--artifact", str(out / "controller.json"), "--board", "sim",
                          "--duration", f"{duration:g}", "--out", str(out / "deploy")], out / "deploy"),
     ])))
+    for st in stages:
+        st.after = _AFTER.get(st.name, ())
+    return stages
+
+
+#: What each stage reads from the stages before it (its start waits for them when stages run side by side).
+_AFTER: dict[str, tuple[str, ...]] = {
+    "identify": ("excite", "excite-validation"),
+    "tune": ("identify",), "tune-scheduled": ("identify",), "tune-task": ("identify",),
+    "export": ("tune",), "deploy": ("export",),
+    "export-task": ("tune-task",), "deploy-task": ("export-task",),
+    "deploy-task-paper": ("export-task-paper",),
+}
+#: The order in which ready stages start when they run side by side: the longest chain (identification,
+#: tuning, export, the real-time deploy) first, the independent stages after it.
+_PRIORITY = ("excite", "excite-validation", "identify", "tune", "export", "deploy", "tune-task",
+             "export-task", "deploy-task", "tune-scheduled", "verify", "reproduce", "export-task-paper",
+             "deploy-task-paper")
+#: Stages that run alone when stages run side by side (their timing is what they report): the
+#: real-time deploy.
+_REALTIME = frozenset({"deploy"})
 
 
 def _with_identification(out: Path, stages: list[Stage]) -> list[Stage]:
@@ -153,36 +179,65 @@ def _clock(seconds: float) -> str:
 def run_demo(out: Path, seed: int = 0, budget: int | None = None, duration: float = 10.0,
              runner: Callable[[list[str]], int] | None = None,
              echo: Callable[[str], None] = click.echo,
-             progress: bool | None = None) -> tuple[int, dict[str, Any]]:
-    """Run the pipeline; return (exit code, summary dict).  ``runner`` runs one command line
-    (default: :func:`redpar.cli.main`).  Each stage is announced with its number and the time since the
-    demo started, and ends with its exit code and duration; ``progress`` (True/False) shows or hides the
-    stages' own stage lines and progress bars (:func:`redpar._progress.override`; None: each stage's
-    default, shown when stderr is a terminal)."""
-    if runner is None:
-        from .cli import main as runner  # late import: cli imports this module
+             progress: bool | None = None, jobs: int = 1) -> tuple[int, dict[str, Any]]:
+    """Run the pipeline; return (exit code, summary dict).
+
+    With ``jobs`` = 1 the stages run one after another in this process, each through ``runner`` (one
+    command line; default :func:`redpar.cli.main`).  With ``jobs`` > 1 (and no ``runner``) each stage is a
+    ``redpar`` subprocess and up to ``jobs`` run at once, each once the stages it reads have ended
+    (:mod:`redpar._pipeline`; the longest chain first; the real-time deploy alone, so that its timing
+    figures are its own); their output is relayed prefixed with the stage's name.  Each stage
+    is announced with the time since the demo started, and ends with its exit code and duration;
+    ``progress`` (True/False) shows or hides the stages' own stage lines and progress bars (None: each
+    stage's default, shown when stderr is a terminal).  The exit status is the first failing stage's (in
+    the order of the report), else 0."""
     out.mkdir(parents=True, exist_ok=True)
     stages = build_stages(out, seed, budget, duration)
-    first_failure = 0
     t_all = time.perf_counter()
-    for number, st in enumerate(stages, 1):
+    number = {st.name: i for i, st in enumerate(stages, 1)}
+
+    def ready(st: Stage) -> bool:
+        """The stage's inputs: a fallback or a skip (with the reason) where an earlier stage left none."""
         if st.name == "export" and not (out / "tune" / "tuned.json").exists():
             st.args = [a for a in st.args if a not in ("--gains", str(out / "tune" / "tuned.json"))]
             echo("demo: no tuned.json — exporting the paper's gains instead")
         need = _NEEDS.get(st.name)
         if need is not None and not (out / need[0]).exists():
-            st.exit_code = first_failure or 3
+            st.exit_code = next((s.exit_code for s in stages if s.exit_code), None) or 3
             echo(f"demo: {need[1]}")
-            continue
-        t0 = time.perf_counter()
-        echo(f"\n── [{number}/{len(stages)}, {_clock(t0 - t_all)}] {st.name}: redpar {' '.join(st.args)}")
-        with contextlib.nullcontext() if progress is None else _progress.override(progress):
-            st.exit_code = int(runner(st.args))
-        st.seconds = time.perf_counter() - t0
+            return False
+        return True
+
+    def started(st: Stage) -> None:
+        echo(f"\n── [{number[st.name]}/{len(stages)}, {_clock(time.perf_counter() - t_all)}] {st.name}: "
+             f"redpar {' '.join(st.args)}")
+
+    def ended(st: Stage) -> None:
         echo(f"── {st.name}: exit {st.exit_code} in {st.seconds:.1f} s "
              f"(demo total {_clock(time.perf_counter() - t_all)})")
-        if st.exit_code != 0 and first_failure == 0:
-            first_failure = st.exit_code
+
+    if jobs > 1 and runner is None:
+        from . import _pipeline
+
+        order = sorted(stages, key=lambda st: _PRIORITY.index(st.name) if st.name in _PRIORITY else 99)
+        flag = [] if progress is None else ["--progress" if progress else "--no-progress"]
+        _pipeline.run_parallel(
+            order, jobs=jobs, echo=echo, prepare=ready, on_start=started, on_end=ended,
+            extra_args=lambda st: flag if st.args[0] != "export" else [],
+            command=None, alone=lambda st: st.name in _REALTIME)
+    else:
+        if runner is None:
+            from .cli import main as runner  # late import: cli imports this module
+        for st in stages:
+            if not ready(st):
+                continue
+            t0 = time.perf_counter()
+            started(st)
+            with contextlib.nullcontext() if progress is None else _progress.override(progress):
+                st.exit_code = int(runner(st.args))
+            st.seconds = time.perf_counter() - t0
+            ended(st)
+    first_failure = next((st.exit_code for st in stages if st.exit_code), 0) or 0
     _task_figure(out)
     total = time.perf_counter() - t_all
     summary = _summarise(out, stages, total)
@@ -462,12 +517,29 @@ def register(group: click.Group) -> None:
                   callback=in_range(MIN_DEPLOY_S, MAX_DEPLOY_S, unit="s"),
                   help=f"Seconds of the real-time deploy run on the simulated board "
                        f"({MIN_DEPLOY_S:g} to {MAX_DEPLOY_S:g}).")
+    @click.option("--jobs", type=int, default=None, callback=in_range(1, MAX_JOBS),
+                  help="Stages run side by side, each a redpar process (1: one after another in this "
+                       "process); default: the number of cores, at most 4.")
     @_progress.progress_option
-    def demo(out: Path, seed: int, budget: int | None, duration: float) -> int:
-        """Run the whole pipeline (verify → reproduce → tune → export → deploy) and write OUT/report.md."""
-        closed_loop_xla(all_cores=True)  # before JAX starts: the stages run in this process
+    def demo(out: Path, seed: int, budget: int | None, duration: float, jobs: int | None) -> int:
+        """Run the whole pipeline (verify → reproduce → tune → export → deploy, and the lab's task) and write
+        OUT/report.md."""
+        jobs = default_jobs() if jobs is None else jobs
+        if jobs == 1:
+            closed_loop_xla(all_cores=True)  # before JAX starts: the stages run in this process
         check_output_dir(out)  # before any stage: nothing is created when --out cannot be written
-        # the stages run in-process, each in a click context of its own: the demo's choice is handed down
+        # the demo's choice of stage lines and bars is handed down to every stage
         code, _ = run_demo(out, seed=seed, budget=budget, duration=duration,
-                           progress=_progress.stages_enabled())
+                           progress=_progress.stages_enabled(), jobs=jobs)
         return code
+
+
+def default_jobs() -> int:
+    """``redpar demo``'s default ``--jobs``: the cores this process may run on, at most 4."""
+    import os
+
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(4, n))

@@ -168,3 +168,18 @@ def test_a_signal_to_the_pipeline_ends_its_running_stages_and_starts_no_more(tmp
     assert "codes 143 None" in out
     assert time.monotonic() - t0 < 30  # the 30 s stage did not run out
     assert "start b" not in log.read_text()
+
+
+def test_a_stage_that_runs_alone_has_no_neighbour(tmp_path):
+    log = str(tmp_path / "log")
+    a = St("a", [log, "a", "0.3", "0"])
+    rt = St("rt", [log, "rt", "0.3", "0"])
+    b = St("b", [log, "b", "0.3", "0"])
+    c = St("c", [log, "c", "0.3", "0"])
+    _run([a, rt, b, c], jobs=2, alone=lambda st: st.name == "rt")
+    t = _times(Path(log))
+    for other in "abc":
+        # no other stage's run overlaps rt's
+        assert t[("end", other)] <= t[("start", "rt")] or t[("start", other)] >= t[("end", "rt")], other
+    # and the others still ran two at a time
+    assert t[("start", "b")] < t[("end", "a")] or t[("start", "c")] < t[("end", "b")]
