@@ -14,14 +14,18 @@ read it here, and nowhere else.  The file (``schema_version`` :data:`SCHEMA_VERS
   beside ``beta_limit_assumptions``, :class:`redpar.envelope.BetaLimit`);
 - ``provenance`` — ``redpar_version``, ``created_utc``, ``space``, ``method``, ``seed``, ``budget``,
   ``params`` (the parameter file the plant came from, or null);
-- ``task`` (optional) — the reference task the gains were tuned for (reserved: carried as it is);
+- ``task`` (optional) — the task the gains were tuned for (``redpar tune --task``): the document of
+  ``redpar.task.task_to_dict(task)["task"]`` (its schema :data:`redpar.task.TASK_TABLE_SCHEMA`), checked on
+  reading by :func:`redpar.task.task_from_dict` (which imports NumPy, only for a file that has one) and
+  carried as that document (:attr:`TunedGains.task`; :meth:`TunedGains.task_record` is the
+  :class:`redpar.task.Task`);
 - reports (``heldout``, ``acceptance``, ``reference``, ``evaluation``, ``schedule_check``, …) that no reader
   needs.
 
 An earlier file without ``schema_version`` is version 1 (``gains`` or a bare {``lam``, ``k``, ``beta``}
 object, or a ``schedule``; the rest optional) and still loads.  Every fault — a missing or unreadable file,
 malformed JSON, a schema violation, an invalid value — is :class:`~redpar.errors.InvalidInputError`
-(CLI exit 3) naming the file and the field.  JAX-free (NumPy is not needed either).
+(CLI exit 3) naming the file and the field.  JAX-free (NumPy is not needed either, but for a ``task``).
 """
 
 from __future__ import annotations
@@ -74,7 +78,8 @@ class TunedGains:
     """What a ``tuned.json`` says the controller uses (module docstring): constant ``gains`` or a
     ``schedule`` (exactly one is set), the estimator's ``velocity_cutoff_hz`` [Hz] (``None`` when a version-1
     file does not say), the file's ``schema_version``, the tuner's ``adjustments``, its ``provenance``, the
-    ``beta_limit`` it reported and the ``task`` it was tuned for (``None``: a set point)."""
+    ``beta_limit`` it reported and the ``task`` it was tuned for (the document of
+    ``redpar.task.task_to_dict(task)["task"]``; ``None``: set points, the default disc)."""
 
     gains: PlainGains | None
     schedule: ScheduleTable | None
@@ -84,6 +89,15 @@ class TunedGains:
     provenance: Mapping[str, Any] = field(default_factory=dict)
     beta_limit: Mapping[str, Any] | None = None
     task: Mapping[str, Any] | None = None
+
+    def task_record(self) -> Any:
+        """The :class:`redpar.task.Task` the gains were tuned for (:func:`redpar.task.task_from_dict` of
+        :attr:`task`), or ``None``."""
+        if self.task is None:
+            return None
+        from .task import task_from_dict
+
+        return task_from_dict({"task": dict(self.task)}, "tuned.json: task")
 
     @property
     def kind(self) -> str:
@@ -128,6 +142,16 @@ def _schema_error(doc: Any, where: str) -> None:
         raise InvalidInputError(f"{where}: not a tuned-gains file (schema, at {at}): {err.message}")
 
 
+def _task_of(task: Any, where: str) -> Mapping[str, Any] | None:
+    """The ``task`` document, checked by the task's own reader (InvalidInputError naming ``where``)."""
+    if task is None:
+        return None
+    from .task import task_from_dict
+
+    task_from_dict({"task": task}, f"{where}: task")
+    return dict(task)
+
+
 def tuned_from_dict(doc: Any, where: str = "tuned.json") -> TunedGains:
     """Validate a ``tuned.json`` document (the schema, then every value: finite positive gains, a valid
     schedule) into :class:`TunedGains`.  Raises InvalidInputError naming ``where`` and the field."""
@@ -148,7 +172,7 @@ def tuned_from_dict(doc: Any, where: str = "tuned.json") -> TunedGains:
         "adjustments": tuple(str(a) for a in doc.get("adjustments", ())),
         "provenance": dict(doc.get("provenance", {})),
         "beta_limit": doc.get("beta_limit"),
-        "task": doc.get("task"),
+        "task": _task_of(doc.get("task"), where),
     }
     if "schedule" in doc:
         if "gains" in doc:  # a reader of constant gains sees these: they must be valid too

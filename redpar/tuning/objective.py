@@ -121,6 +121,13 @@ __all__ = [
     "chattering_scale",
     "penalty_loop",
     "target_disc_grid",
+    "TaskBatch",
+    "check_coverage",
+    "padded_reference",
+    "task_batch",
+    "task_stops",
+    "tracking_errors",
+    "window_starts",
     "controller_model",
     "embedding",
     "field_gains",
@@ -432,13 +439,19 @@ class ScenarioSpec:
     end_effector_mass: tuple[float, float] = (0.0, 0.3)  #: kg
     link_mass_rel: float = 0.2  #: ± relative change of each link's mass and inertia
     encoder_phase: bool = True  #: random home offsets, uniform in one count per joint
+    #: m, a task window's start: ‖q0 − q_d(t_0)‖ (the robot is tracking already, within this)
+    window_offset: tuple[float, float] = (0.0, 0.001)
+    #: s, the first part of a task window that starts in motion left out of the loss (the estimator starts
+    #: at v̂ = 0 while the plant moves at q̇_d: its transient is the simulation's, not the task's)
+    burn_in_s: float = 0.05
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_train, int) and self.n_train >= 1):
             raise InvalidInputError(f"ScenarioSpec.n_train must be an integer >= 1, got {self.n_train!r}")
         if not (isinstance(self.n_heldout, int) and self.n_heldout >= 1):
             raise InvalidInputError(f"ScenarioSpec.n_heldout must be an integer >= 1, got {self.n_heldout!r}")
-        for name in ("start_offset", "friction_scale", "rotor_inertia_scale", "end_effector_mass"):
+        for name in ("start_offset", "friction_scale", "rotor_inertia_scale", "end_effector_mass",
+                     "window_offset"):
             lo, hi = getattr(self, name)
             if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
                 raise InvalidInputError(f"ScenarioSpec.{name} must be 0 <= lo <= hi, got {(lo, hi)}")
@@ -448,6 +461,8 @@ class ScenarioSpec:
             )
         if not (0 <= self.link_mass_rel < 1):
             raise InvalidInputError(f"ScenarioSpec.link_mass_rel must be in [0, 1), got {self.link_mass_rel}")
+        if not (isinstance(self.burn_in_s, int | float) and 0 <= self.burn_in_s < 1):
+            raise InvalidInputError(f"ScenarioSpec.burn_in_s must be in [0, 1) s, got {self.burn_in_s!r}")
         if not isinstance(self.encoder_phase, bool):
             raise InvalidInputError(
                 f"ScenarioSpec.encoder_phase must be True or False, got {self.encoder_phase!r}")
@@ -457,16 +472,266 @@ class ScenarioSpec:
             )
 
 
+class TaskBatch(NamedTuple):
+    """A batch's references and the ticks of its loss terms, on a task (:func:`make_scenarios`).
+
+    ``q`` (B, T, 2) [m], ``qd`` [m/s], ``qdd`` [m/s²]: each scenario's reference (the leaves of a
+    :class:`redpar.sim.Reference`, :meth:`reference`); ``track_weight`` (B, T): 1 on the ticks of the tracking
+    term, 0 on a window's burn-in; ``stop_weight`` (B, T): 1/(n_i · m) on the n_i ticks of the last part of
+    each of the m stops that lie in the scenario's loss (each row sums to 1, or to 0 without a stop);
+    ``start_index`` (B,): where each window starts in the task's reference (tick)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    track_weight: np.ndarray
+    stop_weight: np.ndarray
+    start_index: np.ndarray
+
+    def reference(self) -> sim.Reference:
+        """The per-scenario :class:`redpar.sim.Reference` ((B, T, 2) leaves)."""
+        return sim.Reference(q=jnp.asarray(self.q), qd=jnp.asarray(self.qd), qdd=jnp.asarray(self.qdd))
+
+
 class ScenarioSet(NamedTuple):
     """The drawn batch: ``train`` and ``heldout`` (batched :class:`~redpar.sim.Scenario`),
     ``draws``, a dict of the per-scenario random factors (NumPy, for reports), and the nominal
-    ``centre`` (2,) m of the target disc."""
+    ``centre`` (2,) m of the target disc (of a task: the centre of its reference's bounding box).
+
+    On a task (:func:`make_scenarios` with ``task``): ``task`` (:class:`redpar.task.Task`), its sampled
+    ``reference`` (:class:`redpar.task.Reference`), and the :class:`TaskBatch` of the training windows
+    (``train_task``) and of the held-out runs along the whole task (``heldout_task``); all ``None`` on the
+    default disc of set points."""
 
     train: sim.Scenario
     heldout: sim.Scenario
     draws: dict[str, np.ndarray]
     spec: ScenarioSpec
     centre: np.ndarray
+    task: Any = None
+    reference: Any = None
+    train_task: TaskBatch | None = None
+    heldout_task: TaskBatch | None = None
+
+
+# --------------------------------------------------------------------------- a task's windows
+
+
+def task_stops(reference: Any, sse_steps: int, length: int | None = None) -> list[tuple[int, int]]:
+    """[(a, b)]: the ticks a ≤ k < b of the last part of each stop of a task's ``reference``
+    (:class:`redpar.task.Reference`): its last ``sse_steps`` ticks, or the whole dwell when it is shorter —
+    where the steady-state error is measured.  ``length`` (≥ the reference's rows): the reference held at
+    rest at its last row to that length (:func:`padded_reference`); a final dwell then lasts to the end."""
+    n = len(reference.t)
+    total = n if length is None else max(int(length), n)
+    out = []
+    for seg in reference.stops:
+        b = total if seg.stop_index == n else seg.stop_index
+        out.append((max(seg.start_index, b - int(sse_steps)), b))
+    return out
+
+
+def padded_reference(reference: Any, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, q̇, q̈) (max(N, length), 2) of a task's ``reference``: held at rest at its last row (it ends at
+    rest, :func:`redpar.task.sample`) when it is shorter than ``length`` ticks."""
+    q, qd, qdd = (np.asarray(a, dtype=np.float64) for a in (reference.q, reference.qd, reference.qdd))
+    extra = int(length) - len(q)
+    if extra <= 0:
+        return q, qd, qdd
+    return (np.concatenate([q, np.repeat(q[-1:], extra, axis=0)]),
+            np.concatenate([qd, np.zeros((extra, 2))]), np.concatenate([qdd, np.zeros((extra, 2))]))
+
+
+def window_starts(total: int, steps: int, stops: list[tuple[int, int]], n: int, burn_in: int,
+                  rng: np.random.Generator) -> np.ndarray:
+    """(n,) int: where the n training windows of ``steps`` ticks start in a task of ``total`` ticks.
+
+    First one window per stop (of ``stops``, :func:`task_stops`) that ends where the stop's last part ends
+    (so that the move into it, or the path before it, is in the window too); then the others spaced evenly
+    from the task's start (tick 0, at rest) to its end (``total − steps``), each interior one shifted at
+    random by at most ±½·min(spacing, steps − spacing), so that two neighbours are never more than ``steps``
+    apart: the windows cover every tick whenever spacing ≤ ``steps``.  :func:`check_coverage` checks it."""
+    last = total - steps
+    starts = [min(max(b - steps, 0), last) for _, b in stops][:n]
+    m = n - len(starts)
+    if m == 1:
+        starts.append(0)
+    elif m > 1:
+        spacing = last / (m - 1)
+        jitter = 0.5 * max(min(spacing, steps - spacing), 0.0)
+        for i in range(m):
+            x = i * spacing
+            if 0 < i < m - 1:
+                x += jitter * rng.uniform(-1.0, 1.0)
+            starts.append(int(round(min(max(x, 0.0), last))))
+    return np.asarray(starts, dtype=np.int64)
+
+
+def check_coverage(total: int, steps: int, stops: list[tuple[int, int]], starts: np.ndarray, burn_in: int,
+                   source: str) -> None:
+    """Refuse (:class:`~redpar.errors.InvalidInputError`) training windows that leave a tick of the task
+    uncovered, or a stop's last part outside every window's loss (after its burn-in)."""
+    covered = np.zeros(total, dtype=bool)
+    for s in starts:
+        covered[s:s + steps] = True
+    need = int(math.ceil(max(total - steps, 0) / steps)) + 1 + len(stops)
+    how = (f"{len(starts)} windows of {steps} ticks do not cover the task's {total} ticks ({source}): give "
+           f"at least {need} training scenarios or a longer training horizon")
+    if not np.all(covered):
+        raise InvalidInputError(f"{how} (tick {int(np.argmin(covered))} is in no window)")
+    for a, b in stops:
+        if not any(a >= s + (burn_in if s > 0 else 0) and b <= s + steps for s in starts):
+            raise InvalidInputError(f"{how} (the stop ending at tick {b} is in no window's loss; a window "
+                                    f"must hold its last part, {b - a} ticks, after a burn-in of {burn_in})")
+
+
+def task_batch(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, stops: list[tuple[int, int]],
+               starts: np.ndarray, steps: int, burn_in: int) -> TaskBatch:
+    """The :class:`TaskBatch` of windows of ``steps`` ticks at ``starts`` of the (padded) reference q, q̇, q̈
+    (N, 2): each window's reference rows, its tracking ticks (after ``burn_in`` ticks when it starts in
+    motion, i.e. past tick 0) and the weights of the stops whose last part (``stops``) lies in them."""
+    b = len(starts)
+    idx = starts[:, None] + np.arange(steps)[None, :]
+    track = np.ones((b, steps))
+    stop = np.zeros((b, steps))
+    for i, s in enumerate(starts):
+        lead = burn_in if s > 0 else 0
+        track[i, :lead] = 0.0
+        inside = [(a - s, e - s) for a, e in stops if a >= s + lead and e <= s + steps]
+        for a, e in inside:
+            stop[i, a:e] += 1.0 / ((e - a) * len(inside))
+    return TaskBatch(q[idx], qd[idx], qdd[idx], track, stop, np.asarray(starts, dtype=np.int64))
+
+
+def _task_poses(task: Any, spec: ScenarioSpec, window_s: float, dt: float, sse_window_s: float,
+                rng: np.random.Generator
+                ) -> tuple[Any, list[tuple[np.ndarray, np.ndarray, np.ndarray]], TaskBatch, TaskBatch]:
+    """A task's reference, the (target, q0, q̇0) of each scenario (training windows first, then the
+    held-out runs along the whole task) and the two :class:`TaskBatch`."""
+    from .. import task as task_mod
+
+    reference = task_mod.sample(task, dt)
+    steps = max(1, int(round(window_s / dt)))
+    sse_steps = max(1, int(round(sse_window_s / dt)))
+    burn = int(round(spec.burn_in_s / dt))
+    q, qd, qdd = padded_reference(reference, steps)
+    total = len(q)
+    stops = task_stops(reference, sse_steps, total)
+    starts = window_starts(total, steps, stops, spec.n_train, burn, rng)
+    check_coverage(total, steps, stops, starts, burn, task.source)
+    train = task_batch(q, qd, qdd, stops, starts, steps, burn)
+    n = len(reference.t)
+    held = task_batch(q[:n], qd[:n], qdd[:n], task_stops(reference, sse_steps), np.zeros(spec.n_heldout, int),
+                      n, 0)
+    poses = []
+    for s in starts:
+        off = rng.uniform(*spec.window_offset)
+        phi = rng.uniform(0, 2 * math.pi)
+        poses.append((q[s + steps - 1], q[s] + off * np.array([math.cos(phi), math.sin(phi)]), qd[s]))
+    poses += [(q[n - 1], q[0], np.zeros(2))] * spec.n_heldout
+    return reference, poses, train, held
+
+
+def make_scenarios(
+    spec: ScenarioSpec = ScenarioSpec(),
+    robot: RobotParams | None = None,
+    region: Any = None,
+    plant: PlantParams | None = None,
+    task: Any = None,
+    window_s: float = 1.0,
+    dt: float = 1e-3,
+    sse_window_s: float = 0.3,
+) -> ScenarioSet:
+    """Draw the training and held-out scenarios (deterministic for ``spec.seed``).
+
+    Args:
+        robot: the nominal robot (default the paper's); the true robots perturb it.
+        region: a :class:`~redpar.verify.singularity.CertifiedRegion` for targets and starts
+            (default: certified for ``robot`` with ε = 0.1, computed once and cached).
+        plant: the nominal drives and friction (default :meth:`PlantParams.default`); each
+            scenario scales its friction, rotor inertia and encoder resolution.
+        task: a :class:`redpar.task.Task` (``None``: the default disc of set points,
+            :func:`redpar.task.default_task`).  Its reference is sampled at ``dt`` [s]; each training
+            scenario is a window of ``window_s`` [s] of it (:func:`window_starts`: one ending at each stop,
+            the others spread over the task; together they cover every tick, :func:`check_coverage`),
+            starting from the reference's state at the window's start, ``spec.window_offset`` away in a
+            uniform direction (the window's draws come from a third stream of the seed); each held-out
+            scenario runs the whole task from its start at rest.  A stop's steady-state error is measured
+            over the last ``sse_window_s`` [s] of its dwell (:func:`task_stops`, the loss's
+            :attr:`LossWeights.sse_window_s`).
+    """
+    from ..task import default_task
+    from ..verify.singularity import region_contains
+
+    robot = RobotParams.paper() if robot is None else robot
+    plant = PlantParams.default() if plant is None else plant
+    region = certified_region(robot) if region is None else region
+    rng = np.random.default_rng(spec.seed)
+    rng_enc = np.random.default_rng([spec.seed, 1])  # the encoder's draws: a stream of their own
+    disc = default_task(robot, spec.target_radius, spec.start_offset).disc
+    centre = np.asarray(disc.centre_m)
+    base_fr = plant.friction
+    base_drive = plant.drive
+    n = spec.n_train + spec.n_heldout
+    reference, poses, train_task, held_task = None, None, None, None
+    if task is not None:
+        reference, poses, train_task, held_task = _task_poses(task, spec, window_s, dt, sse_window_s,
+                                                              np.random.default_rng([spec.seed, 2]))
+        lo, hi = np.min(reference.q, axis=0), np.max(reference.q, axis=0)
+        centre = 0.5 * (lo + hi)
+    scs: list[sim.Scenario] = []
+    names = ("target", "q0", "friction_scale", "rotor_inertia_scale", "encoder_cpr", "end_effector_mass",
+             "link_mass_scale", "home_offset_counts", "noise_seed")
+    draws: dict[str, list[Any]] = {k: [] for k in names}
+    for i in range(n):
+        qd0 = np.zeros(2)
+        if poses is not None:
+            target, q0, qd0 = poses[i]
+        else:
+            for _attempt in range(1000):
+                target, q0 = disc.draw(rng)
+                if bool(np.all(region_contains(region, np.stack([target, q0])))):
+                    break
+            else:
+                raise InvalidInputError(
+                    "make_scenarios: the certified region holds no targets within "
+                    f"target_radius = {spec.target_radius} m of the centroid"
+                )
+        fs = rng.uniform(*spec.friction_scale)
+        js = rng.uniform(*spec.rotor_inertia_scale)
+        cpr = float(rng.choice(np.asarray(spec.encoder_cpr)))
+        mee = rng.uniform(*spec.end_effector_mass)
+        ms = rng.uniform(1 - spec.link_mass_rel, 1 + spec.link_mass_rel, size=(2, 3))
+        true_robot = robot.replace(
+            proximal_mass=robot.proximal_mass * ms[0],
+            proximal_inertia=robot.proximal_inertia * ms[0],
+            distal_mass=robot.distal_mass * ms[1],
+            distal_inertia=robot.distal_inertia * ms[1],
+            end_effector_mass=robot.end_effector_mass + mee,  # added to the nominal (identified) payload
+        )
+        phase = rng_enc.uniform(0.0, 1.0, size=3) if spec.encoder_phase else np.zeros(3)
+        seed = int(rng_enc.integers(0, 2**32))
+        drive = base_drive.replace(rotor_inertia=base_drive.rotor_inertia * js, encoder_cpr=cpr)
+        drive = drive.replace(home_offset=np.asarray(base_drive.home_offset) + phase * drive.rad_per_count)
+        plant_i = PlantParams(drive=drive, friction=base_fr.scaled(fs))
+        scs.append(sim.Scenario.make(target=target, q0=q0, qd0=qd0, robot=true_robot, plant=plant_i,
+                                     noise_seed=seed))
+        for k, v in zip(names, (target, q0, fs, js, cpr, mee, ms, phase, seed), strict=True):
+            draws[k].append(v)
+    out = {k: np.asarray(v) for k, v in draws.items()}
+    if train_task is not None:
+        out["window_start_s"] = train_task.start_index * dt
+    return ScenarioSet(
+        train=sim.stack_scenarios(scs[: spec.n_train]),
+        heldout=sim.stack_scenarios(scs[spec.n_train :]),
+        draws=out,
+        spec=spec,
+        centre=centre,
+        task=task,
+        reference=reference,
+        train_task=train_task,
+        heldout_task=held_task,
+    )
 
 
 def controller_model(robot: RobotParams | None = None, drive: DriveParams | None = None) -> RobotParams:
@@ -490,101 +755,6 @@ def certified_region(robot: RobotParams) -> Any:
     if key not in _REGION_CACHE:
         _REGION_CACHE[key] = certify_region(robot)
     return _REGION_CACHE[key]
-
-
-def make_scenarios(
-    spec: ScenarioSpec = ScenarioSpec(),
-    robot: RobotParams | None = None,
-    region: Any = None,
-    plant: PlantParams | None = None,
-) -> ScenarioSet:
-    """Draw the training and held-out scenarios (deterministic for ``spec.seed``).
-
-    Args:
-        robot: the nominal robot (default the paper's); the true robots perturb it.
-        region: a :class:`~redpar.verify.singularity.CertifiedRegion` for targets and starts
-            (default: certified for ``robot`` with ε = 0.1, computed once and cached).
-        plant: the nominal drives and friction (default :meth:`PlantParams.default`); each
-            scenario scales its friction, rotor inertia and encoder resolution.
-    """
-    from ..verify.singularity import region_contains
-
-    robot = RobotParams.paper() if robot is None else robot
-    plant = PlantParams.default() if plant is None else plant
-    region = certified_region(robot) if region is None else region
-    rng = np.random.default_rng(spec.seed)
-    rng_enc = np.random.default_rng([spec.seed, 1])  # the encoder's draws: a stream of their own
-    centre = np.asarray(robot.base_positions).mean(axis=0)
-    base_fr = plant.friction
-    base_drive = plant.drive
-    n = spec.n_train + spec.n_heldout
-    scs: list[sim.Scenario] = []
-    draws: dict[str, list[Any]] = {
-        k: []
-        for k in (
-            "target",
-            "q0",
-            "friction_scale",
-            "rotor_inertia_scale",
-            "encoder_cpr",
-            "end_effector_mass",
-            "link_mass_scale",
-            "home_offset_counts",
-            "noise_seed",
-        )
-    }
-    for _ in range(n):
-        for _attempt in range(1000):
-            r = spec.target_radius * math.sqrt(rng.uniform())
-            phi = rng.uniform(0, 2 * math.pi)
-            target = centre + r * np.array([math.cos(phi), math.sin(phi)])
-            off = rng.uniform(*spec.start_offset)
-            phi0 = rng.uniform(0, 2 * math.pi)
-            q0 = target + off * np.array([math.cos(phi0), math.sin(phi0)])
-            if bool(np.all(region_contains(region, np.stack([target, q0])))):
-                break
-        else:
-            raise InvalidInputError(
-                "make_scenarios: the certified region holds no targets within "
-                f"target_radius = {spec.target_radius} m of the centroid"
-            )
-        fs = rng.uniform(*spec.friction_scale)
-        js = rng.uniform(*spec.rotor_inertia_scale)
-        cpr = float(rng.choice(np.asarray(spec.encoder_cpr)))
-        mee = rng.uniform(*spec.end_effector_mass)
-        ms = rng.uniform(1 - spec.link_mass_rel, 1 + spec.link_mass_rel, size=(2, 3))
-        true_robot = robot.replace(
-            proximal_mass=robot.proximal_mass * ms[0],
-            proximal_inertia=robot.proximal_inertia * ms[0],
-            distal_mass=robot.distal_mass * ms[1],
-            distal_inertia=robot.distal_inertia * ms[1],
-            end_effector_mass=robot.end_effector_mass + mee,  # added to the nominal (identified) payload
-        )
-        phase = rng_enc.uniform(0.0, 1.0, size=3) if spec.encoder_phase else np.zeros(3)
-        seed = int(rng_enc.integers(0, 2**32))
-        drive = base_drive.replace(rotor_inertia=base_drive.rotor_inertia * js, encoder_cpr=cpr)
-        drive = drive.replace(home_offset=np.asarray(base_drive.home_offset) + phase * drive.rad_per_count)
-        plant = PlantParams(drive=drive, friction=base_fr.scaled(fs))
-        scs.append(sim.Scenario.make(target=target, q0=q0, robot=true_robot, plant=plant, noise_seed=seed))
-        for k, v in (
-            ("target", target),
-            ("q0", q0),
-            ("friction_scale", fs),
-            ("rotor_inertia_scale", js),
-            ("encoder_cpr", cpr),
-            ("end_effector_mass", mee),
-            ("link_mass_scale", ms),
-            ("home_offset_counts", phase),
-            ("noise_seed", seed),
-        ):
-            draws[k].append(v)
-    return ScenarioSet(
-        train=sim.stack_scenarios(scs[: spec.n_train]),
-        heldout=sim.stack_scenarios(scs[spec.n_train :]),
-        draws={k: np.asarray(v) for k, v in draws.items()},
-        spec=spec,
-        centre=centre,
-    )
 
 
 def with_cutoff(scenarios: sim.Scenario, cutoff_hz: Array) -> sim.Scenario:
@@ -713,32 +883,64 @@ def _dist(e: Array) -> Array:
 
 
 def loss_components(
-    q: Array, tau_cmd: Array, target: Array, torque_limit: Array, weights: LossWeights, dt: float
+    q: Array, tau_cmd: Array, target: Array, torque_limit: Array, weights: LossWeights, dt: float,
+    track_weight: Array | None = None, stop_weight: Array | None = None,
 ) -> dict[str, Array]:
     """The unweighted terms of the per-scenario loss for a batch of runs.
 
     Args:
         q: (B, T, 2) m true end point; tau_cmd: (B, T, 3) N·m controller output (effort,
         chattering and the torque-limit excess are measured on it);
-        target: (B, 2) m; torque_limit: (B, 3) N·m.
-    Returns: dict of (B,) arrays: ``track`` [m·s], ``sse`` [m], ``effort`` [N²m²], ``tv``
-    [N·m/s], ``torque`` [N²m²] (``beta`` and ``band`` are added by the caller: they depend on
-    the gains and the scenario only, see :func:`beta_penalty`, :func:`friction_band`).
+        target: (B, 2) m, a set point, or (B, T, 2) m, the reference q_d(t_k) of each run;
+        torque_limit: (B, 3) N·m;
+        track_weight: (B, T) the ticks of the tracking term (0 or 1), ``None``: every tick;
+        stop_weight: (B, T) the weights of the steady-state error on the last part of each stop (each row
+        summing to 1, or to 0 when the run holds no stop: :class:`TaskBatch`), ``None``: a set point's one
+        stop, the last ``weights.sse_window_s`` of the run.
+    Returns: dict of (B,) arrays: ``track`` [m·s] Σ_k w_k ‖e_k‖ dt along the reference (moves, paths and the
+    dwells: a set point's whole run), ``sse`` [m] the mean ‖e‖ over the last part of each stop, averaged over
+    the stops, ``effort`` [N²m²], ``tv`` [N·m/s], ``tv_end`` [N·m/s] the torque's total variation per second
+    on those stop ticks (chattering at rest), ``torque`` [N²m²] (``beta`` and ``band`` are added by the
+    caller: they depend on the gains and the scenario only, see :func:`beta_penalty`, :func:`friction_band`).
+    A set point is the reference at rest with one stop at the end: both forms give the same terms.
     """
-    err = _dist(q - target[:, None, :])
+    ref = target[:, None, :] if jnp.ndim(target) == 2 else target
+    err = _dist(q - ref)
     steps = q.shape[-2]
-    n = max(1, min(steps, int(round(weights.sse_window_s / dt))))
-    n_tv = min(max(n, 2), steps)
     excess = jnp.maximum(jnp.abs(tau_cmd) - weights.torque_margin * torque_limit[:, None, :], 0.0)
-    return {
-        "track": jnp.sum(err, axis=-1) * dt,
-        "sse": jnp.mean(err[:, -n:], axis=-1),
+    out = {
+        "track": jnp.sum(err if track_weight is None else err * track_weight, axis=-1) * dt,
         "effort": jnp.mean(jnp.mean(tau_cmd**2, axis=-1), axis=-1),
         "tv": jnp.sum(jnp.abs(jnp.diff(tau_cmd, axis=-2)), axis=(-2, -1)) / (max(steps - 1, 1) * dt),
-        "tv_end": jnp.sum(jnp.abs(jnp.diff(tau_cmd[:, -n_tv:], axis=-2)), axis=(-2, -1))
-        / (max(n_tv - 1, 1) * dt),
         "torque": jnp.mean(jnp.sum(excess**2, axis=-1), axis=-1),
     }
+    if stop_weight is None:
+        n = max(1, min(steps, int(round(weights.sse_window_s / dt))))
+        n_tv = min(max(n, 2), steps)
+        out["sse"] = jnp.mean(err[:, -n:], axis=-1)
+        out["tv_end"] = (jnp.sum(jnp.abs(jnp.diff(tau_cmd[:, -n_tv:], axis=-2)), axis=(-2, -1))
+                         / (max(n_tv - 1, 1) * dt))
+    else:
+        rest = (stop_weight > 0).astype(err.dtype)
+        pairs = rest[:, 1:] * rest[:, :-1]  # a difference counts when both its ticks are at a stop
+        var = jnp.sum(jnp.abs(jnp.diff(tau_cmd, axis=-2)), axis=-1)
+        out["sse"] = jnp.sum(err * stop_weight, axis=-1)
+        out["tv_end"] = jnp.sum(var * pairs, axis=-1) / (jnp.maximum(jnp.sum(pairs, axis=-1), 1.0) * dt)
+    return {k: out[k] for k in ("track", "sse", "effort", "tv", "tv_end", "torque")}
+
+
+def tracking_errors(q: Any, reference_q: Any, stops: list[tuple[int, int]]) -> dict[str, np.ndarray]:
+    """The tracking error along a task of a batch of runs (what ``tuned.json`` reports, NumPy).
+
+    ``q`` (B, T, 2) m the true end point, ``reference_q`` (B, T, 2) or (T, 2) m the reference q_d(t_k),
+    ``stops`` the tick intervals of the stops' last parts (:func:`task_stops`).  Returns (B,) arrays
+    ``rms_m`` = √(mean_k ‖e_k‖²) and ``max_m`` = max_k ‖e_k‖ over the whole reference, and ``stops_m``
+    (B, n_stops): the mean ‖e‖ over the last part of each stop (the ``sse`` term's, without the 1 nm of
+    :func:`loss_components`)."""
+    e = np.linalg.norm(np.asarray(q, dtype=np.float64) - np.asarray(reference_q, dtype=np.float64), axis=-1)
+    per_stop = [np.mean(e[:, a:b], axis=1) for a, b in stops]
+    return {"rms_m": np.sqrt(np.mean(e**2, axis=1)), "max_m": np.max(e, axis=1),
+            "stops_m": np.stack(per_stop, axis=1) if per_stop else np.zeros((e.shape[0], 0))}
 
 
 def gain_terms(

@@ -15,10 +15,20 @@ A scheduled tuning (``space`` "scheduled") adds ``schedule`` (the document
 centre of the targets) and ``schedule_check`` (the envelope's chattering limit per target over a grid
 of the region, :func:`redpar.tuning.schedule.beta_limit_check`), and a fourth figure,
 ``schedule_map.png``.
+
+A tuning for a task (``redpar tune --task``) adds ``task`` — the document of
+``redpar.task.task_to_dict(task)["task"]``, the task the gains were tuned for (``redpar export --gains``
+defaults to it) — and ``task_check`` (the chattering limit at points along the task with the gains there);
+``heldout.paper`` and ``heldout.tuned`` then also hold the tracking error along the task
+(``tracking_rms_m``, ``tracking_rms_max_m``, ``tracking_max_m``) and the error at each stop (``stops``:
+``target_m``, ``t_end_s``, ``steady_state_error_m``, ``steady_state_error_max_m``), ``heldout.improvement``
+the paper / tuned ratios ``tracking_rms`` and ``tracking_max``, and a fifth figure, ``task_paths.png`` (the
+path followed over the reference, paper vs tuned).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import platform
 from pathlib import Path
@@ -33,8 +43,8 @@ from .._cli_common import write_json
 from . import schedule as sched
 from .tuner import Evaluation, TuneResult, TuningProblem
 
-__all__ = ["acceptance", "plot_errors", "plot_loss", "plot_schedule", "plot_trajectories", "tuned_document",
-           "write_outputs"]
+__all__ = ["acceptance", "plot_errors", "plot_loss", "plot_schedule", "plot_task_paths", "plot_trajectories",
+           "task_check_document", "tuned_document", "write_outputs"]
 
 
 
@@ -97,6 +107,16 @@ def tuned_document(
     from ..tuned import SCHEMA_VERSION, provenance
 
     acc = acceptance(paper, tuned)
+    improvement = {"loss": acc["loss_ratio"], "steady_state_error": acc["steady_state_error_ratio"]}
+    task: dict[str, Any] = {}
+    if problem.task is not None:
+        from ..task import task_to_dict
+
+        p, t = paper.summary, tuned.summary
+        improvement.update(tracking_rms=_ratio(p["tracking_rms_m"], t["tracking_rms_m"]),
+                           tracking_max=_ratio(p["tracking_max_m"], t["tracking_max_m"]))
+        task = {"task": task_to_dict(problem.task)["task"],
+                "task_check": None if result.task_check is None else task_check_document(result.task_check)}
     return {
         "schema_version": SCHEMA_VERSION,
         "gains": _gains(result.gains),
@@ -111,7 +131,7 @@ def tuned_document(
         "heldout": {
             "paper": paper.summary,
             "tuned": tuned.summary,
-            "improvement": {"loss": acc["loss_ratio"], "steady_state_error": acc["steady_state_error_ratio"]},
+            "improvement": improvement,
         },
         "acceptance": acc,
         "evaluation": {
@@ -127,7 +147,20 @@ def tuned_document(
         "space": problem.space.name,
         "adjustments": list(result.adjustments),
         **({} if result.schedule is None else _schedule_sections(problem, result)),
+        **task,
     }
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("inf")
+
+
+def task_check_document(chk: sched.BetaLimitCheck) -> dict[str, Any]:
+    """``task_check`` of a task's ``tuned.json``: the chattering limit at the points along the task."""
+    return {"ok": chk.ok, "margin": chk.margin, "n_points": int(len(chk.points)),
+            "worst_ratio": chk.worst_ratio, "worst_point_m": chk.worst.tolist(),
+            "limit": "beta/beta_max <= 1 - margin at points along the task with the gains there, beta_max "
+                     "the envelope's (redpar.envelope)"}
 
 
 def _schedule_sections(problem: TuningProblem, result: TuneResult) -> dict[str, Any]:
@@ -183,6 +216,16 @@ def tuning_document(problem: TuningProblem, result: TuneResult, extra: dict[str,
             "jax": jax.__version__,
         },
     }
+    if problem.task is not None:  # how the task became scenarios (the task itself is tuned.json's)
+        ref = problem.task_reference
+        doc["task"] = {
+            "name": problem.task.name, "duration_s": ref.duration_s, "n_ticks": len(ref.t),
+            "n_stops": len(ref.stops), "window_s": problem.train_config.duration,
+            "window_start_s": np.asarray(draws["window_start_s"]).tolist(),
+            "n_task_points": int(len(problem.task_points)),
+            "schedule_domain_m": None if problem.domain is None else [np.asarray(d).tolist()
+                                                                      for d in problem.domain],
+        }
     if extra:
         doc.update(extra)
     return doc
@@ -216,33 +259,97 @@ def plot_loss(result: TuneResult, path: Path) -> Path:
 _JOINT_STYLES = ("-", "--", ":")
 
 
+def _median_scenario(paper: Evaluation) -> int:
+    """The held-out scenario of median paper error: steady-state error, or tracking RMS on a task."""
+    key = paper.sse_m if paper.tracking is None else paper.tracking["rms_m"]
+    return int(np.argsort(key)[len(key) // 2])
+
+
+def _error_norm(ev: Evaluation, i: int) -> np.ndarray:
+    """‖q − q_d‖(t_k) (T,) of scenario ``i``: against its target, or its reference on a task."""
+    q = np.asarray(ev.trajectory.q[i])
+    want = np.asarray(ev.targets[i]) if ev.reference is None else np.asarray(ev.reference[i])
+    return np.linalg.norm(q - want, axis=-1)
+
+
+def _times(ev: Evaluation, i: int) -> np.ndarray:
+    t = np.asarray(ev.trajectory.t)
+    return t[i] if t.ndim == 2 else t  # (T,) or, from a vmapped run, (B, T)
+
+
 def plot_trajectories(paper: Evaluation, tuned: Evaluation, path: Path, index: int | None = None) -> Path:
-    """Error norm ‖q − q_d‖(t) and joint torques for one held-out scenario, paper vs tuned."""
+    """Error norm ‖q − q_d‖(t) and joint torques for one held-out scenario, paper vs tuned (on a task: the
+    error against the reference q_d(t))."""
     from .._plotting import legend_outside, save_figure, subplots
 
-    i = int(np.argsort(paper.sse_m)[len(paper.sse_m) // 2]) if index is None else int(index)
+    i = _median_scenario(paper) if index is None else int(index)
     fig, axes = subplots(2, 1, figsize=(8.6, 6.0), sharex=True)
     for name, ev, color in (("paper", paper, "C0"), ("tuned", tuned, "C1")):
-        tr = ev.trajectory
-        t = np.asarray(tr.t)
-        t = t[i] if t.ndim == 2 else t  # (T,) or, from a vmapped run, (B, T)
-        q = np.asarray(tr.q[i])
-        err = np.linalg.norm(q - np.asarray(ev.targets[i]), axis=-1)
-        axes[0].semilogy(t, np.maximum(err, 1e-7) * 1e3, color=color, label=f"{name} gains")
-        tau = np.asarray(tr.tau_cmd[i])
+        t = _times(ev, i)
+        axes[0].semilogy(t, np.maximum(_error_norm(ev, i), 1e-7) * 1e3, color=color, label=f"{name} gains")
+        tau = np.asarray(ev.trajectory.tau_cmd[i])
         for j, ls in enumerate(_JOINT_STYLES):
             axes[1].plot(t, tau[:, j], color=color, ls=ls, lw=0.7, alpha=0.85, label=f"{name}, joint {j + 1}")
     axes[0].set_ylabel("‖q − q_d‖ [mm]")
     legend_outside(axes[0])
     axes[0].grid(True, which="both", alpha=0.3)
-    axes[0].set_title(f"held-out scenario {i} (median paper error; target "
-                      f"{tuple(np.round(np.asarray(paper.targets[i]), 3).tolist())} m): tracking error, "
-                      "stick–slip plant", fontsize=10)
+    at = tuple(np.round(np.asarray(paper.targets[i]), 3).tolist())
+    what = (f"median paper error; target {at} m" if paper.reference is None
+            else "median paper tracking RMS along the task")
+    axes[0].set_title(f"held-out scenario {i} ({what}): tracking error, stick–slip plant", fontsize=10)
     axes[1].set_ylabel("τ_cmd [N·m]")
     axes[1].set_xlabel("t [s]")
     axes[1].set_title("commanded joint torques", fontsize=10)
     axes[1].grid(True, alpha=0.3)
     legend_outside(axes[1])
+    return save_figure(fig, path)
+
+
+def plot_task_paths(problem: TuningProblem, paper: Evaluation, tuned: Evaluation, path: Path,
+                    index: int | None = None) -> Path:
+    """The path followed over the task's reference in one held-out scenario (median paper tracking RMS),
+    paper vs tuned — the error q − q_d(t) magnified by a power of ten so that the largest reaches about a
+    tenth of the task's size (the factor in the legend) — with the stops and the mechanism at the start; and
+    the tracking error along the task of both, with the RMS over the held-out scenarios in the legend."""
+    from .._plotting import draw_mechanism, legend_outside, save_figure, subplots
+
+    assert paper.reference is not None and paper.tracking is not None and tuned.tracking is not None
+    i = _median_scenario(paper) if index is None else int(index)
+    ref = np.asarray(paper.reference[i])
+    lo, hi = ref.min(axis=0), ref.max(axis=0)
+    size = float(max(np.max(hi - lo), 0.02))
+    # the error drawn magnified (a power of ten), so that the largest reaches about a tenth of the task's size
+    worst = max(float(np.max(_error_norm(ev, i))) for ev in (paper, tuned))
+    gain = 10.0 ** max(0, math.floor(math.log10(0.1 * size / worst))) if worst > 0 else 1.0
+    fig, axes = subplots(1, 2, figsize=(12.4, 5.2))
+    ax = axes[0]
+    draw_mechanism(ax, problem.robot, ref[0], alpha=0.35, lw=1.0)
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.0, label="reference q_d(t)")
+    for name, ev, color in (("paper", paper, "C0"), ("tuned", tuned, "C1")):
+        q = ref + gain * (np.asarray(ev.trajectory.q[i]) - ref)
+        ax.plot(q[:, 0], q[:, 1], color=color, lw=0.9, alpha=0.9,
+                label=f"followed, {name} gains" + (f" (error ×{gain:g})" if gain > 1 else ""))
+        axes[1].semilogy(_times(ev, i), np.maximum(_error_norm(ev, i), 1e-7) * 1e3, color=color, lw=0.8,
+                         label=f"{name} gains (RMS over the held-out runs "
+                               f"{ev.summary['tracking_rms_m'] * 1e3:.3g} mm)")
+    stops = np.array([s.target_m for s in problem.task_reference.stops]).reshape(-1, 2)
+    if len(stops):
+        ax.plot(stops[:, 0], stops[:, 1], "ks", ms=5, mfc="none", label="stops")
+    pad = 0.15 * size
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"held-out scenario {i}: the path followed over the reference", fontsize=10)
+    legend_outside(ax, "below", ncols=2)
+    axes[1].set_xlabel("t [s]")
+    axes[1].set_ylabel("‖q − q_d(t)‖ [mm]")
+    axes[1].set_title("tracking error along the task (stick–slip plant)", fontsize=10)
+    axes[1].grid(True, which="both", alpha=0.3)
+    legend_outside(axes[1], "below")
+    name = problem.task.name or problem.task.description
+    fig.suptitle(f"task: {name}")
     return save_figure(fig, path)
 
 
@@ -296,13 +403,15 @@ def write_outputs(
     }
     if result.schedule is not None:
         paths["schedule_map"] = plot_schedule(problem, result.schedule, out / "schedule_map.png")
+    if problem.task is not None:
+        paths["task_paths"] = plot_task_paths(problem, paper, tuned, out / "task_paths.png")
     return paths
 
 
 def plot_schedule(problem: TuningProblem, schedule: sched.GainSchedule, path: Path) -> Path:
     """The schedule as a map over the certified part of its domain: Λ, K, β (columns) per axis
-    (rows), each relative to the reference gains, with the training targets marked and the mechanism
-    drawn at the centre of the targets."""
+    (rows), each relative to the reference gains, with the training targets (on a task: its reference path)
+    marked and the mechanism drawn at the centre of the targets."""
     from .._plotting import draw_mechanism, save_figure, subplots
 
     pts = sched.region_grid(problem.robot, schedule.lo, schedule.hi, step=0.002)
@@ -317,7 +426,11 @@ def plot_schedule(problem: TuningProblem, schedule: sched.GainSchedule, path: Pa
             ax = axes[a, j]
             vals = g[field][:, a]
             sc = ax.scatter(pts[:, 0], pts[:, 1], c=vals, s=9, marker="s", cmap="viridis")
-            ax.plot(tgt[:, 0], tgt[:, 1], "k.", ms=3, label="training targets")
+            if problem.task_reference is None:
+                ax.plot(tgt[:, 0], tgt[:, 1], "k.", ms=3, label="training targets")
+            else:
+                path_q = np.asarray(problem.task_reference.q)
+                ax.plot(path_q[:, 0], path_q[:, 1], "k-", lw=0.8, label="the task's reference")
             draw_mechanism(ax, problem.robot, centre, alpha=0.5, lw=1.0)
             ax.set_title(f"{name}_{'xy'[a]} (reference {ref[a]:.3g} {unit})", fontsize=9)
             ax.set_aspect("equal")

@@ -20,6 +20,10 @@ pays for its cost.
 - :func:`beta_limit_check` — the sampled loop's chattering limit per target: at every point of a grid of
   the region, β_a(q) ≤ (1 − margin)·β_max,a(q) for the gains at q, the envelope's exact limit
   (:func:`redpar.envelope.scale_at`) with its margin :data:`redpar.envelope.BETA_MARGIN`.
+- :func:`scheduled_smc_controller` — the SMC law (26) with the schedule's gains at the reference's current
+  point q_d(t_k), per tick: what the deploy tick runs along a task (its gains precomputed along the reference,
+  :meth:`redpar.deploy.reference.ReferenceTable.with_gains_from`), as a controller factory of the closed loop
+  (:func:`redpar.sim.make_batch_simulator`); :func:`task_domain` — the domain box of a schedule for a task.
 - :func:`schedule_to_dict` — the ``schedule`` document of ``tuned.json`` (written by the one writer,
   :func:`redpar.schedule_format.schedule_document`; :mod:`redpar.deploy.schedule_np` reads it and
   :func:`from_table` turns what it read back into a :class:`GainSchedule`).
@@ -36,6 +40,7 @@ import numpy as np
 
 import redpar._jaxcfg  # noqa: F401  (float64 before any array)
 
+from .. import control
 from .. import envelope as env
 from .._pytree import is_concrete, pytree_dataclass
 from .._types import Array
@@ -56,8 +61,11 @@ __all__ = [
     "evaluate",
     "evaluate_many",
     "from_table",
+    "gains_unchecked",
     "region_grid",
     "schedule_to_dict",
+    "scheduled_smc_controller",
+    "task_domain",
     "tensor_basis",
 ]
 
@@ -227,6 +235,70 @@ def evaluate_many(schedule: GainSchedule, points: Any) -> dict[str, np.ndarray]:
     f = np.asarray(_evaluate_many(schedule, jnp.asarray(p)))  # (n, 3, 2)
     b = schedule.base
     return {name: np.asarray(getattr(b, name))[None, :] * f[:, i] for i, name in enumerate(FIELDS)}
+
+
+# --------------------------------------------------------------------------- along a reference
+
+
+def gains_unchecked(lam: Array, k: Array, beta: Array) -> SMCGains:
+    """:class:`~redpar.params.SMCGains` with these leaves as they are: any shape (e.g. (2, *S), the closed
+    loop's batch-last layout), no validation (traced values)."""
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(SMCGains.paper()), [lam, k, beta])
+
+
+def _scheduled_law(robot: RobotParams, schedule: GainSchedule, q: Any, qd: Any, q_des: Any, materialise: bool,
+                   gravity: bool, qd_des: Any = None, qdd_des: Any = None) -> Any:
+    """The :class:`~redpar.control.ComponentLaw` function of :func:`scheduled_smc_controller`: the gains
+    of ``schedule`` at ``q_des`` (pairs of shape S; the schedule's leaves with S as trailing axes, the closed
+    loop's batch-last layout: ``base`` (2, *S), ``log_scale`` (3, 2, n_x, n_y, *S), ``lo``, ``hi`` (2, *S)),
+    then :func:`redpar.control.smc_controller`'s law with them.  The target is clamped to the domain."""
+    nx, ny = int(schedule.log_scale.shape[2]), int(schedule.log_scale.shape[3])
+    lo, hi = schedule.lo, schedule.hi
+    bu = basis_matrix(nx, jnp.clip((q_des[0] - lo[0]) / (hi[0] - lo[0]), 0.0, 1.0))  # (*S, n_x)
+    bv = basis_matrix(ny, jnp.clip((q_des[1] - lo[1]) / (hi[1] - lo[1]), 0.0, 1.0))
+    field = jnp.einsum("...i,...j,faij...->fa...", bu, bv, schedule.log_scale)  # (3, 2, *S)
+    b = schedule.base
+    gains = gains_unchecked(b.lam * jnp.exp(field[0]), b.k * jnp.exp(field[1]), b.beta * jnp.exp(field[2]))
+    law = control.smc_controller(robot, gains).law
+    assert law is not None  # the default distribution carries its component form
+    return law.fn(robot, gains, q, qd, q_des, materialise, gravity, qd_des, qdd_des)
+
+
+def scheduled_smc_controller(p: RobotParams, schedule: GainSchedule) -> control.Controller:
+    """The SMC law (26) (tanh(β·), minimum-norm distribution, :func:`redpar.control.smc_controller`) whose
+    gains at each tick are the ``schedule``'s at the reference's current point q_d(t_k) (:func:`evaluate`):
+    a controller factory for :func:`redpar.sim.make_batch_simulator` with the schedule as its gains (a
+    PyTree: traced and differentiated in its coefficients).  Following a :class:`redpar.sim.Reference`, the
+    gains move with q_d as the deploy tick's do (precomputed per row of its table); at a set point they are
+    the schedule's at the target.  Carries its :class:`~redpar.control.ComponentLaw`, so that the loop runs
+    on the whole batch at once."""
+
+    def update(state: control.ControllerState, q: Any, qd: Any, q_des: Any, qd_des: Any = None,
+               qdd_des: Any = None) -> tuple[Any, control.ControllerState]:
+        ctrl = control.smc_controller(p, evaluate(schedule, q_des))
+        return ctrl.update(state, q, qd, q_des, qd_des, qdd_des)
+
+    return control.Controller(control.smc_controller(p, schedule.base).init, update,
+                              control.ComponentLaw(_scheduled_law, p, schedule))
+
+
+def task_domain(points: Any, region: Any, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (2,) m: a schedule's domain for a task — the bounding box of its reference's ``points``
+    (n, 2) [m] grown by ``margin`` [m] (the task's path tolerance), then grown again to hold every cell of the
+    ``cells`` ``region`` (:class:`redpar.deploy.region.Region`, the export's) that meets that box, so that the
+    region clipped to the domain (:func:`redpar.envelope.clip_region`, which keeps the cells wholly inside)
+    still holds every sample with its margin.  No sample of the task lies outside it."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if not (len(p) and np.all(np.isfinite(p)) and math.isfinite(margin) and margin >= 0):
+        raise InvalidInputError("task_domain: need finite points and a margin >= 0")
+    lo, hi = p.min(axis=0) - margin, p.max(axis=0) + margin
+    if getattr(region, "shape", None) == "cells":
+        c = np.asarray(region.params["cells_m"], dtype=np.float64)
+        meets = (c[:, 0] <= hi[0]) & (c[:, 2] >= lo[0]) & (c[:, 1] <= hi[1]) & (c[:, 3] >= lo[1])
+        if np.any(meets):
+            lo = np.minimum(lo, c[meets, :2].min(axis=0))
+            hi = np.maximum(hi, c[meets, 2:].max(axis=0))
+    return lo, hi
 
 
 # --------------------------------------------------------------------------- the chattering limit per target

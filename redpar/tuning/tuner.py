@@ -151,6 +151,58 @@ class TuningProblem:
     basis_train: Any
     basis_penalty: np.ndarray
     domain: tuple[np.ndarray, np.ndarray] | None
+    task: Any = None
+    track_train: dict[str, Any] | None = None
+    task_points: np.ndarray | None = None
+
+    @property
+    def task_reference(self) -> Any:
+        """The task's sampled reference (:class:`redpar.task.Reference`), or ``None`` (set points)."""
+        return self.scenarios.reference
+
+
+#: What a scheduled tuning's domain covers on a task (``make_problem(schedule_domain=...)``): ``"task"`` the
+#: task's samples with its path tolerance (:func:`redpar.tuning.schedule.task_domain`), ``"region"`` the
+#: task's whole region (the certified cells of the export, narrowed by the task's own box or disc).
+SCHEDULE_DOMAINS: tuple[str, ...] = ("task", "region")
+#: The most points along a task at which the chattering limit is penalised and certified.
+TASK_POINTS_MAX = 200
+
+
+def task_points(reference: Any, spacing_m: float = 0.005, most: int = TASK_POINTS_MAX) -> np.ndarray:
+    """(n, 2) m: points along a task's reference at which its gains are certified — the first sample, then
+    every sample at least ``spacing_m`` along the path from the last one kept, the stops' targets and the
+    last sample; thinned evenly to at most ``most``."""
+    q = np.asarray(reference.q, dtype=np.float64)
+    keep = [0]
+    travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+    mark = 0.0
+    for i in range(1, len(q)):
+        if travelled[i] - mark >= spacing_m:
+            keep.append(i)
+            mark = travelled[i]
+    pts = np.vstack([q[keep], [s.target_m for s in reference.stops] or np.zeros((0, 2)), q[-1:]])
+    pts = np.unique(np.round(pts, 12), axis=0)
+    if len(pts) > most:
+        pts = pts[np.linspace(0, len(pts) - 1, most).round().astype(int)]
+    return pts
+
+
+def _schedule_domain(task: Any, reference: Any, region: Any, which: str) -> tuple[np.ndarray, np.ndarray]:
+    """The domain box of a schedule for ``task`` (:data:`SCHEDULE_DOMAINS`)."""
+    if which not in SCHEDULE_DOMAINS:
+        raise InvalidInputError(f"schedule_domain must be one of {SCHEDULE_DOMAINS}, got {which!r}")
+    if which == "task":
+        return sched.task_domain(reference.q, region, task.path_tolerance_m)
+    x0, y0, x1, y1 = region.bounds()
+    lo, hi = np.array([x0, y0]), np.array([x1, y1])
+    r = task.region
+    if r.kind == "box":
+        lo, hi = np.maximum(lo, r.lo), np.minimum(hi, r.hi)
+    elif r.kind == "disc":
+        c = np.asarray(r.centre)
+        lo, hi = np.maximum(lo, c - r.radius), np.minimum(hi, c + r.radius)
+    return sched.task_domain(np.vstack([lo, hi]), region, 0.0)
 
 
 def shard_batch(tree: Any, mesh: Mesh) -> Any:
@@ -171,8 +223,17 @@ def make_problem(
     devices: Sequence[Any] | None = None,
     robot: RobotParams | None = None,
     plant: PlantParams | None = None,
+    task: Any = None,
+    schedule_domain: str = "task",
 ) -> TuningProblem:
     """Draw the scenarios, compute the chattering-limit constants and shard the training batch.
+
+    ``task`` (a :class:`redpar.task.Task`; ``None``: the default disc of set points): the training scenarios
+    are windows of ``train_config.duration`` along its reference and the held-out ones run the whole task
+    (:func:`redpar.tuning.objective.make_scenarios`; ``eval_config.duration`` becomes the task's length); the
+    chattering limit is penalised at points along it (:func:`task_points`) and the export region's grid; a
+    schedule's domain covers the task (``schedule_domain``, :data:`SCHEDULE_DOMAINS`) and its gains follow the
+    reference tick by tick (:func:`redpar.tuning.schedule.scheduled_smc_controller`).
 
     ``robot`` (default the paper's, :meth:`RobotParams.paper`) and ``plant`` (drives and
     friction, default :meth:`PlantParams.default`) are the nominal robot and plant: the
@@ -204,14 +265,25 @@ def make_problem(
     spec = dataclasses.replace(spec, n_train=n_train)
     model = obj.controller_model(robot, plant.drive) if model is None else model
     reference = SMCGains.paper() if reference is None else reference
-    scen = obj.make_scenarios(spec, robot=robot, plant=plant)
+    if task is not None and abs(eval_config.dt - train_config.dt) > 1e-15:
+        raise InvalidInputError(f"a task is sampled at one period: train_config.dt = {train_config.dt} s and "
+                                f"eval_config.dt = {eval_config.dt} s differ")
+    scen = obj.make_scenarios(spec, robot=robot, plant=plant, task=task, window_s=train_config.duration,
+                              dt=train_config.dt, sse_window_s=weights.sse_window_s)
     from ..verify.singularity import region_contains
 
     pspace = obj.param_space(space)
-    domain = sched.default_domain(scen.centre, spec.target_radius) if pspace.scheduled else None
-    # the penalty points: the drawn targets and the export region's β grid (a schedule's: inside its domain)
     region = env.default_region(robot)
-    targets = scen.draws["target"]
+    along = None if task is None else task_points(scen.reference)
+    if task is not None:
+        eval_config = dataclasses.replace(eval_config, duration=len(scen.reference.t) * eval_config.dt)
+    domain = None
+    if pspace.scheduled:
+        domain = (sched.default_domain(scen.centre, spec.target_radius) if task is None
+                  else _schedule_domain(task, scen.reference, region, schedule_domain))
+    # the penalty points: the drawn targets (or points along the task) and the export region's β grid (a
+    # schedule's: inside its domain)
+    targets = scen.draws["target"] if along is None else along
     pts = np.vstack([targets[region_contains(obj.certified_region(robot), targets)],
                      env.beta_points(region if domain is None else env.clip_region(region, *domain), None)])
     if domain is not None:
@@ -232,6 +304,12 @@ def make_problem(
     else:
         basis_train, basis_pen = np.ones((len(train_targets), 1)), np.ones((len(pts), 1))
         log_offset = np.zeros((3, 2))
+    track = None
+    if scen.train_task is not None:
+        tb = scen.train_task
+        track = {"ref": shard_batch(tuple(jnp.asarray(a) for a in (tb.q, tb.qd, tb.qdd, tb.track_weight,
+                                                                    tb.stop_weight)), mesh),
+                 "domain": None if domain is None else tuple(jnp.asarray(d) for d in domain)}
     return TuningProblem(
         model=model,
         scenarios=scen,
@@ -255,6 +333,9 @@ def make_problem(
         basis_train=shard_batch(jnp.asarray(basis_train), mesh),
         basis_penalty=basis_pen,
         domain=domain,
+        task=task,
+        track_train=track,
+        task_points=along,
     )
 
 
@@ -268,31 +349,55 @@ def _objective_fns(
     how: str,
     remat: bool,
     horizontal: bool = False,
+    task_schedule: tuple[int, int] | None = None,
 ) -> tuple[Callable[..., Any], Callable[..., Any]]:
     """``(value, value_and_grad)`` of the training loss, jitted (see :func:`make_objective`).
 
     Both take (θ_field, model, batch, log_offset, basis, basis_pen, pen_loop, cap) — θ in the
     field coordinates of :func:`redpar.tuning.objective.field_gains`, ``pen_loop`` the arrays of the
     penalty points' :class:`~redpar.envelope.LoopAtPoints` (points, ad, bd, mass, dgrav) — and the
-    gradient also the per-scenario clipping factor κ (≤ 0: off)."""
+    gradient also the per-scenario clipping factor κ (≤ 0: off); on a task also ``track``
+    (:attr:`TuningProblem.track_train`: the windows' reference and loss weights, and a schedule's domain).
+    ``task_schedule`` (n_x, n_y): a schedule on a task, whose gains follow the reference tick by tick
+    (:func:`redpar.tuning.schedule.scheduled_smc_controller`) instead of being each scenario's at its
+    target."""
     cfg = dataclasses.replace(config, remat=remat)
     run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True,
                                    gravity=not horizontal)
+    run_schedule = sim.make_batch_simulator(sched.scheduled_smc_controller, cfg, check=False,
+                                            gravity=not horizontal)
 
     def per_scenario(theta: jax.Array, log_offset: jax.Array, basis: jax.Array) -> jax.Array:
         """u (B, 7): each scenario's log Λ (2), log K (2), log β (2) and log f_c."""
         logg = obj.field_log_gains(log_offset, basis, theta)
         return jnp.concatenate([logg.reshape(-1, 6), jnp.broadcast_to(theta[-1], (logg.shape[0], 1))], axis=1)
 
+    def runs(gains: SMCGains, theta: jax.Array, model: RobotParams, batch: sim.Scenario,
+             log_offset: jax.Array, track: dict[str, Any] | None) -> tuple[sim.Trajectory, dict[str, Any]]:
+        """The training runs and their loss terms: set points, or the windows of a task."""
+        limit = batch.plant.drive.torque_limit
+        if track is None:
+            ro = run(model, gains, batch)
+            return ro, obj.loss_components(ro.q, ro.tau_cmd, batch.target, limit, weights, config.dt)
+        q, qd, qdd, w_track, w_stop = track["ref"]
+        ref = sim.Reference(q=q, qd=qd, qdd=qdd)
+        if task_schedule is None:
+            ro = run(model, gains, batch, ref)
+        else:
+            base = jnp.exp(log_offset)
+            field = sched.GainSchedule(base=sched.gains_unchecked(base[0], base[1], base[2]),
+                                       log_scale=theta[:-1].reshape(3, 2, *task_schedule),
+                                       lo=track["domain"][0], hi=track["domain"][1])
+            ro = run_schedule(model, field, batch, ref)
+        return ro, obj.loss_components(ro.q, ro.tau_cmd, q, limit, weights, config.dt, w_track, w_stop)
+
     def from_u(u: jax.Array, theta: jax.Array, model: RobotParams, batch: sim.Scenario, basis_pen: jax.Array,
-               log_offset: jax.Array, pen_loop: jax.Array, cap: jax.Array) -> tuple[jax.Array, Any]:
+               log_offset: jax.Array, pen_loop: jax.Array, cap: jax.Array,
+               track: dict[str, Any] | None) -> tuple[jax.Array, Any]:
         g = jnp.exp(u)
         gains = obj.batched_gains(g[:, 0:2], g[:, 2:4], g[:, 4:6])
         batch = batch.replace(velocity_cutoff_hz=g[:, 6])
-        ro = run(model, gains, batch)
-        comp = obj.loss_components(
-            ro.q, ro.tau_cmd, batch.target, batch.plant.drive.torque_limit, weights, config.dt
-        )
+        ro, comp = runs(gains, theta, model, batch, log_offset, track)
         gains_pen, fc = obj.field_gains(log_offset, basis_pen, theta)  # the gains at the penalty points
         loop = env.LoopAtPoints(*pen_loop, config.dt)
         comp.update(obj.gain_terms(gains, gains_pen, loop, cap, fc,
@@ -307,19 +412,20 @@ def _objective_fns(
 
     def loss(theta: jax.Array, model: RobotParams, batch: sim.Scenario, log_offset: jax.Array,
              basis: jax.Array, basis_pen: jax.Array, pen_loop: jax.Array,
-             cap: jax.Array) -> tuple[jax.Array, Any]:
+             cap: jax.Array, track: dict[str, Any] | None = None) -> tuple[jax.Array, Any]:
         u = per_scenario(theta, log_offset, basis)
-        return from_u(u, theta, model, batch, basis_pen, log_offset, pen_loop, cap)
+        return from_u(u, theta, model, batch, basis_pen, log_offset, pen_loop, cap, track)
 
     def value_and_grad(theta: jax.Array, model: RobotParams, batch: sim.Scenario, log_offset: jax.Array,
                        basis: jax.Array, basis_pen: jax.Array, pen_loop: jax.Array, cap: jax.Array,
-                       kappa: jax.Array) -> tuple[tuple[jax.Array, Any], jax.Array]:
+                       kappa: jax.Array, track: dict[str, Any] | None = None
+                       ) -> tuple[tuple[jax.Array, Any], jax.Array]:
         # reverse mode to each scenario's own gains u_b first (one backward pass: they are batched),
         # then the clipping of the scenarios' contributions, then back to θ through the field
         u, u_pullback = jax.vjp(lambda th: per_scenario(th, log_offset, basis), theta)
         value, pullback, aux = jax.vjp(
-            lambda uu, th: from_u(uu, th, model, batch, basis_pen, log_offset, pen_loop, cap), u, theta,
-            has_aux=True)
+            lambda uu, th: from_u(uu, th, model, batch, basis_pen, log_offset, pen_loop, cap, track), u,
+            theta, has_aux=True)
         g_u, g_theta = pullback(jnp.ones_like(value))
         norms = jnp.sqrt(jnp.sum(g_u * g_u, axis=1))
         finite = jnp.all(jnp.isfinite(g_u), axis=1)
@@ -368,9 +474,15 @@ def make_objective(
         warnings.warn(f"{why} (the tuning gradient compiles and runs far slower without multi-output "
                       "fusion; call redpar.configure_xla() right after `import redpar`, before JAX "
                       "starts, as the redpar command does)", RuntimeWarning, stacklevel=2)
-    f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat, horizontal)
+    task_schedule = problem.space.schedule_shape if problem.task is not None else None
+    if task_schedule is not None and scenario_clip > 0:
+        raise InvalidInputError("scenario_clip: a schedule on a task has no per-scenario gains to clip (its "
+                                "gains follow the reference); leave it at 0")
+    f, fg = _objective_fns(problem.weights, problem.train_config, problem.aggregate, remat, horizontal,
+                           task_schedule)
     emb_a, emb_b = obj.embedding(problem.space, problem.reference_cutoff_hz)
     args = _objective_args(problem)
+    track = {} if problem.track_train is None else {"track": problem.track_train}
 
     def info_of(aux: Any) -> dict:
         return {
@@ -379,13 +491,13 @@ def make_objective(
         }
 
     def value(theta: Any) -> tuple[float, dict]:
-        v, aux = f(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args)
+        v, aux = f(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args, **track)
         return float(v), info_of(aux)
 
     kappa = jnp.asarray(float(scenario_clip))
 
     def value_and_grad(theta: Any) -> tuple[float, np.ndarray, dict]:
-        (v, aux), g = fg(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args, kappa)
+        (v, aux), g = fg(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args, kappa, **track)
         info = info_of(aux)
         info.update(clipped=int(aux["clipped"]),
                     scenario_grad_max_over_median=float(aux["scenario_grad_max_over_median"]))
@@ -662,11 +774,14 @@ class Evaluation(NamedTuple):
 
     Per-scenario arrays (B,): ``loss``, ``sse_m``, ``track_ms``, ``tv`` [N·m/s, whole run],
     ``tv_end`` [N·m/s, last 0.5 s], ``max_torque_ratio`` (max |τ_cmd| / τ_lim), ``saturated_ticks``,
-    ``diverged``; ``beta_max`` (B, 2) the envelope's per-axis chattering limit at each target for
-    the gains there (s*·β, :func:`redpar.envelope.scale_at`);
+    ``diverged``; ``beta_max`` (P, 2) the envelope's per-axis chattering limit at each of the P points (the
+    targets; on a task: :attr:`TuningProblem.task_points`) for the gains there (s*·β,
+    :func:`redpar.envelope.scale_at`);
     ``targets`` (B, 2) m;
     ``summary``: aggregates (dict of floats); ``trajectory``: the batched
-    :class:`~redpar.sim.Trajectory` (for plots).
+    :class:`~redpar.sim.Trajectory` (for plots).  On a task also ``reference`` (B, T, 2) m, each run's
+    q_d(t_k), and ``tracking`` (:func:`redpar.tuning.objective.tracking_errors`: ``rms_m``, ``max_m`` (B,),
+    ``stops_m`` (B, n_stops)); ``None`` for set points.
     """
 
     loss: np.ndarray
@@ -681,6 +796,8 @@ class Evaluation(NamedTuple):
     targets: np.ndarray
     summary: dict[str, float]
     trajectory: sim.Trajectory
+    reference: np.ndarray | None = None
+    tracking: dict[str, np.ndarray] | None = None
 
 
 def _gains_at(gains: SMCGains | sched.GainSchedule, points: np.ndarray) -> SMCGains:
@@ -693,6 +810,36 @@ def _gains_at(gains: SMCGains | sched.GainSchedule, points: np.ndarray) -> SMCGa
     return obj.batched_gains(*(np.asarray(values[f]) for f in FIELDS))
 
 
+def _task_summary(problem: TuningProblem, tracking: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The task's part of an evaluation summary: the tracking error along it and the error at each stop."""
+    stops = problem.task_reference.stops
+    return {
+        "tracking_rms_m": float(np.mean(tracking["rms_m"])),
+        "tracking_rms_max_m": float(np.max(tracking["rms_m"])),
+        "tracking_max_m": float(np.max(tracking["max_m"])),
+        "stops": [{"target_m": [float(v) for v in seg.target_m],
+                   "t_end_s": float((seg.stop_index - 1) * problem.eval_config.dt),
+                   "steady_state_error_m": float(np.mean(tracking["stops_m"][:, i])),
+                   "steady_state_error_max_m": float(np.max(tracking["stops_m"][:, i]))}
+                  for i, seg in enumerate(stops)],
+    }
+
+
+def _run_eval(problem: TuningProblem, gains: SMCGains | sched.GainSchedule, batch: sim.Scenario,
+              per_target: SMCGains, tb: obj.TaskBatch | None, cfg: sim.SimConfig) -> sim.Trajectory:
+    """The exact loop ``cfg`` on ``batch``: each scenario at its target with its gains there, or along its
+    reference (a schedule's gains following it tick by tick)."""
+    if tb is None:
+        run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True)
+        return run(problem.model, per_target, batch)
+    ref = tb.reference()
+    if isinstance(gains, sched.GainSchedule):
+        return sim.make_batch_simulator(sched.scheduled_smc_controller, cfg, check=False)(
+            problem.model, gains, batch, ref)
+    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True)
+    return run(problem.model, per_target, batch, ref)
+
+
 def evaluate(
     problem: TuningProblem,
     gains: SMCGains | sched.GainSchedule,
@@ -702,12 +849,16 @@ def evaluate(
 ) -> Evaluation:
     """Run ``gains`` (a constant set, or a :class:`~redpar.tuning.schedule.GainSchedule`: each
     scenario then runs the schedule's gains at its target) on the held-out (or training)
-    scenarios with ``problem.eval_config``.
+    scenarios with ``problem.eval_config``.  On a task each held-out scenario runs the whole task (a
+    training one its window), a schedule's gains following the reference, and the summary adds the
+    tracking error along it (``tracking_rms_m``, its largest over the scenarios ``tracking_rms_max_m``,
+    ``tracking_max_m``) and the error at each stop (``stops``).
 
     The loss is the training objective's formula (same weights, aggregation and β penalty at
     the same points).  ``summary["chattering_ok"]``: the tanh slopes are within the envelope's
-    chattering limit at every target (s* ≥ 1 with that target's gains and ``cutoff_hz``, the
-    assumptions of :func:`redpar.envelope.beta_limit`); ``beta_max`` (B, 2) are the per-axis
+    chattering limit at every target (on a task: at every point along it, :attr:`TuningProblem.task_points`)
+    (s* ≥ 1 with that point's gains and ``cutoff_hz``, the
+    assumptions of :func:`redpar.envelope.beta_limit`); ``beta_max`` (P, 2) are the per-axis
     limits s*·β_a;
     ``summary["limit_cycle_free"]``: in every scenario the torque variation over the last 0.5 s
     stays below ``tv_limit`` N·m/s (no chattering once the end point has arrived).
@@ -716,17 +867,26 @@ def evaluate(
         raise InvalidInputError(f"which must be 'heldout' or 'train', got {which!r}")
     if not isinstance(gains, SMCGains | sched.GainSchedule):
         raise InvalidInputError(f"gains must be SMCGains or a GainSchedule, got {type(gains).__name__}")
-    batch = problem.scenarios.heldout if which == "heldout" else problem.scenarios.train
-    cap = problem.capacity_heldout if which == "heldout" else obj.friction_capacity(problem.scenarios.train)
+    scen = problem.scenarios
+    batch = scen.heldout if which == "heldout" else scen.train
+    tb = scen.heldout_task if which == "heldout" else scen.train_task
+    cap = problem.capacity_heldout if which == "heldout" else obj.friction_capacity(scen.train)
     fc = problem.reference_cutoff_hz if cutoff_hz is None else float(cutoff_hz)
     batch = obj.with_cutoff(batch, jnp.asarray(fc))
     targets = np.asarray(batch.target)
     per_target = _gains_at(gains, targets)
     cfg = problem.eval_config
-    run = sim.make_batch_simulator(control.smc_controller, cfg, check=False, gains_batched=True)
-    traj = run(problem.model, per_target, batch)
+    if tb is not None and which == "train":  # a training window's length, in the exact loop
+        cfg = dataclasses.replace(cfg, duration=tb.q.shape[1] * cfg.dt)
+    traj = _run_eval(problem, gains, batch, per_target, tb, cfg)
     w = problem.weights
-    comp = obj.loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w, cfg.dt)
+    lim = np.asarray(batch.plant.drive.torque_limit)
+    if tb is None:
+        comp = obj.loss_components(traj.q, traj.tau_cmd, batch.target, batch.plant.drive.torque_limit, w,
+                                   cfg.dt)
+    else:
+        comp = obj.loss_components(traj.q, traj.tau_cmd, jnp.asarray(tb.q), batch.plant.drive.torque_limit, w,
+                                   cfg.dt, jnp.asarray(tb.track_weight), jnp.asarray(tb.stop_weight))
     spread = jnp.asarray(0.0)
     if isinstance(gains, sched.GainSchedule):  # the training term, on the schedule's coefficients
         c = jnp.asarray(np.asarray(gains.log_scale, dtype=np.float64).ravel())
@@ -734,13 +894,14 @@ def evaluate(
     comp.update(obj.gain_terms(per_target, _gains_at(gains, problem.penalty_points), problem.penalty_loop,
                                jnp.asarray(cap), jnp.asarray(fc), spread, w, cfg.dt))
     per = np.asarray(obj.weighted_loss(comp, w))
-    lim = np.asarray(batch.plant.drive.torque_limit)
     ratio = np.max(np.abs(np.asarray(traj.tau_cmd)) / lim[:, None, :], axis=(1, 2))
     tv_end = np.asarray(sim.total_variation(traj.tau_cmd, cfg.dt, window_s=0.5))
-    loop = env.loop_at_points(problem.model, targets, problem.train_config.dt)
-    scale = env.scale_at(loop, np.asarray(per_target.lam),
-                         np.asarray(per_target.k) * np.asarray(per_target.beta), fc)
-    bmax = scale[:, None] * np.asarray(per_target.beta)
+    points = targets if problem.task_points is None else problem.task_points
+    per_point = _gains_at(gains, points)
+    loop = env.loop_at_points(problem.model, points, problem.train_config.dt)
+    scale = env.scale_at(loop, np.asarray(per_point.lam),
+                         np.asarray(per_point.k) * np.asarray(per_point.beta), fc)
+    bmax = scale[:, None] * np.asarray(per_point.beta)
     diverged = np.asarray(traj.diverged)
     sse = np.asarray(comp["sse"])
     summary = {
@@ -764,6 +925,13 @@ def evaluate(
         "limit_cycle_free": bool(np.max(tv_end) <= tv_limit),
         "n_scenarios": int(per.shape[0]),
     }
+    tracking = None
+    if tb is not None:
+        stops = obj.task_stops(scen.reference, int(round(w.sse_window_s / cfg.dt)), tb.q.shape[1])
+        tracking = obj.tracking_errors(np.asarray(traj.q), tb.q, stops if which == "heldout" else [])
+        summary.update(_task_summary(problem, tracking) if which == "heldout" else
+                       {"tracking_rms_m": float(np.mean(tracking["rms_m"])),
+                        "tracking_max_m": float(np.max(tracking["max_m"]))})
     return Evaluation(
         loss=per,
         sse_m=sse,
@@ -777,6 +945,8 @@ def evaluate(
         targets=np.asarray(batch.target),
         summary=summary,
         trajectory=traj,
+        reference=None if tb is None else tb.q,
+        tracking=tracking,
     )
 
 
@@ -831,7 +1001,9 @@ class TuneResult(NamedTuple):
     changed after the optimiser to end inside the safe envelope (:func:`redpar.envelope.project`: the
     loss only penalises its bounds), one sentence each; ``beta_limit`` the envelope's β limit of the
     constant gains on the default export region (:class:`redpar.envelope.BetaLimit`; ``None`` for a
-    schedule, whose limit is per pose)."""
+    schedule, whose limit is per pose).  On a task ``task_check`` is the chattering limit at the points along
+    it (:attr:`TuningProblem.task_points`) with the gains there
+    (:func:`redpar.tuning.schedule.beta_limit_check`, the envelope's limit and margin)."""
 
     gains: SMCGains
     cutoff_hz: float
@@ -844,6 +1016,7 @@ class TuneResult(NamedTuple):
     schedule: sched.GainSchedule | None = None
     adjustments: tuple[str, ...] = ()
     beta_limit: env.BetaLimit | None = None
+    task_check: sched.BetaLimitCheck | None = None
 
 
 def schedule_table(schedule: sched.GainSchedule) -> Any:
@@ -901,9 +1074,13 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         gains, fc = SMCGains(lam=np.asarray(g.lam), k=np.asarray(g.k), beta=np.asarray(g.beta)), float(fc_)
         table = None
     rig = tuned_rig(problem, None if table is None else (table.lo, table.hi))
-    spec = ControllerSpec.build(rig, gains, env.default_target(rig.robot, rig.region), float(fc), "tune",
-        table,
-                                problem.model)
+    target, task_doc = env.default_target(rig.robot, rig.region), None
+    if problem.task is not None:  # the controller starts where the task starts, and carries it
+        from ..task import task_to_dict
+
+        target = tuple(float(v) for v in problem.task_reference.q[0])
+        task_doc = task_to_dict(problem.task)["task"]
+    spec = ControllerSpec.build(rig, gains, target, float(fc), "tune", table, problem.model, task=task_doc)
     spec, adjustments = env.project(rig, spec)  # the tuner ends inside the envelope
     fc = spec.velocity_cutoff_hz
     if spec.schedule is not None:
@@ -916,7 +1093,14 @@ def tune(problem: TuningProblem, config: TuneConfig = TuneConfig(), theta0: Any 
         gains = spec.gains
         limit = env.beta_limit(problem.model, gains, env.beta_points(rig.region, spec.target),
                                sample_period=rig.sample_period, velocity_cutoff_hz=fc)
+    task_check = None
+    if problem.task_points is not None:
+        along = schedule if schedule is not None else sched.GainSchedule.constant(
+            gains, problem.task_points.min(axis=0), problem.task_points.max(axis=0) + 1e-9)
+        task_check = sched.beta_limit_check(along, problem.model, problem.task_points, velocity_cutoff_hz=fc,
+                                            sample_period=rig.sample_period)
     return TuneResult(
+        task_check=task_check,
         adjustments=tuple(adjustments),
         beta_limit=limit,
         schedule=schedule,
