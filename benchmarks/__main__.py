@@ -14,7 +14,7 @@ from pathlib import Path
 
 #: Benchmarks run only when named (``python -m benchmarks soak``): the soak, the five-seed baselines and
 #: the five-seed schedule comparison take about ten minutes or more each, the multi-process one several.
-ON_REQUEST = frozenset({"soak", "baselines", "schedule", "distributed"})
+ON_REQUEST = frozenset({"soak", "baselines", "schedule", "distributed", "task_tuning"})
 
 
 def available() -> list[str]:

@@ -213,7 +213,7 @@ def shard_batch(tree: Any, mesh: Mesh) -> Any:
 
 def make_problem(
     spec: obj.ScenarioSpec = obj.ScenarioSpec(),
-    space: str = "full",
+    space: str | obj.ParamSpace = "full",
     weights: obj.LossWeights = obj.LossWeights(),
     aggregate: str = "mean",
     train_config: sim.SimConfig = DEFAULT_TRAIN_CONFIG,
@@ -240,7 +240,9 @@ def make_problem(
     scenarios perturb them (:func:`redpar.tuning.objective.make_scenarios`), the targets lie in
     ``robot``'s certified region, and the controller's ``model`` defaults to ``robot`` with
     ``plant``'s reflected rotor inertia (:func:`redpar.tuning.objective.controller_model`).
-    ``spec.n_train`` is rounded up to a multiple of the device count (each device gets the
+    ``space``: a name (:func:`redpar.tuning.objective.param_space`) or a
+    :class:`~redpar.tuning.objective.ParamSpace` (e.g. :func:`~redpar.tuning.objective.scheduled_space` of a
+    larger basis).  ``spec.n_train`` is rounded up to a multiple of the device count (each device gets the
     same number of scenarios).  ``reference`` defaults to the paper's gains
     (:meth:`SMCGains.paper`, Λ = 7.5, K = 8, β = SMCGains.PAPER_BETA = 40 s/m).
     """
@@ -272,7 +274,7 @@ def make_problem(
                               dt=train_config.dt, sse_window_s=weights.sse_window_s)
     from ..verify.singularity import region_contains
 
-    pspace = obj.param_space(space)
+    pspace = space if isinstance(space, obj.ParamSpace) else obj.param_space(space)
     region = env.default_region(robot)
     along = None if task is None else task_points(scen.reference)
     if task is not None:
