@@ -13,7 +13,8 @@ encoder with its random phase, one sample of delay).  On the circle it also tune
 - ``schedule_6x6``: a larger basis (6 × 6), from the paper's gains;
 - ``schedule_more_scenarios``: the 4 × 4 basis on twice the training windows;
 - ``schedule_from_constant``: the 4 × 4 basis starting from the tuned constant optimum (the schedule's
-  base gains and f_c are the constant optimum, all its log-multipliers 0).
+  base gains and f_c are the constant optimum, all its log-multipliers 0);
+- ``schedule_from_constant_fine``: the same with a tenth of Adam's learning rate (:data:`FINE_LR`).
 
 It reports per seed and as medians over the seeds the RMS tracking error along the task, its largest over
 the held-out runs, the maximum error, the mean steady-state error at the stops, and the ratios paper /
@@ -44,7 +45,11 @@ _cores.setup()
 
 ROOT = Path(__file__).resolve().parent.parent
 TASKS = {"points": ROOT / "examples/tasks/points.toml", "circle": ROOT / "examples/tasks/circle.toml"}
-ATTEMPTS = ("schedule_4x4", "schedule_6x6", "schedule_more_scenarios", "schedule_from_constant")
+ATTEMPTS = ("schedule_4x4", "schedule_6x6", "schedule_more_scenarios", "schedule_from_constant",
+            "schedule_from_constant_fine")
+#: Adam's learning rate of ``schedule_from_constant_fine`` (a tenth of the default: near an optimum the
+#: default first steps overshoot)
+FINE_LR = 0.02
 #: the figures compared, from :func:`redpar.tuning.evaluate`'s summary on a task
 FIELDS = ("tracking_rms_m", "tracking_rms_max_m", "tracking_max_m", "steady_state_error_m", "loss",
           "torque_variation_end_median_nm_per_s", "max_torque_ratio", "chattering_ok", "diverged")
@@ -86,22 +91,26 @@ def run_task(seed: int, name: str, args: argparse.Namespace) -> dict[str, Any]:
     p, c = out["paper"], out["constant"]
     out["rms_ratio_paper_over_constant"] = p["tracking_rms_m"] / c["tracking_rms_m"]
     if name == "circle" and not args.no_schedules:
-        held = None  # every attempt runs on the held-out runs of this seed's batch (the 4 × 4 problem's)
-        for attempt in ATTEMPTS:
+        # every attempt runs on the held-out runs of this seed's batch (those of the constant gains; the
+        # attempt with more scenarios draws other held-out runs: it is evaluated on a problem of the seed's)
+        held = None
+        for attempt in (a for a in ATTEMPTS if a in args.attempts.split(",")):
             kw: dict[str, Any] = {"space": "scheduled"}
             theta0 = None
             if attempt == "schedule_6x6":
                 kw["space"] = obj.scheduled_space((6, 6))
             elif attempt == "schedule_more_scenarios":
                 kw["spec"] = dataclasses.replace(spec, n_train=2 * spec.n_train)
-            elif attempt == "schedule_from_constant":
+            elif attempt.startswith("schedule_from_constant"):
                 kw["reference"] = r.gains
             pbs = make_problem(kw.pop("spec", spec), train_config=cfg, task=task, **kw)
-            if attempt == "schedule_from_constant":
+            if attempt.startswith("schedule_from_constant"):
                 theta0 = np.asarray(pack(pbs.space, r.gains, r.cutoff_hz))
-            held = pbs if held is None else held
-            rs = tune(pbs, conf, theta0=theta0)
-            out[attempt] = _tuned(rs, pbs, evaluate(held, rs.schedule, rs.cutoff_hz))
+            if held is None and attempt != "schedule_more_scenarios":  # the constant gains' held-out runs
+                held = pbs
+            fine = dataclasses.replace(conf, learning_rate=FINE_LR)
+            rs = tune(pbs, fine if attempt.endswith("_fine") else conf, theta0=theta0)
+            out[attempt] = _tuned(rs, pbs, evaluate(pbs if held is None else held, rs.schedule, rs.cutoff_hz))
             out[attempt]["domain_m"] = [np.asarray(d).tolist() for d in pbs.domain]
             out[f"rms_ratio_constant_over_{attempt}"] = c["tracking_rms_m"] / out[attempt]["tracking_rms_m"]
     out["wall_s"] = time.perf_counter() - t0
@@ -169,12 +178,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--window", type=float, default=1.0, help="training window [s]")
     p.add_argument("--budget", type=int, default=40, help="tuner evaluations per tuning")
     p.add_argument("--no-schedules", action="store_true", help="constant gains only (no schedule attempts)")
+    p.add_argument("--attempts", default=",".join(ATTEMPTS),
+                   help=f"schedule attempts on the circle, comma-separated (default: {', '.join(ATTEMPTS)})")
     p.add_argument("--quick", action="store_true", help="1 seed, budget 2, 4 held out")
     p.add_argument("--out", default="out/bench_task_tuning.json")
     args = p.parse_args(argv)
     if args.quick:
         args.seeds, args.n_heldout, args.budget = "0", 4, 2
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    bad = sorted(set(a.strip() for a in args.attempts.split(",")) - set(ATTEMPTS))
+    if bad:
+        p.error(f"unknown attempt(s) {bad}; choose from {list(ATTEMPTS)}")
     unknown = sorted(set(tasks) - set(TASKS))
     if unknown:
         p.error(f"unknown task(s) {unknown}; choose from {sorted(TASKS)}")

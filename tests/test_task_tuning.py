@@ -249,6 +249,9 @@ def test_cli_tune_task_writes_the_task_and_exports(tmp_path: Path, task_file, ta
     p, t = doc["heldout"]["paper"], doc["heldout"]["tuned"]
     assert imp["tracking_rms"] == pytest.approx(p["tracking_rms_m"] / t["tracking_rms_m"], rel=1e-12)
     assert doc["task_check"]["ok"] and doc["task_check"]["n_points"] >= 3
+    # it still ends inside the safe envelope: β below the envelope's bound with its margin
+    b = doc["beta_limit"]
+    assert np.all(np.asarray(doc["gains"]["beta"]) <= np.asarray(b["beta_bound_s_per_m"]))
     assert_figures_checked(out, ["task_paths.png", "trajectories.png", "loss_curve.png",
                                  "heldout_errors.png"])
     run = json.loads((out / "tuning.json").read_text())
