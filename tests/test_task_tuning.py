@@ -263,3 +263,23 @@ def test_cli_tune_task_writes_the_task_and_exports(tmp_path: Path, task_file, ta
     fast = tmp_path / "fast.toml"
     fast.write_text(TASK_TOML.replace("move_s = 0.3", "move_s = 0.01", 1))  # 3.75 m/s > the speed limit
     assert cli_main(["tune", "--task", str(fast), "--out", str(out)]) == 3
+
+
+def test_cli_scheduled_task_tuning_exports_along_the_task(tmp_path: Path, task_file, task, monkeypatch):
+    # a schedule tuned for the task: its domain covers every sample, so the export (which certifies the
+    # schedule's gains at every row of the task, redpar.envelope) accepts it and carries the task
+    monkeypatch.setattr(tune_mod, "DEFAULT_TRAIN_CONFIG", TRAIN)
+    monkeypatch.setattr(tune_mod, "DEFAULT_EVAL_CONFIG", EVAL)
+    out = tmp_path / "tune"
+    rc = cli_main(["tune", "--task", str(task_file), "--space", "scheduled", "--out", str(out), "--budget",
+                   "2", "--n-train", "8", "--n-heldout", "2", "--train-duration", str(WINDOW_S),
+                   "--no-progress"])
+    assert rc == 0
+    doc = json.loads((out / "tuned.json").read_text())
+    lo, hi = (np.asarray(doc["schedule"]["domain_m"][k]) for k in ("lo", "hi"))
+    ref = sample(task, DT)
+    assert np.all(ref.q >= lo) and np.all(ref.q <= hi)
+    assert doc["task_check"]["ok"] and doc["task"] == task_to_dict(task)["task"]
+    art = tmp_path / "a.json"
+    assert cli_main(["export", "--gains", str(out / "tuned.json"), "--out", str(art)]) == 0
+    assert json.loads(art.read_text())["controller"]["task"]["name"] == task.name
