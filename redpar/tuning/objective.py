@@ -28,6 +28,14 @@ the paper's Table I, plus the nominal reflected rotor inertia N²J_m, :func:`con
 ``n_train`` and ``n_heldout`` scenarios come from one generator, training first, so the split is
 fixed.
 
+On a task (``make_scenarios(..., task=)``, ``redpar tune --task``) the target and start come from the task
+instead: each training scenario is a window of the task's sampled reference (:func:`window_starts`: one
+ending at each stop, the rest spread so that together they cover every tick, :func:`check_coverage`),
+starting from the reference's state at the window's start (within ``window_offset``) and following it as its
+per-scenario :class:`redpar.sim.Reference` (:class:`TaskBatch`); each held-out scenario runs the whole task
+from its start at rest.  The plant and robot draws are the same.  The loss (:func:`loss_components`) then
+measures the tracking error against the reference and the steady-state error over the last part of each stop.
+
 Per-scenario loss (weights :class:`LossWeights`; e = q − q_d, T the horizon, dt = 1 ms)
 --------------------------------------------------------------------------------------
     L = w_track · Σ_k ‖e_k‖ dt                      integrated tracking error [m·s]
