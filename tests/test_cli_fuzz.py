@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 
 from redpar import ParameterError, load_toml
 from redpar.cli import app, main
-from redpar.deploy.artifact import content_hash
+from redpar.deploy.artifact import SCHEMA_VERSION, content_hash
 from redpar.errors import EXIT_CODES
 
 #: The profile's example count (tests/conftest.py: 30 in CI), without the per-test fixture check.
@@ -445,7 +445,7 @@ UNSAFE = {
     "controller.estimator.cutoff_hz": [1e9, 0.0, 600.0],
     "rig.robot.proximal_length": [1e300, -0.2],
     "rig.robot.proximal_mass": [[-1.0, 0.1, 0.1], [True, True, True]],
-    "schema_version": [4, 0, "1"],
+    "schema_version": [SCHEMA_VERSION + 1, 0, "1"],  # a version from the future, none, not a number
 }
 
 
