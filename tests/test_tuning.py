@@ -33,6 +33,7 @@ from redpar.tuning import (
     TuneConfig,
     aggregate,
     beta_penalty,
+    beta_term,
     chattering_scale,
     controller_model,
     embedding,
@@ -240,6 +241,28 @@ def test_penalty_gradient_is_the_implicit_derivative_of_the_limit(pen_loop):
     # the penalty: zero inside (1 − margin)·limit, quadratic beyond
     assert float(beta_penalty(jnp.asarray([2.0, 1.2]))) == 0.0
     assert float(beta_penalty(jnp.asarray([1.0 / 1.2, 2.0]))) == pytest.approx((1.2 - 0.9) ** 2, rel=1e-12)
+
+
+def test_host_beta_term_is_the_traced_penalty_and_its_gradient(pen_loop):
+    """:func:`beta_term` (the tuner's host-side β term, outside the compiled objective) equals the penalty of
+    the traced :func:`chattering_scale` and its custom VJP at the same gains, to rounding: one definition,
+    two places to evaluate it."""
+    s1 = env.scale_at(pen_loop, np.full((4, 2), 20.0), np.full((4, 2), 1.0), 60.0)
+    kb = np.tile([[1.0, 0.9]], (4, 1)) * np.min(s1) * 1.05  # active at the worst point only
+    lam = np.full((4, 2), 20.0)
+
+    def penalty(a, b, f):
+        return beta_penalty(chattering_scale(a, b, f, pen_loop))
+
+    want = float(penalty(jnp.asarray(lam), jnp.asarray(kb), jnp.asarray(60.0)))
+    grads = jax.grad(penalty, argnums=(0, 1, 2))(jnp.asarray(lam), jnp.asarray(kb), jnp.asarray(60.0))
+    value, d = beta_term(lam, kb, 60.0, pen_loop, with_grad=True)
+    assert want > 0 and value == pytest.approx(want, rel=1e-12)
+    assert beta_term(lam, kb, 60.0, pen_loop)[0] == pytest.approx(want, rel=1e-12)
+    for got, ref in zip(d, grads, strict=True):
+        np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-12, atol=1e-300)
+    inside, d0 = beta_term(lam, kb * 0.5, 60.0, pen_loop, with_grad=True)  # inside the margin: zero
+    assert inside == 0.0 and not np.any(d0[0]) and not np.any(d0[1]) and d0[2] == 0.0
 
 
 # --------------------------------------------------------------------------- gradient

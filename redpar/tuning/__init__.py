@@ -28,6 +28,7 @@ _EXPORTS: dict[str, str] = {
     "ScenarioSpec": "objective",
     "aggregate": "objective",
     "beta_penalty": "objective",
+    "beta_term": "objective",
     "chattering_scale": "objective",
     "controller_model": "objective",
     "embedding": "objective",

@@ -72,11 +72,17 @@ the nodes of the envelope's grid of the default export region (:func:`redpar.env
 and the drawn targets — with the gains there (one gain set for constant gains, the schedule's
 value at p for scheduled ones) and sums the squared excess.  s* is computed exactly, with the
 envelope's assumptions (no delay, the filtered velocity at the tuned f_c, the controller's model
-as the plant), in NumPy inside the jitted objective (:func:`chattering_scale`:
-``jax.pure_callback``) with a ``jax.custom_vjp`` whose gradient is the envelope's central
-difference of s* in log Λ, log K_aβ_a and log f_c (:func:`redpar.envelope.scale_with_jacobian`),
-evaluated only at the points where the penalty is active.  The plant side of the linearisation
-at the points is computed once per problem (:func:`redpar.envelope.loop_at_points`).
+as the plant), in NumPy, with the gradient the envelope's central difference of s* in log Λ,
+log K_aβ_a and log f_c (:func:`redpar.envelope.scale_with_jacobian`), evaluated only at the points
+where the penalty is active.  Two ways to evaluate the one definition: :func:`chattering_scale`
+inside a trace (``jax.pure_callback`` with a ``jax.custom_vjp``; the held-out evaluation, tests),
+and :func:`beta_term` on the host — what the tuner's objective uses: the compiled objective leaves
+the term out (``gain_terms(..., host_beta=True)``) and :func:`redpar.tuning.tuner.make_objective`
+adds its value and, through the jitted pullback of the gains at the points, its gradient.  A
+compiled program with a host callback is never stored in JAX's persistent compilation cache; this
+way every program of a tuning run is.  The term is the same for every scenario, so adding it after
+the batch aggregate (mean, CVaR, max) changes nothing.  The plant side of the linearisation at the
+points is computed once per problem (:func:`redpar.envelope.loop_at_points`).
 
 The Λ term keeps the sliding surface inside the envelope's bound (:func:`lambda_limit`,
 :func:`redpar.envelope.lambda_max`): Λ ≤ min(½·2π·f_c, 0.1/T) — the surface is built from the
@@ -125,6 +131,7 @@ __all__ = [
     "aggregate",
     "batched_gains",
     "beta_penalty",
+    "beta_term",
     "certified_region",
     "chattering_scale",
     "penalty_loop",
@@ -847,6 +854,23 @@ def beta_penalty(scale: Array, margin: float = env.BETA_MARGIN) -> Array:
     return jnp.sum(jnp.maximum(inv - (1.0 - margin), 0.0) ** 2)
 
 
+def beta_term(lam: Any, kb: Any, cutoff_hz: Any, loop: env.LoopAtPoints, margin: float = env.BETA_MARGIN,
+              with_grad: bool = False) -> tuple[float, tuple[np.ndarray, np.ndarray, float] | None]:
+    """The β term on the host: :func:`beta_penalty` of the exact s* at the points of ``loop`` for Λ (P, 2),
+    K_aβ_a (P, 2) and f_c [Hz] — the value :func:`chattering_scale` gives inside a trace, without a host
+    callback in the compiled program — and, ``with_grad``, its gradient (∂/∂Λ (P, 2), ∂/∂(K_aβ_a) (P, 2),
+    ∂/∂f_c), exact where the penalty is active (as :func:`chattering_scale`'s)."""
+    fn = _scale_callback(float(margin), with_grad)
+    args = (np.asarray(lam, np.float64), np.asarray(kb, np.float64), float(cutoff_hz), loop.points, loop.ad,
+            loop.bd, loop.mass, loop.dgrav, loop.sample_period)
+    if not with_grad:
+        return float(beta_penalty(jnp.asarray(fn(*args)), margin)), None
+    s, d_lam, d_kb, d_fc = fn(*args)
+    value, dp = jax.value_and_grad(beta_penalty)(jnp.asarray(s), margin)
+    dp = np.asarray(dp)
+    return float(value), (dp[:, None] * d_lam, dp[:, None] * d_kb, float(np.sum(dp * d_fc)))
+
+
 def target_disc_grid(centre: Any, radius: float, rings: int = 4, per_ring: int = 12) -> np.ndarray:
     """Points covering a disc (its centre and ``rings`` circles of ``per_ring`` points) (n, 2) m."""
     pts = [np.asarray(centre, dtype=np.float64)]
@@ -960,6 +984,7 @@ def gain_terms(
     spread: Array,
     weights: LossWeights,
     dt: float,
+    host_beta: bool = False,
 ) -> dict[str, Array]:
     """The terms of the per-scenario loss that depend on the gains and the scenarios only (no run):
     ``beta`` (:func:`beta_penalty` of the exact :func:`chattering_scale` at the penalty points), ``band``
@@ -967,12 +992,16 @@ def gain_terms(
     (:func:`lambda_penalty` summed over the points), each (B,).
 
     Args: gains — each scenario's, leaves (B, 2); gains_at_points — at the P penalty points of ``loop``,
-    leaves (P, 2); capacity (B, 2) N; cutoff_hz () Hz; spread ().
+    leaves (P, 2); capacity (B, 2) N; cutoff_hz () Hz; spread ().  ``host_beta``: the ``beta`` term is
+    zero here — the caller adds :func:`beta_term` on the host (the tuner's compiled objective: a program
+    with a host callback is never stored in the persistent compilation cache).
     """
     b = jnp.shape(jnp.asarray(capacity))[0]
-    kb = jnp.asarray(gains_at_points.k) * jnp.asarray(gains_at_points.beta)
-    scale = chattering_scale(jnp.asarray(gains_at_points.lam), kb, cutoff_hz, loop)
-    beta = beta_penalty(scale)
+    if host_beta:
+        beta = jnp.zeros((), jnp.float64)
+    else:
+        kb = jnp.asarray(gains_at_points.k) * jnp.asarray(gains_at_points.beta)
+        beta = beta_penalty(chattering_scale(jnp.asarray(gains_at_points.lam), kb, cutoff_hz, loop))
     lam = jnp.sum(lambda_penalty(jnp.asarray(gains_at_points.lam), cutoff_hz, weights.lam_margin, dt))
     return {"beta": jnp.broadcast_to(beta, (b,)), "band": friction_band(gains, capacity),
             "spread": jnp.broadcast_to(jnp.asarray(spread, jnp.float64), (b,)),

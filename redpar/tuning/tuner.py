@@ -402,8 +402,9 @@ def _objective_fns(
         ro, comp = runs(gains, theta, model, batch, log_offset, track)
         gains_pen, fc = obj.field_gains(log_offset, basis_pen, theta)  # the gains at the penalty points
         loop = env.LoopAtPoints(*pen_loop, config.dt)
-        comp.update(obj.gain_terms(gains, gains_pen, loop, cap, fc,
-                                   obj.schedule_spread(theta, basis_pen.shape[-1]), weights, config.dt))
+        spread = obj.schedule_spread(theta, basis_pen.shape[-1])
+        comp.update(obj.gain_terms(gains, gains_pen, loop, cap, fc, spread, weights, config.dt,
+                                   host_beta=True))  # the β term: make_objective adds it on the host
         per = obj.weighted_loss(comp, weights)
         value = obj.aggregate(per, how, weights.cvar_alpha)
         aux = {
@@ -440,6 +441,25 @@ def _objective_fns(
         return (value, aux), grad
 
     return jax.jit(loss), jax.jit(value_and_grad)
+
+
+@functools.lru_cache(maxsize=1)
+def _penalty_fns() -> tuple[Callable[..., Any], Callable[..., Any]]:
+    """``(inputs, pullback)``, jitted: the β term's inputs at the penalty points — Λ (P, 2), K_aβ_a (P, 2)
+    and f_c — from (θ_field, log_offset, basis_pen), and the pullback of cotangents of those to θ_field.
+    The β term itself is computed on the host (:func:`redpar.tuning.objective.beta_term`), outside the
+    compiled objective, so that every compiled program of the tuner can be stored in the persistent
+    compilation cache (a program with a host callback cannot)."""
+
+    def inputs(theta: jax.Array, log_offset: jax.Array, basis_pen: jax.Array) -> tuple[jax.Array, ...]:
+        g, fc = obj.field_gains(log_offset, basis_pen, theta)
+        return jnp.asarray(g.lam), jnp.asarray(g.k) * jnp.asarray(g.beta), fc
+
+    def pullback(theta: jax.Array, log_offset: jax.Array, basis_pen: jax.Array,
+                 cot: tuple[jax.Array, ...]) -> jax.Array:
+        return jax.vjp(lambda th: inputs(th, log_offset, basis_pen), theta)[1](cot)[0]
+
+    return jax.jit(inputs), jax.jit(pullback)
 
 
 def _objective_args(problem: TuningProblem) -> tuple[Any, ...]:
@@ -486,24 +506,44 @@ def make_objective(
     args = _objective_args(problem)
     track = {} if problem.track_train is None else {"track": problem.track_train}
 
-    def info_of(aux: Any) -> dict:
+    pen_inputs, pen_pullback = _penalty_fns()
+    log_offset, basis_pen = args[2], args[4]
+    w_beta = float(problem.weights.beta)
+
+    def beta(th_field: jax.Array, with_grad: bool) -> tuple[float, np.ndarray | None]:
+        """The β term (weighted by the caller) and its gradient in the field coordinates: it is the same
+        for every scenario, so it adds to the aggregate (mean, CVaR or max) as it is."""
+        lam, kb, fc = pen_inputs(th_field, log_offset, basis_pen)
+        pen, d = obj.beta_term(lam, kb, fc, problem.penalty_loop, with_grad=with_grad)
+        if d is None:
+            return pen, None
+        if not any(np.any(x) for x in d):  # inactive everywhere: the pullback of zero is zero
+            return pen, np.zeros(th_field.shape)
+        cot = (jnp.asarray(d[0]), jnp.asarray(d[1]), jnp.asarray(d[2], jnp.float64))
+        return pen, np.asarray(pen_pullback(th_field, log_offset, basis_pen, cot))
+
+    def info_of(aux: Any, pen: float) -> dict:
         return {
             "diverged": int(aux["diverged"]),
-            "components": {k: float(v) for k, v in aux["components"].items()},
+            "components": {**{k: float(v) for k, v in aux["components"].items()}, "beta": pen},
         }
 
     def value(theta: Any) -> tuple[float, dict]:
-        v, aux = f(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args, **track)
-        return float(v), info_of(aux)
+        th = jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b)
+        v, aux = f(th, *args, **track)
+        pen, _ = beta(th, False)
+        return float(v) + w_beta * pen, info_of(aux, pen)
 
     kappa = jnp.asarray(float(scenario_clip))
 
     def value_and_grad(theta: Any) -> tuple[float, np.ndarray, dict]:
-        (v, aux), g = fg(jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b), *args, kappa, **track)
-        info = info_of(aux)
+        th = jnp.asarray(emb_a @ np.asarray(theta, np.float64) + emb_b)
+        (v, aux), g = fg(th, *args, kappa, **track)
+        pen, g_pen = beta(th, True)
+        info = info_of(aux, pen)
         info.update(clipped=int(aux["clipped"]),
                     scenario_grad_max_over_median=float(aux["scenario_grad_max_over_median"]))
-        return float(v), emb_a.T @ np.asarray(g), info
+        return float(v) + w_beta * pen, emb_a.T @ (np.asarray(g) + w_beta * g_pen), info
 
     return value, value_and_grad
 
