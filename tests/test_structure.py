@@ -151,9 +151,11 @@ ALLOWED: dict[str, set[str]] = {
     # the safe envelope and its records: JAX-free at import (the parameters, the region, the limits record
     # and the schedule reader are loaded inside functions), the linear analysis and the certificate lazily
     "redpar.spec": _BASE | {"redpar.deploy.region", "redpar.deploy.safety", "redpar.deploy.schedule_np",
-                            "redpar.sim"},
+                            "redpar.sim", "redpar.task"},
     "redpar.envelope": _BASE | _MODEL | {"redpar.spec", "redpar.verify", "redpar.deploy.region",
-                                         "redpar.deploy.safety", "redpar.deploy.schedule_np"},
+                                         "redpar.deploy.safety", "redpar.deploy.schedule_np", "redpar.task"},
+    # the lab's task: a record over the parameters and the region, its checks through the model
+    "redpar.task": _BASE | {"redpar.model_jax", "redpar.deploy.region", "redpar._plotting", "redpar.task"},
     "redpar.distributed": {"redpar.errors"},
     # the model: private definitions behind two public faces, model_jax (one pose, matrices, checks)
     # and kernels (components of any shape)
@@ -172,7 +174,7 @@ ALLOWED: dict[str, set[str]] = {
                                        "redpar.tuning", "redpar._xla", "redpar._cli_common",
                                        "redpar.schedule_format", "redpar.envelope", "redpar.spec",
                                        "redpar.tuned", "redpar.deploy.schedule_np", "redpar._plotting",
-                                       "redpar._progress", "redpar.distributed"},
+                                       "redpar._progress", "redpar.distributed", "redpar.task"},
 }
 #: Layers that must not import these at all (the rest of the graph is free, e.g. the CLI).
 FORBIDDEN: dict[str, set[str]] = {
