@@ -49,6 +49,7 @@ from redpar.tuning import (
     tune,
     unpack,
 )
+from redpar.tuning.objective import target_disc_grid
 from redpar.tuning import tuner as tune_mod
 from redpar.tuning.baselines import beta_grid, nelder_mead
 from redpar.verify.linear import beta_max_map
@@ -349,8 +350,28 @@ def test_nonfinite_start_and_repeated_failures_raise():
 
     with pytest.raises(TuningError, match="consecutive"):
         optimise(diverges_after_first, np.zeros(2), steps=20, progress=False, max_rejections=3)
+    # "more than max_rejections": the third rejection in a row is still retried, the fourth ends the run
+    calls = []
+
+    def counted(theta):
+        calls.append(theta)
+        return diverges_after_first(theta)
+
+    with pytest.raises(TuningError, match="^tune: 4 consecutive rejected steps"):
+        optimise(counted, np.zeros(2), steps=20, progress=False, max_rejections=3)
+    assert len(calls) == 5  # the start, then four rejected steps
     with pytest.raises(InvalidInputError):
         optimise(_quadratic, np.array([np.nan, 0.0]), steps=3, progress=False)
+
+
+def test_target_disc_grid_is_the_centre_and_its_rings():
+    pts = target_disc_grid((0.2, 0.1), 0.04, rings=4, per_ring=12)
+    assert pts.shape == (1 + 4 * 12, 2)
+    r = np.hypot(pts[:, 0] - 0.2, pts[:, 1] - 0.1)
+    assert r[0] == 0.0
+    np.testing.assert_allclose(np.sort(np.unique(np.round(r[1:], 12))), [0.01, 0.02, 0.03, 0.04], atol=1e-12)
+    ang = np.arctan2(pts[1:13, 1] - 0.1, pts[1:13, 0] - 0.2)  # the first ring: 12 equal steps from 0
+    np.testing.assert_allclose(np.mod(np.diff(np.unwrap(ang)), 2 * np.pi), 2 * np.pi / 12, atol=1e-12)
 
 
 def test_early_stopping_and_best_point():

@@ -139,6 +139,23 @@ def test_bad_inputs_raise_typed_errors():
         sg.margins_grid(P, np.array([np.nan]), np.array([0.1]))
     with pytest.raises(InvalidInputError):
         sg.certify_region("robot")  # type: ignore[arg-type]
+    for bad in ({"h0": 0.0}, {"h0": -0.01}, {"levels": 9}, {"levels": -1}):
+        with pytest.raises(InvalidInputError, match="h0 > 0"):
+            sg.certify_region(P, **bad)
+    with pytest.raises(InvalidInputError, match="non-empty"):
+        sg.margins_grid(P, np.array([]), np.array([0.1]))
+    one = sg.margins_grid(P, np.array([0.205]), np.array([0.118]))  # a one-point grid is a grid
+    assert one.sin_alpha.shape == (1, 1, 3) and one.reachable.all() and one.sigma_min_u[0, 0] > 0
+    for half in (0.0, -0.01, np.nan):  # a cell of no size, a negative one, NaN: refused, never bounded
+        with pytest.raises(InvalidInputError, match="half > 0"):
+            sg.cell_bounds(P, [[0.205, 0.118]], half)
+
+
+def test_a_region_with_no_certified_cell_is_empty_not_an_error():
+    # |sin α| ≥ 0.999 holds nowhere over a whole coarse cell: nothing is kept, at any level
+    reg = sg.certify_region(P, eps_sin=0.999, levels=0)
+    assert reg.cells.shape == (0, 4) and reg.area_m2 == 0.0
+    assert not sg.region_contains(reg, np.array([[0.205, 0.118]])).any()
 
 
 def test_grid_sharded_over_two_devices(tmp_path):
