@@ -49,9 +49,9 @@ from redpar.tuning import (
     tune,
     unpack,
 )
-from redpar.tuning.objective import target_disc_grid
 from redpar.tuning import tuner as tune_mod
 from redpar.tuning.baselines import beta_grid, nelder_mead
+from redpar.tuning.objective import target_disc_grid
 from redpar.verify.linear import beta_max_map
 from redpar.verify.singularity import certify_region, region_contains
 from tests.figure_checks import assert_figures_checked
