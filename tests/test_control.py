@@ -186,3 +186,18 @@ def test_vector_laws_on_batches_and_the_sliding_variable():
     np.testing.assert_allclose(np.asarray(f), np.asarray(kp * (tgt - q) - kv * qd), rtol=0, atol=1e-15)
     s = control.sliding_variable(SMC, q, qd, TARGET)
     np.testing.assert_allclose(np.asarray(s), np.asarray(lam * (q - tgt) + qd), rtol=0, atol=1e-15)
+
+
+def test_min_norm_with_a_torque_limit_is_limited():
+    """``distribution="min_norm"`` with a torque limit is the limited solve (every |τ_i| within its limit,
+    saturation counted), not the plain minimum-norm τ — which the same force would push past the limit."""
+    jac = mj.jacobian_active(ROBOT, jnp.array([0.25, 0.12]))
+    force = jnp.array([40.0, -25.0])  # N: far beyond what 0.05 N·m per joint can give
+    free = np.asarray(mj.min_norm_distribution(jac, force))
+    limit = jnp.full(3, 0.05)
+    tau, sat = control._distributor("min_norm", limit, 0.0)(jac, force)
+    assert np.max(np.abs(free)) > 0.05
+    assert np.all(np.abs(np.asarray(tau)) <= 0.05 + 1e-12) and int(sat) == 1
+    tau0, sat0 = control._distributor("min_norm", None, 0.0)(jac, force)
+    np.testing.assert_allclose(np.asarray(tau0), free, rtol=1e-12)
+    assert int(sat0) == 0

@@ -473,3 +473,15 @@ def test_invalid_pose_inside_jit_gives_mask_not_nan():
     assert bool(jax.jit(mj.pose_valid)(P, np.array([0.3, 0.1])))
     th, al = ik(P, q)
     assert np.all(np.isfinite(th)) and np.all(np.isfinite(al))
+
+
+def test_integer_arrays_are_numbers_and_booleans_are_not():
+    """The model's input check takes integer arrays as numbers (converted to float64) and refuses what is
+    not a real number (booleans)."""
+    from redpar._kinematics import check_shape
+    from redpar.errors import InvalidInputError
+
+    out = check_shape("q", np.array([1, 2]), (2,))
+    assert out.dtype == jnp.float64 and out.tolist() == [1.0, 2.0]
+    with pytest.raises(InvalidInputError, match="real numbers"):
+        check_shape("q", np.array([True, False]), (2,))
