@@ -125,6 +125,8 @@ def _with_identification(out: Path, stages: list[Stage]) -> list[Stage]:
 
     k = next(i for i, st in enumerate(stages) if st.name == "tune")
     stages[k].args[1:1] = ["--params", str(out / LAB_TOML)]
+    # the export checks and carries the gains for the plant they were tuned for (its β limit is that plant's)
+    next(st for st in stages if st.name == "export").args[1:1] = ["--params", str(out / LAB_TOML)]
     return stages[:k] + [Stage(n, a, d) for n, a, d in demo_stages(out)] + stages[k:]
 
 
@@ -147,6 +149,8 @@ def _with_task(out: Path, stages: list[Stage]) -> list[Stage]:
     args = list(tune.args)
     args[args.index("--out") + 1] = str(out / "tune_task")
     task = str(TASK_FILE)
+    # both exports for the plant the tuning stage tuned for (its --params), as the set-point export
+    params = args[args.index("--params"):args.index("--params") + 2] if "--params" in args else []
 
     def deploy(name: str, artifact: str, folder: str) -> Stage:
         return Stage(name, ["deploy", "--artifact", str(out / artifact), "--board", "sim", "--virtual-time",
@@ -154,10 +158,10 @@ def _with_task(out: Path, stages: list[Stage]) -> list[Stage]:
 
     return [*stages,
             Stage("tune-task", [*args, "--task", task], out / "tune_task"),
-            Stage("export-task", ["export", "--gains", str(out / "tune_task" / "tuned.json"),
+            Stage("export-task", ["export", *params, "--gains", str(out / "tune_task" / "tuned.json"),
                                   "--out", str(out / "controller_task.json")], out),
             Stage("export-task-paper",
-                  ["export", "--task", task, "--out", str(out / "controller_task_paper.json")], out),
+                  ["export", *params, "--task", task, "--out", str(out / "controller_task_paper.json")], out),
             deploy("deploy-task", "controller_task.json", "deploy_task"),
             deploy("deploy-task-paper", "controller_task_paper.json", "deploy_task_paper")]
 

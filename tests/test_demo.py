@@ -36,6 +36,12 @@ def _fake_runner(fail: str | None = None):
                 "gains": {"lam": [9.0, 9.5], "k": [10.0, 11.0], "beta": [30.0, 30.0]},
                 "heldout": {"paper": {"loss": 2.0, "steady_state_error_m": 4e-4},
                             "tuned": {"loss": 0.5, "steady_state_error_m": 1e-4}}}))
+        elif cmd == "identify":  # the identified plant: here the paper's robot and plant, as a parameter file
+            from redpar import load_toml, save_toml
+            from redpar.identify.stages import DEMO_TRUTH
+
+            save_toml(out, **{k: v for k, v in DEMO_TRUTH.items() if k != "friction"})
+            assert load_toml(out)
         elif cmd == "export":
             out.write_text("{}")
         elif cmd == "deploy":
@@ -62,7 +68,8 @@ def test_demo_runs_stages_in_order_and_summarises(tmp_path):
     assert calls[9] == [*calls[5][:calls[5].index("--out") + 1], str(tmp_path / "out" / "tune_task"),
                         *calls[5][calls[5].index("--out") + 2:], "--task", str(TASK_FILE)]
     assert calls[10][calls[10].index("--gains") + 1].endswith("tune_task/tuned.json")
-    assert calls[11][:3] == ["export", "--task", str(TASK_FILE)]
+    lab = ["--params", str(tmp_path / "out" / "identify" / "lab.toml")]  # both for the identified plant
+    assert calls[10][1:3] == lab and calls[11][:5] == ["export", *lab, "--task", str(TASK_FILE)]
     assert all("--virtual-time" in c and "--duration" not in c for c in calls[12:])
     # the last stage tunes a schedule on the same scenarios and plant, into its own folder
     assert calls[8] == [*calls[5][:calls[5].index("--out") + 1], str(tmp_path / "out" / "tune_scheduled"),
@@ -106,8 +113,9 @@ def test_demo_exports_the_tuned_json_as_tune_wrote_it(tmp_path):
     runner, calls = _fake_runner()
     run_demo(tmp_path / "out", runner=runner, echo=lambda _: None)
     export = next(c for c in calls if c[0] == "export")
-    assert export == ["export", "--gains", str(tmp_path / "out" / "tune" / "tuned.json"),
-                      "--out", str(tmp_path / "out" / "controller.json")]
+    assert export == ["export", "--params", str(tmp_path / "out" / "identify" / "lab.toml"),
+                      "--gains", str(tmp_path / "out" / "tune" / "tuned.json"),
+                      "--out", str(tmp_path / "out" / "controller.json")]  # for the plant it was tuned for
     import redpar.demo as demo
 
     assert not hasattr(demo, "_beta_within_envelope")
