@@ -545,18 +545,18 @@ JACOBIAN_STEP: float = 1e-4
 
 
 def scale_with_jacobian(
-    loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float
+    loop: LoopAtPoints, lam: Any, kb: Any, velocity_cutoff_hz: float, *, guess: Any = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(s* (n,), ∂s*/∂log Λ (n, 2), ∂s*/∂log K_aβ_a (n, 2), ∂s*/∂log f_c (n,)) by central differences of
     :func:`scale_at` (step :data:`JACOBIAN_STEP`; each perturbed search bracketed by s* itself).  s* is the
     smallest root of ρ(s) = 1 over the loop's modes, a minimum of smooth functions: where two modes cross at
-    once the difference is the mean of the one-sided slopes."""
+    once the difference is the mean of the one-sided slopes.  ``guess``: as :func:`scale_at`'s, for s*."""
     import numpy as np
 
     lam = np.broadcast_to(np.asarray(lam, float), (len(loop.points), 2))
     kb = np.broadcast_to(np.asarray(kb, float), (len(loop.points), 2))
     rt = JACOBIAN_RTOL
-    s = scale_at(loop, lam, kb, velocity_cutoff_hz, rtol=rt)
+    s = scale_at(loop, lam, kb, velocity_cutoff_hz, rtol=rt, guess=guess)
     h = JACOBIAN_STEP
     up, dn = math.exp(h), math.exp(-h)
     d_lam = np.zeros_like(lam)

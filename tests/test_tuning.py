@@ -257,13 +257,20 @@ def test_host_beta_term_is_the_traced_penalty_and_its_gradient(pen_loop):
 
     want = float(penalty(jnp.asarray(lam), jnp.asarray(kb), jnp.asarray(60.0)))
     grads = jax.grad(penalty, argnums=(0, 1, 2))(jnp.asarray(lam), jnp.asarray(kb), jnp.asarray(60.0))
-    value, d = beta_term(lam, kb, 60.0, pen_loop, with_grad=True)
+    value, d, scale = beta_term(lam, kb, 60.0, pen_loop, with_grad=True)
     assert want > 0 and value == pytest.approx(want, rel=1e-12)
     assert beta_term(lam, kb, 60.0, pen_loop)[0] == pytest.approx(want, rel=1e-12)
     for got, ref in zip(d, grads, strict=True):
         np.testing.assert_allclose(got, np.asarray(ref), rtol=1e-12, atol=1e-300)
-    inside, d0 = beta_term(lam, kb * 0.5, 60.0, pen_loop, with_grad=True)  # inside the margin: zero
+    inside, d0, _ = beta_term(lam, kb * 0.5, 60.0, pen_loop, with_grad=True)  # inside the margin: zero
     assert inside == 0.0 and not np.any(d0[0]) and not np.any(d0[1]) and d0[2] == 0.0
+    # bracketed by s* of nearby gains (the tuner's previous evaluation): the same value and gradient
+    near = beta_term(lam * 1.002, kb * 0.998, 60.0, pen_loop, with_grad=True)
+    warm = beta_term(lam * 1.002, kb * 0.998, 60.0, pen_loop, with_grad=True, guess=scale)
+    np.testing.assert_allclose(warm.scale, near.scale, rtol=1e-8)
+    assert warm.value == pytest.approx(near.value, rel=1e-6)
+    for got, ref in zip(warm.grad, near.grad, strict=True):
+        np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-9 * np.max(np.abs(ref)))
 
 
 # --------------------------------------------------------------------------- gradient

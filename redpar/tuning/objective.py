@@ -132,6 +132,7 @@ __all__ = [
     "batched_gains",
     "beta_penalty",
     "beta_term",
+    "BetaTerm",
     "certified_region",
     "chattering_scale",
     "penalty_loop",
@@ -788,17 +789,18 @@ def penalty_loop(model: RobotParams, points: Any, sample_period: float = 1e-3) -
     return env.loop_at_points(model, points, sample_period)
 
 
-def _scale_callback(margin: float, with_jacobian: bool) -> Any:
+def _scale_callback(margin: float, with_jacobian: bool, guess: Any = None) -> Any:
     """The NumPy side of :func:`chattering_scale`: s* (P,) and, with the Jacobian, ∂s*/∂(Λ, K_aβ_a, f_c) at
     the points where the penalty is active (1/s* > 1 − margin; zero elsewhere: the penalty's gradient is
-    zero there)."""
+    zero there).  ``guess`` (P,): s* at nearby gains, which brackets each search (the same root to the
+    envelope's tolerance, found in a few steps instead of the full sweep)."""
 
     def fn(lam: Any, kb: Any, fc: Any, points: Any, ad: Any, bd: Any, mass: Any, dgrav: Any,
         period: Any) -> Any:
         loop = env.LoopAtPoints(np.asarray(points), np.asarray(ad), np.asarray(bd), np.asarray(mass),
                                 np.asarray(dgrav), float(period))
         lam, kb, fc = np.asarray(lam, np.float64), np.asarray(kb, np.float64), float(fc)
-        s = env.scale_at(loop, lam, kb, fc)
+        s = env.scale_at(loop, lam, kb, fc, guess=guess)
         if not with_jacobian:
             return s
         d_lam, d_kb, d_fc = np.zeros_like(lam), np.zeros_like(kb), np.zeros_like(s)
@@ -806,7 +808,7 @@ def _scale_callback(margin: float, with_jacobian: bool) -> Any:
         if active.size:
             sub = env.LoopAtPoints(loop.points[active], loop.ad[active], loop.bd[active], loop.mass[active],
                                    loop.dgrav[active], loop.sample_period)
-            _, a, b, c = env.scale_with_jacobian(sub, lam[active], kb[active], fc)
+            _, a, b, c = env.scale_with_jacobian(sub, lam[active], kb[active], fc, guess=s[active])
             d_lam[active], d_kb[active], d_fc[active] = a / lam[active], b / kb[active], c / fc
         return s, d_lam, d_kb, d_fc
 
@@ -854,21 +856,31 @@ def beta_penalty(scale: Array, margin: float = env.BETA_MARGIN) -> Array:
     return jnp.sum(jnp.maximum(inv - (1.0 - margin), 0.0) ** 2)
 
 
+class BetaTerm(NamedTuple):
+    """:func:`beta_term`'s result: the penalty, its gradient (or ``None``) and s* (P,) at the points."""
+
+    value: float
+    grad: tuple[np.ndarray, np.ndarray, float] | None
+    scale: np.ndarray
+
+
 def beta_term(lam: Any, kb: Any, cutoff_hz: Any, loop: env.LoopAtPoints, margin: float = env.BETA_MARGIN,
-              with_grad: bool = False) -> tuple[float, tuple[np.ndarray, np.ndarray, float] | None]:
+              with_grad: bool = False, guess: Any = None) -> BetaTerm:
     """The β term on the host: :func:`beta_penalty` of the exact s* at the points of ``loop`` for Λ (P, 2),
     K_aβ_a (P, 2) and f_c [Hz] — the value :func:`chattering_scale` gives inside a trace, without a host
     callback in the compiled program — and, ``with_grad``, its gradient (∂/∂Λ (P, 2), ∂/∂(K_aβ_a) (P, 2),
-    ∂/∂f_c), exact where the penalty is active (as :func:`chattering_scale`'s)."""
-    fn = _scale_callback(float(margin), with_grad)
+    ∂/∂f_c), exact where the penalty is active (as :func:`chattering_scale`'s).  ``guess``: s* (P,) at
+    nearby gains (the previous evaluation's ``scale``), which brackets each search."""
+    fn = _scale_callback(float(margin), with_grad, guess)
     args = (np.asarray(lam, np.float64), np.asarray(kb, np.float64), float(cutoff_hz), loop.points, loop.ad,
             loop.bd, loop.mass, loop.dgrav, loop.sample_period)
     if not with_grad:
-        return float(beta_penalty(jnp.asarray(fn(*args)), margin)), None
+        s = fn(*args)
+        return BetaTerm(float(beta_penalty(jnp.asarray(s), margin)), None, s)
     s, d_lam, d_kb, d_fc = fn(*args)
     value, dp = jax.value_and_grad(beta_penalty)(jnp.asarray(s), margin)
     dp = np.asarray(dp)
-    return float(value), (dp[:, None] * d_lam, dp[:, None] * d_kb, float(np.sum(dp * d_fc)))
+    return BetaTerm(float(value), (dp[:, None] * d_lam, dp[:, None] * d_kb, float(np.sum(dp * d_fc))), s)
 
 
 def target_disc_grid(centre: Any, radius: float, rings: int = 4, per_ring: int = 12) -> np.ndarray:

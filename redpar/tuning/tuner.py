@@ -510,11 +510,15 @@ def make_objective(
     log_offset, basis_pen = args[2], args[4]
     w_beta = float(problem.weights.beta)
 
+    last_scale: list[np.ndarray] = []  # s* of the previous evaluation: it brackets the next one's search
+
     def beta(th_field: jax.Array, with_grad: bool) -> tuple[float, np.ndarray | None]:
         """The β term (weighted by the caller) and its gradient in the field coordinates: it is the same
         for every scenario, so it adds to the aggregate (mean, CVaR or max) as it is."""
         lam, kb, fc = pen_inputs(th_field, log_offset, basis_pen)
-        pen, d = obj.beta_term(lam, kb, fc, problem.penalty_loop, with_grad=with_grad)
+        pen, d, scale = obj.beta_term(lam, kb, fc, problem.penalty_loop, with_grad=with_grad,
+                                      guess=last_scale[-1] if last_scale else None)
+        last_scale[:] = [scale]
         if d is None:
             return pen, None
         if not any(np.any(x) for x in d):  # inactive everywhere: the pullback of zero is zero
