@@ -159,7 +159,8 @@ def _log(n: int = 400) -> dict[str, np.ndarray]:
     theta = np.array([np.asarray(mj.inverse_kinematics(ROBOT, qq)[0]) for qq in q[::50]])
     theta = np.repeat(theta, 50, axis=0)[:n]
     rng = np.random.default_rng(0)
-    log = {"t_s": t, "x": q[:, 0], "y": q[:, 1], "flags": np.zeros(n),
+    log = {"t_s": t, "x": q[:, 0], "y": q[:, 1], "x_d": np.full(n, target[0]), "y_d": np.full(n, target[1]),
+           "flags": np.zeros(n),
            "lateness_us": rng.gamma(2.0, 5.0, n), "compute_us": rng.gamma(3.0, 3.0, n)}
     for i in (1, 2, 3):
         log[f"tau{i}"] = 0.1 * np.sin(t * i)

@@ -68,10 +68,7 @@ def plot_tracking(log: Mapping[str, Any], target: Sequence[float], path: str | P
     m = _ticks(log)
     t = np.asarray(log["t_s"])[m]
     x, y = np.asarray(log["x"])[m], np.asarray(log["y"])[m]
-    if "x_d" in log and "y_d" in log:
-        xd, yd = np.asarray(log["x_d"])[m], np.asarray(log["y_d"])[m]
-    else:  # records without the reference columns (a set point's, built by hand): the target throughout
-        xd, yd = np.full(t.shape, float(target[0])), np.full(t.shape, float(target[1]))
+    xd, yd = np.asarray(log["x_d"])[m], np.asarray(log["y_d"])[m]
     moving = bool(xd.size > 1 and (np.any(xd != xd[0]) or np.any(yd != yd[0])))
     err_mm = 1e3 * np.hypot(x - xd, y - yd)
     fig, ax = subplots(2, 2, figsize=(13, 9.6))

@@ -60,26 +60,8 @@ def bspline_basis(n: int, u: float) -> tuple[int, tuple[float, float, float, flo
     """The four cubic B-splines that do not vanish at ``u`` ∈ [0, 1], for ``n`` ≥ 4 clamped uniform control
     points: (first index s, (B_s(u), …, B_s+3(u))).  Piegl and Tiller's local algorithm (The NURBS Book, A2.2)
     on the knots 0,0,0,0, 1/m, …, (m−1)/m, 1,1,1,1 with m = n − 3 segments; u = 1 belongs to the last one."""
-    m = n - DEGREE
-    s = min(int(math.floor(u * m)), m - 1) if u > 0.0 else 0
-    i = s + DEGREE  # the knot span t_i <= u < t_{i+1}
-
-    def knot(j: int) -> float:
-        return min(max(j - DEGREE, 0), m) / m
-
-    left = [0.0] * (DEGREE + 1)
-    right = [0.0] * (DEGREE + 1)
-    basis = [1.0] + [0.0] * DEGREE
-    for j in range(1, DEGREE + 1):
-        left[j] = u - knot(i + 1 - j)
-        right[j] = knot(i + j) - u
-        saved = 0.0
-        for r in range(j):
-            temp = basis[r] / (right[r + 1] + left[j - r])
-            basis[r] = saved + right[r + 1] * temp
-            saved = left[j - r] * temp
-        basis[j] = saved
-    return s, (basis[0], basis[1], basis[2], basis[3])
+    first, basis = bspline_basis_many(n, [float(u)])
+    return int(first[0]), tuple(float(b) for b in basis[0])  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -128,24 +110,8 @@ class ScheduleTable:
         if not self.contains(x, y):
             raise InvalidInputError(f"target ({x:g}, {y:g}) m lies outside the schedule's domain "
                                     f"[{self.lo[0]:g}, {self.hi[0]:g}] × [{self.lo[1]:g}, {self.hi[1]:g}] m")
-        nx, ny = self.shape
-        u = min(max((x - self.lo[0]) / (self.hi[0] - self.lo[0]), 0.0), 1.0)
-        v = min(max((y - self.lo[1]) / (self.hi[1] - self.lo[1]), 0.0), 1.0)
-        si, bu = bspline_basis(nx, u)
-        sj, bv = bspline_basis(ny, v)
-        out = []
-        for f, name in enumerate(FIELDS):
-            base = getattr(self.base, name)
-            vals = []
-            for a in range(2):
-                c = self.log_scale[f][a]
-                acc = 0.0
-                for di in range(DEGREE + 1):
-                    row = c[si + di]
-                    acc += bu[di] * sum(bv[dj] * row[sj + dj] for dj in range(DEGREE + 1))
-                vals.append(base[a] * math.exp(acc))
-            out.append((vals[0], vals[1]))
-        return PlainGains(*out)
+        g = self.gains_many([x], [y])[0]  # one evaluation of the field, for one target or many
+        return PlainGains(*((float(g[f, 0]), float(g[f, 1])) for f in range(len(FIELDS))))
 
     def gains_many(self, x: Any, y: Any) -> Any:
         """The gains at many targets at once: (N, 3, 2) float64 — Λ [1/s], K [N], β [s/m] per axis (the
