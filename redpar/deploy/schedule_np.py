@@ -115,10 +115,9 @@ class ScheduleTable:
 
     def gains_many(self, x: Any, y: Any) -> Any:
         """The gains at many targets at once: (N, 3, 2) float64 — Λ [1/s], K [N], β [s/m] per axis (the
-        :data:`FIELDS` order) at each (x_k, y_k) [m] of ``x``, ``y`` (N,).  The same arithmetic as
-        :meth:`gains_at` (equal to it bit for bit), vectorised over the targets with NumPy
-        (:func:`bspline_basis_many`): for the rows of a reference table or the poses of an envelope check,
-        where one call per target costs 30–60 µs.
+        :data:`FIELDS` order) at each (x_k, y_k) [m] of ``x``, ``y`` (N,): the one evaluation of the field
+        (:meth:`gains_at` is this at one target), vectorised over the targets with NumPy
+        (:func:`bspline_basis_many`) for the rows of a reference table or the poses of an envelope check.
         InvalidInputError naming the first target that is not finite or lies outside the domain."""
         import numpy as np
 
@@ -154,8 +153,8 @@ class ScheduleTable:
                     for dj in range(DEGREE + 1):
                         inner = inner + bv[:, dj] * np.take_along_axis(row, (sj + dj)[:, None], axis=1)[:, 0]
                     acc = acc + bu[:, di] * inner
-                # math.exp, not np.exp (whose SIMD version may differ in the last bit): the gains equal
-                # gains_at's bit for bit
+                # math.exp, not np.exp (whose SIMD version may differ in the last bit with the batch's
+                # length): a target's gains do not depend on how many are evaluated with it
                 out[:, f, a] = base[a] * np.fromiter(map(math.exp, acc.tolist()), np.float64, xs.size)
         return out
 
